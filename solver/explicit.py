@@ -1,0 +1,183 @@
+"""Explicit (symplectic Euler) APIC MPM step and the adaptive time loop.
+
+One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.materials`):
+
+1. sort particles by coloured block (:func:`solver.transfer.sort_particles`);
+2. particle stresses V_p⁰ τ_p;
+3. P2G of mass, momentum and the force impulse −dt Σ_p V_p⁰ τ_p ∇w_ip;
+4. grid update: v_i = (m v)_i / m_i + dt g, walls and colliders (:mod:`solver.boundary`);
+5. G2P of v, C, ∇v; J ← J (1 + dt tr ∇v); x ← x + dt v;
+6. particles inside a collider are projected back to its surface.
+
+Time step: dt = min(dt_max, cfl dx / max|v|, sound_cfl dx / c), then shortened so that an integer
+number of equal substeps ends exactly on the requested end time (frame boundary).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from . import boundary, materials, transfer
+from .errors import InputError, StepFailure
+from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+
+
+class Workspace:
+    """Scratch arrays of one model, reused across steps (grid, stresses, collider node fields)."""
+
+    def __init__(self, model: Model, n_particles: int, dtype=np.float64):
+        g = model.grid
+        d = g.dim
+        self.dtype = dtype
+        self.G = np.zeros(g.shape + (d + 1,), dtype)
+        self.origin = np.asarray(g.origin, dtype)
+        self.shape = np.asarray(g.shape, np.int64)
+        self.gravity = np.asarray(model.gravity, dtype)
+        self.table = model.material_table().astype(dtype)
+        self.stress = np.zeros((n_particles, d, d), dtype)
+        self.speed2 = np.zeros(n_particles, dtype)
+        nc = len(model.colliders)
+        self.col_kind = np.array([BOUNDARY_KINDS[c.boundary] for c in model.colliders], np.int64)
+        self.col_mu = np.array([c.friction for c in model.colliders], dtype)
+        self.col_vel = np.zeros((nc, d), dtype)
+        for ci, c in enumerate(model.colliders):
+            if c.velocity is not None:
+                self.col_vel[ci] = c.velocity
+        if nc:
+            self.node_phi = np.empty(g.shape, dtype)
+            self.node_n = np.zeros(g.shape + (d,), dtype)
+            self.node_id = np.empty(g.shape, np.int32)
+        else:
+            self.node_phi = np.zeros((0,) * d, dtype)
+            self.node_n = np.zeros((0,) * d + (d,), dtype)
+            self.node_id = np.zeros((0,) * d, np.int32)
+        self.sampled_at = None
+        self.wall_kind = -1 if model.walls is None else BOUNDARY_KINDS[model.walls]
+
+    def resize(self, n_particles: int) -> None:
+        if self.stress.shape[0] != n_particles:
+            d = self.stress.shape[1]
+            self.stress = np.zeros((n_particles, d, d), self.dtype)
+            self.speed2 = np.zeros(n_particles, self.dtype)
+
+
+def sample_colliders(model: Model, ws: Workspace, t: float) -> None:
+    """Union of all colliders' SDFs at the grid nodes at time ``t`` (skipped when nothing moved)."""
+    if not model.colliders:
+        return
+    moving = any(c.moving for c in model.colliders)
+    if ws.sampled_at is not None and (not moving or ws.sampled_at == t):
+        return
+    d = model.dim
+    ws.node_phi.fill(np.inf)
+    ws.node_id.fill(-1)
+    kern = boundary.sample_collider_3d if d == 3 else boundary.sample_collider_2d
+    for ci, c in enumerate(model.colliders):
+        kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), ci,
+             ws.origin, model.grid.dx, ws.node_phi, ws.node_n, ws.node_id)
+    ws.sampled_at = t
+
+
+def project_out_of_colliders(model: Model, p: Particles, t: float) -> int:
+    """Move particles that ended inside a collider to its surface; returns how many moved."""
+    kern = boundary.project_particles_3d if model.dim == 3 else boundary.project_particles_2d
+    moved = 0
+    for c in model.colliders:
+        vel = np.zeros(model.dim) if c.velocity is None else np.asarray(c.velocity, np.float64)
+        moved += kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, p.x, p.v)
+    return moved
+
+
+def stable_dt(model: Model, max_speed: float) -> float:
+    """Largest explicit step [s]: min(dt_max, cfl dx / max|v|, sound_cfl dx / c)."""
+    dx = model.grid.dx
+    dt = model.dt_max
+    if max_speed > 0:
+        dt = min(dt, model.cfl * dx / max_speed)
+    return min(dt, model.sound_cfl * dx / model.max_sound_speed)
+
+
+def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | None = None) -> float:
+    """Advance ``p`` by one explicit step ``dt`` [s] in place; returns the new max particle speed."""
+    if ws is None:
+        ws = Workspace(model, p.n, p.x.dtype)
+    ws.resize(p.n)
+    g = model.grid
+    d = g.dim
+    out = g.outside(p.x)
+    if out.size:
+        i = int(out[0])
+        lo, hi = g.interior_bounds()
+        raise StepFailure(f"{out.size} particle(s) left the simulation domain at t = {t:.6g} s, first id "
+                          f"{int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
+                          "enable walls or enlarge the domain")
+    order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
+                                                               transfer.BLOCK)
+    materials.liquid_stress(p.J, p.vol0, p.material, ws.table, ws.stress)
+    ws.G.fill(0.0)
+    sample_colliders(model, ws, t)
+    F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
+    if d == 3:
+        transfer.p2g_3d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
+                        g.dx, dt, ws.G)
+        boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
+                                ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
+        transfer.g2p_3d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+    else:
+        transfer.p2g_2d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
+                        g.dx, dt, ws.G)
+        boundary.grid_update_2d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
+                                ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
+        transfer.g2p_2d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+    if model.colliders:
+        project_out_of_colliders(model, p, t + dt)
+    vmax2 = float(ws.speed2.max()) if p.n else 0.0
+    if not math.isfinite(vmax2):
+        bad = np.flatnonzero(~np.isfinite(ws.speed2))
+        raise StepFailure(f"non-finite velocity after the step at t = {t:.6g} s (dt = {dt:.3g} s) for "
+                          f"{bad.size} particle(s), first id {int(p.ids[bad[0]])}")
+    return math.sqrt(vmax2)
+
+
+def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
+            stats: StepStats | None = None) -> StepStats:
+    """Step ``particles`` in place from time ``t0`` to exactly ``t1`` [s] with adaptive substeps.
+
+    Particles are reordered once by block at the start (ids stay attached), which keeps the
+    transfers cache-friendly; the result is a deterministic function of the input state, and the same
+    on any thread count. Raises :class:`StepFailure` when the CFL bound would need a step below
+    ``model.dt_min`` or the state becomes non-finite.
+    """
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
+        raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
+    model.check_particles(particles)
+    if nthreads is not None:
+        numba.set_num_threads(int(nthreads))
+    stats = stats if stats is not None else StepStats()
+    p = particles
+    if p.n == 0:
+        return stats
+    ws = Workspace(model, p.n, p.x.dtype)
+    order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
+    p.permute(order)
+    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max()))
+    t = t0
+    while t < t1:
+        dt = stable_dt(model, vmax)
+        remaining = t1 - t
+        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
+        dt = remaining / nsub
+        if dt < model.dt_min:
+            i = int(np.argmax((p.v * p.v).sum(axis=1)))
+            raise StepFailure(f"the CFL bound needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at "
+                              f"t = {t:.6g} s: particle id {int(p.ids[i])} moves at {vmax:.4g} m/s "
+                              f"(dx = {model.grid.dx:.4g} m); the scene is blowing up or dt_min is too large")
+        vmax = step(model, p, dt, t, ws)
+        stats.steps += 1
+        stats.dt_min_used = min(stats.dt_min_used, dt)
+        stats.dt_max_used = max(stats.dt_max_used, dt)
+        stats.max_speed = max(stats.max_speed, vmax)
+        t = t1 if nsub == 1 else t + dt
+    return stats

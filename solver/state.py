@@ -1,0 +1,396 @@
+"""Static model and per-step state of the MPM solver (no numerics here).
+
+The split follows warp's Model/State and JAX-MD's state + step function:
+
+* :class:`Particles` — the mutable per-step state, structure of arrays, SI units;
+* :class:`GridSpec`, :class:`Material`, :class:`Collider`, :class:`Model` — the static description
+  of a scene (frozen dataclasses, built once at the pipeline boundary);
+* the step functions live in :mod:`solver.explicit` (and later the implicit integrator).
+
+Shapes use ``d`` for the spatial dimension (2 or 3) and ``N`` for the particle count.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+BOUNDARY_KINDS = {"sticky": 0, "slip": 1, "separate": 2}
+"""Boundary conditions, as integer codes handed to the kernels.
+
+sticky: the velocity relative to the wall is zero; slip: its normal component is zero;
+separate: the normal component is clamped only when it points into the wall (the liquid may leave).
+"""
+
+
+@dataclass
+class Particles:
+    """Particle state, structure of arrays (all float64 unless stated; SI units).
+
+    Attributes
+    ----------
+    x : (N, d) positions [m]
+    v : (N, d) velocities [m/s]
+    C : (N, d, d) APIC affine velocity matrices [1/s] (B_p D_p^-1 of Jiang et al. 2015)
+    J : (N,) volume ratio det F (liquids are J-based)
+    mass : (N,) particle masses [kg]
+    vol0 : (N,) rest volumes V_p^0 [m^3]
+    material : (N,) int32 index into ``Model.materials``
+    ids : (N,) int64 persistent particle ids (stable across sorting, emission and export)
+    F : (N, d, d) deformation gradient, or None when no material in the scene needs it (solids)
+    """
+
+    x: np.ndarray
+    v: np.ndarray
+    C: np.ndarray
+    J: np.ndarray
+    mass: np.ndarray
+    vol0: np.ndarray
+    material: np.ndarray
+    ids: np.ndarray
+    F: np.ndarray | None = None
+
+    ARRAYS = ("x", "v", "C", "J", "mass", "vol0", "material", "ids", "F")
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.x.shape[1]
+
+    @classmethod
+    def create(cls, x, density, material=0, v=None, first_id=0, vol0=None, with_F=False,
+               dtype=np.float64) -> "Particles":
+        """Particles at rest positions ``x`` (N, d) with volume ``vol0`` each (default: equal share).
+
+        ``density`` [kg/m^3] sets mass = density * vol0. ``vol0`` may be a scalar or (N,).
+        """
+        x = np.ascontiguousarray(x, dtype=dtype)
+        if x.ndim != 2 or x.shape[1] not in (2, 3):
+            raise InputError(f"particle positions must have shape (N, 2) or (N, 3), got {x.shape}")
+        n, d = x.shape
+        if vol0 is None:
+            raise InputError("Particles.create needs vol0 (rest volume per particle, m^3)")
+        vol = np.broadcast_to(np.asarray(vol0, dtype=dtype), (n,)).copy()
+        vel = np.zeros((n, d), dtype) if v is None else np.ascontiguousarray(
+            np.broadcast_to(np.asarray(v, dtype=dtype), (n, d))).copy()
+        F = None
+        if with_F:
+            F = np.ascontiguousarray(np.broadcast_to(np.eye(d, dtype=dtype), (n, d, d))).copy()
+        return cls(
+            x=x.copy(), v=vel, C=np.zeros((n, d, d), dtype), J=np.ones(n, dtype),
+            mass=vol * dtype(density), vol0=vol,
+            material=np.full(n, material, np.int32),
+            ids=np.arange(first_id, first_id + n, dtype=np.int64), F=F)
+
+    def copy(self) -> "Particles":
+        return dataclasses.replace(self, **{k: (None if getattr(self, k) is None else getattr(self, k).copy())
+                                            for k in self.ARRAYS})
+
+    def permute(self, order: np.ndarray) -> None:
+        """Reorder every array in place by ``order`` (N,) int64 (a permutation)."""
+        for k in self.ARRAYS:
+            a = getattr(self, k)
+            if a is not None:
+                setattr(self, k, np.ascontiguousarray(a[order]))
+
+    def concatenate(self, other: "Particles") -> "Particles":
+        """A new state holding ``self`` followed by ``other`` (used by emitters)."""
+        if (self.F is None) != (other.F is None):
+            raise InputError("cannot join particle sets with and without deformation gradients")
+        kw = {}
+        for k in self.ARRAYS:
+            a, b = getattr(self, k), getattr(other, k)
+            kw[k] = None if a is None else np.concatenate([a, b])
+        return Particles(**kw)
+
+    def arrays(self) -> dict:
+        """Name -> array for every array present (for checkpoints)."""
+        return {k: getattr(self, k) for k in self.ARRAYS if getattr(self, k) is not None}
+
+    def validate(self, grid: "GridSpec | None" = None) -> None:
+        """Raise :class:`InputError` on inconsistent shapes, NaN/inf, or particles outside ``grid``."""
+        n, d = self.x.shape
+        shapes = {"v": (n, d), "C": (n, d, d), "J": (n,), "mass": (n,), "vol0": (n,), "material": (n,),
+                  "ids": (n,)}
+        if self.F is not None:
+            shapes["F"] = (n, d, d)
+        for k, s in shapes.items():
+            a = getattr(self, k)
+            if a.shape != s:
+                raise InputError(f"particle array '{k}' has shape {a.shape}, expected {s}")
+        for k in ("x", "v", "C", "J", "mass", "vol0") + (("F",) if self.F is not None else ()):
+            a = getattr(self, k)
+            bad = ~np.isfinite(a.reshape(n, -1)).all(axis=1) if n else np.zeros(0, bool)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise InputError(f"particle '{k}' is not finite for {int(bad.sum())} particle(s), "
+                                 f"first id {int(self.ids[i])}: {a[i]}")
+        if n and (self.mass <= 0).any():
+            i = int(np.flatnonzero(self.mass <= 0)[0])
+            raise InputError(f"particle mass must be positive; id {int(self.ids[i])} has {self.mass[i]}")
+        if grid is not None:
+            if d != grid.dim:
+                raise InputError(f"particles are {d}D but the grid is {grid.dim}D")
+            i = grid.outside(self.x)
+            if i.size:
+                p = int(i[0])
+                lo, hi = grid.interior_bounds()
+                raise InputError(
+                    f"{i.size} particle(s) outside the simulation domain, first id {int(self.ids[p])} at "
+                    f"{self.x[p].tolist()} m; the domain interior is {lo.tolist()} .. {hi.tolist()} m "
+                    "(enlarge the domain or move the emitter)")
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Uniform background grid: nodes at ``origin + i * dx`` for ``0 <= i < shape``.
+
+    Particles must stay at least ``1.5 dx`` inside the node box so that the quadratic B-spline stencil
+    (3 nodes per axis) never leaves the grid; the box walls take ``wall_cells`` more cells.
+    """
+
+    origin: tuple
+    dx: float
+    shape: tuple
+    wall_cells: int = 2
+
+    def __post_init__(self):
+        if len(self.origin) != len(self.shape) or len(self.shape) not in (2, 3):
+            raise InputError(f"grid origin {self.origin} and shape {self.shape} must both have 2 or 3 entries")
+        if not (np.isfinite(self.dx) and self.dx > 0):
+            raise InputError(f"grid spacing dx must be positive and finite, got {self.dx}")
+        if min(self.shape) < 2 * self.wall_cells + 4:
+            raise InputError(f"grid shape {self.shape} is too small: need at least {2 * self.wall_cells + 4} "
+                             "nodes per axis")
+
+    @classmethod
+    def box(cls, lo, hi, dx, wall_cells=2) -> "GridSpec":
+        """Grid whose node box is [lo, hi] (rounded up to whole cells)."""
+        lo = np.asarray(lo, float)
+        hi = np.asarray(hi, float)
+        n = np.ceil((hi - lo) / dx - 1e-9).astype(int) + 1
+        return cls(tuple(lo.tolist()), float(dx), tuple(int(k) for k in n), wall_cells)
+
+    @property
+    def dim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def n_nodes(self) -> int:
+        return int(np.prod(self.shape))
+
+    def interior_bounds(self):
+        """(lo, hi) in metres of the region particles may occupy (stencil margin 1.5 dx)."""
+        o = np.asarray(self.origin, float)
+        top = o + (np.asarray(self.shape) - 1) * self.dx
+        return o + 1.5 * self.dx, top - 1.5 * self.dx
+
+    def outside(self, x: np.ndarray) -> np.ndarray:
+        """Indices of positions (N, d) outside :meth:`interior_bounds`."""
+        lo, hi = self.interior_bounds()
+        return np.flatnonzero(((x < lo) | (x > hi)).any(axis=1))
+
+    def walls_bounds(self):
+        """(lo, hi) [m] of the box walls: nodes at or beyond ``wall_cells`` from the edge are wall."""
+        o = np.asarray(self.origin, float)
+        top = o + (np.asarray(self.shape) - 1) * self.dx
+        return o + self.wall_cells * self.dx, top - self.wall_cells * self.dx
+
+
+@dataclass(frozen=True)
+class Material:
+    """A material. Liquids use ψ(J) = λ/2 (J − 1)²; solids the fixed-corotated model.
+
+    Attributes
+    ----------
+    name : label used by the pipeline
+    density : rest density ρ [kg/m^3]
+    bulk : λ [Pa], the bulk stiffness of ψ(J) (liquid) or the first Lamé parameter (solid)
+    kind : "liquid" or "solid"
+    mu : shear modulus μ [Pa] (solids)
+    viscosity : dynamic viscosity η [Pa s] (implicit integrator)
+    """
+
+    name: str = "water"
+    density: float = 1000.0
+    bulk: float = 2.0e5
+    kind: str = "liquid"
+    mu: float = 0.0
+    viscosity: float = 0.0
+
+    def __post_init__(self):
+        for k in ("density", "bulk"):
+            val = getattr(self, k)
+            if not (np.isfinite(val) and val > 0):
+                raise InputError(f"material '{self.name}': {k} must be positive and finite, got {val}")
+        for k in ("mu", "viscosity"):
+            val = getattr(self, k)
+            if not (np.isfinite(val) and val >= 0):
+                raise InputError(f"material '{self.name}': {k} must be non-negative and finite, got {val}")
+        if self.kind not in ("liquid", "solid"):
+            raise InputError(f"material '{self.name}': kind must be 'liquid' or 'solid', got {self.kind!r}")
+        if self.kind == "solid" and self.mu <= 0:
+            raise InputError(f"material '{self.name}': a solid needs a positive shear modulus mu")
+
+    @property
+    def sound_speed(self) -> float:
+        """Longitudinal wave speed sqrt((λ + 2μ)/ρ) [m/s]."""
+        return float(np.sqrt((self.bulk + 2.0 * self.mu) / self.density))
+
+
+@dataclass(frozen=True)
+class Collider:
+    """A static or translating collider given as a signed-distance grid (negative inside).
+
+    Attributes
+    ----------
+    sdf : (nx, ny[, nz]) float64 signed distance [m] sampled at ``origin + i * spacing``
+    origin : (d,) position of sample (0, 0[, 0]) [m]
+    spacing : sample spacing [m]
+    boundary : "sticky", "slip" or "separate"
+    friction : Coulomb coefficient μ_f (separate/slip only; 0 = frictionless)
+    velocity : (d,) translation velocity [m/s]; the SDF moves rigidly with it from ``time0``
+    time0 : time [s] at which ``sdf`` is where it is sampled
+    name : label used in error messages (file or prim path)
+    """
+
+    sdf: np.ndarray
+    origin: tuple
+    spacing: float
+    boundary: str = "separate"
+    friction: float = 0.0
+    velocity: tuple | None = None
+    time0: float = 0.0
+    name: str = "collider"
+
+    def __post_init__(self):
+        sdf = np.asarray(self.sdf)
+        d = len(self.origin)
+        if d not in (2, 3):
+            raise InputError(f"collider '{self.name}': origin must have 2 or 3 entries, got {self.origin}")
+        if sdf.ndim != d:
+            raise InputError(f"collider '{self.name}': SDF grid has {sdf.ndim} axes, shape {sdf.shape}, "
+                             f"but its origin has {d} entries; give a {d}-axis array")
+        if min(sdf.shape) < 2:
+            raise InputError(f"collider '{self.name}': SDF grid shape {sdf.shape} needs at least 2 samples "
+                             "per axis for trilinear lookup")
+        if not np.isfinite(sdf).all():
+            raise InputError(f"collider '{self.name}': SDF grid contains NaN or inf")
+        if not (np.isfinite(self.spacing) and self.spacing > 0):
+            raise InputError(f"collider '{self.name}': spacing must be positive, got {self.spacing}")
+        if self.boundary not in BOUNDARY_KINDS:
+            raise InputError(f"collider '{self.name}': boundary must be one of {sorted(BOUNDARY_KINDS)}, "
+                             f"got {self.boundary!r}")
+        if not (np.isfinite(self.friction) and self.friction >= 0):
+            raise InputError(f"collider '{self.name}': friction must be >= 0, got {self.friction}")
+        if self.velocity is not None and len(self.velocity) != d:
+            raise InputError(f"collider '{self.name}': velocity must have {d} entries")
+        object.__setattr__(self, "sdf", np.ascontiguousarray(sdf, dtype=np.float64))
+
+    @property
+    def dim(self) -> int:
+        return len(self.origin)
+
+    @property
+    def moving(self) -> bool:
+        return self.velocity is not None and any(float(c) != 0.0 for c in self.velocity)
+
+    def offset(self, t: float) -> np.ndarray:
+        """Translation [m] of the SDF at time ``t`` relative to ``time0``."""
+        if self.velocity is None:
+            return np.zeros(self.dim)
+        return np.asarray(self.velocity, float) * (t - self.time0)
+
+
+@dataclass(frozen=True)
+class Model:
+    """Everything static about a scene, handed to the step functions.
+
+    Attributes
+    ----------
+    grid : the background grid
+    materials : tuple of :class:`Material`, indexed by ``Particles.material``
+    gravity : (d,) acceleration [m/s^2]
+    walls : boundary kind of the box walls ("sticky", "slip", "separate") or None for no walls
+    wall_friction : Coulomb coefficient on the box walls
+    colliders : tuple of :class:`Collider`
+    cfl : advection CFL number (dt <= cfl * dx / max|v|)
+    sound_cfl : acoustic CFL number for explicit stepping (dt <= sound_cfl * dx / c)
+    dt_max, dt_min : bounds on the step [s]; a step below dt_min raises :class:`StepFailure`
+    """
+
+    grid: GridSpec
+    materials: tuple = (Material(),)
+    gravity: tuple | None = None
+    walls: str | None = "separate"
+    wall_friction: float = 0.0
+    colliders: tuple = ()
+    cfl: float = 0.5
+    sound_cfl: float = 0.5
+    dt_max: float = 1.0e-2
+    dt_min: float = 1.0e-9
+
+    def __post_init__(self):
+        d = self.grid.dim
+        if self.gravity is None:
+            g = [0.0] * d
+            g[1 if d == 2 else 2] = -9.81
+            object.__setattr__(self, "gravity", tuple(g))
+        if len(self.gravity) != d:
+            raise InputError(f"gravity {self.gravity} must have {d} entries for a {d}D grid")
+        if self.walls is not None and self.walls not in BOUNDARY_KINDS:
+            raise InputError(f"walls must be one of {sorted(BOUNDARY_KINDS)} or None, got {self.walls!r}")
+        if not self.materials:
+            raise InputError("the model needs at least one material")
+        for c in self.colliders:
+            if c.dim != d:
+                raise InputError(f"collider '{c.name}' is {c.dim}D but the grid is {d}D")
+        for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):
+            val = getattr(self, k)
+            if not (np.isfinite(val) and val > 0):
+                raise InputError(f"model.{k} must be positive and finite, got {val}")
+        if self.dt_min >= self.dt_max:
+            raise InputError(f"dt_min ({self.dt_min}) must be below dt_max ({self.dt_max})")
+
+    @property
+    def dim(self) -> int:
+        return self.grid.dim
+
+    def material_table(self) -> np.ndarray:
+        """(n_materials, 4) float64 rows [density, bulk λ, shear μ, kind (0 liquid, 1 solid)]."""
+        return np.array([[m.density, m.bulk, m.mu, 0.0 if m.kind == "liquid" else 1.0]
+                         for m in self.materials], dtype=np.float64)
+
+    @property
+    def max_sound_speed(self) -> float:
+        return max(m.sound_speed for m in self.materials)
+
+    def check_particles(self, p: Particles) -> None:
+        """Validate ``p`` against this model (domain, materials, solids need F)."""
+        p.validate(self.grid)
+        if p.n:
+            mmax = int(p.material.max())
+            if p.material.min() < 0 or mmax >= len(self.materials):
+                raise InputError(f"particle material index out of range 0..{len(self.materials) - 1} "
+                                 f"(max found {mmax})")
+            if p.F is None and any(m.kind == "solid" for m in self.materials):
+                raise InputError("the scene has a solid material: particles need a deformation gradient F "
+                                 "(create them with with_F=True)")
+
+
+@dataclass
+class StepStats:
+    """What a call to ``advance`` did, for logs and benchmarks."""
+
+    steps: int = 0
+    retries: int = 0
+    dt_min_used: float = np.inf
+    dt_max_used: float = 0.0
+    max_speed: float = 0.0
+    events: list = field(default_factory=list)
