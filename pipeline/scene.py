@@ -1,0 +1,500 @@
+"""Scene description: the TOML schema as frozen dataclasses, parsing, validation, the default scene.
+
+A scene is one typed, frozen :class:`Scene` built at the TOML boundary and passed down to every stage.
+The schema is documented in ``docs/scene-format.md``. Parsing rules:
+
+* every table and key is optional and has a default; unknown keys are errors that name the file and
+  the dotted key (``scene.toml: unknown key 'domain.dxx'``);
+* wrong types are errors naming the key, the expected and the found type;
+* relative asset paths are resolved against the scene file's folder;
+* :func:`load_scene` also accepts a USD stage (``.usd``, ``.usda``, ``.usdc``) directly: the stage is the
+  only asset, frame range and fps come from its metadata when authored, everything else is default;
+* ``"default"`` (or :func:`default_scene`) is the built-in 3D dam break, no file needed.
+
+Units: metres, seconds, kilograms, kelvin; Z up (gravity along -z) inside the pipeline.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import tomllib
+import typing
+from dataclasses import dataclass, field
+
+from .errors import SceneError
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc")
+BOUNDARIES = ("sticky", "slip", "separate")
+INTEGRATORS = ("explicit", "implicit")
+
+
+@dataclass(frozen=True)
+class FrameRange:
+    """Inclusive studio frame range, e.g. ``1001-1100`` (``start <= end``, both >= 0)."""
+
+    start: int
+    end: int
+
+    def __iter__(self):
+        return iter(range(self.start, self.end + 1))
+
+    def __len__(self):
+        return self.end - self.start + 1
+
+    def __contains__(self, f) -> bool:
+        return self.start <= f <= self.end
+
+    def __str__(self):
+        return f"{self.start}-{self.end}"
+
+
+_FRAMES_RE = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
+
+
+def parse_frames(text, where: str = "--frames") -> FrameRange:
+    """Parse ``"1001-1100"`` or ``"1001"`` (or an int) into a :class:`FrameRange`.
+
+    Raises :class:`SceneError` naming ``where`` for anything else (negative, reversed, non-numeric).
+    """
+    if isinstance(text, bool):
+        text = repr(text)
+    if isinstance(text, int):
+        text = str(text)
+    m = _FRAMES_RE.match(str(text))
+    if not m:
+        raise SceneError(f"{where}: invalid frame range {text!r}; write START-END with START <= END, "
+                         "e.g. '1001-1100', or a single frame '1001'")
+    a = int(m.group(1))
+    b = int(m.group(2)) if m.group(2) is not None else a
+    if b < a:
+        raise SceneError(f"{where}: invalid frame range {text!r}: end {b} is before start {a}; "
+                         f"did you mean '{b}-{a}'?")
+    return FrameRange(a, b)
+
+
+# --------------------------------------------------------------------------------------------------
+# schema
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """[scene]: name, frames ("1001-1020"), fps, integrator ("explicit" | "implicit")."""
+
+    name: str = "fluid"
+    frames: str = "1001-1020"
+    fps: float = 24.0
+    integrator: str = "explicit"
+
+
+@dataclass(frozen=True)
+class DomainConfig:
+    """[domain]: the simulation box. ``lo``/``hi`` [m]; empty = bounds of the imported geometry plus
+    ``margin`` [m]. ``dx`` [m] grid spacing, 0 = longest side / ``resolution`` cells."""
+
+    lo: tuple = ()
+    hi: tuple = ()
+    dx: float = 0.0
+    resolution: int = 32
+    margin: float = 0.0
+    walls: str = "separate"
+    wall_friction: float = 0.0
+    gravity: tuple = (0.0, 0.0, -9.81)
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """[solver]: time stepping (see ``solver.state.Model``)."""
+
+    cfl: float = 0.5
+    sound_cfl: float = 0.5
+    dt_max: float = 1.0e-2
+    dt_min: float = 1.0e-9
+
+
+@dataclass(frozen=True)
+class MaterialConfig:
+    """[[material]]: density [kg/m^3], bulk λ [Pa], shear mu [Pa], viscosity [Pa s]."""
+
+    name: str = "water"
+    density: float = 1000.0
+    bulk: float = 2.0e5
+    kind: str = "liquid"
+    mu: float = 0.0
+    viscosity: float = 0.0
+
+
+@dataclass(frozen=True)
+class ShapeConfig:
+    """One collider or emitter given in the scene file: exactly one of ``box`` (lo/hi [m] corners,
+    6 numbers ``[x0, y0, z0, x1, y1, z1]``), ``obj`` (file) or ``usd`` + ``prim``.
+
+    OBJ files carry no units: ``up_axis`` ("Y" default, as DCC exporters write) and ``meters_per_unit``
+    (1.0) say how to read them. Emitter keys: material, velocity [m/s], temperature [K], mode
+    ("fill" | "inflow"), start_frame/end_frame (inflow, 0 = scene range). Collider keys: boundary,
+    friction, contact_angle [deg].
+    """
+
+    name: str = ""
+    box: tuple = ()
+    obj: str = ""
+    usd: str = ""
+    prim: str = ""
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+    translate: tuple = (0.0, 0.0, 0.0)
+    material: str = ""
+    velocity: tuple = (0.0, 0.0, 0.0)
+    temperature: float = 293.15
+    mode: str = "fill"
+    start_frame: int = 0
+    end_frame: int = 0
+    boundary: str = "separate"
+    friction: float = 0.0
+    contact_angle: float = 90.0
+
+
+@dataclass(frozen=True)
+class UsdAssetConfig:
+    """[[usd]]: a USD stage scanned for colliders (``UsdPhysics.CollisionAPI``) and emitters
+    (``marangoni:emitter = true``) below ``prims`` (all prims when empty)."""
+
+    path: str = ""
+    prims: tuple = ()
+
+
+@dataclass(frozen=True)
+class VoxelizeConfig:
+    """[voxelize]: colliders to level sets. ``oversample`` voxels per grid cell; ``half_width`` [voxels]
+    of the written VDB band (the dense SDF handed to the solver is extended beyond it by a distance
+    transform, see :mod:`pipeline.voxelize`)."""
+
+    oversample: int = 1
+    half_width: float = 3.0
+
+
+@dataclass(frozen=True)
+class EmitConfig:
+    """[emit]: jittered lattice. ``particles_per_cell`` must be a cube (1, 8, 27, 64); ``jitter`` in
+    [0, 1] is the fraction of the lattice spacing; ``seed`` makes it deterministic."""
+
+    particles_per_cell: int = 8
+    jitter: float = 0.5
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """[surface]: particles to level set. ``voxel_scale`` voxel = dx * scale; ``radius_scale`` sphere
+    radius in particle spacings; ``smooth`` Gaussian sigma [voxels] (0 = off); ``half_width`` [voxels];
+    ``velocity`` writes the ``vel`` grid; ``half_float`` stores it as 16-bit."""
+
+    enabled: bool = True
+    voxel_scale: float = 0.5
+    radius_scale: float = 1.0
+    smooth: float = 0.75
+    half_width: float = 3.0
+    velocity: bool = True
+    half_float: bool = False
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """[export]: USD output. ``points`` writes the per-frame ``UsdGeom.Points`` cache; ``volume``
+    references the VDB sequence; ``name`` is the top-level file and prim name."""
+
+    points: bool = True
+    volume: bool = True
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The whole scene (frozen). ``source`` is the file it came from ("<default>" for the built-in)."""
+
+    scene: SceneInfo = field(default_factory=SceneInfo)
+    domain: DomainConfig = field(default_factory=DomainConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    material: tuple = (MaterialConfig(),)
+    emitter: tuple = ()
+    collider: tuple = ()
+    usd: tuple = ()
+    voxelize: VoxelizeConfig = field(default_factory=VoxelizeConfig)
+    emit: EmitConfig = field(default_factory=EmitConfig)
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+    source: str = "<default>"
+
+    @property
+    def frames(self) -> FrameRange:
+        return parse_frames(self.scene.frames, f"{self.source}: scene.frames")
+
+    @property
+    def name(self) -> str:
+        return self.export.name or self.scene.name
+
+    def section(self, name: str) -> dict:
+        """JSON-able dict of one section (for cache keys)."""
+        return to_dict(getattr(self, name))
+
+
+# tables whose entries are lists of sub-tables
+_ARRAY_TABLES = {"material": MaterialConfig, "emitter": ShapeConfig, "collider": ShapeConfig,
+                 "usd": UsdAssetConfig}
+
+
+def to_dict(obj):
+    """Plain JSON-able structure (dicts, lists, numbers, strings) of a config dataclass or tuple."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_dict(v) for v in obj]
+    return obj
+
+
+# --------------------------------------------------------------------------------------------------
+# parsing
+
+
+def _type_name(v) -> str:
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "array",
+            dict: "table"}.get(type(v), type(v).__name__)
+
+
+def _convert(value, default, where: str):
+    """Convert a TOML value to the type of the dataclass default ``default``."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise SceneError(f"{where}: expected true or false, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(f"{where}: expected a number, got {_type_name(value)} {value!r}")
+        return float(value)
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(f"{where}: expected an integer, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise SceneError(f"{where}: expected a string, got {_type_name(value)} {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list):
+            raise SceneError(f"{where}: expected an array, got {_type_name(value)} {value!r}")
+        return tuple(value)
+    raise SceneError(f"{where}: unsupported value {value!r}")  # pragma: no cover
+
+
+def _build(cls, table, where: str, file: str):
+    if not isinstance(table, dict):
+        raise SceneError(f"{file}: '{where}' must be a table, got {_type_name(table)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kw = {}
+    for key, value in table.items():
+        dotted = f"{where}.{key}" if where else key
+        if key not in fields or key == "source":
+            known = ", ".join(sorted(k for k in fields if k != "source"))
+            raise SceneError(f"{file}: unknown key '{dotted}' (known keys in [{where}]: {known})")
+        f = fields[key]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kw[key] = _convert(value, default, f"{file}: {dotted}")
+    return cls(**kw)
+
+
+def _vec(values, n, where, file, allow_empty=True):
+    if allow_empty and len(values) == 0:
+        return ()
+    if len(values) != n or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
+        raise SceneError(f"{file}: {where}: expected {n} numbers, got {list(values)!r}")
+    return tuple(float(v) for v in values)
+
+
+def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene:
+    """Build a validated :class:`Scene` from a parsed TOML dict (``file`` is used in messages,
+    ``base_dir`` resolves relative asset paths)."""
+    top = {f.name for f in dataclasses.fields(Scene) if f.name != "source"}
+    kw = {}
+    for key, value in data.items():
+        if key not in top:
+            raise SceneError(f"{file}: unknown table or key '{key}' (known: {', '.join(sorted(top))})")
+        if key in _ARRAY_TABLES:
+            if isinstance(value, dict):
+                value = [value]
+            if not isinstance(value, list):
+                raise SceneError(f"{file}: '{key}' must be an array of tables ([[{key}]]), "
+                                 f"got {_type_name(value)}")
+            kw[key] = tuple(_build(_ARRAY_TABLES[key], v, f"{key}[{i}]", file) for i, v in enumerate(value))
+        else:
+            cls = typing.get_type_hints(Scene)[key]
+            kw[key] = _build(cls, value, key, file)
+    scene = Scene(source=file, **kw)
+    return validate(_resolve_paths(scene, base_dir), file)
+
+
+def _abspath(p: str, base_dir: str) -> str:
+    if not p:
+        return p
+    p = os.path.expanduser(p)
+    return p if os.path.isabs(p) else os.path.normpath(os.path.join(base_dir, p))
+
+
+def _resolve_paths(scene: Scene, base_dir: str) -> Scene:
+    def shape(s):
+        return dataclasses.replace(s, obj=_abspath(s.obj, base_dir), usd=_abspath(s.usd, base_dir))
+
+    return dataclasses.replace(
+        scene, emitter=tuple(shape(s) for s in scene.emitter), collider=tuple(shape(s) for s in scene.collider),
+        usd=tuple(dataclasses.replace(u, path=_abspath(u.path, base_dir)) for u in scene.usd))
+
+
+def validate(scene: Scene, file: str) -> Scene:
+    """Check values (ranges, enums, vector lengths, referenced files); return the normalised scene."""
+    s = scene.scene
+    parse_frames(s.frames, f"{file}: scene.frames")
+    if not s.fps > 0:
+        raise SceneError(f"{file}: scene.fps must be positive, got {s.fps}")
+    if s.integrator not in INTEGRATORS:
+        raise SceneError(f"{file}: scene.integrator must be one of {', '.join(INTEGRATORS)}, got {s.integrator!r}")
+    if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", scene.name):
+        raise SceneError(f"{file}: scene.name {scene.name!r} must be a valid identifier (letters, digits, _)")
+    d = scene.domain
+    lo = _vec(d.lo, 3, "domain.lo", file)
+    hi = _vec(d.hi, 3, "domain.hi", file)
+    if bool(lo) != bool(hi):
+        raise SceneError(f"{file}: domain.lo and domain.hi must be given together (or neither, to fit "
+                         "the domain to the geometry)")
+    if lo and any(b <= a for a, b in zip(lo, hi)):
+        raise SceneError(f"{file}: domain.hi {list(hi)} must be above domain.lo {list(lo)} on every axis")
+    grav = _vec(d.gravity, 3, "domain.gravity", file, allow_empty=False)
+    if d.dx < 0 or (d.dx == 0 and d.resolution < 8):
+        raise SceneError(f"{file}: domain.dx must be > 0 (or 0 with domain.resolution >= 8), got dx={d.dx}, "
+                         f"resolution={d.resolution}")
+    if d.walls not in BOUNDARIES + ("none",):
+        raise SceneError(f"{file}: domain.walls must be one of {', '.join(BOUNDARIES + ('none',))}, got {d.walls!r}")
+    if d.margin < 0 or d.wall_friction < 0:
+        raise SceneError(f"{file}: domain.margin and domain.wall_friction must be >= 0")
+    dom = dataclasses.replace(d, lo=lo, hi=hi, gravity=grav)
+    names = [m.name for m in scene.material]
+    if not names:
+        raise SceneError(f"{file}: at least one [[material]] is needed")
+    if len(set(names)) != len(names):
+        raise SceneError(f"{file}: material names must be unique, got {names}")
+    for i, m in enumerate(scene.material):
+        if not (m.density > 0 and m.bulk > 0):
+            raise SceneError(f"{file}: material[{i}] ('{m.name}'): density and bulk must be positive")
+        if m.kind not in ("liquid", "solid"):
+            raise SceneError(f"{file}: material[{i}].kind must be 'liquid' or 'solid', got {m.kind!r}")
+    emitters = tuple(_check_shape(e, f"emitter[{i}]", file, names, emitter=True) for i, e in enumerate(scene.emitter))
+    colliders = tuple(_check_shape(c, f"collider[{i}]", file, names, emitter=False)
+                      for i, c in enumerate(scene.collider))
+    for i, u in enumerate(scene.usd):
+        if not u.path:
+            raise SceneError(f"{file}: usd[{i}].path is required")
+        _check_file(u.path, f"usd[{i}].path", file)
+        if any(not isinstance(p, str) or not p.startswith("/") for p in u.prims):
+            raise SceneError(f"{file}: usd[{i}].prims must be absolute prim paths like '/World/tank', got "
+                             f"{list(u.prims)!r}")
+    e = scene.emit
+    ppc_root = round(e.particles_per_cell ** (1 / 3))
+    if e.particles_per_cell < 1 or ppc_root ** 3 != e.particles_per_cell:
+        raise SceneError(f"{file}: emit.particles_per_cell must be a cube number (1, 8, 27, 64), "
+                         f"got {e.particles_per_cell}")
+    if not 0 <= e.jitter <= 1:
+        raise SceneError(f"{file}: emit.jitter must be in [0, 1], got {e.jitter}")
+    su = scene.surface
+    if not (su.voxel_scale > 0 and su.radius_scale > 0 and su.half_width >= 1 and su.smooth >= 0):
+        raise SceneError(f"{file}: surface.voxel_scale and radius_scale must be > 0, half_width >= 1, smooth >= 0")
+    v = scene.voxelize
+    if v.oversample < 1 or v.half_width < 1:
+        raise SceneError(f"{file}: voxelize.oversample must be >= 1 and voxelize.half_width >= 1")
+    for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):
+        if not getattr(scene.solver, k) > 0:
+            raise SceneError(f"{file}: solver.{k} must be positive")
+    return dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders)
+
+
+def _check_file(path: str, key: str, file: str) -> None:
+    if not os.path.isfile(path):
+        raise SceneError(f"{file}: {key}: file not found: {path} (paths are relative to the scene file)")
+
+
+def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool) -> ShapeConfig:
+    sources = [k for k in ("box", "obj", "usd") if getattr(s, k)]
+    if len(sources) != 1:
+        raise SceneError(f"{file}: {where} needs exactly one of 'box', 'obj' or 'usd' (+ 'prim'), got "
+                         f"{sources or 'none'}")
+    box = _vec(s.box, 6, f"{where}.box", file)
+    if box and any(box[i + 3] <= box[i] for i in range(3)):
+        raise SceneError(f"{file}: {where}.box must be [x0, y0, z0, x1, y1, z1] with x1 > x0 etc., got {list(box)}")
+    if s.obj:
+        _check_file(s.obj, f"{where}.obj", file)
+    if s.usd:
+        _check_file(s.usd, f"{where}.usd", file)
+        if not s.prim.startswith("/"):
+            raise SceneError(f"{file}: {where}.prim must be an absolute prim path like '/World/box' when "
+                             f"'usd' is given, got {s.prim!r}")
+    if s.up_axis not in ("Y", "Z"):
+        raise SceneError(f"{file}: {where}.up_axis must be 'Y' or 'Z', got {s.up_axis!r}")
+    if not s.meters_per_unit > 0:
+        raise SceneError(f"{file}: {where}.meters_per_unit must be positive")
+    vel = _vec(s.velocity, 3, f"{where}.velocity", file, allow_empty=False)
+    tr = _vec(s.translate, 3, f"{where}.translate", file, allow_empty=False)
+    if s.mode not in ("fill", "inflow"):
+        raise SceneError(f"{file}: {where}.mode must be 'fill' or 'inflow', got {s.mode!r}")
+    if s.boundary not in BOUNDARIES:
+        raise SceneError(f"{file}: {where}.boundary must be one of {', '.join(BOUNDARIES)}, got {s.boundary!r}")
+    if emitter and s.material and s.material not in materials:
+        raise SceneError(f"{file}: {where}.material {s.material!r} is not a [[material]] (have {list(materials)})")
+    if not 0 <= s.contact_angle <= 180:
+        raise SceneError(f"{file}: {where}.contact_angle must be in [0, 180] degrees, got {s.contact_angle}")
+    name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else
+                      s.prim.rsplit("/", 1)[-1] if s.usd else where.replace("[", "").replace("]", ""))
+    return dataclasses.replace(s, box=box, velocity=vel, translate=tr, name=name)
+
+
+def load_scene(path: str) -> Scene:
+    """Load a scene TOML file, a USD stage (``.usd``/``.usda``/``.usdc``) or ``"default"``."""
+    if path == "default":
+        return default_scene()
+    if not os.path.exists(path):
+        raise SceneError(f"{path}: scene file not found (give a .toml scene, a USD stage, or 'default')")
+    base = os.path.dirname(os.path.abspath(path))
+    if path.lower().endswith(USD_SUFFIXES):
+        return scene_from_usd(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scene(data, file=path, base_dir=base)
+
+
+def scene_from_usd(path: str) -> Scene:
+    """Scene whose only asset is the USD stage ``path``; frames/fps from the stage when authored."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(os.path.abspath(path))
+    if stage is None:  # pragma: no cover - Open raises on unreadable files
+        raise SceneError(f"{path}: cannot open USD stage")
+    info = SceneInfo(name=re.sub(r"\W", "_", os.path.splitext(os.path.basename(path))[0]) or "fluid")
+    if stage.HasAuthoredTimeCodeRange():
+        a, b = int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode())
+        if b > a:
+            info = dataclasses.replace(info, frames=f"{a}-{b}")
+    if stage.HasAuthoredMetadata("framesPerSecond"):
+        info = dataclasses.replace(info, fps=float(stage.GetFramesPerSecond()))
+    scene = Scene(scene=info, usd=(UsdAssetConfig(path=os.path.abspath(path)),), source=path,
+                  domain=DomainConfig(margin=0.0))
+    return validate(scene, path)
+
+
+def default_scene() -> Scene:
+    """Built-in 3D dam break: a 0.33 x 0.36 x 0.53 m water column against the -x wall of a
+    1 x 0.5 x 1 m box, dx = 1/32 m (33 x 17 x 33 nodes, about 16k particles at 8 per cell), frames
+    1001-1020 at 24 fps, explicit integrator. Bakes in well under a minute on 2 cores."""
+    return Scene(
+        scene=SceneInfo(name="dam_break", frames="1001-1020", fps=24.0, integrator="explicit"),
+        domain=DomainConfig(lo=(0.0, 0.0, 0.0), hi=(1.0, 0.5, 1.0), dx=1.0 / 32, walls="separate"),
+        emitter=(ShapeConfig(name="water_block", box=(0.07, 0.07, 0.07, 0.4, 0.43, 0.6), material="water"),),
+        source="<default>")
