@@ -65,12 +65,44 @@ def code_version(modules, extra: dict) -> str:
     return h.hexdigest()[:16]
 
 
-def tmp_path(path: str) -> str:
-    """A unique temporary path next to ``path`` (same folder, so ``os.replace`` is atomic)."""
+def tmp_path(path: str, keep_ext: bool = False) -> str:
+    """A unique temporary path next to ``path`` (same folder, so ``os.replace`` is atomic).
+
+    Named ``.<name>.<random>.tmp`` (plus ``path``'s extension with ``keep_ext``, for writers such as
+    USD that pick the format from it); :func:`is_tmp` recognises these names.
+    """
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=TMP_SUFFIX, dir=folder)
+    ext = os.path.splitext(path)[1] if keep_ext else ""
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=TMP_SUFFIX + ext, dir=folder)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; cache files are shared like normal files
     return tmp
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def is_tmp(name: str) -> bool:
+    """True for a temporary file name made by :func:`tmp_path` (left behind by a crash)."""
+    base = os.path.basename(name)
+    return base.startswith(".") and (base.endswith(TMP_SUFFIX) or TMP_SUFFIX + "." in base)
+
+
+def atomic_writer(path: str, write_fn, keep_ext: bool = True) -> None:
+    """Call ``write_fn(tmp)`` to write a temporary file, then move it onto ``path`` atomically."""
+    tmp = tmp_path(path, keep_ext=keep_ext)
+    try:
+        write_fn(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def atomic_write_bytes(path: str, data: bytes) -> None:
@@ -101,8 +133,8 @@ def write_if_changed(path: str, data: bytes) -> bool:
 
 
 def npz_bytes(arrays: dict) -> bytes:
-    """Uncompressed ``.npz`` bytes of ``arrays`` (deterministic: fixed key order, no timestamps that
-    vary... zip entries carry a fixed date)."""
+    """Uncompressed ``.npz`` bytes of ``arrays``, byte-for-byte deterministic (sorted keys, fixed zip
+    entry dates), readable with ``numpy.load``."""
     import zipfile
 
     buf = io.BytesIO()
@@ -158,7 +190,7 @@ class StageDir:
     def _clean_tmp(self) -> None:
         for dirpath, _, names in os.walk(self.path):
             for n in names:
-                if n.startswith(".") and n.endswith(TMP_SUFFIX):
+                if is_tmp(n):
                     os.unlink(os.path.join(dirpath, n))
 
     def _read_manifest(self):
@@ -190,14 +222,16 @@ class StageDir:
         self.save()
 
     def frame_entry(self, frame: int):
+        """``{"files": {name: sha256}, "src": str}`` of ``frame`` or None."""
         return self.manifest["frames"].get(str(frame))
 
-    def frame_done(self, frame: int, verify: bool = False) -> bool:
-        """True when the manifest lists ``frame`` and its files exist (and match, with ``verify``)."""
+    def frame_done(self, frame: int, src: str | None = None, verify: bool = False) -> bool:
+        """True when the manifest lists ``frame``, its files exist (and match their checksums with
+        ``verify``) and, when ``src`` is given, it was made from that upstream content."""
         e = self.frame_entry(frame)
-        if not e:
+        if not e or (src is not None and e.get("src") != src):
             return False
-        for name, digest in e.items():
+        for name, digest in e["files"].items():
             p = self.file(name)
             if not os.path.exists(p):
                 return False
@@ -205,17 +239,24 @@ class StageDir:
                 return False
         return True
 
-    def set_frame(self, frame: int, files: dict) -> None:
-        self.manifest["frames"][str(frame)] = dict(files)
-        self.save()
+    def set_frame(self, frame: int, files: dict, src: str = "", save: bool = True) -> None:
+        self.manifest["frames"][str(frame)] = {"files": dict(files), "src": src}
+        if save:
+            self.save()
 
     def drop_frames(self, frames) -> None:
         changed = False
         for f in frames:
             changed |= self.manifest["frames"].pop(str(f), None) is not None
         if changed:
-            self.manifest["complete"] = False
             self.save()
+
+    def reset(self) -> None:
+        """Forget every output (``--force``): the stage is recomputed and its files overwritten."""
+        self.manifest["frames"] = {}
+        self.manifest["files"] = {}
+        self.manifest["complete"] = False
+        self.save()
 
     def frames_present(self) -> list:
         return sorted(int(f) for f in self.manifest["frames"] if self.frame_done(int(f)))

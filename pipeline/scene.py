@@ -490,11 +490,11 @@ def scene_from_usd(path: str) -> Scene:
 
 
 def default_scene() -> Scene:
-    """Built-in 3D dam break: a 0.33 x 0.36 x 0.53 m water column against the -x wall of a
-    1 x 0.5 x 1 m box, dx = 1/32 m (33 x 17 x 33 nodes, about 16k particles at 8 per cell), frames
+    """Built-in 3D dam break: a 0.33 x 0.32 x 0.53 m water column against the -x wall of a
+    1 x 0.5 x 1 m box, dx = 1/24 m (25 x 13 x 25 nodes, about 7k particles at 8 per cell), frames
     1001-1020 at 24 fps, explicit integrator. Bakes in well under a minute on 2 cores."""
-    return Scene(
+    return validate(Scene(
         scene=SceneInfo(name="dam_break", frames="1001-1020", fps=24.0, integrator="explicit"),
-        domain=DomainConfig(lo=(0.0, 0.0, 0.0), hi=(1.0, 0.5, 1.0), dx=1.0 / 32, walls="separate"),
-        emitter=(ShapeConfig(name="water_block", box=(0.07, 0.07, 0.07, 0.4, 0.43, 0.6), material="water"),),
-        source="<default>")
+        domain=DomainConfig(lo=(0.0, 0.0, 0.0), hi=(1.0, 0.5, 1.0), dx=1.0 / 24, walls="separate"),
+        emitter=(ShapeConfig(name="water_block", box=(0.09, 0.09, 0.09, 0.42, 0.41, 0.62), material="water"),),
+        source="<default>"), "<default>")

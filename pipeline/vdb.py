@@ -17,9 +17,6 @@ Conventions (see ``shared/reference/ecosystem-notes.md`` section 1):
 """
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
 
 try:  # OpenVDB <= 11
@@ -145,18 +142,11 @@ def write(path: str, grids, metadata: dict) -> None:
     ``metadata`` is the file-level metadata (creator, frame, dx, solver_version, cache_key ...);
     values must be str, bool, int, float or 2-/3-tuples. A crash leaves either the old file or none.
     """
+    from .cache import atomic_writer
+
     meta = {"creator": CREATOR}
     meta.update(metadata)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
-        vdb.write(tmp, grids=list(grids), metadata=meta)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_writer(path, lambda tmp: vdb.write(tmp, grids=list(grids), metadata=meta))
 
 
 def read(path: str):

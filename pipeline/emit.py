@@ -1,0 +1,82 @@
+"""Emitters -> particles on a jittered lattice.
+
+Lattice spacing ``s = dx / particles_per_cell**(1/3)``; sample k sits at ``lo + (k + 0.5) s`` on the
+global lattice anchored at the domain's node origin (so neighbouring emitters line up), displaced by
+a uniform jitter in ``[-jitter/2, jitter/2] * s`` per axis from ``numpy.random.default_rng([seed, i])``
+for emitter i (deterministic, independent of the other emitters). Samples outside the mesh
+(``trimesh.Trimesh.contains``), inside a collider, or outside the box walls are dropped. Each particle
+gets ``vol0 = s**3`` and ``mass = density * vol0``.
+
+``fill`` emitters create their particles once, at the first frame. ``inflow`` emitters keep their
+volume full over ``[start_frame, end_frame]``: at every frame, template samples farther than
+``0.75 s`` from any existing particle are added with the emitter's velocity (see :func:`inflow`).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from solver.state import Particles
+
+from .geometry import MeshDesc
+
+
+def lattice_spacing(dx: float, ppc: int) -> float:
+    """Particle spacing [m] for ``ppc`` particles per cell of edge ``dx`` [m]."""
+    return dx / round(ppc ** (1.0 / 3.0))
+
+
+def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, frame: int | None = None) -> np.ndarray:
+    """(N, 3) jittered lattice points [m] inside ``mesh`` (its pose at ``frame``)."""
+    import trimesh
+
+    pts = mesh.world_points(frame)
+    anchor = np.asarray(anchor, float)
+    k0 = np.floor((pts.min(axis=0) - anchor) / spacing).astype(int) - 1
+    k1 = np.ceil((pts.max(axis=0) - anchor) / spacing).astype(int) + 1
+    axes = [anchor[a] + (np.arange(k0[a], k1[a]) + 0.5) * spacing for a in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    grid = grid + (rng.random(grid.shape) - 0.5) * (jitter * spacing)
+    tm = trimesh.Trimesh(pts, mesh.triangles, process=True)
+    if tm.volume < 0:
+        tm.invert()
+    return np.ascontiguousarray(grid[tm.contains(grid)])
+
+
+def keep_mask(x: np.ndarray, walls_lo, walls_hi, collider_sdfs=()) -> np.ndarray:
+    """Boolean mask of points (N, 3) strictly inside the walls and outside every collider.
+
+    ``collider_sdfs`` is a sequence of ``(sdf, origin, spacing)`` dense grids (negative inside).
+    """
+    keep = ((x > np.asarray(walls_lo)) & (x < np.asarray(walls_hi))).all(axis=1)
+    for sdf, origin, spacing in collider_sdfs:
+        keep &= sample_trilinear(sdf, origin, spacing, x) > 0
+    return keep
+
+
+def sample_trilinear(sdf: np.ndarray, origin, spacing: float, x: np.ndarray) -> np.ndarray:
+    """Trilinear lookup of a dense grid (nx, ny, nz) at points (N, 3); outside the grid: clamped."""
+    from scipy.ndimage import map_coordinates
+
+    idx = ((x - np.asarray(origin)) / spacing).T
+    return map_coordinates(sdf, idx, order=1, mode="nearest")
+
+
+def make_particles(x: np.ndarray, spacing: float, density: float, material: int, velocity, first_id: int) -> Particles:
+    """Particles at ``x`` (N, 3) with ``vol0 = spacing**3`` and the given velocity [m/s]."""
+    return Particles.create(x, density, material=material, v=np.asarray(velocity, float), first_id=first_id,
+                            vol0=spacing ** 3)
+
+
+def empty_particles() -> Particles:
+    return Particles.create(np.zeros((0, 3)), 1000.0, vol0=1.0)
+
+
+def inflow(state: Particles, template: np.ndarray, spacing: float, density: float, material: int,
+           velocity, first_id: int) -> Particles:
+    """Template points (M, 3) not within ``0.75 spacing`` of a particle of ``state``, as new particles."""
+    if state.n:
+        d, _ = cKDTree(state.x).query(template, k=1, distance_upper_bound=0.75 * spacing)
+        template = template[~np.isfinite(d)]
+    return make_particles(template, spacing, density, material, velocity, first_id)

@@ -1,0 +1,218 @@
+"""The simulate stage: frame-by-frame advance with per-frame checkpoints of the complete solver state.
+
+Frame ``f`` shows the state at time ``t(f) = (f - first) / fps`` [s]; the first frame is the emitted
+state. ``state.<f>.npz`` (checkpoint) holds every particle array (``solver.state.Particles.arrays``)
+plus ``frame``, ``time`` and ``next_id``: loading it and advancing gives the same bits as an
+uninterrupted run (the solver is deterministic for a given input state). Each checkpoint is written
+atomically and listed in the stage manifest with its sha256 only afterwards; it is verified against
+that checksum before it is loaded, and a mismatch stops the bake (:class:`pipeline.errors.CacheError`).
+
+Per frame the solver gets a fresh static ``Model``: colliders at their pose of the frame start moving
+with the frame's translation velocity, box walls, gravity, materials.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import time
+
+import numpy as np
+
+from solver.errors import InputError, StepFailure
+from solver.state import Collider, GridSpec, Material, Model, Particles
+
+from . import emit as emitlib
+from . import vdb as vdbio
+from .cache import load_npz_verified, npz_bytes, sha256_bytes
+from .errors import CacheError, SceneError, SimulationError
+from .geometry import SceneDesc
+from .scene import Scene
+from .voxelize import collider_velocity, dense_sdf
+
+log = logging.getLogger(__name__)
+
+INTEGRATOR_MODULES = {"explicit": "solver.explicit", "implicit": "solver.implicit"}
+
+
+def checkpoint_name(frame: int) -> str:
+    return f"state.{frame:04d}.npz"
+
+
+def get_advance(name: str):
+    """``advance(model, particles, t0, t1, nthreads)`` of the scene's integrator."""
+    try:
+        return importlib.import_module(INTEGRATOR_MODULES[name]).advance
+    except (ImportError, AttributeError):
+        raise SceneError(f"scene.integrator = {name!r} is not available in this build (module "
+                         f"{INTEGRATOR_MODULES[name]} has no advance()); use 'explicit'") from None
+
+
+def grid_spec(desc: SceneDesc) -> GridSpec:
+    return GridSpec.box(desc.lo, desc.hi, desc.dx)
+
+
+def materials(scene: Scene) -> tuple:
+    return tuple(Material(name=m.name, density=m.density, bulk=m.bulk, kind=m.kind, mu=m.mu,
+                          viscosity=m.viscosity) for m in scene.material)
+
+
+def material_index(scene: Scene, name: str) -> int:
+    return [m.name for m in scene.material].index(name)
+
+
+class ColliderSet:
+    """Solver colliders per frame from the voxelize stage's ``colliders.json`` and ``.vdb`` files."""
+
+    def __init__(self, vox_dir: str, desc: SceneDesc, fps: float, first: int):
+        with open(f"{vox_dir}/colliders.json") as f:
+            self.entries = json.load(f)["colliders"]
+        self.dir = vox_dir
+        self.meshes = {m.name: m for m in desc.colliders}
+        self.fps = fps
+        self.first = first
+        self._sdf = {}
+
+    def _dense(self, fname: str, shape):
+        if fname not in self._sdf:
+            grids, _ = vdbio.read(f"{self.dir}/{fname}")
+            self._sdf = {fname: dense_sdf(grids["surface"], shape)}  # keep one pose in memory
+        return self._sdf[fname]
+
+    def at(self, frame: int) -> tuple:
+        """Colliders for the interval [frame, frame + 1]."""
+        out = []
+        for e in self.entries:
+            mesh = self.meshes[e["name"]]
+            k = mesh.pose_index(frame)
+            fname = e["files"][min(k, len(e["files"]) - 1)]
+            offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
+            origin = np.asarray(e["origin"]) + offset
+            out.append(Collider(sdf=self._dense(fname, tuple(e["shape"])), origin=tuple(origin.tolist()),
+                                spacing=e["voxel"], boundary=e["boundary"], friction=e["friction"],
+                                velocity=collider_velocity(mesh, frame, self.fps),
+                                time0=(frame - self.first) / self.fps, name=e["name"]))
+        return tuple(out)
+
+
+def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
+    d, s = scene.domain, scene.solver
+    try:
+        return Model(grid=grid_spec(desc), materials=materials(scene), gravity=tuple(d.gravity),
+                     walls=None if d.walls == "none" else d.walls, wall_friction=d.wall_friction,
+                     colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min)
+    except InputError as exc:
+        raise SceneError(f"{scene.source}: {exc}") from None
+
+
+def state_arrays(p: Particles, frame: int, t: float, next_id: int) -> dict:
+    a = dict(p.arrays())
+    a["frame"] = np.array(frame, np.int64)
+    a["time"] = np.array(t, np.float64)
+    a["next_id"] = np.array(next_id, np.int64)
+    return a
+
+
+def particles_from(a: dict) -> tuple:
+    """(Particles, frame, time, next_id) from checkpoint arrays."""
+    p = Particles(**{k: a[k] for k in Particles.ARRAYS if k in a})
+    return p, int(a["frame"]), float(a["time"]), int(a["next_id"])
+
+
+def load_checkpoint(sd, frame: int) -> tuple:
+    """Verified load of checkpoint ``frame`` from stage dir ``sd``."""
+    e = sd.frame_entry(frame)
+    name = checkpoint_name(frame)
+    if not e or name not in e["files"]:
+        raise CacheError(f"{sd.path}: no checkpoint for frame {frame}")
+    return particles_from(load_npz_verified(sd.file(name), e["files"][name], f"checkpoint of frame {frame}"))
+
+
+class Inflow:
+    """Inflow emitters (templates from the emit stage) added at the end of every frame in range."""
+
+    def __init__(self, emit_dir: str, scene: Scene):
+        with open(f"{emit_dir}/emit.json") as f:
+            self.entries = json.load(f)["inflow"]
+        self.templates = {}
+        if self.entries:
+            with np.load(f"{emit_dir}/inflow.npz") as z:
+                self.templates = {k: z[k] for k in z.files}
+        self.scene = scene
+
+    def add(self, p: Particles, frame: int, next_id: int) -> tuple:
+        for e in self.entries:
+            if not e["start"] <= frame <= e["end"]:
+                continue
+            new = emitlib.inflow(p, self.templates[e["key"]], e["spacing"], e["density"], e["material"],
+                                 e["velocity"], next_id)
+            if new.n:
+                p = p.concatenate(new)
+                next_id += new.n
+        return p, next_id
+
+
+def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: int, resim_from: int | None,
+        threads: int | None, progress=None) -> list:
+    """Make checkpoints ``first..last`` exist in ``sd``; returns the frames computed.
+
+    ``resim_from``: recompute frames >= this one (up to ``last``) from the checkpoint before it.
+    Otherwise resume after the last complete frame (its checkpoint is verified before loading).
+    """
+    frames = scene.frames
+    first, fps = frames.start, scene.scene.fps
+    if resim_from is not None:
+        sd.drop_frames(range(max(resim_from, first), last + 1))
+    done = first - 1
+    while done + 1 <= last and sd.frame_done(done + 1):
+        done += 1
+    if done == last:
+        return []
+    advance = get_advance(scene.scene.integrator)
+    colliders = ColliderSet(vox_dir, desc, fps, first)
+    inflow = Inflow(emit_dir, scene)
+    if done < first:
+        with np.load(f"{emit_dir}/particles.npz") as z:
+            a = {k: z[k] for k in z.files}
+        p, _, _, next_id = particles_from(a)
+        p, next_id = inflow.add(p, first, next_id)
+        _save(sd, p, first, 0.0, next_id)
+        done = first
+        computed = [first]
+        log.info("simulate frame %d: %d particles emitted", first, p.n)
+        if progress:
+            progress.update(1)
+    else:
+        computed = []
+        if resim_from is not None or done > first:
+            log.info("simulate: resuming from the checkpoint of frame %d", done)
+    if done == last:
+        return computed
+    p, f0, t, next_id = load_checkpoint(sd, done)
+    for f in range(done + 1, last + 1):
+        t0, t1 = (f - 1 - first) / fps, (f - first) / fps
+        model = build_model(scene, desc, colliders.at(f - 1))
+        wall = time.perf_counter()
+        try:
+            st = advance(model, p, t0, t1, threads)
+        except StepFailure as exc:
+            raise SimulationError(f"simulate frame {f} ({t0:.4g}-{t1:.4g} s): {exc}") from None
+        except InputError as exc:
+            raise SimulationError(f"simulate frame {f}: the solver rejected its input: {exc}") from None
+        p, next_id = inflow.add(p, f, next_id)
+        _save(sd, p, f, t1, next_id)
+        computed.append(f)
+        log.info("simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
+                 f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
+        if progress:
+            progress.update(1)
+    return computed
+
+
+def _save(sd, p: Particles, frame: int, t: float, next_id: int) -> None:
+    from .cache import atomic_write_bytes
+
+    data = npz_bytes(state_arrays(p, frame, t, next_id))
+    name = checkpoint_name(frame)
+    atomic_write_bytes(sd.file(name), data)
+    sd.set_frame(frame, {name: sha256_bytes(data)})

@@ -1,0 +1,402 @@
+"""Stage graph, stage keys and the bake driver.
+
+``import -> voxelize -> emit -> simulate -> surface -> export``. Each stage's key hashes its config
+subsection, its input files' content, the keys of the stages it reads and its code version
+(:func:`stage_keys`); outputs live in ``CACHE/<stage>/<key[:12]>/`` (:class:`pipeline.cache.StageDir`).
+A stage whose key is unchanged and whose outputs are listed in its manifest is skipped without
+touching any file. Per-frame stages (simulate, surface, export) track frames individually; surface and
+export frames also record the checksum of the upstream data they were made from.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
+from . import usd_import, vdb as vdbio, voxelize
+from .cache import StageDir, sha256_bytes, sha256_file
+from .errors import SceneError
+from .scene import FrameRange, Scene
+
+log = logging.getLogger(__name__)
+
+STAGES = ("import", "voxelize", "emit", "simulate", "surface", "export")
+UPSTREAM = {"import": (), "voxelize": ("import",), "emit": ("import", "voxelize"),
+            "simulate": ("import", "voxelize", "emit"), "surface": ("simulate", "import"),
+            "export": ("simulate", "surface")}
+
+
+@dataclass(frozen=True)
+class BakeOptions:
+    """What ``marangoni bake`` was asked to do.
+
+    cache : cache root folder; frames : output frames (None = the scene's range); resim : recompute
+    ``frames`` from the checkpoint before them; threads : solver threads (None = Numba default);
+    force : stage names to recompute (with everything downstream); progress : show tqdm bars.
+    """
+
+    cache: str = "cache"
+    frames: FrameRange | None = None
+    resim: bool = False
+    threads: int | None = None
+    force: tuple = ()
+    progress: bool = False
+
+
+# ------------------------------------------------------------------------------------------------ keys
+
+
+def _versions() -> dict:
+    import numba
+    import solver
+    from pxr import Usd
+
+    return {"numpy": np.__version__, "numba": numba.__version__, "openvdb": vdbio.library_version(),
+            "usd": ".".join(map(str, Usd.GetVersion())), "solver": solver.__version__}
+
+
+def _solver_modules():
+    import importlib
+    import pkgutil
+
+    import solver
+
+    return [importlib.import_module(f"solver.{m.name}") for m in sorted(pkgutil.iter_modules(solver.__path__),
+                                                                         key=lambda m: m.name)]
+
+
+def _code_modules(stage: str):
+    import pipeline.stages as me
+
+    base = [me, cache, scenemod]
+    return base + {
+        "import": [assets, geometry, usd_import, obj_import],
+        "voxelize": [voxelize, vdbio, geometry],
+        "emit": [emit, geometry],
+        "simulate": [simulate, emit, voxelize] + _solver_modules(),
+        "surface": [surface, vdbio],
+        "export": [usd_export],
+    }[stage]
+
+
+def input_files(scene: Scene) -> list:
+    """Every file the import stage reads (USD stages with all their layer dependencies, OBJ files)."""
+    files = set()
+    usd = [u.path for u in scene.usd] + [e.usd for e in scene.emitter + scene.collider if e.usd]
+    for path in usd:
+        files.add(os.path.abspath(path))
+        try:
+            from pxr import UsdUtils
+
+            layers, assets_, _ = UsdUtils.ComputeAllDependencies(path)
+            files.update(os.path.abspath(lyr.realPath) for lyr in layers if lyr.realPath)
+            files.update(os.path.abspath(a) for a in assets_ if os.path.isfile(a))
+        except Exception:  # unreadable stages are reported by the import stage itself
+            pass
+    files.update(os.path.abspath(e.obj) for e in scene.emitter + scene.collider if e.obj)
+    return sorted(files)
+
+
+def stage_keys(scene: Scene) -> dict:
+    """stage -> (key, key document), computed without running anything."""
+    versions = _versions()
+    configs = {
+        "import": {"usd": scene.section("usd"), "emitter": scene.section("emitter"),
+                   "collider": scene.section("collider"), "domain": scene.section("domain"),
+                   "frames": scene.scene.frames, "materials": [m.name for m in scene.material]},
+        "voxelize": scene.section("voxelize"),
+        "emit": {"emit": scene.section("emit"), "material": scene.section("material")},
+        "simulate": {"solver": scene.section("solver"), "material": scene.section("material"),
+                     "integrator": scene.scene.integrator, "fps": scene.scene.fps,
+                     "first_frame": scene.frames.start, "domain": scene.section("domain")},
+        "surface": scene.section("surface"),
+        "export": {"export": scene.section("export"), "name": scene.name, "fps": scene.scene.fps},
+    }
+    inputs = {p: sha256_file(p) for p in input_files(scene) if os.path.isfile(p)}
+    keys = {}
+    for st in STAGES:
+        code = cache.code_version(_code_modules(st), versions)
+        ups = {u: keys[u][0] for u in UPSTREAM[st]}
+        keys[st] = cache.stage_key(st, configs[st], inputs if st == "import" else {}, ups, code)
+    return keys
+
+
+# --------------------------------------------------------------------------------------------- stages
+
+
+def _file_hashes(sd: StageDir, names) -> dict:
+    return {n: sha256_file(sd.file(n)) for n in names}
+
+
+def run_import(sd: StageDir, scene: Scene):
+    desc = assets.import_scene(scene)
+    sd.set_complete(_file_hashes(sd, desc.save(sd.path)))
+    log.info("import: %d collider(s), %d emitter(s); domain %s..%s m, dx %.4g m", len(desc.colliders),
+             len(desc.emitters), _fmt(desc.lo), _fmt(desc.hi), desc.dx)
+
+
+def _fmt(v):
+    return "(" + ", ".join(f"{c:.3g}" for c in v) + ")"
+
+
+def run_voxelize(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, key: str):
+    cfg = scene.voxelize
+    origin, voxel, shape = voxelize.index_space(desc.lo, desc.hi, desc.dx, cfg.oversample)
+    entries, files = [], []
+    for m in desc.colliders:
+        base = voxelize.safe_name(m.name)
+        if m.animated and not m.rigid_motion_is_translation():
+            poses = [int(f) for f in m.frames]
+            names = [f"{base}.{f:04d}.vdb" for f in poses]
+            offsets = []
+        else:
+            poses = [int(m.frames[0])]
+            names = [f"{base}.vdb"]
+            t0 = m.matrices[0, 3, :3]
+            offsets = [(mat[3, :3] - t0).tolist() for mat in m.matrices] if m.animated else []
+        for f, name in zip(poses, names):
+            g = voxelize.mesh_level_set(m, f, origin, voxel, cfg.half_width)
+            vdbio.write(sd.file(name), [g], {"frame": f, "dx": voxel, "cache_key": key[:12],
+                                             "source": m.source, "prim": m.name})
+        files += names
+        entries.append({"name": m.name, "files": names, "offsets": offsets, "origin": origin.tolist(),
+                        "voxel": voxel, "shape": list(shape), "boundary": m.attrs["boundary"],
+                        "friction": m.attrs["friction"], "contact_angle": m.attrs["contact_angle"]})
+    cache.atomic_write_bytes(sd.file("colliders.json"),
+                             (json.dumps({"colliders": entries}, indent=1, sort_keys=True) + "\n").encode())
+    sd.set_complete(_file_hashes(sd, files + ["colliders.json"]))
+    log.info("voxelize: %d collider level set(s), %d file(s), voxel %.4g m", len(entries), len(files), voxel)
+
+
+def run_emit(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, vox_dir: str):
+    cfg = scene.emit
+    spacing = emit.lattice_spacing(desc.dx, cfg.particles_per_cell)
+    grid = simulate.grid_spec(desc)
+    wlo, whi = grid.walls_bounds() if scene.domain.walls != "none" else grid.interior_bounds()
+    ilo, ihi = grid.interior_bounds()
+    wlo, whi = np.maximum(wlo, ilo), np.minimum(whi, ihi)
+    cols = simulate.ColliderSet(vox_dir, desc, scene.scene.fps, scene.frames.start)
+    sdfs = [(c.sdf, c.origin, c.spacing) for c in cols.at(scene.frames.start)]
+    p = emit.empty_particles()
+    next_id = 0
+    inflow, templates = [], {}
+    for i, m in enumerate(desc.emitters):
+        x = emit.sample_mesh(m, desc.lo, spacing, cfg.jitter, [cfg.seed, i], scene.frames.start)
+        x = x[emit.keep_mask(x, wlo, whi, sdfs)]
+        mat = simulate.material_index(scene, m.attrs["material"])
+        dens = scene.material[mat].density
+        a = m.attrs
+        if a["mode"] == "inflow":
+            k = f"e{i}"
+            templates[k] = x
+            inflow.append({"key": k, "name": m.name, "spacing": spacing, "density": dens, "material": mat,
+                           "velocity": list(a["velocity"]),
+                           "start": a["start_frame"] or scene.frames.start,
+                           "end": a["end_frame"] or scene.frames.end})
+            log.info("emit: inflow emitter '%s': %d particles per refill, frames %d-%d", m.name, len(x),
+                     inflow[-1]["start"], inflow[-1]["end"])
+            continue
+        if len(x) == 0:
+            raise assets.AssetError(f"{m.source}: emitter '{m.name}' produced no particles: it is smaller than "
+                                    f"the particle spacing ({spacing:.3g} m), inside a collider, or outside the "
+                                    "domain walls")
+        new = emit.make_particles(x, spacing, dens, mat, a["velocity"], next_id)
+        p = p.concatenate(new)
+        next_id += new.n
+        log.info("emit: '%s': %d particles (spacing %.4g m)", m.name, new.n, spacing)
+    cache.atomic_write_bytes(sd.file("particles.npz"), cache.npz_bytes(simulate.state_arrays(p, scene.frames.start,
+                                                                                            0.0, next_id)))
+    cache.atomic_write_bytes(sd.file("inflow.npz"), cache.npz_bytes(templates))
+    cache.atomic_write_bytes(sd.file("emit.json"), (json.dumps({"inflow": inflow}, indent=1, sort_keys=True)
+                                                    + "\n").encode())
+    sd.set_complete(_file_hashes(sd, ["particles.npz", "inflow.npz", "emit.json"]))
+
+
+def surface_name(frame: int) -> str:
+    return f"surface.{frame:04d}.vdb"
+
+
+def points_name(frame: int) -> str:
+    return f"points.{frame:04d}.usdc"
+
+
+def run_surface_frame(sd: StageDir, sim: StageDir, scene: Scene, desc, frame: int, key: str):
+    p, _, t, _ = simulate.load_checkpoint(sim, frame)
+    src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
+    scalars = {}
+    if "temperature" in p.arrays():  # pragma: no cover - heat is not in the solver yet
+        scalars["temperature"] = p.arrays()["temperature"]
+    grids = surface.surface_grids(p.x, p.v, p.vol0, desc.lo, desc.dx, scene.surface, scalars)
+    name = surface_name(frame)
+    import solver
+
+    vdbio.write(sd.file(name), grids, {"frame": frame, "time": t, "fps": scene.scene.fps,
+                                       "dx": float(desc.dx * scene.surface.voxel_scale),
+                                       "solver_version": solver.__version__, "cache_key": key[:12],
+                                       "units": "m, m/s", "up_axis": "Z"})
+    sd.set_frame(frame, {name: sha256_file(sd.file(name))}, src=src)
+    return grids
+
+
+def run_export_frame(sd: StageDir, sim: StageDir, scene: Scene, frame: int):
+    p, _, _, _ = simulate.load_checkpoint(sim, frame)
+    src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
+    name = points_name(frame)
+    usd_export.write_points(sd.file(name), frame, scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
+                            {"J": p.J, "material": p.material})
+    sd.set_frame(frame, {name: sha256_file(sd.file(name))}, src=src)
+
+
+# ----------------------------------------------------------------------------------------------- bake
+
+
+class _Progress:
+    """tqdm bar when enabled, otherwise nothing (farm logs get one line per frame)."""
+
+    def __init__(self, enabled: bool, total: int, desc: str):
+        self.bar = None
+        if enabled and total:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False)
+
+    def update(self, n=1):
+        if self.bar:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar:
+            self.bar.close()
+
+
+def requested_frames(scene: Scene, opts: BakeOptions) -> FrameRange:
+    full = scene.frames
+    fr = opts.frames or full
+    if fr.start < full.start or fr.end > full.end:
+        raise SceneError(f"--frames {fr} is outside the scene's frame range {full} ({scene.source}: "
+                         "scene.frames); change the scene's range to bake more frames")
+    return fr
+
+
+def bake(scene: Scene, opts: BakeOptions) -> dict:
+    """Run every stage that is not up to date; returns a summary {stage: {key, ran, frames}}."""
+    frames = requested_frames(scene, opts)
+    root = os.path.abspath(opts.cache)
+    with cache.CacheLock(root):
+        return _bake(scene, opts, frames, root)
+
+
+def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dict:
+    keys = stage_keys(scene)
+    force = set()
+    for st in opts.force:
+        if st not in STAGES:
+            raise SceneError(f"--force {st!r}: unknown stage; stages are {', '.join(STAGES)}")
+        force.update(STAGES[STAGES.index(st):])
+    dirs = {st: StageDir(root, st, keys[st][0], keys[st][1]) for st in STAGES}
+    for st in force:
+        dirs[st].reset()
+    summary = {st: {"key": keys[st][0][:12], "ran": False, "frames": []} for st in STAGES}
+
+    def once(st, fn, *args):
+        sd = dirs[st]
+        if sd.complete:
+            log.info("%s: up to date (%s)", st, sd.key[:12])
+            return
+        t = time.perf_counter()
+        fn(sd, *args)
+        summary[st]["ran"] = True
+        log.debug("%s: %.2f s", st, time.perf_counter() - t)
+
+    once("import", run_import, scene)
+    desc = geometry.SceneDesc.load(dirs["import"].path)
+    once("voxelize", run_voxelize, scene, desc, keys["voxelize"][0])
+    once("emit", run_emit, scene, desc, dirs["voxelize"].path)
+
+    sim = dirs["simulate"]
+    resim_from = frames.start if opts.resim else None
+    todo = sum(1 for f in range(scene.frames.start, frames.end + 1) if not sim.frame_done(f) or
+               (resim_from is not None and f >= resim_from))
+    bar = _Progress(opts.progress, todo, "simulate")
+    try:
+        done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, frames.end, resim_from,
+                            opts.threads, bar)
+    finally:
+        bar.close()
+    summary["simulate"].update(ran=bool(done), frames=done)
+    if not done:
+        log.info("simulate: up to date (%s), frames %d-%d", sim.key[:12], scene.frames.start, frames.end)
+    if opts.resim:  # rewrite the re-simulated frames' downstream outputs too
+        dirs["surface"].drop_frames(frames)
+        dirs["export"].drop_frames(frames)
+
+    def src(f):
+        return sim.frame_entry(f)["files"][simulate.checkpoint_name(f)]
+
+    if scene.surface.enabled:
+        sdir = dirs["surface"]
+        todo = [f for f in frames if not sdir.frame_done(f, src=src(f))]
+        bar = _Progress(opts.progress, len(todo), "surface")
+        for f in todo:
+            t = time.perf_counter()
+            grids = run_surface_frame(sdir, sim, scene, desc, f, sdir.key)
+            log.info("surface frame %d: %s, %d active voxels, %.2f s", f, ", ".join(g.name for g in grids),
+                     grids[0].activeVoxelCount(), time.perf_counter() - t)
+            bar.update()
+        bar.close()
+        summary["surface"].update(ran=bool(todo), frames=todo)
+        if not todo:
+            log.info("surface: up to date (%s), frames %s", sdir.key[:12], frames)
+
+    edir = dirs["export"]
+    todo = [f for f in frames if scene.export.points and not edir.frame_done(f, src=src(f))]
+    bar = _Progress(opts.progress, len(todo), "export")
+    for f in todo:
+        run_export_frame(edir, sim, scene, f)
+        log.info("export frame %d: %s", f, points_name(f))
+        bar.update()
+    bar.close()
+    top = write_top_level(scene, dirs, root)
+    summary["export"].update(ran=bool(todo) or top, frames=todo)
+    if not todo and not top:
+        log.info("export: up to date (%s)", edir.key[:12])
+    bake_doc = {"scene": os.path.abspath(scene.source) if os.path.exists(scene.source) else scene.source,
+                "name": scene.name, "keys": {st: keys[st][0] for st in STAGES}}
+    cache.write_if_changed(os.path.join(root, "bake.json"),
+                           (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
+    return summary
+
+
+def write_top_level(scene: Scene, dirs: dict, root: str) -> bool:
+    """(Re)write the export's top-level ``<name>.usda`` and ``CACHE/<name>.usda`` when they change."""
+    edir, sdir, sim = dirs["export"], dirs["surface"], dirs["simulate"]
+    first, last = scene.frames.start, scene.frames.end
+    pts_frames = [f for f in edir.frames_present() if first <= f <= last] if scene.export.points else []
+    vdb_frames = [f for f in sdir.frames_present() if first <= f <= last] if (
+        scene.surface.enabled and scene.export.volume) else []
+    frames = sorted(set(pts_frames) | set(vdb_frames))
+    if not frames:
+        return False
+    top_path = edir.file(f"{scene.name}.usda")
+    vdb_files = {f: os.path.relpath(sdir.file(surface_name(f)), edir.path) for f in vdb_frames}
+    grids = ("surface", "vel") if scene.surface.velocity else ("surface",)
+    data, written = usd_export.write_top_level(top_path, scene.name, scene.scene.fps, frames,
+                                               "." if pts_frames else None, vdb_files or None, grids)
+    written |= cache.write_if_changed(top_path, data)
+    entry = usd_export.root_layer_text(scene.name, scene.scene.fps, frames[0], frames[-1],
+                                       os.path.relpath(top_path, root))
+    written |= cache.write_if_changed(os.path.join(root, f"{scene.name}.usda"), entry)
+    files = {n: sha256_file(edir.file(n)) for n in (f"{scene.name}.usda",) + (
+        ("points.manifest.usda",) if pts_frames else ())}
+    if edir.manifest.get("files") != files:
+        edir.manifest["files"] = files
+        edir.save()
+    return written

@@ -1,0 +1,74 @@
+"""Collider meshes -> OpenVDB level sets (written as ``.vdb``) -> dense SDF arrays for the solver.
+
+The level set comes from ``FloatGrid.createLevelSetFromPolygons`` on the collider's world-space
+triangles, in an index space aligned with the simulation grid: voxel (i, j, k) sits at
+``domain.lo + (i, j, k) * dx / oversample``.
+
+**Narrow band.** OpenVDB only stores distances within ``half_width`` voxels of the surface; beyond
+it a level set reads ``+background`` outside and ``-background`` inside (background =
+``half_width * voxel``). The solver needs a usable distance and normal further out (fast particles, thick
+colliders), so :func:`dense_sdf` keeps the exact band values and extends them outside the band with a
+Euclidean distance transform of the inside/outside mask (``scipy.ndimage.distance_transform_edt``),
+clamped to stay beyond the band (|phi| >= background): the extension is exact to about one voxel,
+monotone, and continuous with the band. The written ``.vdb`` holds only the true narrow band.
+
+**Animation.** A collider whose poses only translate is voxelized once (pose of the first frame); the
+solver moves it with the per-frame translation velocity. Otherwise every pose is voxelized
+(``name.1001.vdb``, ...) and, within a frame, the snapshot moves with the translation velocity of
+its centroid (rotation inside one frame is not represented).
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+from scipy import ndimage
+
+from . import vdb as vdbio
+from .geometry import MeshDesc
+
+
+def safe_name(name: str) -> str:
+    """File-system-safe version of a prim path or label (``/World/tank`` -> ``World_tank``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "collider"
+
+
+def index_space(lo, hi, dx: float, oversample: int):
+    """(origin [m], voxel [m], shape) of the voxel lattice covering the node box [lo, hi]."""
+    lo = np.asarray(lo, float)
+    voxel = dx / oversample
+    n = np.ceil((np.asarray(hi, float) - lo) / voxel - 1e-9).astype(int) + 1
+    return lo, float(voxel), tuple(int(k) for k in n)
+
+
+def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half_width: float):
+    """Level-set ``FloatGrid`` (name ``surface``) of ``mesh`` at ``frame``'s pose."""
+    return vdbio.level_set_from_mesh(mesh.world_points(frame), mesh.triangles, origin, voxel, half_width)
+
+
+def dense_sdf(grid, shape) -> np.ndarray:
+    """(nx, ny, nz) float64 signed distance [m] over index box [0, shape), band extended (module doc)."""
+    h = vdbio.voxel_size(grid)
+    bg = float(grid.background)
+    phi = vdbio.to_dense(grid, (0, 0, 0), shape).astype(np.float64)
+    inside = phi < 0
+    band = np.abs(phi) < bg * (1 - 1e-6)
+    if band.all():
+        return phi
+    if not inside.any():
+        return np.maximum(phi, bg)
+    if inside.all():
+        return np.minimum(phi, -bg)
+    d_out = ndimage.distance_transform_edt(~inside) * h  # outside voxels: distance to the inside
+    d_in = ndimage.distance_transform_edt(inside) * h
+    ext = np.where(inside, -np.maximum(d_in - h, bg), np.maximum(d_out - h, bg))
+    return np.where(band, phi, ext)
+
+
+def collider_velocity(mesh: MeshDesc, frame: int, fps: float) -> tuple:
+    """Translation velocity [m/s] of ``mesh`` over [frame, frame + 1] (centroid finite difference)."""
+    if not mesh.animated:
+        return (0.0, 0.0, 0.0)
+    c0 = mesh.world_points(frame).mean(axis=0)
+    c1 = mesh.world_points(frame + 1).mean(axis=0)
+    return tuple(float(v) for v in (c1 - c0) * fps)
