@@ -2,6 +2,16 @@
 
 The solver never imports file-format libraries; the pipeline hands it plain arrays.
 """
+import os as _os
+
+import numba as _numba
+
+# Numba's TBB layer slows down steadily over a run on these machines (kernel launches went from 0.1 ms
+# to 2 ms within 2000 steps); OpenMP stays flat and is ~100x faster for small scenes
+# (tools/bench_threading.py). Prefer it unless the user chose a layer.
+if "NUMBA_THREADING_LAYER" not in _os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in _os.environ:
+    _numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
 from .errors import InputError, SolverError, StepFailure
 from .state import Collider, GridSpec, Material, Model, Particles, StepStats
 

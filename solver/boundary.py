@@ -3,8 +3,8 @@
 Colliders are dense SDF arrays (negative inside, metres) sampled at ``origin + i * spacing``, looked
 up trilinearly (bilinearly in 2D); the normal is the normalised gradient of the interpolant. Each step
 the colliders are sampled once at the MPM grid nodes (union = minimum distance); the node update then
-applies, for nodes inside a collider (φ ≤ 0) or in a box wall band, to the velocity relative to the
-wall v_rel = v − v_c with n the wall normal and v_n = v_rel·n:
+applies, for nodes inside a collider (φ ≤ 0) or in a box wall band (nodes up to and including the
+wall plane, ``wall_cells`` cells inside the grid edge), to the velocity relative to the wall v_rel = v − v_c with n the wall normal and v_n = v_rel·n:
 
     sticky:   v_rel = 0
     slip:     v_rel ← v_rel − v_n n
@@ -179,17 +179,17 @@ def grid_update_3d(G, dt, gravity, wall_cells, wall_kind, wall_mu, node_phi, nod
                                                node_n[i, j, k, 0], node_n[i, j, k, 1], node_n[i, j, k, 2],
                                                col_kind[c], col_mu[c])
                 if wall_kind >= 0:
-                    if i < wall_cells:
+                    if i <= wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, wall_kind, wall_mu)
-                    elif i >= nx - wall_cells:
+                    elif i >= nx - 1 - wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, wall_kind, wall_mu)
-                    if j < wall_cells:
+                    if j <= wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, wall_kind, wall_mu)
-                    elif j >= ny - wall_cells:
+                    elif j >= ny - 1 - wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, wall_kind, wall_mu)
-                    if k < wall_cells:
+                    if k <= wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, wall_kind, wall_mu)
-                    elif k >= nz - wall_cells:
+                    elif k >= nz - 1 - wall_cells:
                         v0, v1, v2 = _apply_bc(v0, v1, v2, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, wall_kind, wall_mu)
                 G[i, j, k, 1] = v0
                 G[i, j, k, 2] = v1
@@ -218,13 +218,13 @@ def grid_update_2d(G, dt, gravity, wall_cells, wall_kind, wall_mu, node_phi, nod
                     v0, v1, v2 = _apply_bc(v0, v1, 0.0, col_vel[c, 0], col_vel[c, 1], 0.0,
                                            node_n[i, j, 0], node_n[i, j, 1], 0.0, col_kind[c], col_mu[c])
             if wall_kind >= 0:
-                if i < wall_cells:
+                if i <= wall_cells:
                     v0, v1, v2 = _apply_bc(v0, v1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, wall_kind, wall_mu)
-                elif i >= nx - wall_cells:
+                elif i >= nx - 1 - wall_cells:
                     v0, v1, v2 = _apply_bc(v0, v1, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, wall_kind, wall_mu)
-                if j < wall_cells:
+                if j <= wall_cells:
                     v0, v1, v2 = _apply_bc(v0, v1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, wall_kind, wall_mu)
-                elif j >= ny - wall_cells:
+                elif j >= ny - 1 - wall_cells:
                     v0, v1, v2 = _apply_bc(v0, v1, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, wall_kind, wall_mu)
             G[i, j, 1] = v0
             G[i, j, 2] = v1
@@ -292,3 +292,30 @@ def sdf_lookup(collider_sdf, origin, spacing, points):
         else:
             out[q] = _sdf2(collider_sdf, origin[0], origin[1], spacing, pt[0], pt[1])[0]
     return out
+
+
+@njit(parallel=True, cache=True)
+def project_box(x, v, lo, hi, kind):
+    """Keep particles inside the box walls [lo, hi] (d,) [m]: positions beyond a wall plane are moved
+    onto it and the velocity component into the wall is removed (all of it for sticky walls).
+    Returns the number of particles moved."""
+    n, d = x.shape
+    moved = 0
+    for p in prange(n):
+        hit = 0
+        for a in range(d):
+            if x[p, a] < lo[a]:
+                x[p, a] = lo[a]
+                if v[p, a] < 0.0:
+                    v[p, a] = 0.0
+                hit = 1
+            elif x[p, a] > hi[a]:
+                x[p, a] = hi[a]
+                if v[p, a] > 0.0:
+                    v[p, a] = 0.0
+                hit = 1
+        if hit == 1 and kind == STICKY:
+            for a in range(d):
+                v[p, a] = 0.0
+        moved += hit
+    return moved

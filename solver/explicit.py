@@ -7,9 +7,10 @@ One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.materials`):
 3. P2G of mass, momentum and the force impulse −dt Σ_p V_p⁰ τ_p ∇w_ip;
 4. grid update: v_i = (m v)_i / m_i + dt g, walls and colliders (:mod:`solver.boundary`);
 5. G2P of v, C, ∇v; J ← J (1 + dt tr ∇v); x ← x + dt v;
-6. particles inside a collider are projected back to its surface.
+6. particles inside a collider are projected back to its surface, and particles past a box wall
+   plane back onto it (the wall planes sit ``wall_cells`` cells inside the grid edge).
 
-Time step: dt = min(dt_max, cfl dx / max|v|, sound_cfl dx / c), then shortened so that an integer
+Time step: dt = min(dt_max, cfl dx / max|v|, sound_cfl dx / c, ρ dx²/(4 d η)), then shortened so that an integer
 number of equal substeps ends exactly on the requested end time (frame boundary).
 """
 from __future__ import annotations
@@ -55,6 +56,9 @@ class Workspace:
             self.node_id = np.zeros((0,) * d, np.int32)
         self.sampled_at = None
         self.wall_kind = -1 if model.walls is None else BOUNDARY_KINDS[model.walls]
+        lo, hi = g.walls_bounds()
+        self.wall_lo = lo.astype(dtype)
+        self.wall_hi = hi.astype(dtype)
 
     def resize(self, n_particles: int) -> None:
         if self.stress.shape[0] != n_particles:
@@ -91,11 +95,14 @@ def project_out_of_colliders(model: Model, p: Particles, t: float) -> int:
 
 
 def stable_dt(model: Model, max_speed: float) -> float:
-    """Largest explicit step [s]: min(dt_max, cfl dx / max|v|, sound_cfl dx / c)."""
+    """Largest explicit step [s]: min(dt_max, cfl dx / max|v|, sound_cfl dx / c, ρ dx² / (4 d η))."""
     dx = model.grid.dx
     dt = model.dt_max
     if max_speed > 0:
         dt = min(dt, model.cfl * dx / max_speed)
+    for m in model.materials:
+        if m.viscosity > 0:
+            dt = min(dt, m.density * dx * dx / (4.0 * model.dim * m.viscosity))
     return min(dt, model.sound_cfl * dx / model.max_sound_speed)
 
 
@@ -115,7 +122,7 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
                           "enable walls or enlarge the domain")
     order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
                                                                transfer.BLOCK)
-    materials.liquid_stress(p.J, p.vol0, p.material, ws.table, ws.stress)
+    materials.liquid_stress(p.J, p.C, p.vol0, p.material, ws.table, ws.stress)
     ws.G.fill(0.0)
     sample_colliders(model, ws, t)
     F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
@@ -133,6 +140,8 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
         transfer.g2p_2d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
     if model.colliders:
         project_out_of_colliders(model, p, t + dt)
+    if ws.wall_kind >= 0:
+        boundary.project_box(p.x, p.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
     vmax2 = float(ws.speed2.max()) if p.n else 0.0
     if not math.isfinite(vmax2):
         bad = np.flatnonzero(~np.isfinite(ws.speed2))

@@ -1,9 +1,11 @@
 """Constitutive models: particle stresses for the explicit force (and the implicit energy).
 
 Liquid (J-based, weakly compressible): ψ(J) = λ/2 (J − 1)², Kirchhoff stress τ = J ψ'(J) I
-= λ J (J − 1) I, so the grid force is f_i = −Σ_p V_p⁰ λ J_p (J_p − 1) ∇w_ip (pressure p = −λ (J − 1)).
+= λ J (J − 1) I, so the grid force is f_i = −Σ_p V_p⁰ τ_p ∇w_ip (pressure p = −λ (J − 1)).
+Newtonian viscosity adds τ_η = η J (∇v + ∇vᵀ), with the APIC matrix C_p as the velocity gradient
+(as in MLS-MPM); it is symmetric, so angular momentum is still conserved.
 
-The material table is (n_materials, 4) float64 rows [density, λ, μ, kind] as built by
+The material table is (n_materials, 5) float64 rows [density, λ, μ, kind, η] as built by
 ``Model.material_table()`` (kind 0 = liquid, 1 = solid).
 """
 import numpy as np
@@ -14,19 +16,21 @@ SOLID = 1
 
 
 @njit(parallel=True, cache=True)
-def liquid_stress(J, vol0, material, table, out):
-    """V_p⁰ τ_p for J-based liquids: out[p] = V_p⁰ λ J (J − 1) I.
+def liquid_stress(J, C, vol0, material, table, out):
+    """V_p⁰ τ_p for J-based liquids: out[p] = V_p⁰ [λ J (J − 1) I + η J (C_p + C_pᵀ)].
 
-    J, vol0 : (N,); material : (N,) int32; table : (n_mat, 4); out : (N, d, d) [J] overwritten.
+    J, vol0 : (N,); C : (N, d, d) [1/s]; material : (N,) int32; table : (n_mat, 5);
+    out : (N, d, d) [J] overwritten.
     """
     n = J.shape[0]
     d = out.shape[1]
     for p in prange(n):
-        lam = table[material[p], 1]
-        s = vol0[p] * lam * J[p] * (J[p] - 1.0)
+        mat = material[p]
+        s = vol0[p] * table[mat, 1] * J[p] * (J[p] - 1.0)
+        eta = vol0[p] * table[mat, 4] * J[p]
         for a in range(d):
             for b in range(d):
-                out[p, a, b] = s if a == b else 0.0
+                out[p, a, b] = eta * (C[p, a, b] + C[p, b, a]) + (s if a == b else 0.0)
 
 
 @njit(cache=True)

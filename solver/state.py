@@ -197,7 +197,8 @@ class GridSpec:
         return np.flatnonzero(((x < lo) | (x > hi)).any(axis=1))
 
     def walls_bounds(self):
-        """(lo, hi) [m] of the box walls: nodes at or beyond ``wall_cells`` from the edge are wall."""
+        """(lo, hi) [m] of the box wall planes, ``wall_cells`` cells inside the node box; nodes on or
+        beyond a plane get the wall condition and particles are kept on its inner side."""
         o = np.asarray(self.origin, float)
         top = o + (np.asarray(self.shape) - 1) * self.dx
         return o + self.wall_cells * self.dx, top - self.wall_cells * self.dx
@@ -214,7 +215,7 @@ class Material:
     bulk : λ [Pa], the bulk stiffness of ψ(J) (liquid) or the first Lamé parameter (solid)
     kind : "liquid" or "solid"
     mu : shear modulus μ [Pa] (solids)
-    viscosity : dynamic viscosity η [Pa s] (implicit integrator)
+    viscosity : dynamic viscosity η [Pa s]
     """
 
     name: str = "water"
@@ -363,8 +364,8 @@ class Model:
         return self.grid.dim
 
     def material_table(self) -> np.ndarray:
-        """(n_materials, 4) float64 rows [density, bulk λ, shear μ, kind (0 liquid, 1 solid)]."""
-        return np.array([[m.density, m.bulk, m.mu, 0.0 if m.kind == "liquid" else 1.0]
+        """(n_materials, 5) float64 rows [density, bulk λ, shear μ, kind (0 liquid, 1 solid), viscosity η]."""
+        return np.array([[m.density, m.bulk, m.mu, 0.0 if m.kind == "liquid" else 1.0, m.viscosity]
                          for m in self.materials], dtype=np.float64)
 
     @property
