@@ -1,0 +1,197 @@
+"""``marangoni`` command line: a thin ``main() -> int`` over the library.
+
+    marangoni bake SCENE|default [--frames 1001-1100] [--cache DIR] [--resim] [--threads N]
+                   [--force STAGE] [-v|-q]
+    marangoni info [CACHE]
+    marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
+
+Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure, 4 corrupted cache
+file, 5 cache busy (another bake holds it), 130 interrupted, 1 unexpected error.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import sys
+import time
+
+from .errors import PipelineError
+
+log = logging.getLogger("marangoni")
+
+EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT = 0, 2, 3, 4, 5, 130
+
+
+def add_frames_args(p: argparse.ArgumentParser, help_text: str) -> None:
+    """Reusable ``--frames`` group (studio ranges ``1001-1100`` or a single frame)."""
+    p.add_argument("--frames", "-f", metavar="START-END", help=help_text)
+
+
+def add_cache_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
+    if positional:
+        p.add_argument("cache", nargs="?", default="cache", help="cache folder (default: ./cache)")
+    else:
+        p.add_argument("--cache", "-c", default="cache", metavar="DIR", help="cache folder (default: ./cache)")
+
+
+def add_logging_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-v", "--verbose", action="count", default=0, help="more output (debug)")
+    g.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .stages import STAGES
+
+    ap = argparse.ArgumentParser(prog="marangoni", description="Marangoni MPM liquids: bake scenes to "
+                                 "OpenVDB level sets and USD particle caches.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    b = sub.add_parser("bake", help="bake a scene (TOML file, USD stage, or 'default')")
+    b.add_argument("scene", help="scene .toml, a USD stage (.usd/.usda/.usdc), or 'default' (built-in dam break)")
+    add_frames_args(b, "frames to produce (default: the scene's range); simulation always starts at the "
+                       "scene's first frame or the last checkpoint")
+    add_cache_arg(b)
+    b.add_argument("--resim", action="store_true",
+                   help="re-simulate --frames from the checkpoint before them and rewrite their outputs")
+    b.add_argument("--threads", "-j", type=int, default=None, metavar="N", help="solver threads")
+    b.add_argument("--force", action="append", default=[], choices=STAGES, metavar="STAGE",
+                   help=f"recompute STAGE and everything after it ({', '.join(STAGES)}); repeatable")
+    add_logging_args(b)
+    i = sub.add_parser("info", help="stages, keys, frames present and what is stale in a cache")
+    add_cache_arg(i, positional=True)
+    add_logging_args(i)
+    pr = sub.add_parser("preview", help="render the surface of each frame to PNG plus a contact sheet")
+    add_cache_arg(pr, positional=True)
+    add_frames_args(pr, "frames to render (default: all baked)")
+    pr.add_argument("--out", "-o", default=None, metavar="DIR", help="output folder (default: CACHE/preview)")
+    pr.add_argument("--size", default="640x480", metavar="WxH", help="image size in pixels")
+    add_logging_args(pr)
+    return ap
+
+
+def setup_logging(args) -> None:
+    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)-7s %(message)s", datefmt="%H:%M:%S",
+                        stream=sys.stderr, force=True)
+
+
+def cmd_bake(args) -> int:
+    from .scene import load_scene, parse_frames
+    from .stages import BakeOptions, bake
+
+    if args.threads is not None and args.threads < 1:
+        from .errors import SceneError
+
+        raise SceneError(f"--threads must be >= 1, got {args.threads}")
+    scene = load_scene(args.scene)
+    frames = parse_frames(args.frames, "--frames") if args.frames else None
+    progress = sys.stderr.isatty() and not args.quiet
+    opts = BakeOptions(cache=args.cache, frames=frames, resim=args.resim, threads=args.threads,
+                       force=tuple(args.force), progress=progress)
+    t = time.perf_counter()
+    ctx = contextlib.nullcontext()
+    if progress:
+        from tqdm.contrib.logging import logging_redirect_tqdm
+
+        ctx = logging_redirect_tqdm()
+    with ctx:
+        summary = bake(scene, opts)
+    root = os.path.abspath(args.cache)
+    ran = [st for st, s in summary.items() if s["ran"]]
+    log.info("bake '%s' done in %.1f s; ran: %s", scene.name, time.perf_counter() - t, ", ".join(ran) or "nothing")
+    log.info("USD: %s", os.path.join(root, f"{scene.name}.usda"))
+    log.info("VDB: %s", os.path.join(root, "surface", summary["surface"]["key"], "surface.####.vdb"))
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    from .cache import StageDir  # noqa: F401  (documents what is read)
+    from .preview import read_bake
+    from .stages import STAGES
+
+    root = os.path.abspath(args.cache)
+    doc = read_bake(root)
+    current = None
+    note = ""
+    if os.path.exists(doc.get("scene", "")) or doc.get("scene") == "<default>":
+        from .scene import load_scene
+        from .stages import stage_keys
+
+        try:
+            scene = load_scene("default" if doc["scene"] == "<default>" else doc["scene"])
+            current = {st: k for st, (k, _) in stage_keys(scene).items()}
+        except PipelineError as exc:
+            note = f" (cannot re-read it: {exc})"
+    else:
+        note = " (file no longer exists: staleness unknown)"
+    print(f"cache  {root}")
+    print(f"scene  {doc.get('scene')}{note}")
+    print(f"usd    {os.path.join(root, doc.get('name', '?') + '.usda')}")
+    for st in STAGES:
+        key = doc["keys"][st]
+        path = os.path.join(root, st, key[:12])
+        man = os.path.join(path, "manifest.json")
+        m = {}
+        if os.path.exists(man):
+            with open(man) as f:
+                m = json.load(f)
+        frames = sorted(int(f) for f in m.get("frames", {}))
+        what = _ranges(frames) if frames else ("complete" if m.get("complete") else "missing")
+        stale = "" if current is None else ("  STALE (scene changed: next bake recomputes)"
+                                            if current[st] != key else "  current")
+        print(f"{st:9s} {key[:12]}  {what}{stale}")
+        others = sorted(d for d in os.listdir(os.path.join(root, st)) if d != key[:12]) if os.path.isdir(
+            os.path.join(root, st)) else []
+        for d in others:
+            print(f"{'':9s} {d}  old (not used by the latest bake)")
+    return EXIT_OK
+
+
+def _ranges(frames: list) -> str:
+    out, start, prev = [], frames[0], frames[0]
+    for f in frames[1:] + [None]:
+        if f is not None and f == prev + 1:
+            prev = f
+            continue
+        out.append(f"{start}-{prev}" if prev != start else f"{start}")
+        if f is not None:
+            start = prev = f
+    return "frames " + ",".join(out)
+
+
+def cmd_preview(args) -> int:
+    from .errors import SceneError
+    from .preview import render
+    from .scene import parse_frames
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise SceneError(f"--size: expected WIDTHxHEIGHT like 640x480, got {args.size!r}") from None
+    frames = parse_frames(args.frames, "--frames") if args.frames else None
+    out = args.out or os.path.join(args.cache, "preview")
+    pngs = render(os.path.abspath(args.cache), out, frames, (w, h))
+    for p in pngs:
+        log.info("wrote %s", p)
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args)
+    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview}[args.command]
+    try:
+        return cmd(args)
+    except PipelineError as exc:
+        log.error("%s", exc)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        log.error("interrupted; completed frames are kept, the next bake resumes after them")
+        return EXIT_INTERRUPT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
