@@ -141,7 +141,8 @@ def npz_bytes(arrays: dict) -> bytes:
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
         for k in sorted(arrays):
             b = io.BytesIO()
-            np.lib.format.write_array(b, np.ascontiguousarray(arrays[k]), allow_pickle=False)
+            a = np.asarray(arrays[k])  # (ascontiguousarray would turn 0-d scalars into shape (1,))
+            np.lib.format.write_array(b, a if a.flags.c_contiguous else a.copy(order="C"), allow_pickle=False)
             info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
             z.writestr(info, b.getvalue())
     return buf.getvalue()

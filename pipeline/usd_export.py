@@ -108,6 +108,7 @@ def write_top_level(path: str, name: str, fps: float, frames: list, points_dir: 
         manifest_rel = rel + "points.manifest.usda"
         clip_layers = [Sdf.Layer.FindOrOpen(os.path.join(folder, rel, f"points.{f:04d}.usdc")) for f in frames]
         manifest = Usd.ClipsAPI.GenerateClipManifestFromLayers([lyr for lyr in clip_layers if lyr], POINTS)
+        _declare_clip_attributes(prim, manifest.GetPrimAtPath(POINTS))
         manifest_written = write_if_changed(os.path.join(folder, rel, "points.manifest.usda"),
                                             manifest.ExportToString().encode())
         clips.SetClipManifestAssetPath(manifest_rel)
@@ -130,6 +131,21 @@ def write_top_level(path: str, name: str, fps: float, frames: list, points_dir: 
                 asset.CreateFieldDataTypeAttr("float")
             vol.CreateFieldRelationship(g, asset.GetPath())
     return layer.ExportToString().encode(), manifest_written
+
+
+def _declare_clip_attributes(prim, spec) -> None:
+    """Declare on the top-level prim the clip attributes its schema does not define (primvars), so
+    that they compose; values still come from the clips."""
+    from pxr import UsdGeom
+
+    if spec is None:
+        return
+    for a in spec.attributes:
+        if prim.HasAttribute(a.name) and prim.GetAttribute(a.name).IsDefined():
+            continue
+        attr = prim.CreateAttribute(a.name, a.typeName, custom=False)
+        if a.name.startswith("primvars:"):
+            UsdGeom.Primvar(attr).SetInterpolation(UsdGeom.Tokens.vertex)
 
 
 def root_layer_text(name: str, fps: float, start: int, end: int, sublayer: str) -> bytes:
