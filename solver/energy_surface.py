@@ -1,0 +1,504 @@
+"""Surface energy Ψ_σ of the implicit solve and its explicit force (Chen et al. 2021, Eqs. 5–9;
+Hyde et al. 2020, Sec. 4).
+
+Unknowns are the grid node velocities v̂_i (the backward-Euler minimisation of DESIGN.md section 3):
+x̂_i = x_i + dt v̂_i and, at a surface particle s_r,
+
+    F̂_r = I + dt Σ_i v̂_i ∇N_i(s_r)ᵀ               (d × d, quadratic B-splines, sum over the 3^d stencil)
+
+The energy is the updated-Lagrangian surface area weighted by the per-particle coefficient k_r [N/m]
+(Nanson's formula: ds = |cof(F̂) n| dA):
+
+    Ψ_σ(v̂) = Σ_r k_r dA_r |cof(F̂_r) n_r|          [J]
+           = Σ_r k_r dA_r |F̂_r t_r|                 2D, t_r = n_r rotated by 90°
+           = Σ_r k_r dA_r |F̂_r t1_r × F̂_r t2_r|     3D, (t1, t2, n) a right-handed orthonormal frame
+
+Gradient (a = F̂ t in 2D; a1 = F̂ t1, a2 = F̂ t2, w = a1 × a2, ŵ = w/|w| in 3D):
+
+    ∂Ψ/∂v̂_i = dt Σ_r k_r dA_r (a/|a|) (∇N_i·t)                                   2D
+    ∂Ψ/∂v̂_i = dt Σ_r k_r dA_r [(a2 × ŵ)(∇N_i·t1) + (ŵ × a1)(∇N_i·t2)]           3D
+
+Hessian, per surface particle in the variables a (2) or (a1, a2) (6), chained through the linear maps
+δa = dt Σ_i δv̂_i (∇N_i·t):
+
+    2D: H_r = k dA (I − â âᵀ)/|a|                     positive semi-definite: Ψ_σ is convex in 2D
+    3D: H_r = k dA [Mᵀ (I − ŵŵᵀ) M / |w| + X],  M = [−[a2]×, [a1]×],  X = [[0, −[ŵ]×], [[ŵ]×, 0]]
+
+X is indefinite, so in 3D the 6 × 6 block is projected onto the PSD cone (eigenvalues clamped at zero,
+the per-element definiteness fix of DESIGN.md section 3) unless ``project=False``; the projected
+Hessian-vector product is then the one of an SPD Newton system.
+
+Ψ_σ depends on v̂ only through F̂, which is invariant to a uniform shift of v̂ (Σ_i ∇N_i = 0) and
+rotates with a rigid rotation of x̂: the force −∂Ψ/∂x̂ conserves linear and angular momentum on the
+grid. A spatially varying k_r makes the net tangential force (Marangoni stress ∇ˢk) appear without
+any extra term, and no curvature is ever computed.
+
+**Explicit mode** uses the force at the current configuration (F̂ = I, i.e. v̂ = 0):
+
+    f_i = −∂Ψ/∂x̂_i |_{x̂=x} = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r)   [N]
+
+Grid arrays are dense, node-major ``(nx, ny[, nz], d)`` float64 with nodes at ``origin + i dx``
+(the layout of ``G[..., 1:]`` in :mod:`solver.transfer`). Kernels are serial ``@njit(cache=True)``
+with a fixed accumulation order (deterministic; surface work is small next to the bulk transfers).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .errors import InputError
+
+
+@njit(cache=True, inline="always")
+def _weights(xi):
+    """Quadratic B-spline stencil along one axis (copy of :func:`solver.transfer._weights`, kept in
+    this module for the Numba cache): (base, fx, w0, w1, w2, dw0, dw1, dw2), dw = dw/dxi."""
+    base = int(np.floor(xi - 0.5))
+    fx = xi - base
+    t0 = 1.5 - fx
+    t1 = fx - 1.0
+    t2 = fx - 0.5
+    return base, fx, 0.5 * t0 * t0, 0.75 - t1 * t1, 0.5 * t2 * t2, -t0, -2.0 * t1, t2
+
+
+@njit(cache=True, inline="always")
+def _tangents(n0, n1, n2):
+    """Orthonormal t1, t2 with t1 × t2 = n for a unit normal n (3D)."""
+    if abs(n0) < 0.8:
+        # t1 = normalise(e_x × n) = (0, −n2, n1)/|.|
+        l = math.sqrt(n1 * n1 + n2 * n2)
+        a0, a1, a2 = 0.0, -n2 / l, n1 / l
+    else:
+        # t1 = normalise(e_y × n) = (n2, 0, −n0)/|.|
+        l = math.sqrt(n0 * n0 + n2 * n2)
+        a0, a1, a2 = n2 / l, 0.0, -n0 / l
+    # t2 = n × t1
+    b0 = n1 * a2 - n2 * a1
+    b1 = n2 * a0 - n0 * a2
+    b2 = n0 * a1 - n1 * a0
+    return a0, a1, a2, b0, b1, b2
+
+
+# ----------------------------------------------------------------------------------------------
+# 2D
+
+
+@njit(cache=True)
+def energy_grad_2d(s, n, wk, origin, dx, dt, vhat, grad, want_grad):
+    """Ψ_σ (returned, [J]) and, if ``want_grad``, grad += ∂Ψ/∂v̂ ([J s/m], grid-shaped (nx, ny, 2)).
+
+    s, n : (R, 2) positions [m] and unit normals; wk : (R,) k_r dA_r [N]; vhat : (nx, ny, 2) [m/s].
+    """
+    inv_dx = 1.0 / dx
+    E = 0.0
+    for r in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        t0 = -n[r, 1]
+        t1 = n[r, 0]
+        a0 = t0
+        a1 = t1
+        for i in range(3):
+            for j in range(3):
+                nt = dt * (gx[i] * wy[j] * t0 + wx[i] * gy[j] * t1)
+                a0 += vhat[bx + i, by + j, 0] * nt
+                a1 += vhat[bx + i, by + j, 1] * nt
+        la = math.sqrt(a0 * a0 + a1 * a1)
+        E += wk[r] * la
+        if want_grad and la > 0.0:
+            c0 = wk[r] * a0 / la
+            c1 = wk[r] * a1 / la
+            for i in range(3):
+                for j in range(3):
+                    nt = dt * (gx[i] * wy[j] * t0 + wx[i] * gy[j] * t1)
+                    grad[bx + i, by + j, 0] += c0 * nt
+                    grad[bx + i, by + j, 1] += c1 * nt
+    return E
+
+
+@njit(cache=True)
+def hessian_blocks_2d(s, n, wk, origin, dx, dt, vhat):
+    """Per-surface-particle Hessian blocks H_r = k dA (I − â âᵀ)/|a| (R, 2, 2) [N] w.r.t. a = F̂ t."""
+    inv_dx = 1.0 / dx
+    R = s.shape[0]
+    H = np.zeros((R, 2, 2))
+    for r in range(R):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        t0 = -n[r, 1]
+        t1 = n[r, 0]
+        a0 = t0
+        a1 = t1
+        for i in range(3):
+            for j in range(3):
+                nt = dt * (gx[i] * wy[j] * t0 + wx[i] * gy[j] * t1)
+                a0 += vhat[bx + i, by + j, 0] * nt
+                a1 += vhat[bx + i, by + j, 1] * nt
+        la = math.sqrt(a0 * a0 + a1 * a1)
+        if la <= 0.0:
+            continue
+        u0 = a0 / la
+        u1 = a1 / la
+        c = wk[r] / la
+        H[r, 0, 0] = c * (1.0 - u0 * u0)
+        H[r, 0, 1] = -c * u0 * u1
+        H[r, 1, 0] = -c * u0 * u1
+        H[r, 1, 1] = c * (1.0 - u1 * u1)
+    return H
+
+
+@njit(cache=True)
+def hvp_2d(s, n, H, origin, dx, dt, dv, out):
+    """out += (∂²Ψ/∂v̂²) dv with the blocks H of :func:`hessian_blocks_2d`; dv, out (nx, ny, 2)."""
+    inv_dx = 1.0 / dx
+    for r in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        t0 = -n[r, 1]
+        t1 = n[r, 0]
+        d0 = 0.0
+        d1 = 0.0
+        for i in range(3):
+            for j in range(3):
+                nt = dt * (gx[i] * wy[j] * t0 + wx[i] * gy[j] * t1)
+                d0 += dv[bx + i, by + j, 0] * nt
+                d1 += dv[bx + i, by + j, 1] * nt
+        y0 = H[r, 0, 0] * d0 + H[r, 0, 1] * d1
+        y1 = H[r, 1, 0] * d0 + H[r, 1, 1] * d1
+        for i in range(3):
+            for j in range(3):
+                nt = dt * (gx[i] * wy[j] * t0 + wx[i] * gy[j] * t1)
+                out[bx + i, by + j, 0] += y0 * nt
+                out[bx + i, by + j, 1] += y1 * nt
+
+
+# ----------------------------------------------------------------------------------------------
+# 3D
+
+
+@njit(cache=True)
+def energy_grad_3d(s, n, wk, origin, dx, dt, vhat, grad, want_grad):
+    """3D version of :func:`energy_grad_2d`; vhat, grad (nx, ny, nz, 3)."""
+    inv_dx = 1.0 / dx
+    E = 0.0
+    for r in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[r, 2] - origin[2]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        wz = (wz0, wz1, wz2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+        p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+        a0, a1, a2 = p0, p1, p2
+        b0, b1, b2 = q0, q1, q2
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    N0 = gx[i] * wy[j] * wz[k]
+                    N1 = wx[i] * gy[j] * wz[k]
+                    N2 = wx[i] * wy[j] * gz[k]
+                    e1 = dt * (N0 * p0 + N1 * p1 + N2 * p2)
+                    e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
+                    u0 = vhat[bx + i, by + j, bz + k, 0]
+                    u1 = vhat[bx + i, by + j, bz + k, 1]
+                    u2 = vhat[bx + i, by + j, bz + k, 2]
+                    a0 += u0 * e1
+                    a1 += u1 * e1
+                    a2 += u2 * e1
+                    b0 += u0 * e2
+                    b1 += u1 * e2
+                    b2 += u2 * e2
+        w0 = a1 * b2 - a2 * b1
+        w1 = a2 * b0 - a0 * b2
+        w2 = a0 * b1 - a1 * b0
+        lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        E += wk[r] * lw
+        if want_grad and lw > 0.0:
+            h0 = w0 / lw
+            h1 = w1 / lw
+            h2 = w2 / lw
+            # g1 = a2 × ŵ, g2 = ŵ × a1 (here a1 -> a, a2 -> b)
+            g10 = wk[r] * (b1 * h2 - b2 * h1)
+            g11 = wk[r] * (b2 * h0 - b0 * h2)
+            g12 = wk[r] * (b0 * h1 - b1 * h0)
+            g20 = wk[r] * (h1 * a2 - h2 * a1)
+            g21 = wk[r] * (h2 * a0 - h0 * a2)
+            g22 = wk[r] * (h0 * a1 - h1 * a0)
+            for i in range(3):
+                for j in range(3):
+                    for k in range(3):
+                        N0 = gx[i] * wy[j] * wz[k]
+                        N1 = wx[i] * gy[j] * wz[k]
+                        N2 = wx[i] * wy[j] * gz[k]
+                        e1 = dt * (N0 * p0 + N1 * p1 + N2 * p2)
+                        e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
+                        g = grad[bx + i, by + j, bz + k]
+                        g[0] += g10 * e1 + g20 * e2
+                        g[1] += g11 * e1 + g21 * e2
+                        g[2] += g12 * e1 + g22 * e2
+    return E
+
+
+@njit(cache=True, inline="always")
+def _skew(M, r0, c0, s, x0, x1, x2):
+    """M[r0:r0+3, c0:c0+3] = s [x]× (the cross-product matrix, [x]× y = x × y)."""
+    M[r0 + 0, c0 + 1] = -s * x2
+    M[r0 + 0, c0 + 2] = s * x1
+    M[r0 + 1, c0 + 0] = s * x2
+    M[r0 + 1, c0 + 2] = -s * x0
+    M[r0 + 2, c0 + 0] = -s * x1
+    M[r0 + 2, c0 + 1] = s * x0
+
+
+@njit(cache=True)
+def hessian_blocks_3d(s, n, wk, origin, dx, dt, vhat, project):
+    """Per-surface-particle Hessian blocks (R, 6, 6) [N] w.r.t. (a1, a2) = (F̂ t1, F̂ t2):
+
+        H_r = k dA [Mᵀ (I − ŵŵᵀ) M / |w| + X],  M = [−[a2]×, [a1]×],  X = [[0, −[ŵ]×], [[ŵ]×, 0]],
+
+    projected onto the PSD cone (negative eigenvalues set to zero) when ``project``.
+    """
+    inv_dx = 1.0 / dx
+    R = s.shape[0]
+    H = np.zeros((R, 6, 6))
+    M = np.zeros((3, 6))
+    P = np.empty((3, 3))
+    for r in range(R):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[r, 2] - origin[2]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        wz = (wz0, wz1, wz2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+        p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+        a0, a1, a2 = p0, p1, p2
+        b0, b1, b2 = q0, q1, q2
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    N0 = gx[i] * wy[j] * wz[k]
+                    N1 = wx[i] * gy[j] * wz[k]
+                    N2 = wx[i] * wy[j] * gz[k]
+                    e1 = dt * (N0 * p0 + N1 * p1 + N2 * p2)
+                    e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
+                    u0 = vhat[bx + i, by + j, bz + k, 0]
+                    u1 = vhat[bx + i, by + j, bz + k, 1]
+                    u2 = vhat[bx + i, by + j, bz + k, 2]
+                    a0 += u0 * e1
+                    a1 += u1 * e1
+                    a2 += u2 * e1
+                    b0 += u0 * e2
+                    b1 += u1 * e2
+                    b2 += u2 * e2
+        w0 = a1 * b2 - a2 * b1
+        w1 = a2 * b0 - a0 * b2
+        w2 = a0 * b1 - a1 * b0
+        lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if lw <= 0.0:
+            continue
+        h = (w0 / lw, w1 / lw, w2 / lw)
+        M[:, :] = 0.0
+        _skew(M, 0, 0, -1.0, b0, b1, b2)
+        _skew(M, 0, 3, 1.0, a0, a1, a2)
+        for x in range(3):
+            for y in range(3):
+                P[x, y] = (1.0 if x == y else 0.0) - h[x] * h[y]
+        Hr = H[r]
+        c = wk[r] / lw
+        for x in range(6):
+            for y in range(6):
+                acc = 0.0
+                for u in range(3):
+                    for v in range(3):
+                        acc += M[u, x] * P[u, v] * M[v, y]
+                Hr[x, y] = c * acc
+        X = np.zeros((6, 6))
+        _skew(X, 0, 3, -wk[r], h[0], h[1], h[2])
+        _skew(X, 3, 0, wk[r], h[0], h[1], h[2])
+        for x in range(6):
+            for y in range(6):
+                Hr[x, y] += X[x, y]
+        if project:
+            lam, Q = np.linalg.eigh(Hr.copy())
+            if lam[0] < 0.0:
+                for x in range(6):
+                    for y in range(6):
+                        acc = 0.0
+                        for e in range(6):
+                            if lam[e] > 0.0:
+                                acc += Q[x, e] * lam[e] * Q[y, e]
+                        Hr[x, y] = acc
+    return H
+
+
+@njit(cache=True)
+def hvp_3d(s, n, H, origin, dx, dt, dv, out):
+    """out += (∂²Ψ/∂v̂²) dv with the (R, 6, 6) blocks of :func:`hessian_blocks_3d`; dv, out (nx, ny, nz, 3)."""
+    inv_dx = 1.0 / dx
+    da = np.empty(6)
+    for r in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[r, 2] - origin[2]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        wz = (wz0, wz1, wz2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+        p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+        da[:] = 0.0
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    N0 = gx[i] * wy[j] * wz[k]
+                    N1 = wx[i] * gy[j] * wz[k]
+                    N2 = wx[i] * wy[j] * gz[k]
+                    e1 = dt * (N0 * p0 + N1 * p1 + N2 * p2)
+                    e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
+                    for c in range(3):
+                        u = dv[bx + i, by + j, bz + k, c]
+                        da[c] += u * e1
+                        da[3 + c] += u * e2
+        y = H[r] @ da
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    N0 = gx[i] * wy[j] * wz[k]
+                    N1 = wx[i] * gy[j] * wz[k]
+                    N2 = wx[i] * wy[j] * gz[k]
+                    e1 = dt * (N0 * p0 + N1 * p1 + N2 * p2)
+                    e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
+                    for c in range(3):
+                        out[bx + i, by + j, bz + k, c] += y[c] * e1 + y[3 + c] * e2
+
+
+# ----------------------------------------------------------------------------------------------
+# Python-facing energy object
+
+
+class SurfaceEnergy:
+    """Ψ_σ(v̂) for one step: value, gradient and (projected) Hessian-vector product (module docstring).
+
+    Parameters
+    ----------
+    s : (R, d) surface particle positions s_r [m] at t^n
+    n : (R, d) unit outward normals n_r
+    dA : (R,) facet length [m] (2D) / area [m²] (3D)
+    k : (R,) or scalar surface tension coefficient [N/m], frozen for the step
+    origin : (d,) grid origin [m]; dx : grid spacing [m]; grid_shape : node counts (nx, ny[, nz])
+    dt : time step [s]
+    project : clamp negative eigenvalues of the 3D per-particle Hessian blocks (2D is PSD already)
+
+    The interface every energy of the implicit integrator shares: ``value(vhat)``,
+    ``gradient(vhat, out=None)``, ``value_and_gradient(vhat, out=None)``, ``linearize(vhat)`` then
+    ``hvp(dv, out=None)``; ``out`` (when given) is accumulated into, so energies can be summed in place.
+    Grid arrays are (nx, ny[, nz], d) float64 [m/s].
+    """
+
+    def __init__(self, s, n, dA, k, origin, dx, grid_shape, dt, project=True):
+        self.s = np.ascontiguousarray(s, np.float64)
+        self.n = np.ascontiguousarray(n, np.float64)
+        R, d = self.s.shape
+        if d not in (2, 3) or self.n.shape != (R, d):
+            raise InputError(f"surface positions {self.s.shape} and normals {self.n.shape} must be (R, 2|3)")
+        self.dA = np.ascontiguousarray(np.broadcast_to(np.asarray(dA, np.float64), (R,)))
+        self.k = np.ascontiguousarray(np.broadcast_to(np.asarray(k, np.float64), (R,)))
+        self.wk = self.k * self.dA
+        self.origin = np.asarray(origin, np.float64)
+        self.dx = float(dx)
+        self.shape = tuple(int(v) for v in grid_shape) + (d,)
+        if len(self.shape) != d + 1:
+            raise InputError(f"grid shape {grid_shape} does not match {d}D surface particles")
+        self.dt = float(dt)
+        self.project = bool(project)
+        self.dim = d
+        self.H = None
+        self._check_inside()
+
+    @classmethod
+    def from_surface(cls, surf, grid, dt, project=True) -> "SurfaceEnergy":
+        """From :class:`solver.surface_particles.SurfaceParticles` and :class:`solver.state.GridSpec`."""
+        return cls(surf.s, surf.n, surf.dA, surf.k, grid.origin, grid.dx, grid.shape, dt, project)
+
+    def _check_inside(self):
+        if not self.s.shape[0]:
+            return
+        lo = self.origin + 1.5 * self.dx
+        hi = self.origin + (np.asarray(self.shape[:-1]) - 1) * self.dx - 1.5 * self.dx
+        if (self.s < lo).any() or (self.s > hi).any():
+            raise InputError("surface particles lie outside the grid's stencil margin (1.5 dx)")
+
+    def _vec(self, a, name):
+        a = np.asarray(a, np.float64)
+        if a.shape != self.shape:
+            raise InputError(f"{name} must have shape {self.shape}, got {a.shape}")
+        return a
+
+    def _kern(self, vhat, out, want):
+        f = energy_grad_3d if self.dim == 3 else energy_grad_2d
+        return f(self.s, self.n, self.wk, self.origin, self.dx, self.dt, vhat, out, want)
+
+    def value(self, vhat) -> float:
+        """Ψ_σ(v̂) [J]."""
+        return float(self._kern(self._vec(vhat, "vhat"), np.zeros((1,) * (self.dim + 1)), False))
+
+    def value_and_gradient(self, vhat, out=None):
+        """(Ψ_σ [J], ∂Ψ_σ/∂v̂ [J s/m]); the gradient is added to ``out`` when given."""
+        vhat = self._vec(vhat, "vhat")
+        g = np.zeros(self.shape) if out is None else out
+        return float(self._kern(vhat, g, True)), g
+
+    def gradient(self, vhat, out=None):
+        """∂Ψ_σ/∂v̂ (grid-shaped) [J s/m]; added to ``out`` when given."""
+        return self.value_and_gradient(vhat, out)[1]
+
+    def linearize(self, vhat) -> None:
+        """Compute the per-surface-particle Hessian blocks at v̂ (PSD-projected in 3D if ``project``)."""
+        vhat = self._vec(vhat, "vhat")
+        if self.dim == 3:
+            self.H = hessian_blocks_3d(self.s, self.n, self.wk, self.origin, self.dx, self.dt, vhat,
+                                       self.project)
+        else:
+            self.H = hessian_blocks_2d(self.s, self.n, self.wk, self.origin, self.dx, self.dt, vhat)
+
+    def hvp(self, dv, out=None):
+        """(∂²Ψ_σ/∂v̂²) dv at the point of the last :meth:`linearize` [J s²/m² · m/s]; added to ``out``."""
+        if self.H is None:
+            raise InputError("SurfaceEnergy.hvp needs linearize(vhat) first")
+        dv = self._vec(dv, "dv")
+        y = np.zeros(self.shape) if out is None else out
+        f = hvp_3d if self.dim == 3 else hvp_2d
+        f(self.s, self.n, self.H, self.origin, self.dx, self.dt, dv, y)
+        return y
+
+    def explicit_force(self, out=None):
+        """Grid force at the current configuration, f_i = −Σ_r k_r dA_r (I − n nᵀ) ∇N_i(s_r) [N]
+        (= −(1/dt) ∂Ψ_σ/∂v̂ at v̂ = 0); subtracted into ``out`` when given (out += f)."""
+        f = energy_grad_3d if self.dim == 3 else energy_grad_2d
+        g = np.zeros(self.shape)
+        f(self.s, self.n, self.wk, self.origin, self.dx, 1.0, np.zeros(self.shape), g, True)
+        if out is None:
+            return -g
+        out -= g
+        return out
