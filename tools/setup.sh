@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # One-command environment setup for Marangoni on Debian 12.
 #
-# - installs Debian's python3-openvdb (pyopenvdb 10, built for Debian's Python 3.11) and python3-venv
-#   when missing (needs root; otherwise prints the exact command to run);
+# - installs Debian's python3-openvdb (pyopenvdb 10, built for Debian's Python 3.11), python3-venv,
+#   libgomp1 (Numba OpenMP threads) and libegl1 (off-screen previews) when missing (needs root; otherwise prints the exact command to run);
 # - creates .venv with Debian's own /usr/bin/python3 and --system-site-packages, so pyopenvdb imports;
 # - installs the project editable with its dev extras.
 # Idempotent: when pyproject.toml has not changed since the last successful run it returns at once.
@@ -25,6 +25,10 @@ need_apt=()
 if [ ! -x "$py" ]; then need_apt+=(python3); fi
 if ! "$py" -c "import pyopenvdb" 2>/dev/null; then need_apt+=(python3-openvdb); fi
 if ! "$py" -c "import ensurepip, venv" 2>/dev/null; then need_apt+=(python3-venv); fi
+# Numba's OpenMP threading layer (the solver's default) needs libgomp.
+if ! /sbin/ldconfig -p 2>/dev/null | grep -q "libgomp.so.1"; then need_apt+=(libgomp1); fi
+# pyvista renders previews off-screen through EGL / OSMesa.
+if ! /sbin/ldconfig -p 2>/dev/null | grep -q "libEGL.so.1"; then need_apt+=(libegl1); fi
 if [ ${#need_apt[@]} -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
         echo "[setup] installing Debian packages: ${need_apt[*]}" >&2
