@@ -324,6 +324,11 @@ class Model:
     cfl : advection CFL number (dt <= cfl * dx / max|v|)
     sound_cfl : acoustic CFL number for explicit stepping (dt <= sound_cfl * dx / c)
     dt_max, dt_min : bounds on the step [s]; a step below dt_min raises :class:`StepFailure`
+    newton_tol : implicit integrator only: the Newton solve has converged when the mass-weighted RMS
+        velocity residual sqrt(Σ_i |r_i|²/m_i / Σ_i m_i) [m/s] is below ``newton_tol * dx / dt``, i.e.
+        the position error per step is below ``newton_tol`` cells
+    newton_max_iter, cg_max_iter : iteration caps of the implicit solve (Newton; CG per Newton step)
+    cg_forcing : largest inexact-Newton forcing term (CG relative tolerance), in (0, 1)
     """
 
     grid: GridSpec
@@ -336,6 +341,10 @@ class Model:
     sound_cfl: float = 0.5
     dt_max: float = 1.0e-2
     dt_min: float = 1.0e-9
+    newton_tol: float = 1.0e-5
+    newton_max_iter: int = 30
+    cg_max_iter: int = 1000
+    cg_forcing: float = 0.5
 
     def __post_init__(self):
         d = self.grid.dim
@@ -356,6 +365,13 @@ class Model:
             val = getattr(self, k)
             if not (np.isfinite(val) and val > 0):
                 raise InputError(f"model.{k} must be positive and finite, got {val}")
+        if not (np.isfinite(self.newton_tol) and self.newton_tol > 0):
+            raise InputError(f"model.newton_tol must be positive and finite, got {self.newton_tol}")
+        for k in ("newton_max_iter", "cg_max_iter"):
+            if int(getattr(self, k)) < 1:
+                raise InputError(f"model.{k} must be at least 1, got {getattr(self, k)}")
+        if not (0.0 < self.cg_forcing < 1.0):
+            raise InputError(f"model.cg_forcing must lie in (0, 1), got {self.cg_forcing}")
         if self.dt_min >= self.dt_max:
             raise InputError(f"dt_min ({self.dt_min}) must be below dt_max ({self.dt_max})")
 

@@ -1,0 +1,269 @@
+"""Elastic potential of the backward-Euler incremental potential: J-based liquid and fixed-corotated solid.
+
+Per particle p, with the grid velocity gradient L_p = ∇v̂_p = Σ_i v̂_i ∇w_ipᵀ (N, d, d) [1/s] and the
+step dt [s] (DESIGN.md §3, "Backward Euler as a minimisation"; Hyde et al. 2020 §4):
+
+* liquid (kind 0): Ĵ = J_p (1 + dt tr L_p) — the volume ratio linearised in v̂, exactly the update
+  G2P applies afterwards — and e_p = V_p⁰ λ/2 (Ĵ − 1)². e_p is quadratic and convex in v̂, so its
+  Hessian V⁰ λ J² dt² (tr δL) I is symmetric positive semi-definite without any fix.
+* solid (kind 1): F̂ = (I + dt L_p) F_p and the fixed-corotated energy (Stomakhin et al. 2012)
+  e_p = V⁰ [μ Σ_α (σ_α − 1)² + λ/2 (J − 1)²], σ the signed singular values of F̂ (F̂ = U Σ Vᵀ with
+  U, V rotations), J = Π σ_α. First Piola stress P = U diag(∂ψ/∂σ) Vᵀ. The Hessian ∂²ψ/∂F² is applied
+  in the rotated frame: the σ-block ∂²ψ/∂σ∂σ acts on the diagonal of Uᵀ δF V, and each pair (α, β)
+  acts on (δF̃_αβ, δF̃_βα) with eigenvalues λ_s = (ψ_α − ψ_β)/(σ_α − σ_β) on the symmetric and
+  λ_a = (ψ_α + ψ_β)/(σ_α + σ_β) on the antisymmetric part (Smith et al. 2019 closed forms, here
+  λ_s = 2μ − λ (J − 1) Π_{γ≠α,β} σ_γ and λ_a = 2μ (1 − 2/(σ_α + σ_β)) + λ (J − 1) Π_{γ≠α,β} σ_γ).
+  The per-particle definiteness fix (``project=1``) clamps the σ-block's eigenvalues and λ_s, λ_a at
+  zero, which makes every particle's Hessian SPD; ``project=0`` gives the exact Hessian (tests).
+
+The gradient with respect to v̂_i is S_p ∇w_ip with S_p = ∂e_p/∂L_p, i.e. V⁰ λ (Ĵ − 1) J dt I (liquid)
+and dt V⁰ P(F̂) F_pᵀ (solid); the Hessian-vector product is δS_p ∇w_ip. Grid sums are done by
+:mod:`solver.implicit_grid`. Material table rows are [density, λ, μ, kind, η] (``Model.material_table``).
+
+Arrays: psi (N,) [J]; S, dS (N, d, d) [J] *accumulated into*; Hessian cache U, V, Hs (N, d, d),
+pair (N, 3, 2), c (N,) filled by :func:`elastic_eval` with ``want = 2`` (U, V, Hs, pair may have 0 rows
+when the scene has no solid).
+"""
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def _svd_signed(A):
+    """A = U diag(s) Vᵀ with U, V proper rotations and s sorted by |s| descending (last may be < 0)."""
+    U, s, Vt = np.linalg.svd(A)
+    V = np.ascontiguousarray(Vt.T)
+    d = A.shape[0]
+    if np.linalg.det(U) < 0.0:
+        for r in range(d):
+            U[r, d - 1] = -U[r, d - 1]
+        s[d - 1] = -s[d - 1]
+    if np.linalg.det(V) < 0.0:
+        for r in range(d):
+            V[r, d - 1] = -V[r, d - 1]
+        s[d - 1] = -s[d - 1]
+    return U, s, V
+
+
+@njit(cache=True)
+def _others(s, i, j):
+    """Π of the singular values other than s[i] and s[j] (j = −1: other than s[i] only)."""
+    out = 1.0
+    for k in range(s.shape[0]):
+        if k != i and k != j:
+            out *= s[k]
+    return out
+
+
+@njit(cache=True)
+def _fcr_derivs(s, mu, lam, project, Hs, pair):
+    """ψ, ∂ψ/∂σ (d,), and the Hessian pieces of the fixed-corotated energy in the singular frame.
+
+    Fills Hs (d, d) = ∂²ψ/∂σ² and pair (3, 2) = (λ_s, λ_a) per pair (0,1), (0,2), (1,2) (2D: first
+    only); with project = 1 both are clamped to their positive semi-definite part.
+    """
+    d = s.shape[0]
+    J = 1.0
+    for k in range(d):
+        J *= s[k]
+    psi = 0.5 * lam * (J - 1.0) ** 2
+    ds = np.empty(d)
+    for i in range(d):
+        psi += mu * (s[i] - 1.0) ** 2
+        ds[i] = 2.0 * mu * (s[i] - 1.0) + lam * (J - 1.0) * _others(s, i, -1)
+    for i in range(d):
+        for j in range(d):
+            if i == j:
+                oi = _others(s, i, -1)
+                Hs[i, j] = 2.0 * mu + lam * oi * oi
+            else:
+                Hs[i, j] = lam * (_others(s, i, -1) * _others(s, j, -1) + (J - 1.0) * _others(s, i, j))
+    if project == 1:
+        w, Q = np.linalg.eigh(Hs)
+        for i in range(d):
+            for j in range(d):
+                acc = 0.0
+                for k in range(d):
+                    acc += Q[i, k] * max(w[k], 0.0) * Q[j, k]
+                Hs[i, j] = acc
+    q = 0
+    for i in range(d):
+        for j in range(i + 1, d):
+            rest = _others(s, i, j)
+            ls = 2.0 * mu - lam * (J - 1.0) * rest
+            den = s[i] + s[j]
+            if den < 1e-8:
+                den = 1e-8
+            la = 2.0 * mu * (1.0 - 2.0 / den) + lam * (J - 1.0) * rest
+            if project == 1:
+                ls = max(ls, 0.0)
+                la = max(la, 0.0)
+            pair[q, 0] = ls
+            pair[q, 1] = la
+            q += 1
+    return psi, ds
+
+
+@njit(cache=True)
+def _solid_dP(dF, U, V, Hs, pair):
+    """δP = ∂²ψ/∂F² : δF from the cached singular frame (U, V), σ-block Hs and pair eigenvalues."""
+    d = dF.shape[0]
+    E = U.T @ dF @ V
+    dPt = np.zeros((d, d))
+    for i in range(d):
+        acc = 0.0
+        for j in range(d):
+            acc += Hs[i, j] * E[j, j]
+        dPt[i, i] = acc
+    q = 0
+    for i in range(d):
+        for j in range(i + 1, d):
+            a = 0.5 * (E[i, j] + E[j, i])
+            b = 0.5 * (E[i, j] - E[j, i])
+            dPt[i, j] = pair[q, 0] * a + pair[q, 1] * b
+            dPt[j, i] = pair[q, 0] * a - pair[q, 1] * b
+            q += 1
+    return U @ dPt @ V.T
+
+
+@njit(parallel=True, cache=True)
+def elastic_eval(L, J, F, vol0, material, table, dt, want, project, psi, S, U, V, Hs, pair, c):
+    """Elastic energy per particle (want ≥ 0), its stress S = ∂e/∂L accumulated (want ≥ 1) and the
+    Hessian cache (want ≥ 2). See the module docstring for the formulas and array shapes.
+
+    F : (N, d, d) deformation gradients at the start of the step, or shape (0, d, d) when no particle
+    is solid. Returns nothing; psi[p] = e_p [J].
+    """
+    n = L.shape[0]
+    d = L.shape[1]
+    for p in prange(n):
+        mat = material[p]
+        lam = table[mat, 1]
+        v0 = vol0[p]
+        if table[mat, 3] < 0.5:
+            tr = 0.0
+            for a in range(d):
+                tr += L[p, a, a]
+            Jp = J[p]
+            Jh = Jp * (1.0 + dt * tr)
+            psi[p] = 0.5 * v0 * lam * (Jh - 1.0) ** 2
+            if want >= 1:
+                sc = v0 * lam * (Jh - 1.0) * Jp * dt
+                for a in range(d):
+                    S[p, a, a] += sc
+            if want >= 2:
+                c[p] = v0 * lam * Jp * Jp * dt * dt
+        else:
+            mu = table[mat, 2]
+            Fh = np.empty((d, d))
+            for a in range(d):
+                for b in range(d):
+                    acc = F[p, a, b]
+                    for k in range(d):
+                        acc += dt * L[p, a, k] * F[p, k, b]
+                    Fh[a, b] = acc
+            Up, s, Vp = _svd_signed(Fh)
+            Hp = np.empty((d, d))
+            pp = np.empty((3, 2))
+            e, ds = _fcr_derivs(s, mu, lam, project, Hp, pp)
+            psi[p] = v0 * e
+            if want >= 1:
+                P = np.empty((d, d))
+                for a in range(d):
+                    for b in range(d):
+                        acc = 0.0
+                        for k in range(d):
+                            acc += Up[a, k] * ds[k] * Vp[b, k]
+                        P[a, b] = acc
+                for a in range(d):
+                    for b in range(d):
+                        acc = 0.0
+                        for k in range(d):
+                            acc += P[a, k] * F[p, b, k]
+                        S[p, a, b] += dt * v0 * acc
+            if want >= 2:
+                c[p] = 0.0
+                for a in range(d):
+                    for b in range(d):
+                        U[p, a, b] = Up[a, b]
+                        V[p, a, b] = Vp[a, b]
+                        Hs[p, a, b] = Hp[a, b]
+                for q in range(3):
+                    pair[p, q, 0] = pp[q, 0]
+                    pair[p, q, 1] = pp[q, 1]
+
+
+@njit(parallel=True, cache=True)
+def elastic_hvp(dL, F, vol0, material, table, dt, U, V, Hs, pair, c, dS):
+    """dS_p += ∂²e_p/∂L² : dL_p (N, d, d), from the cache of :func:`elastic_eval` (want = 2)."""
+    n = dL.shape[0]
+    d = dL.shape[1]
+    for p in prange(n):
+        mat = material[p]
+        if table[mat, 3] < 0.5:
+            tr = 0.0
+            for a in range(d):
+                tr += dL[p, a, a]
+            sc = c[p] * tr
+            for a in range(d):
+                dS[p, a, a] += sc
+        else:
+            dF = np.empty((d, d))
+            for a in range(d):
+                for b in range(d):
+                    acc = 0.0
+                    for k in range(d):
+                        acc += dt * dL[p, a, k] * F[p, k, b]
+                    dF[a, b] = acc
+            dP = _solid_dP(dF, U[p], V[p], Hs[p], pair[p])
+            sc = dt * vol0[p]
+            for a in range(d):
+                for b in range(d):
+                    acc = 0.0
+                    for k in range(d):
+                        acc += dP[a, k] * F[p, b, k]
+                    dS[p, a, b] += sc * acc
+
+
+@njit(parallel=True, cache=True)
+def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order, starts, blocks,
+                 color_ptr, diag):
+    """Node-diagonal d×d blocks of the elastic Hessian, diag (n_act, d, d) accumulated into.
+
+    Block of node i: Σ_p ∂²e_p/∂v̂_i∂v̂_i = Σ_p [c_p ∇w ∇wᵀ] (liquid) or dt² V⁰ H_p(e_b qᵀ) q per column b
+    with q = F_pᵀ ∇w_ip (solid). Race-free coloured scatter as :func:`solver.implicit_grid.scatter_stress`.
+    """
+    ns = idx.shape[1]
+    d = diag.shape[1]
+    for col in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[col], color_ptr[col + 1]):
+            k = blocks[bb]
+            for j in range(starts[k], starts[k + 1]):
+                p = order[j]
+                mat = material[p]
+                solid = table[mat, 3] >= 0.5
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i < 0:
+                        continue
+                    if not solid:
+                        cp = c[p]
+                        for a in range(d):
+                            for b in range(d):
+                                diag[i, a, b] += cp * gw[p, s, a] * gw[p, s, b]
+                    else:
+                        q = np.zeros(d)
+                        for a in range(d):
+                            for k2 in range(d):
+                                q[a] += F[p, k2, a] * gw[p, s, k2]
+                        sc = dt * dt * vol0[p]
+                        for b in range(d):
+                            dF = np.zeros((d, d))
+                            for k2 in range(d):
+                                dF[b, k2] = q[k2]
+                            dP = _solid_dP(dF, U[p], V[p], Hs[p], pair[p])
+                            for a in range(d):
+                                acc = 0.0
+                                for k2 in range(d):
+                                    acc += dP[a, k2] * q[k2]
+                                diag[i, a, b] += sc * acc

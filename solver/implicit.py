@@ -1,0 +1,525 @@
+"""Implicit (backward-Euler) APIC MPM: Newton–Krylov minimisation of the incremental potential.
+
+One step (DESIGN.md §3; Gast et al. 2015, Hyde et al. 2020, Chen et al. 2021 eq. 8 with q̂ = v̂):
+
+1. sort particles by coloured block; P2G of mass and APIC momentum (no force);
+2. the active nodes (m_i > 0) get a compact index; the unknowns are their new velocities v̂ (n_act, d);
+3. minimise over v̂ (box walls and colliders as linear constraints, see below)
+
+       E(v̂) = Σ_i m_i/2 |v̂_i − v_i*|² + Σ_p e_p^elastic(∇v̂_p) + Σ_p dt η V_p |sym ∇v̂_p|²,
+
+   v_i* = v_i + dt g (this equals the E of DESIGN.md up to a constant); elastic energies are the
+   J-based liquid with linearised J and the fixed-corotated solid (:mod:`solver.energy_elastic`),
+   viscosity in :mod:`solver.energy_viscous`;
+4. G2P of v̂ (v, C, J ← J (1 + dt tr ∇v̂), F ← (I + dt ∇v̂) F, x ← x + dt v), and the same particle
+   projections as the explicit core (colliders, box walls).
+
+Solver. Newton's method with a backtracking (Armijo) line search on E; each Newton direction from
+block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessian, matrix-free; the CG
+tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
+``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
+quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
+physical units: the mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s] must fall
+below ``model.newton_tol * dx / dt`` (position error per step below ``newton_tol`` cells).
+
+Boundary conditions inside the solve. Each constrained node gets an orthogonal projector P_i onto its
+free directions (sticky: P = 0; slip: the wall normal removed; several walls/colliders: Gram–Schmidt of
+their normals) and the fixed part (I − P_i) v_c of the wall velocity. The iterate starts feasible and
+gradients, CG residuals and search directions are projected, so every iterate stays feasible.
+Separating walls are an active set: a node moving into the wall at the start is constrained; after
+convergence any such node whose wall reaction g_i·n is tensile (the wall would pull) is released and
+Newton continues. Coulomb friction: after the solve the wall's normal impulse j_n = |(I − P_i) ∇E_i|
+[kg m/s] limits the tangential relative velocity, |v_t| ← max(0, |v_t| − μ j_n / m_i).
+
+Robustness: a step whose solve fails (non-finite values, no descent in the line search, Newton
+iteration cap) changes nothing; :func:`advance` retries it from the same state with half the step and
+records the event in ``StepStats.events``. Every step also appends a report
+``{"event": "implicit_step", "t", "dt", "newton", "cg", "residual", "tol"}``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+
+import numba
+import numpy as np
+
+from . import energy_elastic as _el
+from . import energy_viscous as _vi
+from . import implicit_grid as _ig
+from . import transfer
+from .errors import InputError, StepFailure
+from .explicit import Workspace, project_out_of_colliders, sample_colliders
+from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+
+log = logging.getLogger(__name__)
+
+STICKY, SLIP, SEPARATE = BOUNDARY_KINDS["sticky"], BOUNDARY_KINDS["slip"], BOUNDARY_KINDS["separate"]
+
+
+class SolveFailure(StepFailure):
+    """The Newton solve of one step failed (the state is unchanged; retry with a smaller step)."""
+
+
+class ImplicitWorkspace(Workspace):
+    """The explicit workspace plus the dense node → compact index map (−1 = inactive)."""
+
+    def __init__(self, model: Model, n_particles: int, dtype=np.float64):
+        super().__init__(model, n_particles, dtype)
+        self.node_idx = np.full(model.grid.n_nodes, -1, np.int64)
+
+
+def _check_dt(dt) -> float:
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise InputError(f"time step dt must be a number, got {dt!r}") from None
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise InputError(f"time step dt must be positive and finite, got {dt!r}")
+    return dt
+
+
+class Problem:
+    """The minimisation of one step: energy, gradient, Hessian-vector product over the active nodes.
+
+    Built from the particle state at the start of the step (nothing is modified). Attributes: ``m``
+    (n_act,) node masses [kg], ``vstar`` (n_act, d) v_i + dt g [m/s], ``act`` flat node indices,
+    stencil table ``idx``/``gw``, constraint data ``cnode``/``cP``/``cfix``.
+    """
+
+    def __init__(self, model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
+                 project: bool = True):
+        g = model.grid
+        d = g.dim
+        self.model, self.p, self.dt, self.t, self.ws, self.d = model, p, dt, t, ws, d
+        self.project_hessian = 1 if project else 0
+        self.sort = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape, transfer.BLOCK)
+        order, starts, blocks, color_ptr = self.sort
+        ws.G.fill(0.0)
+        zeros = np.zeros((p.n, d, d))
+        p2g = transfer.p2g_3d if d == 3 else transfer.p2g_2d
+        p2g(p.x, p.v, p.C, p.mass, zeros, order, starts, blocks, color_ptr, ws.origin, g.dx, dt, ws.G)
+        Gf = ws.G.reshape(-1, d + 1)
+        self.act = np.flatnonzero(Gf[:, 0] > 0.0)
+        na = self.act.size
+        self.m = Gf[self.act, 0].copy()
+        self.v = Gf[self.act, 1:] / self.m[:, None]
+        self.vstar = self.v + dt * ws.gravity[None, :]
+        ws.node_idx[self.act] = np.arange(na, dtype=np.int64)
+        S = 3 ** d
+        self.idx = np.empty((p.n, S), np.int64)
+        self.gw = np.empty((p.n, S, d))
+        sten = _ig.stencil_3d if d == 3 else _ig.stencil_2d
+        sten(p.x, ws.origin, g.dx, ws.shape, ws.node_idx, self.idx, self.gw)
+        ws.node_idx[self.act] = -1                      # leave the map clean for the next step
+        self.table = ws.table
+        solid = self.table[p.material, 3] >= 0.5 if p.n else np.zeros(0, bool)
+        self.has_solid = bool(solid.any())
+        self.has_visc = bool((self.table[:, 4] > 0).any())
+        self.quadratic = not self.has_solid
+        self.F = p.F if (self.has_solid and p.F is not None) else np.zeros((0, d, d))
+        ns = p.n if self.has_solid else 0
+        self.U = np.zeros((ns, d, d))
+        self.V = np.zeros((ns, d, d))
+        self.Hs = np.zeros((ns, d, d))
+        self.pair = np.zeros((ns, 3, 2))
+        self.c = np.zeros(p.n)
+        self._L = np.empty((p.n, d, d))
+        self._S = np.empty((p.n, d, d))
+        self._psi_e = np.empty(p.n)
+        self._psi_v = np.empty(p.n)
+        self.mass_total = float(self.m.sum())
+        sample_colliders(model, ws, t)
+        self._build_constraints()
+
+    # --- constraints ---------------------------------------------------------------------------
+    def _build_constraints(self):
+        """Collect wall/collider constraints of active nodes (see the module docstring)."""
+        model, ws, d = self.model, self.ws, self.d
+        shape = model.grid.shape
+        coords = np.unravel_index(self.act, shape)
+        nodes, normals, kinds, mus, vels = [], [], [], [], []
+        if ws.wall_kind >= 0:
+            wc = model.grid.wall_cells
+            for a in range(d):
+                for side, sel in ((1.0, coords[a] <= wc), (-1.0, coords[a] >= shape[a] - 1 - wc)):
+                    k = np.flatnonzero(sel)
+                    if k.size:
+                        nrm = np.zeros((k.size, d))
+                        nrm[:, a] = side
+                        nodes.append(k)
+                        normals.append(nrm)
+                        kinds.append(np.full(k.size, ws.wall_kind))
+                        mus.append(np.full(k.size, model.wall_friction))
+                        vels.append(np.zeros((k.size, d)))
+        if model.colliders:
+            phi = ws.node_phi.reshape(-1)[self.act]
+            cid = ws.node_id.reshape(-1)[self.act]
+            k = np.flatnonzero((cid >= 0) & (phi <= 0.0))
+            if k.size:
+                nodes.append(k)
+                normals.append(ws.node_n.reshape(-1, d)[self.act[k]])
+                kinds.append(ws.col_kind[cid[k]])
+                mus.append(ws.col_mu[cid[k]])
+                vels.append(ws.col_vel[cid[k]])
+        if nodes:
+            self.k_node = np.concatenate(nodes)
+            self.k_n = np.concatenate(normals)
+            self.k_kind = np.concatenate(kinds).astype(np.int64)
+            self.k_mu = np.concatenate(mus)
+            self.k_vel = np.concatenate(vels)
+        else:
+            self.k_node = np.zeros(0, np.int64)
+            self.k_n = np.zeros((0, d))
+            self.k_kind = np.zeros(0, np.int64)
+            self.k_mu = np.zeros(0)
+            self.k_vel = np.zeros((0, d))
+        # separating constraints are active only for nodes moving into the wall
+        vrel = self.vstar[self.k_node] - self.k_vel
+        vn = (vrel * self.k_n).sum(axis=1)
+        self.k_on = (self.k_kind != SEPARATE) | (vn < 0.0)
+        self._assemble_projectors()
+
+    def _assemble_projectors(self):
+        d = self.d
+        on = np.flatnonzero(self.k_on)
+        kn, kk = self.k_node[on], self.k_kind[on]
+        o = np.argsort(kn, kind="stable")
+        kn, on, kk = kn[o], on[o], kk[o]
+        self.cnode, first, inv = np.unique(kn, return_index=True, return_inverse=True)
+        nc = self.cnode.size
+        rank = np.arange(kn.size) - first[inv]
+        Q = np.zeros((nc, d, d))        # orthonormal constrained directions (columns)
+        cnt = np.zeros(nc, np.int64)
+        sticky = np.zeros(nc, bool)
+        np.logical_or.at(sticky, inv, kk == STICKY)
+        vel = np.zeros((nc, d))
+        mu = np.zeros(nc)
+        np.maximum.at(mu, inv, self.k_mu[on])
+        for r in range(int(rank.max()) + 1 if rank.size else 0):
+            sel = np.flatnonzero(rank == r)
+            ci = inv[sel]
+            nrm = self.k_n[on[sel]].copy()
+            vel[ci] = np.where((np.abs(self.k_vel[on[sel]]).sum(1) > 0)[:, None], self.k_vel[on[sel]], vel[ci])
+            for q in range(d):
+                proj = np.einsum("nk,nk->n", nrm, Q[ci, :, q])
+                nrm -= proj[:, None] * Q[ci, :, q]
+            nn = np.linalg.norm(nrm, axis=1)
+            ok = (nn > 1e-6) & (cnt[ci] < d)
+            ci_ok = ci[ok]
+            Q[ci_ok, :, cnt[ci_ok]] = nrm[ok] / nn[ok, None]
+            cnt[ci_ok] += 1
+        P = np.broadcast_to(np.eye(d), (nc, d, d)).copy() - np.einsum("nik,njk->nij", Q, Q)
+        P[sticky] = 0.0
+        self.cP = P
+        self.cfix = vel - np.einsum("nij,nj->ni", P, vel)   # (I − P) v_c
+        self.cvel = vel
+        self.cmu = np.where(sticky, 0.0, mu)
+        self.csticky = sticky
+
+    def project(self, r: np.ndarray) -> np.ndarray:
+        """Zero the constrained components of r (n_act, d) in place and return it."""
+        if self.cnode.size:
+            r[self.cnode] = np.einsum("nij,nj->ni", self.cP, r[self.cnode])
+        return r
+
+    def feasible(self, v: np.ndarray) -> np.ndarray:
+        """Replace the constrained components of v by the wall's: P v + (I − P) v_c (in place)."""
+        if self.cnode.size:
+            v[self.cnode] = np.einsum("nij,nj->ni", self.cP, v[self.cnode]) + self.cfix
+        return v
+
+    # --- energy and derivatives ---------------------------------------------------------------
+    def _eval(self, v, want):
+        p, dt = self.p, self.dt
+        _ig.gather_grad(v, self.idx, self.gw, self._L)
+        if want >= 1:
+            self._S.fill(0.0)
+        _el.elastic_eval(self._L, p.J, self.F, p.vol0, p.material, self.table, dt, want,
+                         self.project_hessian, self._psi_e, self._S, self.U, self.V, self.Hs, self.pair,
+                         self.c)
+        if self.has_visc:
+            _vi.viscous_eval(self._L, p.J, p.vol0, p.material, self.table, dt, want, self._psi_v, self._S)
+        else:
+            self._psi_v.fill(0.0)
+
+    def energy_parts(self, v: np.ndarray) -> dict:
+        """{"inertia", "elastic", "viscous"} contributions to E(v) [J]."""
+        self._eval(v, 0)
+        dv = v - self.vstar
+        return {"inertia": 0.5 * float((self.m * (dv * dv).sum(axis=1)).sum()),
+                "elastic": float(self._psi_e.sum()), "viscous": float(self._psi_v.sum())}
+
+    def energy(self, v: np.ndarray) -> float:
+        e = self.energy_parts(v)
+        return e["inertia"] + e["elastic"] + e["viscous"]
+
+    def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
+        """∂E/∂v̂ (n_act, d) [kg m/s], unprojected; with hessian=True also caches the Hessian at v."""
+        self._eval(v, 2 if hessian else 1)
+        out = self.m[:, None] * (v - self.vstar)
+        _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+        return out
+
+    def hessp(self, dv: np.ndarray) -> np.ndarray:
+        """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``."""
+        p, dt = self.p, self.dt
+        _ig.gather_grad(dv, self.idx, self.gw, self._L)
+        self._S.fill(0.0)
+        _el.elastic_hvp(self._L, self.F, p.vol0, p.material, self.table, dt, self.U, self.V, self.Hs,
+                        self.pair, self.c, self._S)
+        if self.has_visc:
+            _vi.viscous_hvp(self._L, p.J, p.vol0, p.material, self.table, dt, self._S)
+        out = self.m[:, None] * dv
+        _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+        return out
+
+    def block_diag(self) -> np.ndarray:
+        """Node-diagonal d×d blocks of the Hessian (n_act, d, d) at the cached point."""
+        p, d = self.p, self.d
+        D = np.zeros((self.m.size, d, d))
+        D[:, np.arange(d), np.arange(d)] = self.m[:, None]
+        _el.elastic_diag(self.idx, self.gw, self.F, p.vol0, p.material, self.table, self.dt, self.U,
+                         self.V, self.Hs, self.pair, self.c, *self.sort, D)
+        if self.has_visc:
+            _vi.viscous_diag(self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt, *self.sort, D)
+        return D
+
+    def residual_norm(self, r: np.ndarray) -> float:
+        """Mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s]."""
+        return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
+
+    def preconditioner(self):
+        """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)."""
+        D = self.block_diag()
+        if self.cnode.size:
+            P = self.cP
+            Dc = np.einsum("nij,njk,nkl->nil", P, D[self.cnode], P)
+            Dc += np.broadcast_to(np.eye(self.d), P.shape) - P
+            D[self.cnode] = Dc
+        Minv = np.linalg.inv(D)
+        if self.cnode.size:
+            Minv[self.cnode] = np.einsum("nij,njk,nkl->nil", self.cP, Minv[self.cnode], self.cP)
+        return Minv
+
+
+def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
+    """Solve P H P x = −P g by block-Jacobi PCG; stop when the residual norm ≤ tol [m/s]."""
+    x = np.zeros_like(g)
+    r = -g
+    z = np.einsum("nij,nj->ni", Minv, r)
+    d = z.copy()
+    rz = float((r * z).sum())
+    it = 0
+    while it < maxit and prob.residual_norm(r) > tol:
+        Ad = prob.project(prob.hessp(d))
+        dAd = float((d * Ad).sum())
+        if not (dAd > 0.0 and math.isfinite(dAd)):
+            break
+        a = rz / dAd
+        x += a * d
+        r -= a * Ad
+        z = np.einsum("nij,nj->ni", Minv, r)
+        rz_new = float((r * z).sum())
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+        it += 1
+    return x, it
+
+
+def solve(prob: Problem, trace: list | None = None) -> tuple:
+    """Minimise E over the feasible velocities. Returns (v̂ (n_act, d), report dict).
+
+    ``trace``, when given, receives E at the start and at every accepted Newton iterate (tests).
+    Raises :class:`SolveFailure` on non-finite values, a failed line search or the iteration cap.
+    """
+    model = prob.model
+    tol = model.newton_tol * model.grid.dx / prob.dt
+    v = prob.feasible(prob.vstar.copy())
+    E = prob.energy(v)
+    if trace is not None:
+        trace.append(E)
+    newton = cg = 0
+    err0 = err_prev = None
+    eta_prev = model.cg_forcing
+    releases = 0
+    while True:
+        while True:
+            gfull = prob.gradient(v, hessian=True)
+            g = prob.project(gfull.copy())
+            err = prob.residual_norm(g)
+            if not math.isfinite(err):
+                raise SolveFailure(f"non-finite residual after {newton} Newton iteration(s)")
+            if err <= tol:
+                break
+            if newton >= model.newton_max_iter:
+                raise SolveFailure(f"Newton did not converge in {newton} iterations (residual "
+                                   f"{err:.3g} m/s > tolerance {tol:.3g} m/s)")
+            if err0 is None:
+                err0 = err
+            if prob.quadratic:
+                cg_tol = 0.5 * tol
+            else:
+                eta = model.cg_forcing
+                if err_prev is not None:
+                    eta = min(model.cg_forcing, 0.9 * (err / err_prev) ** 2)
+                    if 0.9 * eta_prev ** 2 > 0.1:
+                        eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
+                eta_prev = eta
+                cg_tol = max(eta * err, 0.5 * tol)
+            Minv = prob.preconditioner()
+            dv, its = _pcg(prob, g, Minv, cg_tol, model.cg_max_iter)
+            cg += its
+            slope = float((g * dv).sum())
+            if not (slope < 0.0 and math.isfinite(slope)):
+                raise SolveFailure(f"no descent direction at Newton iteration {newton} "
+                                   f"(g·δ = {slope:.3g}, residual {err:.3g} m/s)")
+            alpha = 1.0
+            for _ in range(40):
+                vt = v + alpha * dv
+                Et = prob.energy(vt)
+                if math.isfinite(Et) and Et <= E + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+            else:
+                if err <= 10.0 * tol:   # round-off floor of E reached: accept the iterate as converged
+                    break
+                raise SolveFailure(f"line search found no decrease of E at Newton iteration {newton} "
+                                   f"(residual {err:.3g} m/s)")
+            v, E = vt, Et
+            newton += 1
+            err_prev = err
+            if trace is not None:
+                trace.append(E)
+        # separating walls: release nodes whose wall reaction would be tensile
+        if releases >= 4:
+            break
+        sep = np.flatnonzero(prob.k_on & (prob.k_kind == SEPARATE))
+        if sep.size == 0:
+            break
+        lam = (gfull[prob.k_node[sep]] * prob.k_n[sep]).sum(axis=1)
+        noise = tol * prob.m[prob.k_node[sep]]
+        pull = sep[lam < -noise]
+        if pull.size == 0:
+            break
+        prob.k_on[pull] = False
+        prob._assemble_projectors()
+        releases += 1
+    # Coulomb friction from the wall's normal impulse
+    if prob.cnode.size and (prob.cmu > 0).any():
+        c = prob.cnode
+        I = np.eye(prob.d)
+        jn = np.linalg.norm(np.einsum("nij,nj->ni", I - prob.cP, gfull[c]), axis=1)
+        vt = np.einsum("nij,nj->ni", prob.cP, v[c] - prob.cvel)
+        vtn = np.linalg.norm(vt, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(vtn > 0, np.maximum(0.0, 1.0 - prob.cmu * jn / (prob.m[c] * vtn)), 1.0)
+        v[c] -= (1.0 - scale)[:, None] * vt
+    if not np.isfinite(v).all():
+        raise SolveFailure("non-finite grid velocity after the solve")
+    return v, {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases}
+
+
+def stable_dt(model: Model, max_speed: float) -> float:
+    """Implicit step [s]: only the advection CFL, min(dt_max, cfl dx / max|v|)."""
+    dt = model.dt_max
+    if max_speed > 0:
+        dt = min(dt, model.cfl * model.grid.dx / max_speed)
+    return dt
+
+
+def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWorkspace | None = None,
+         report: dict | None = None) -> float:
+    """Advance ``p`` by one backward-Euler step ``dt`` [s] in place; returns the new max particle speed.
+
+    ``report`` (a dict), when given, receives the solver report (Newton and CG iterations, final
+    residual and tolerance in m/s). Raises :class:`SolveFailure` (state unchanged) when the solve fails.
+    """
+    dt = _check_dt(dt)
+    if p.n == 0:
+        raise InputError("the particle set is empty: an implicit step needs at least one particle")
+    if ws is None:
+        ws = ImplicitWorkspace(model, p.n, p.x.dtype)
+    ws.resize(p.n)
+    g = model.grid
+    d = g.dim
+    out = g.outside(p.x)
+    if out.size:
+        i = int(out[0])
+        lo, hi = g.interior_bounds()
+        raise StepFailure(f"{out.size} particle(s) left the simulation domain at t = {t:.6g} s, first id "
+                          f"{int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
+                          "enable walls or enlarge the domain")
+    prob = Problem(model, p, dt, t, ws)
+    v, rep = solve(prob)
+    if report is not None:
+        report.update(rep)
+    Gf = ws.G.reshape(-1, d + 1)
+    Gf[prob.act, 1:] = v
+    F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
+    g2p = transfer.g2p_3d if d == 3 else transfer.g2p_2d
+    g2p(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+    if model.colliders:
+        project_out_of_colliders(model, p, t + dt)
+    if ws.wall_kind >= 0:
+        from . import boundary
+        boundary.project_box(p.x, p.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
+    vmax2 = float(ws.speed2.max())
+    if not math.isfinite(vmax2):
+        raise StepFailure(f"non-finite velocity after the implicit step at t = {t:.6g} s (dt = {dt:.3g} s)")
+    return math.sqrt(vmax2)
+
+
+def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
+            stats: StepStats | None = None) -> StepStats:
+    """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] with backward-Euler substeps.
+
+    Same signature and semantics as :func:`solver.explicit.advance` (so a scene picks either), but the
+    step is bounded only by the advection CFL. A step whose solve fails is retried from the same state
+    with half the step (an ``{"event": "retry"}`` entry in ``stats.events``, ``stats.retries``); the
+    halved bound then holds until ``t1``. Raises :class:`StepFailure` when dt would drop below
+    ``model.dt_min``, :class:`InputError` for an empty particle set or bad times.
+    """
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
+        raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
+    if particles.n == 0:
+        raise InputError("the particle set is empty: nothing to advance (emit particles first)")
+    model.check_particles(particles)
+    if nthreads is not None:
+        numba.set_num_threads(int(nthreads))
+    stats = stats if stats is not None else StepStats()
+    p = particles
+    ws = ImplicitWorkspace(model, p.n, p.x.dtype)
+    order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
+    p.permute(order)
+    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max()))
+    t = t0
+    cap = math.inf
+    while t < t1:
+        dt = min(stable_dt(model, vmax), cap)
+        remaining = t1 - t
+        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
+        dt = remaining / nsub
+        if dt < model.dt_min:
+            raise StepFailure(f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at "
+                              f"t = {t:.6g} s (max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m, "
+                              f"{stats.retries} retries so far)")
+        rep: dict = {}
+        try:
+            vmax = step(model, p, dt, t, ws, rep)
+        except SolveFailure as exc:
+            stats.retries += 1
+            stats.events.append({"event": "retry", "t": t, "dt": dt, "reason": str(exc)})
+            log.warning("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", t, dt, exc)
+            cap = 0.5 * dt
+            continue
+        stats.steps += 1
+        stats.dt_min_used = min(stats.dt_min_used, dt)
+        stats.dt_max_used = max(stats.dt_max_used, dt)
+        stats.max_speed = max(stats.max_speed, vmax)
+        stats.events.append({"event": "implicit_step", "t": t, "dt": dt, "newton": rep["newton"],
+                             "cg": rep["cg"], "residual": rep["residual"], "tol": rep["tol"]})
+        log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
+                  rep["newton"], rep["cg"], rep["residual"], rep["tol"])
+        t = t1 if nsub == 1 else t + dt
+    return stats
