@@ -148,7 +148,7 @@ def npz_bytes(arrays: dict) -> bytes:
     return buf.getvalue()
 
 
-def load_npz_verified(path: str, sha256: str, what: str) -> dict:
+def load_npz_verified(path: str, sha256: str, what: str, hint: str = "") -> dict:
     """Load an ``.npz`` only if its sha256 matches ``sha256``; raise :class:`CacheError` otherwise.
 
     The bytes are read once, checked, then parsed from memory, so a file that changes between the
@@ -162,8 +162,7 @@ def load_npz_verified(path: str, sha256: str, what: str) -> dict:
     got = sha256_bytes(data)
     if got != sha256:
         raise CacheError(f"{path}: {what} is corrupted or truncated (sha256 {got[:12]}..., manifest says "
-                         f"{sha256[:12]}...); it was not loaded. Re-run the bake to recompute it, or "
-                         "'--force simulate' to start over")
+                         f"{sha256[:12]}...); it was not loaded. " + (hint or "Delete it and bake again"))
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
 

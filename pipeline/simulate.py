@@ -125,7 +125,9 @@ def load_checkpoint(sd, frame: int) -> tuple:
     name = checkpoint_name(frame)
     if not e or name not in e["files"]:
         raise CacheError(f"{sd.path}: no checkpoint for frame {frame}")
-    return particles_from(load_npz_verified(sd.file(name), e["files"][name], f"checkpoint of frame {frame}"))
+    hint = (f"Re-simulate from the frame before it with '--frames {frame}-END --resim', or start over "
+            "with '--force simulate'")
+    return particles_from(load_npz_verified(sd.file(name), e["files"][name], f"checkpoint of frame {frame}", hint))
 
 
 class Inflow:

@@ -63,17 +63,31 @@ def _versions() -> dict:
             "usd": ".".join(map(str, Usd.GetVersion())), "solver": solver.__version__}
 
 
-def _solver_modules():
+def _solver_modules(integrator: str):
+    """The solver modules the scene's integrator runs: its module and everything it imports from the
+    ``solver`` package, transitively (so unrelated solver work does not invalidate bakes)."""
     import importlib
-    import pkgutil
+    import inspect
 
     import solver
 
-    return [importlib.import_module(f"solver.{m.name}") for m in sorted(pkgutil.iter_modules(solver.__path__),
-                                                                         key=lambda m: m.name)]
+    try:
+        top = importlib.import_module(simulate.INTEGRATOR_MODULES[integrator])
+    except ImportError:
+        return [solver]
+    seen = {solver.__name__: solver, top.__name__: top}
+    todo = [top]
+    while todo:
+        mod = todo.pop()
+        for v in vars(mod).values():
+            m = v if inspect.ismodule(v) else sys.modules.get(getattr(v, "__module__", None) or "")
+            if m is not None and m.__name__.split(".")[0] == "solver" and m.__name__ not in seen:
+                seen[m.__name__] = m
+                todo.append(m)
+    return [seen[k] for k in sorted(seen)]
 
 
-def _code_modules(stage: str):
+def _code_modules(stage: str, integrator: str = "explicit"):
     import pipeline.stages as me
 
     base = [me, cache, scenemod]
@@ -81,7 +95,7 @@ def _code_modules(stage: str):
         "import": [assets, geometry, usd_import, obj_import],
         "voxelize": [voxelize, vdbio, geometry],
         "emit": [emit, geometry],
-        "simulate": [simulate, emit, voxelize] + _solver_modules(),
+        "simulate": [simulate, emit, voxelize] + _solver_modules(integrator),
         "surface": [surface, vdbio],
         "export": [usd_export],
     }[stage]
@@ -123,7 +137,7 @@ def stage_keys(scene: Scene) -> dict:
     inputs = {p: sha256_file(p) for p in input_files(scene) if os.path.isfile(p)}
     keys = {}
     for st in STAGES:
-        code = cache.code_version(_code_modules(st), versions)
+        code = cache.code_version(_code_modules(st, scene.scene.integrator), versions)
         ups = {u: keys[u][0] for u in UPSTREAM[st]}
         keys[st] = cache.stage_key(st, configs[st], inputs if st == "import" else {}, ups, code)
     return keys

@@ -146,7 +146,39 @@ def write(path: str, grids, metadata: dict) -> None:
 
     meta = {"creator": CREATOR}
     meta.update(metadata)
-    atomic_writer(path, lambda tmp: vdb.write(tmp, grids=list(grids), metadata=meta))
+
+    def write_fn(tmp):
+        vdb.write(tmp, grids=list(grids), metadata=meta)
+        deterministic_uuid(tmp)
+
+    atomic_writer(path, write_fn)
+
+
+_UUID_OFFSET = 21  # magic (8) + file version (4) + library major, minor (4 + 4) + has-offsets flag (1)
+_UUID_LEN = 36
+
+
+def deterministic_uuid(path: str) -> None:
+    """Replace the random UUID OpenVDB writes into every file header by one derived from the content.
+
+    OpenVDB stamps each file with a fresh ``uuid4`` (``io::Archive::setUniqueTag``), so two writes of
+    the same grids differ in 36 header bytes. The cache promises bit-identical outputs for identical
+    content (re-simulation, resume), so the tag becomes ``uuid5`` of the file's sha256 with the tag
+    blanked: still unique per distinct content, stable across writes. Files with an unexpected header
+    are left untouched.
+    """
+    import hashlib
+    import uuid
+
+    with open(path, "r+b") as f:
+        data = bytearray(f.read())
+        tag = bytes(data[_UUID_OFFSET:_UUID_OFFSET + _UUID_LEN])
+        if data[:4] != b" BDV" or len(tag) != _UUID_LEN or tag[8:9] + tag[13:14] + tag[18:19] + tag[23:24] != b"----":
+            return
+        data[_UUID_OFFSET:_UUID_OFFSET + _UUID_LEN] = b"0" * _UUID_LEN
+        u = str(uuid.uuid5(uuid.NAMESPACE_URL, "marangoni:" + hashlib.sha256(data).hexdigest())).encode()
+        f.seek(_UUID_OFFSET)
+        f.write(u)
 
 
 def read(path: str):
