@@ -2,11 +2,14 @@
 
 Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al. 2020 Sec. 5), each step:
 
-1. **Particle level set** (union of spheres/discs, narrow band) on a node grid of spacing h ≤ dx:
+1. **Particle level set** on a narrow-band node grid of spacing h ≤ dx, either the union of spheres
+   (DESIGN.md section 3)
 
-       φ(y) = min_p |y − x_p| − r,       evaluated only within r + band of a particle;
+       φ(y) = min_p |y − x_p| − r,       evaluated only within r + band of a particle,
 
-   nodes farther from every particle keep the background value +band (outside).
+   or (default, measured smoother: see :func:`sample_surface`) Zhu & Bridson 2005's smoothed particle
+   level set φ(y) = |y − x̄(y)| − r with x̄ a kernel-weighted mean of nearby particles. Nodes far
+   from every particle keep the background value +band (outside).
 2. **Zero isocontour**: marching squares in 2D (saddle cells resolved by the cell-centre average), and
    marching tetrahedra in 3D (each cube split into the 6 Freudenthal tetrahedra sharing the main
    diagonal; the triangulation is conforming, φ is linear per tetrahedron, so every facet is a plane
@@ -83,6 +86,82 @@ def particle_level_set_3d(x, radius, origin, h, nx, ny, nz, band):
                     dist = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2) - radius
                     if dist < phi[i, j, k]:
                         phi[i, j, k] = dist
+    return phi
+
+
+@njit(cache=True)
+def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
+    """Smoothed particle level set of Zhu & Bridson 2005 (Sec. 4.1) at nodes ``origin + (i, j) h``:
+
+        φ(y) = |y − x̄(y)| − radius,   x̄ = Σ_p κ_p x_p / Σ_p κ_p,   κ_p = max(0, 1 − |y − x_p|²/support²)³,
+
+    +band where no particle is within ``support``. x : (N, 2) [m]; returns φ (nx, ny) [m].
+    """
+    W = np.zeros((nx, ny))
+    X = np.zeros((nx, ny, 2))
+    inv_h = 1.0 / h
+    inv_s2 = 1.0 / (support * support)
+    for p in range(x.shape[0]):
+        i0 = max(0, int(math.ceil((x[p, 0] - support - origin[0]) * inv_h)))
+        i1 = min(nx - 1, int(math.floor((x[p, 0] + support - origin[0]) * inv_h)))
+        j0 = max(0, int(math.ceil((x[p, 1] - support - origin[1]) * inv_h)))
+        j1 = min(ny - 1, int(math.floor((x[p, 1] + support - origin[1]) * inv_h)))
+        for i in range(i0, i1 + 1):
+            d0 = origin[0] + i * h - x[p, 0]
+            for j in range(j0, j1 + 1):
+                d1 = origin[1] + j * h - x[p, 1]
+                q = (d0 * d0 + d1 * d1) * inv_s2
+                if q < 1.0:
+                    w = (1.0 - q) ** 3
+                    W[i, j] += w
+                    X[i, j, 0] += w * x[p, 0]
+                    X[i, j, 1] += w * x[p, 1]
+    phi = np.full((nx, ny), band)
+    for i in range(nx):
+        for j in range(ny):
+            if W[i, j] > 0.0:
+                e0 = origin[0] + i * h - X[i, j, 0] / W[i, j]
+                e1 = origin[1] + j * h - X[i, j, 1] / W[i, j]
+                phi[i, j] = math.sqrt(e0 * e0 + e1 * e1) - radius
+    return phi
+
+
+@njit(cache=True)
+def smooth_level_set_3d(x, radius, support, origin, h, nx, ny, nz, band):
+    """3D version of :func:`smooth_level_set_2d`; returns φ (nx, ny, nz) [m]."""
+    W = np.zeros((nx, ny, nz))
+    X = np.zeros((nx, ny, nz, 3))
+    inv_h = 1.0 / h
+    inv_s2 = 1.0 / (support * support)
+    for p in range(x.shape[0]):
+        i0 = max(0, int(math.ceil((x[p, 0] - support - origin[0]) * inv_h)))
+        i1 = min(nx - 1, int(math.floor((x[p, 0] + support - origin[0]) * inv_h)))
+        j0 = max(0, int(math.ceil((x[p, 1] - support - origin[1]) * inv_h)))
+        j1 = min(ny - 1, int(math.floor((x[p, 1] + support - origin[1]) * inv_h)))
+        k0 = max(0, int(math.ceil((x[p, 2] - support - origin[2]) * inv_h)))
+        k1 = min(nz - 1, int(math.floor((x[p, 2] + support - origin[2]) * inv_h)))
+        for i in range(i0, i1 + 1):
+            d0 = origin[0] + i * h - x[p, 0]
+            for j in range(j0, j1 + 1):
+                d1 = origin[1] + j * h - x[p, 1]
+                for k in range(k0, k1 + 1):
+                    d2 = origin[2] + k * h - x[p, 2]
+                    q = (d0 * d0 + d1 * d1 + d2 * d2) * inv_s2
+                    if q < 1.0:
+                        w = (1.0 - q) ** 3
+                        W[i, j, k] += w
+                        X[i, j, k, 0] += w * x[p, 0]
+                        X[i, j, k, 1] += w * x[p, 1]
+                        X[i, j, k, 2] += w * x[p, 2]
+    phi = np.full((nx, ny, nz), band)
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if W[i, j, k] > 0.0:
+                    e0 = origin[0] + i * h - X[i, j, k, 0] / W[i, j, k]
+                    e1 = origin[1] + j * h - X[i, j, k, 1] / W[i, j, k]
+                    e2 = origin[2] + k * h - X[i, j, k, 2] / W[i, j, k]
+                    phi[i, j, k] = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) - radius
     return phi
 
 
@@ -513,20 +592,39 @@ def level_set_grid(x: np.ndarray, radius: float, h: float, band: float, anchor=N
     return lo, shape
 
 
-def particle_level_set(x: np.ndarray, radius: float, h: float, band: float | None = None, anchor=None):
-    """Union-of-spheres level set of particles x (N, d) on a narrow-band grid of spacing h [m].
+LEVEL_SET_METHODS = ("smooth", "union")
 
-    Returns (phi, origin): phi (nx, ny[, nz]) [m], nodes at ``origin + i h``. ``band`` defaults to 2 h.
+
+def particle_level_set(x: np.ndarray, radius: float, h: float, band: float | None = None, anchor=None,
+                       method: str = "smooth", support: float | None = None):
+    """Particle level set of x (N, d) [m] on a narrow-band grid of spacing h [m].
+
+    method "union": union of spheres of ``radius`` (:func:`particle_level_set_2d`); "smooth": Zhu &
+    Bridson 2005 (:func:`smooth_level_set_2d`) with kernel ``support`` (default 4 radius). ``band``
+    defaults to 2 h. Returns (phi, origin): phi (nx, ny[, nz]) [m], nodes at ``origin + i h``.
     """
     x = np.ascontiguousarray(x, np.float64)
+    if method not in LEVEL_SET_METHODS:
+        raise InputError(f"level-set method must be one of {LEVEL_SET_METHODS}, got {method!r}")
     if band is None:
         band = 2.0 * h
-    origin, shape = level_set_grid(x, radius, h, band, anchor)
-    if x.shape[1] == 2:
-        phi = particle_level_set_2d(x, float(radius), origin, float(h), shape[0], shape[1], float(band))
+    if support is None:
+        support = 4.0 * radius
+    reach = radius if method == "union" else support
+    origin, shape = level_set_grid(x, reach, h, band, anchor)
+    d = x.shape[1]
+    if method == "union":
+        if d == 2:
+            phi = particle_level_set_2d(x, float(radius), origin, float(h), shape[0], shape[1], float(band))
+        else:
+            phi = particle_level_set_3d(x, float(radius), origin, float(h), shape[0], shape[1], shape[2],
+                                        float(band))
+    elif d == 2:
+        phi = smooth_level_set_2d(x, float(radius), float(support), origin, float(h), shape[0], shape[1],
+                                  float(band))
     else:
-        phi = particle_level_set_3d(x, float(radius), origin, float(h), shape[0], shape[1], shape[2],
-                                    float(band))
+        phi = smooth_level_set_3d(x, float(radius), float(support), origin, float(h), shape[0], shape[1],
+                                  shape[2], float(band))
     return phi, origin
 
 
@@ -556,12 +654,20 @@ def evaluate_k(k, s: np.ndarray, t: float = 0.0) -> np.ndarray:
 
 
 def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: float | None = None,
-                   h: float | None = None, anchor=None) -> SurfaceParticles:
+                   h: float | None = None, method: str = "smooth", support: float | None = None,
+                   anchor=None) -> SurfaceParticles:
     """Surface particles of the particle cloud x (N, d) [m] for an MPM grid of spacing dx [m].
 
-    radius : sphere radius r of the particle level set [m] (default 0.5 dx, enough to close the union
-    of spheres at 2 particles per cell per axis); h : level-set spacing [m], ≤ dx (default dx / 2);
-    k : number or callable k(s, t) [N/m], see :func:`evaluate_k`.
+    Parameters (lengths in m): ``radius`` r of the particle level set (default dx/2, the particle
+    spacing at 2 particles per cell per axis); ``h`` level-set spacing,
+    ≤ dx (default dx/2); ``method`` "smooth" (Zhu & Bridson 2005, default) or "union" (union of spheres);
+    ``support`` smoothing kernel radius (default 4 r = 2 dx); ``k`` number or callable k(s, t) [N/m], see
+    :func:`evaluate_k`.
+
+    Measured on a disc/ball of radius R = 10 dx filled at 2 particles per cell per axis
+    (``tests/test_surface_particles.py``): "smooth" with the defaults gives a contour length/area within
+    0.3 % of 2πR̄ / 4πR̄² (R̄ the mean contour radius) and R̄ within 1 % of R; the union of spheres is
+    bumpy, +5 % (2D) and +26 % (3D) excess area at r = dx/2, so it is kept only as an option.
     """
     x = np.ascontiguousarray(x, np.float64)
     if x.ndim != 2 or x.shape[1] not in (2, 3) or x.shape[0] == 0:
@@ -570,7 +676,7 @@ def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: floa
     h = 0.5 * dx if h is None else float(h)
     if not (0 < h <= dx * (1 + 1e-12)):
         raise InputError(f"level-set spacing h = {h} must be in (0, dx = {dx}]")
-    phi, origin = particle_level_set(x, radius, h, anchor=anchor)
+    phi, origin = particle_level_set(x, radius, h, anchor=anchor, method=method, support=support)
     s, n, dA = isocontour(phi, origin, h)
     parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
     return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t))
