@@ -41,3 +41,26 @@ def liquid_pressure(J, material, table):
     for p in range(n):
         out[p] = -table[material[p], 1] * (J[p] - 1.0)
     return out
+
+
+def solid_material(name: str = "solid", density: float = 1000.0, young: float = 1.0e5,
+                   poisson: float = 0.3, viscosity: float = 0.0):
+    """A fixed-corotated solid :class:`~solver.state.Material` from Young's modulus E [Pa] and Poisson
+    ratio ν: μ = E / (2 (1 + ν)), λ = E ν / ((1 + ν)(1 − 2 ν)).
+
+    Raises :class:`~solver.errors.InputError` naming the parameter for E ≤ 0, ν ≤ 0 (λ must be
+    positive) or ν ≥ 0.5 (incompressible: λ infinite).
+    """
+    from .errors import InputError
+    from .state import Material
+
+    if not (np.isfinite(young) and young > 0):
+        raise InputError(f"material '{name}': Young's modulus (young) must be positive and finite, got {young}")
+    if not np.isfinite(poisson) or poisson >= 0.5:
+        raise InputError(f"material '{name}': Poisson ratio (poisson) must be below 0.5, got {poisson} "
+                         "(0.5 is incompressible and makes λ infinite)")
+    if poisson <= 0.0:
+        raise InputError(f"material '{name}': Poisson ratio (poisson) must be positive here (λ > 0), got {poisson}")
+    mu = young / (2.0 * (1.0 + poisson))
+    lam = young * poisson / ((1.0 + poisson) * (1.0 - 2.0 * poisson))
+    return Material(name=name, density=density, bulk=lam, kind="solid", mu=mu, viscosity=viscosity)
