@@ -6,9 +6,9 @@ import os as _os
 
 import numba as _numba
 
-# Numba's TBB layer slows down steadily over a run on these machines (kernel launches went from 0.1 ms
-# to 2 ms within 2000 steps); OpenMP stays flat and is ~100x faster for small scenes
-# (tools/bench_threading.py). Prefer it unless the user chose a layer.
+# Numba's TBB layer slows down steadily over a run on these machines: tools/bench_threading.py measured
+# 0.23 -> 5.4 ms per step within 2 s of a small 2D scene, while OpenMP stayed at 0.09 -> 0.08 ms
+# (workqueue 0.61 ms). Prefer OpenMP unless the user chose a layer.
 if "NUMBA_THREADING_LAYER" not in _os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in _os.environ:
     _numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
