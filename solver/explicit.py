@@ -113,12 +113,12 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
     ws.resize(p.n)
     g = model.grid
     d = g.dim
-    out = g.outside(p.x)
-    if out.size:
-        i = int(out[0])
+    if transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape) >= 0:
+        out = g.outside(p.x)
+        i = int(out[0]) if out.size else transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape)
         lo, hi = g.interior_bounds()
-        raise StepFailure(f"{out.size} particle(s) left the simulation domain at t = {t:.6g} s, first id "
-                          f"{int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
+        raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, first "
+                          f"id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
                           "enable walls or enlarge the domain")
     order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
                                                                transfer.BLOCK)

@@ -54,6 +54,21 @@ def bspline_weights(xi):
 
 
 @njit(cache=True)
+def first_outside(x, origin, inv_dx, shape):
+    """Index of the first particle whose B-spline stencil leaves the grid (or NaN position), else −1.
+
+    Valid particles have base node 0 <= floor(x/dx − 0.5) <= shape − 3 on every axis.
+    """
+    n, d = x.shape
+    for p in range(n):
+        for a in range(d):
+            xi = (x[p, a] - origin[a]) * inv_dx - 0.5
+            if not (xi >= 0.0 and xi < shape[a] - 2):
+                return p
+    return -1
+
+
+@njit(cache=True)
 def sort_particles(x, origin, inv_dx, shape, block):
     """Stable counting sort of particles by coloured block of their stencil base node.
 

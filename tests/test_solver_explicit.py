@@ -186,3 +186,13 @@ def test_bad_material_and_time_arguments_are_named():
         advance(Model(grid), p, 0.1, 0.1)
     with pytest.raises(InputError, match=r"t1 > t0"):
         advance(Model(grid), p, 0.0, float("nan"))
+
+
+def test_particle_leaving_the_domain_mid_run_stops_with_its_id():
+    dx = 0.05
+    grid = GridSpec.box((0.0, 0.0), (1.0, 1.0), dx)
+    p = block(2, (0.4, 0.4), (0.6, 0.6), dx)
+    p.v[:, 0] = 2.0
+    with pytest.raises(StepFailure, match=r"particle\(s\) left the simulation domain at t = 0\.1\d* s, first id \d+ at "
+                                          r"\[0\.9"):
+        advance(Model(grid, walls=None, gravity=(0.0, 0.0)), p, 0.0, 0.5)
