@@ -57,6 +57,8 @@ def surface_mesh(path: str):
 
 def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
     """Render ``surface.<frame>.png`` per frame and ``contact_sheet.png`` into ``out_dir``; returns paths."""
+    if not os.environ.get("DISPLAY"):  # headless: go straight to EGL instead of failing on X first
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
 
     files, (lo, hi) = surface_files(cache_root)

@@ -76,23 +76,38 @@ class ColliderSet:
     def _dense(self, fname: str, shape):
         if fname not in self._sdf:
             grids, _ = vdbio.read(f"{self.dir}/{fname}")
-            self._sdf = {fname: dense_sdf(grids["surface"], shape)}  # keep one pose in memory
+            if len(self._sdf) > 64:  # animated colliders with many poses: keep memory bounded
+                self._sdf.clear()
+            self._sdf[fname] = dense_sdf(grids["surface"], shape)
         return self._sdf[fname]
 
     def at(self, frame: int) -> tuple:
-        """Colliders for the interval [frame, frame + 1]."""
-        out = []
+        """Colliders for the interval [frame, frame + 1].
+
+        Static colliders with the same boundary condition and friction are merged into one
+        (union = pointwise min of their SDFs on the shared lattice), so the solver samples fewer grids.
+        """
+        out, static = [], {}
         for e in self.entries:
             mesh = self.meshes[e["name"]]
             k = mesh.pose_index(frame)
             fname = e["files"][min(k, len(e["files"]) - 1)]
+            sdf = self._dense(fname, tuple(e["shape"]))
+            if not mesh.animated:
+                g = static.setdefault((e["boundary"], e["friction"]), [e, sdf, []])
+                g[1] = np.minimum(g[1], sdf)
+                g[2].append(e["name"])
+                continue
             offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
             origin = np.asarray(e["origin"]) + offset
-            out.append(Collider(sdf=self._dense(fname, tuple(e["shape"])), origin=tuple(origin.tolist()),
-                                spacing=e["voxel"], boundary=e["boundary"], friction=e["friction"],
+            out.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=e["voxel"],
+                                boundary=e["boundary"], friction=e["friction"],
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"]))
-        return tuple(out)
+        merged = [Collider(sdf=sdf, origin=tuple(e["origin"]), spacing=e["voxel"], boundary=e["boundary"],
+                           friction=e["friction"], name=" + ".join(names))
+                  for e, sdf, names in static.values()]
+        return tuple(merged + out)
 
 
 def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:

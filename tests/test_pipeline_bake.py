@@ -318,3 +318,29 @@ def test_usd_stage_scene_with_animated_collider(tmp_path):
     out = Usd.Stage.Open(os.path.join(cache, "shot.usda"))
     x = np.asarray(UsdGeom.Points(out.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1004))
     assert len(x) > 50 and x[:, 2].max() < 0.3  # Z-up metres in the output
+
+
+def test_inflow_emitter_adds_particles_over_its_frames_with_stable_ids(tmp_path):
+    scene = tiny_scene(str(tmp_path), frames="1001-1005")
+    text = open(scene).read().replace('box = [0.1, 0.1, 0.1, 0.22, 0.22, 0.3]',
+                                      'box = [0.16, 0.16, 0.22, 0.24, 0.24, 0.3]\nmode = "inflow"\n'
+                                      'velocity = [0.0, 0.0, -1.0]\nstart_frame = 1001\nend_frame = 1003')
+    open(scene, "w").write(text)
+    cache = str(tmp_path / "cache")
+    bake(load_scene(scene), BakeOptions(cache=cache, threads=1))
+    stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
+    pts = UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles"))
+    n = [len(pts.GetIdsAttr().Get(f)) for f in range(1001, 1006)]
+    assert n[0] > 0 and n[0] < n[1] < n[2] and n[2] == n[3] == n[4], n
+    ids = list(pts.GetIdsAttr().Get(1005))
+    assert ids == list(range(n[4]))  # unique, contiguous, and the early ones kept their numbers
+    v = np.asarray(pts.GetVelocitiesAttr().Get(1001))
+    np.testing.assert_allclose(v, np.tile([0, 0, -1.0], (len(v), 1)))
+
+
+def test_force_reruns_the_stage_and_everything_after(baked, tmp_path):
+    scene, cache = copy_cache(baked, tmp_path)
+    ref = contents(cache)
+    summary = bake(load_scene(scene), BakeOptions(cache=cache, force=("surface",)))
+    assert [st for st, s in summary.items() if s["ran"]] == ["surface", "export"]
+    assert contents(cache) == ref

@@ -1,6 +1,8 @@
 """Scene TOML schema: defaults, parsing, and bad input with messages naming file and key."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from pipeline.errors import SceneError
@@ -94,3 +96,23 @@ def test_frame_ranges():
 def test_missing_scene_file(tmp_path):
     with pytest.raises(SceneError, match=r"nothere.toml: scene file not found"):
         load_scene(str(tmp_path / "nothere.toml"))
+
+
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets")
+
+
+@pytest.mark.parametrize("name", ["scenes/dam_break.toml", "scenes/pour.toml", "scenes/obj_rock.toml",
+                                  "scenes/inflow.toml", "usd/pour.usda"])
+def test_sample_scenes_load_and_import(name):
+    from pipeline.assets import import_scene
+
+    scene = load_scene(f"{ASSETS}/{name}")
+    desc = import_scene(scene)
+    assert desc.emitters and desc.dx > 0
+
+
+def test_dam_break_sample_is_the_default_scene():
+    from pipeline.stages import stage_keys
+
+    a, b = stage_keys(default_scene()), stage_keys(load_scene(f"{ASSETS}/scenes/dam_break.toml"))
+    assert {k: v[0] for k, v in a.items()} == {k: v[0] for k, v in b.items()}

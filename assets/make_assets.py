@@ -1,0 +1,89 @@
+"""Regenerate the sample USD and OBJ assets in this folder (run: .venv/bin/python assets/make_assets.py).
+
+* ``usd/pour.usda`` — Y-up, centimetre stage (as Houdini/Maya write): a glass tank (five closed slabs,
+  instanced from one prototype wall where possible), a paddle that slides through the frames
+  (animated collider, time-sampled translate), and a water block emitter (``marangoni:*`` attributes).
+  ``marangoni bake assets/usd/pour.usda`` bakes it directly.
+* ``obj/rock.obj`` — a closed, slightly irregular octahedron-ish rock (Y-up, metres), used as a
+  collider by ``scenes/obj_rock.toml``.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+QUADS = [0, 2, 3, 1, 4, 5, 7, 6, 0, 1, 5, 4, 2, 6, 7, 3, 0, 4, 6, 2, 1, 3, 7, 5]
+
+
+def box(stage, path, lo, hi):
+    m = UsdGeom.Mesh.Define(stage, path)
+    pts = [(x, y, z) for z in (lo[2], hi[2]) for y in (lo[1], hi[1]) for x in (lo[0], hi[0])]
+    m.CreatePointsAttr([Gf.Vec3f(*p) for p in pts])
+    m.CreateFaceVertexCountsAttr([4] * 6)
+    m.CreateFaceVertexIndicesAttr(QUADS)
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    return m
+
+
+def pour():
+    path = os.path.join(HERE, "usd", "pour.usda")
+    if os.path.exists(path):
+        os.unlink(path)
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.centimeters)
+    stage.SetStartTimeCode(1001)
+    stage.SetEndTimeCode(1024)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    # prototype wall (not rendered on its own: under an abstract class prim)
+    proto = stage.CreateClassPrim("/_proto_wall")
+    wall = box(stage, "/_proto_wall/slab", (-2, 0, -40), (0, 50, 40))
+    UsdPhysics.CollisionAPI.Apply(wall.GetPrim())
+    wall.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set("slip")
+    tank = UsdGeom.Xform.Define(stage, "/World/tank")
+    for i, x in enumerate((-40.0, 42.0)):  # two instanced side walls (x = -40 and x = +40)
+        w = UsdGeom.Xform.Define(stage, f"/World/tank/side{i}")
+        w.AddTranslateOp().Set(Gf.Vec3d(x, 0, 0))
+        w.GetPrim().GetInherits().AddInherit("/_proto_wall")
+        w.GetPrim().SetInstanceable(True)
+    floor = box(stage, "/World/tank/floor", (-42, -4, -42), (42, 0, 42))
+    UsdPhysics.CollisionAPI.Apply(floor.GetPrim())
+    for name, z in (("front", -42.0), ("back", 40.0)):
+        b = box(stage, f"/World/tank/{name}", (-40, 0, z), (40, 50, z + 2))
+        UsdPhysics.CollisionAPI.Apply(b.GetPrim())
+    paddle = box(stage, "/World/paddle", (-3, 2, -30), (3, 30, 30))
+    UsdPhysics.CollisionAPI.Apply(paddle.GetPrim())
+    paddle.GetPrim().CreateAttribute("marangoni:friction", Sdf.ValueTypeNames.Float).Set(0.2)
+    op = paddle.AddTranslateOp()
+    op.Set(Gf.Vec3d(25, 0, 0), 1001)
+    op.Set(Gf.Vec3d(5, 0, 0), 1024)
+    water = box(stage, "/World/water", (-36, 2, -36), (-12, 30, 36))
+    p = water.GetPrim()
+    p.CreateAttribute("marangoni:emitter", Sdf.ValueTypeNames.Bool).Set(True)
+    p.CreateAttribute("marangoni:material", Sdf.ValueTypeNames.Token).Set("water")
+    p.CreateAttribute("marangoni:velocity", Sdf.ValueTypeNames.Float3).Set(Gf.Vec3f(50, 0, 0))  # cm/s
+    stage.GetRootLayer().Save()
+
+
+def rock():
+    rng = np.random.default_rng(7)
+    v = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], float)
+    v *= 0.12 * (1 + 0.15 * rng.random((6, 1)))
+    f = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    with open(os.path.join(HERE, "obj", "rock.obj"), "w") as fh:
+        fh.write("# Marangoni sample collider: closed rock, Y-up, metres\n")
+        for p in v:
+            fh.write("v %.6f %.6f %.6f\n" % tuple(p))
+        for t in f:
+            fh.write("f %d %d %d\n" % tuple(i + 1 for i in t))
+
+
+if __name__ == "__main__":
+    pour()
+    rock()
