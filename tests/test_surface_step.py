@@ -1,0 +1,109 @@
+"""Explicit stepping with surface tension (solver.surface_step): a 2D square drop rounds to a circle of
+radius L/√π and stays stable; a drop with a k gradient in zero gravity keeps its centre of mass while
+its surface flows toward higher k (Marangoni)."""
+import numpy as np
+import pytest
+
+from conftest import lattice
+from solver import GridSpec, Material, Model, Particles
+from solver.surface_particles import sample_surface
+from solver.surface_step import capillary_dt, step
+
+
+def _enclosed(S):
+    """Area (2D) enclosed by the surface particles: A = (1/d) Σ_r (s_r · n_r) dA_r (divergence theorem,
+    exact for a closed polygon), and the radius of the circle with that area."""
+    A = float(np.sum(np.sum(S.s * S.n, axis=1) * S.dA)) / 2.0
+    return A, np.sqrt(A / np.pi)
+
+
+def _roundness(p, dx):
+    S = sample_surface(p.x, dx)
+    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    r = np.linalg.norm(S.s - com, axis=1)
+    return S, float(r.std() / r.mean())
+
+
+def _square_to_circle(dx, n, L_cells, T, eta, k=1.0, rho=1000.0, bulk=1e3):
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    L = L_cells * dx
+    c = np.full(2, n * dx / 2)
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), rho, vol0=(dx / 2) ** 2)
+    model = Model(grid, materials=(Material(density=rho, bulk=bulk, viscosity=eta),), gravity=(0.0, 0.0),
+                  walls=None)
+    dt = min(0.5 * capillary_dt(rho, dx, k), 0.8 * rho * dx * dx / (8 * eta), 0.5 * dx / model.max_sound_speed)
+    steps = int(np.ceil(T / dt))
+    S0, round0 = _roundness(p, dx)
+    A0, _ = _enclosed(S0)
+    vmax = []
+    t = 0.0
+    for i in range(steps):
+        p, info = step(model, p, dt, t, k)
+        t += dt
+        vmax.append(info["max_speed"])
+    S1, round1 = _roundness(p, dx)
+    return p, L, A0, S1, round0, round1, np.array(vmax)
+
+
+def test_square_drop_rounds_to_a_circle_and_stays_stable():
+    """L = 16 dx square, k = 1 N/m, explicit steps at half the capillary limit, 1.5 capillary-viscous
+    times: the contour becomes round (radius spread 10 % → < 1 %), its radius is L/√π within 2 %
+    (the level set sits ~0.5 % inside the particle boundary and the Laplace pressure compresses the
+    drop by k/(Rλ) ≈ 0.7 %), and the motion decays."""
+    dx = 1.0 / 64
+    p, L, A0, S1, round0, round1, vmax = _square_to_circle(dx, 40, 16, 1.5, eta=5.0)
+    assert np.isfinite(p.x).all() and np.isfinite(p.v).all()
+    A1, R1 = _enclosed(S1)
+    print(f"roundness {round0:.3f} -> {round1:.4f}; R = {R1:.5f} m vs L/sqrt(pi) = {L / np.sqrt(np.pi):.5f} m; "
+          f"vmax peak {vmax.max():.3g}, final {vmax[-1]:.3g} m/s")
+    assert round0 > 0.08 and round1 < 0.01
+    assert R1 == pytest.approx(L / np.sqrt(np.pi), rel=0.02)
+    assert vmax[-1] < 0.2 * vmax.max()
+    P = (p.mass[:, None] * p.v).sum(0)
+    assert np.abs(P).max() < 1e-12 * p.mass.sum() * vmax.max()
+
+
+@pytest.mark.slow
+def test_square_drop_radius_within_one_percent_at_higher_resolution():
+    """Full version: L = 32 dx; the final radius (of the contour, corrected by the mean J of the
+    compressed drop) is within 1 % of L/√π."""
+    dx = 1.0 / 128
+    p, L, A0, S1, round0, round1, vmax = _square_to_circle(dx, 64, 32, 2.5, eta=5.0)
+    A1, R1 = _enclosed(S1)
+    J = np.average(p.J, weights=p.vol0)
+    R_incompressible = R1 / np.sqrt(J)
+    print(f"roundness {round0:.3f} -> {round1:.4f}; R = {R1:.5f} (J-corrected {R_incompressible:.5f}) vs "
+          f"L/sqrt(pi) = {L / np.sqrt(np.pi):.5f}")
+    assert round1 < 0.005
+    assert R_incompressible == pytest.approx(L / np.sqrt(np.pi), rel=0.01)
+
+
+def test_marangoni_drop_keeps_its_centroid_and_flows_toward_higher_k():
+    """Zero gravity, k = k0 (1 + 0.5 (x − c_x)/R): the net force is zero, so the centre of mass stays
+    put (to round-off), while the surface (top and bottom caps) moves toward +x (higher k) and the
+    middle returns toward −x."""
+    dx = 1.0 / 64
+    n = 40
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    R = 10 * dx
+    c = np.full(2, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
+    eta = 2.0
+    model = Model(grid, materials=(Material(bulk=1e3, viscosity=eta),), gravity=(0.0, 0.0), walls=None)
+    k = lambda s, t: 1.0 * (1 + 0.5 * (s[:, 0] - c[0]) / R)   # noqa: E731
+    dt = min(0.5 * capillary_dt(1000.0, dx, 1.5), 0.8 * 1000 * dx * dx / (8 * eta))
+    com0 = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    t = 0.0
+    for i in range(40):
+        p, info = step(model, p, dt, t, k)
+        t += dt
+    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    rel = p.x - com
+    caps = np.abs(rel[:, 1]) > 0.6 * R
+    mid = np.abs(rel[:, 1]) < 0.3 * R
+    vcap, vmid = p.v[caps, 0].mean(), p.v[mid, 0].mean()
+    print(f"centroid shift {np.abs(com - com0).max() / dx:.1e} dx; surface v_x {vcap:.3e}, middle {vmid:.3e} m/s")
+    assert np.abs(com - com0).max() < 1e-10 * dx
+    assert vcap > 0.05 * info["max_speed"] and vmid < -0.05 * info["max_speed"]
+    assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-12 * p.mass.sum() * info["max_speed"]
