@@ -297,10 +297,25 @@ class Problem:
             Dc = np.einsum("nij,njk,nkl->nil", P, D[self.cnode], P)
             Dc += np.broadcast_to(np.eye(self.d), P.shape) - P
             D[self.cnode] = Dc
-        Minv = np.linalg.inv(D)
+        Minv = _inv_blocks(D)
         if self.cnode.size:
             Minv[self.cnode] = np.einsum("nij,njk,nkl->nil", self.cP, Minv[self.cnode], self.cP)
         return Minv
+
+
+def _inv_blocks(A: np.ndarray) -> np.ndarray:
+    """Inverse of each 2×2 or 3×3 block of A (n, d, d) by cofactors (vectorised, no LAPACK call)."""
+    if A.shape[1] == 2:
+        a, b, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+        det = a * d - b * c
+        out = np.empty_like(A)
+        out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d, -b, -c, a
+        return out / det[:, None, None]
+    c0 = np.cross(A[:, 1], A[:, 2])
+    c1 = np.cross(A[:, 2], A[:, 0])
+    c2 = np.cross(A[:, 0], A[:, 1])
+    det = (A[:, 0] * c0).sum(axis=1)
+    return np.stack([c0, c1, c2], axis=2) / det[:, None, None]
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
