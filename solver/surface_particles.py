@@ -638,6 +638,33 @@ def isocontour(phi: np.ndarray, origin: np.ndarray, h: float):
     return s, n, dA
 
 
+def merge_facets_per_cell(s, n, dA, origin, h):
+    """One surface particle per level-set cell instead of one per facet (fewer quadrature points:
+    marching tetrahedra makes ~4 triangles per cut cube). Per cell: dA = Σ dA_f, n = Σ n_f dA_f
+    normalised, s = Σ s_f dA_f / dA (the facets' centroids lie in their cell). Exact total area at
+    F̂ = I; the cell's facets are treated as one plane piece under deformation.
+    Returns (s, n, dA) ordered by cell index."""
+    s = np.asarray(s, np.float64)
+    if s.shape[0] == 0:
+        return s, n, dA
+    cell = np.floor((s - np.asarray(origin)) / h).astype(np.int64)
+    cell -= cell.min(axis=0)
+    dims = cell.max(axis=0) + 1
+    key = np.ravel_multi_index(tuple(cell.T), tuple(dims))
+    uniq, inv = np.unique(key, return_inverse=True)
+    m = uniq.shape[0]
+    A = np.zeros(m)
+    np.add.at(A, inv, dA)
+    S = np.zeros((m, s.shape[1]))
+    np.add.at(S, inv, s * dA[:, None])
+    Nv = np.zeros((m, s.shape[1]))
+    np.add.at(Nv, inv, n * dA[:, None])
+    ln = np.linalg.norm(Nv, axis=1)
+    keep = ln > 1e-12 * A
+    return (np.ascontiguousarray(S[keep] / A[keep, None]), np.ascontiguousarray(Nv[keep] / ln[keep, None]),
+            np.ascontiguousarray(A[keep]))
+
+
 def evaluate_k(k, s: np.ndarray, t: float = 0.0) -> np.ndarray:
     """Surface tension coefficient per surface particle, (R,) [N/m].
 
@@ -655,13 +682,14 @@ def evaluate_k(k, s: np.ndarray, t: float = 0.0) -> np.ndarray:
 
 def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: float | None = None,
                    h: float | None = None, method: str = "smooth", support: float | None = None,
-                   anchor=None) -> SurfaceParticles:
+                   anchor=None, per_cell: bool = False) -> SurfaceParticles:
     """Surface particles of the particle cloud x (N, d) [m] for an MPM grid of spacing dx [m].
 
     Parameters (lengths in m): ``radius`` r of the particle level set (default dx/2, the particle
     spacing at 2 particles per cell per axis); ``h`` level-set spacing,
     ≤ dx (default dx/2); ``method`` "smooth" (Zhu & Bridson 2005, default) or "union" (union of spheres);
-    ``support`` smoothing kernel radius (default 4 r = 2 dx); ``k`` number or callable k(s, t) [N/m], see
+    ``support`` smoothing kernel radius (default 4 r = 2 dx); ``per_cell`` one surface particle per
+    level-set cell (:func:`merge_facets_per_cell`) instead of one per facet; ``k`` number or callable k(s, t) [N/m], see
     :func:`evaluate_k`.
 
     Measured on a disc/ball of radius R = 10 dx filled at 2 particles per cell per axis
@@ -678,5 +706,7 @@ def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: floa
         raise InputError(f"level-set spacing h = {h} must be in (0, dx = {dx}]")
     phi, origin = particle_level_set(x, radius, h, anchor=anchor, method=method, support=support)
     s, n, dA = isocontour(phi, origin, h)
+    if per_cell:
+        s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
     parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
     return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t))

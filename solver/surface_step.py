@@ -37,6 +37,9 @@ class SurfaceOptions:
     """How surface particles are made (lengths in units of dx; see :func:`sample_surface`).
 
     method : "smooth" or "union" level set; radius, h, support : in dx (support None = 4 radius);
+    per_cell : one surface particle per level-set cell rather than per facet; None = automatic, on in
+    3D (marching tetrahedra makes ~6x more triangles than cut cells; same area to 0.03 % on a ball of
+    R = 10 dx, ``tests/test_surface_particles.py``), off in 2D (segments ≈ cells);
     resampling : "conservative" (Chen et al. 2021) or "massless" (Hyde et al. 2020).
     """
 
@@ -44,6 +47,7 @@ class SurfaceOptions:
     radius: float = 0.5
     h: float = 0.5
     support: float | None = None
+    per_cell: bool | None = None
     resampling: str = CONSERVATIVE
 
 
@@ -60,14 +64,22 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | Non
 
     k : surface tension coefficient [N/m], a number or a callable k(s (R, d), t) -> (R,).
     The particle order of the result is that of ``p`` (merged children sit on their parents' rows).
-    info: ``surface`` (the :class:`SurfaceParticles`), ``max_speed`` [m/s].
+    info: ``surface`` (the :class:`SurfaceParticles`, None when k == 0), ``max_speed`` [m/s].
+    A constant k == 0 runs the plain explicit step (:func:`solver.explicit.step`) with no surface work.
     """
+    if not callable(k) and float(k) == 0.0:
+        # no surface tension in this scene: skip the level set and the resampling entirely
+        from .explicit import step as plain_step
+        q = p.copy()
+        vmax = plain_step(model, q, dt, t, ws)
+        return q, {"surface": None, "max_speed": vmax}
     g = model.grid
     d = g.dim
     dx = g.dx
     surf = sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
                           support=None if opts.support is None else opts.support * dx,
-                          anchor=np.asarray(g.origin))
+                          anchor=np.asarray(g.origin),
+                          per_cell=(d == 3) if opts.per_cell is None else bool(opts.per_cell))
     q, smap = split(p, surf.s, surf.parent, dx, opts.resampling)
     if ws is None:
         ws = Workspace(model, q.n, q.x.dtype)

@@ -122,3 +122,17 @@ def test_k_from_a_callable_of_position_and_time():
         sp.evaluate_k(lambda s, t: np.full(len(s), np.nan), s)
     with pytest.raises(InputError):
         sp.sample_surface(np.zeros((3, 2)), 0.1, h=0.2)
+
+
+def test_one_surface_particle_per_cell_keeps_the_area():
+    """Ball of R = 10 dx, h = dx/2: merging the facets of each cut cube into one surface particle
+    cuts the count ~6x (measured 44676 -> 7418) with the same total area and outward normals."""
+    dx = 0.01
+    x, c = _filled_ball(3, 10 * dx, dx)
+    S1 = sp.sample_surface(x, dx)
+    S2 = sp.sample_surface(x, dx, per_cell=True)
+    assert S2.n_surface * 4 < S1.n_surface
+    assert S2.total_area() == pytest.approx(S1.total_area(), rel=1e-12)
+    assert np.allclose(np.linalg.norm(S2.n, axis=1), 1.0)
+    r = np.linalg.norm(S2.s - c, axis=1)
+    assert (np.sum(S2.n * (S2.s - c), axis=1) / r > 0.95).all()
