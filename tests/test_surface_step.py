@@ -107,3 +107,35 @@ def test_marangoni_drop_keeps_its_centroid_and_flows_toward_higher_k():
     assert np.abs(com - com0).max() < 1e-10 * dx
     assert vcap > 0.05 * info["max_speed"] and vmid < -0.05 * info["max_speed"]
     assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-12 * p.mass.sum() * info["max_speed"]
+
+
+def test_cube_drop_starts_rounding_in_3d_with_momentum_conserved():
+    """3D, L = 8 dx cube, k = 1 N/m, one surface particle per cut cell: 30 explicit steps round it
+    (radius spread 0.109 → < 0.05) with linear momentum zero to round-off."""
+    dx = 1.0 / 32
+    n = 24
+    grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
+    L = 8 * dx
+    c = np.full(3, n * dx / 2)
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 3)
+    eta, k = 2.0, 1.0
+    model = Model(grid, materials=(Material(bulk=1e3, viscosity=eta),), gravity=(0.0,) * 3, walls=None)
+    dt = min(0.5 * capillary_dt(1000.0, dx, k), 0.8 * 1000 * dx * dx / (12 * eta), 0.5 * dx)
+    com0 = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+
+    def spread(q):
+        S = sample_surface(q.x, dx, per_cell=True)
+        r = np.linalg.norm(S.s - (q.mass[:, None] * q.x).sum(0) / q.mass.sum(), axis=1)
+        return r.std() / r.mean()
+
+    s0 = spread(p)
+    t = 0.0
+    for i in range(30):
+        p, info = step(model, p, dt, t, k)
+        t += dt
+    s1 = spread(p)
+    print(f"3D cube radius spread {s0:.3f} -> {s1:.3f}")
+    assert np.isfinite(p.v).all() and s0 > 0.1 and s1 < 0.05
+    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    assert np.abs(com - com0).max() < 1e-10 * dx
+    assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-12 * p.mass.sum() * info["max_speed"]
