@@ -36,6 +36,23 @@ def read_bake(cache_root: str) -> dict:
         return json.load(f)
 
 
+def collider_meshes(cache_root: str) -> list:
+    """[(PolyData of the first pose, entry)] of the latest bake's colliders (for context in previews)."""
+    doc = read_bake(cache_root)
+    vdir = os.path.join(cache_root, "voxelize", doc["keys"]["voxelize"][:12])
+    path = os.path.join(vdir, "colliders.json")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        entries = json.load(f)["colliders"]
+    out = []
+    for e in entries:
+        m = surface_mesh(os.path.join(vdir, e["files"][0]))
+        if m is not None:
+            out.append((m, e))
+    return out
+
+
 def surface_mesh(path: str):
     """``pyvista.PolyData`` of the zero isosurface of the ``surface`` grid in ``path`` (or None)."""
     import pyvista as pv
@@ -72,11 +89,24 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
     centre, ext = (lo + hi) / 2, float(np.max(hi - lo))
     camera = [tuple(centre + np.array([1.6, -2.2, 1.3]) * ext), tuple(centre), (0, 0, 1)]
     written = []
+    colliders = collider_meshes(cache_root)
+    first = min(files)
     pl = pv.Plotter(off_screen=True, window_size=list(size))
     for f, path in files.items():
         pl.clear()
         pl.set_background("white")
         pl.add_mesh(box, style="wireframe", color="gray")
+        for mesh, e in colliders:
+            if len(e["files"]) > 1:  # per-pose files: show the pose of this frame
+                k = min(max(f - first, 0), len(e["files"]) - 1)
+                mesh = surface_mesh(os.path.join(os.path.dirname(path), "..", "..", "voxelize",
+                                                 read_bake(cache_root)["keys"]["voxelize"][:12], e["files"][k]))
+                if mesh is None:
+                    continue
+            elif e["offsets"]:
+                k = min(max(f - first, 0), len(e["offsets"]) - 1)
+                mesh = mesh.translate(e["offsets"][k], inplace=False)
+            pl.add_mesh(mesh, color=(0.6, 0.6, 0.6), opacity=0.5)
         mesh = surface_mesh(path)
         if mesh is not None:
             pl.add_mesh(mesh, color=(0.25, 0.5, 0.9), smooth_shading=True, specular=0.4)

@@ -178,6 +178,8 @@ def run_voxelize(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, key: str)
             offsets = [(mat[3, :3] - t0).tolist() for mat in m.matrices] if m.animated else []
         for f, name in zip(poses, names):
             g = voxelize.mesh_level_set(m, f, origin, voxel, cfg.half_width)
+            if f == poses[0]:
+                voxelize.check_resolved(g, m, shape)
             vdbio.write(sd.file(name), [g], {"frame": f, "dx": voxel, "cache_key": key[:12],
                                              "source": m.source, "prim": m.name})
         files += names

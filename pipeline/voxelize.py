@@ -19,6 +19,7 @@ its centroid (rotation inside one frame is not represented).
 """
 from __future__ import annotations
 
+import logging
 import re
 
 import numpy as np
@@ -26,6 +27,8 @@ from scipy import ndimage
 
 from . import vdb as vdbio
 from .geometry import MeshDesc
+
+log = logging.getLogger(__name__)
 
 
 def safe_name(name: str) -> str:
@@ -72,3 +75,23 @@ def collider_velocity(mesh: MeshDesc, frame: int, fps: float) -> tuple:
     c0 = mesh.world_points(frame).mean(axis=0)
     c1 = mesh.world_points(frame + 1).mean(axis=0)
     return tuple(float(v) for v in (c1 - c0) * fps)
+
+
+def check_resolved(grid, mesh: MeshDesc, shape) -> int:
+    """Warn when a collider is too thin for the voxel lattice; returns its inside-voxel count.
+
+    A slab thinner than about one voxel may have no sample inside it, so the solver would see only
+    positive distances and particles could pass through. Compares the inside voxel count with the
+    mesh volume / voxel volume.
+    """
+    import trimesh
+
+    h = vdbio.voxel_size(grid)
+    inside = int((vdbio.to_dense(grid, (0, 0, 0), shape) < 0).sum())
+    vol = abs(float(trimesh.Trimesh(mesh.world_points(), mesh.triangles, process=True).volume))
+    expect = vol / h ** 3
+    if expect >= 1 and inside < 0.5 * expect:
+        log.warning("voxelize: collider '%s' (%s) is thin for the %.3g m voxels (%d of ~%d voxels inside): "
+                    "liquid may leak through it; raise [voxelize] oversample or make it at least 2 grid "
+                    "cells thick", mesh.name, mesh.source, h, inside, int(expect))
+    return inside

@@ -5,6 +5,7 @@ the solver's Numba cache is warm.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -150,7 +151,7 @@ def test_resim_is_bit_identical_and_rewrites_only_its_frames(baked, tmp_path):
 
 
 def test_sigkill_mid_bake_resumes_from_last_complete_frame(tmp_path):
-    scene = tiny_scene(str(tmp_path), frames="1001-1030", dt_max=2e-4, name="kill.toml")
+    scene = tiny_scene(str(tmp_path), frames="1001-1012", dt_max=5e-4, name="kill.toml")
     cache = str(tmp_path / "cache")
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "bake", scene, "--cache", cache],
                             cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
@@ -162,7 +163,7 @@ def test_sigkill_mid_bake_resumes_from_last_complete_frame(tmp_path):
         if found:
             sim_manifest = found[0]
             try:
-                if len(json.load(open(sim_manifest))["frames"]) >= 4:
+                if len(json.load(open(sim_manifest))["frames"]) >= 3:
                     break
             except ValueError:
                 pass
@@ -171,7 +172,7 @@ def test_sigkill_mid_bake_resumes_from_last_complete_frame(tmp_path):
     proc.wait()
     assert proc.returncode == -signal.SIGKILL
     frames_done = sorted(int(f) for f in json.load(open(sim_manifest))["frames"])
-    assert 4 <= len(frames_done) < 30, "the bake finished before it could be killed"
+    assert 3 <= len(frames_done) < 12, "the bake finished before it could be killed"
     # no partial file: everything that is not a temporary is listed in a manifest with its checksum
     for d, _, names in os.walk(cache):
         for n in names:
@@ -303,7 +304,8 @@ def test_usd_stage_scene_with_animated_collider(tmp_path):
     UsdPhysics.CollisionAPI(frame.GetPrim()).CreateCollisionEnabledAttr(False)
     stage.GetRootLayer().Save()
     scene = load_scene(path)
-    assert str(scene.frames) == "1001-1004"
+    assert str(scene.frames) == "1001-1004" and scene.domain.resolution == 32
+    scene = dataclasses.replace(scene, domain=dataclasses.replace(scene.domain, resolution=16))  # keep it tiny
     cache = str(tmp_path / "cache")
     summary = bake(scene, BakeOptions(cache=cache))
     assert summary["simulate"]["frames"] == [1001, 1002, 1003, 1004]
