@@ -108,7 +108,6 @@ def cmd_bake(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .cache import StageDir  # noqa: F401  (documents what is read)
     from .preview import read_bake
     from .stages import STAGES
 

@@ -170,7 +170,7 @@ class Inflow:
 
 
 def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: int, resim_from: int | None,
-        threads: int | None, progress=None) -> list:
+        threads: int | None, progress=None, frame_level: int = logging.INFO) -> list:
     """Make checkpoints ``first..last`` exist in ``sd``; returns the frames computed.
 
     ``resim_from``: recompute frames >= this one (up to ``last``) from the checkpoint before it.
@@ -196,7 +196,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]
-        log.info("simulate frame %d: %d particles emitted", first, p.n)
+        log.log(frame_level, "simulate frame %d: %d particles emitted", first, p.n)
         if progress:
             progress.update(1)
     else:
@@ -219,7 +219,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         p, next_id = inflow.add(p, f, next_id)
         _save(sd, p, f, t1, next_id)
         computed.append(f)
-        log.info("simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
+        log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
                  f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
         if progress:
             progress.update(1)

@@ -9,8 +9,6 @@ export frames also record the checksum of the upstream data they were made from.
 """
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import json
 import logging
 import os
@@ -22,7 +20,7 @@ import numpy as np
 
 from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
 from . import usd_import, vdb as vdbio, voxelize
-from .cache import StageDir, sha256_bytes, sha256_file
+from .cache import StageDir, sha256_file
 from .errors import SceneError
 from .scene import FrameRange, Scene
 
@@ -312,6 +310,7 @@ def bake(scene: Scene, opts: BakeOptions) -> dict:
 
 def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dict:
     keys = stage_keys(scene)
+    flvl = logging.DEBUG if opts.progress else logging.INFO  # per-frame lines, unless a bar shows them
     force = set()
     for st in opts.force:
         if st not in STAGES:
@@ -344,7 +343,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     bar = _Progress(opts.progress, todo, "simulate")
     try:
         done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, frames.end, resim_from,
-                            opts.threads, bar)
+                            opts.threads, bar, flvl)
     finally:
         bar.close()
     summary["simulate"].update(ran=bool(done), frames=done)
@@ -364,7 +363,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
         for f in todo:
             t = time.perf_counter()
             grids = run_surface_frame(sdir, sim, scene, desc, f, sdir.key)
-            log.info("surface frame %d: %s, %d active voxels, %.2f s", f, ", ".join(g.name for g in grids),
+            log.log(flvl, "surface frame %d: %s, %d active voxels, %.2f s", f, ", ".join(g.name for g in grids),
                      grids[0].activeVoxelCount(), time.perf_counter() - t)
             bar.update()
         bar.close()
@@ -377,7 +376,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     bar = _Progress(opts.progress, len(todo), "export")
     for f in todo:
         run_export_frame(edir, sim, scene, f)
-        log.info("export frame %d: %s", f, points_name(f))
+        log.log(flvl, "export frame %d: %s", f, points_name(f))
         bar.update()
     bar.close()
     top = write_top_level(scene, dirs, root)

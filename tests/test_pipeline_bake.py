@@ -20,7 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdVol
 
 from pipeline import cli, vdb
 from pipeline.cache import is_tmp, sha256_file
-from pipeline.scene import load_scene, parse_frames
+from pipeline.scene import load_scene
 from pipeline.stages import BakeOptions, bake
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

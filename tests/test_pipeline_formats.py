@@ -6,11 +6,10 @@ import os
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdGeom, UsdVol
+from pxr import Usd, UsdGeom, UsdVol
 
 from pipeline import cache, emit, surface, usd_export, vdb, voxelize
 from pipeline.errors import CacheError
-from pipeline.geometry import MeshDesc
 from pipeline.obj_import import box_mesh
 from pipeline.scene import SurfaceConfig
 from pipeline.simulate import particles_from, state_arrays
