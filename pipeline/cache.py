@@ -216,6 +216,14 @@ class StageDir:
         return bool(self.manifest.get("complete")) and all(
             os.path.exists(self.file(n)) for n in self.manifest.get("files", {}))
 
+    def verify(self) -> bool:
+        """True when every file listed under ``files`` exists and matches its sha256."""
+        for name, digest in self.manifest.get("files", {}).items():
+            p = self.file(name)
+            if not os.path.exists(p) or sha256_file(p) != digest:
+                return False
+        return True
+
     def set_complete(self, files: dict) -> None:
         self.manifest["files"] = dict(files)
         self.manifest["complete"] = True

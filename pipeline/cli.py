@@ -82,10 +82,14 @@ def cmd_bake(args) -> int:
     from .scene import load_scene, parse_frames
     from .stages import BakeOptions, bake
 
-    if args.threads is not None and args.threads < 1:
+    if args.threads is not None:
+        import numba
+
         from .errors import SceneError
 
-        raise SceneError(f"--threads must be >= 1, got {args.threads}")
+        if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
+            raise SceneError(f"--threads must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the Numba "
+                             f"thread pool; set NUMBA_NUM_THREADS to raise it), got {args.threads}")
     scene = load_scene(args.scene)
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     progress = sys.stderr.isatty() and not args.quiet

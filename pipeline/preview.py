@@ -9,7 +9,7 @@ import numpy as np
 
 from . import vdb as vdbio
 from .cache import atomic_writer
-from .errors import CacheError
+from .errors import CacheError, SceneError
 
 
 def surface_files(cache_root: str) -> tuple:
@@ -31,7 +31,8 @@ def surface_files(cache_root: str) -> tuple:
 def read_bake(cache_root: str) -> dict:
     p = os.path.join(cache_root, "bake.json")
     if not os.path.exists(p):
-        raise CacheError(f"{cache_root}: not a Marangoni cache (no bake.json); run 'marangoni bake' first")
+        raise SceneError(f"{cache_root}: not a Marangoni cache (no bake.json); run 'marangoni bake' first "
+                         "or give the --cache folder it used")
     with open(p) as f:
         return json.load(f)
 

@@ -324,8 +324,10 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     def once(st, fn, *args):
         sd = dirs[st]
         if sd.complete:
-            log.info("%s: up to date (%s)", st, sd.key[:12])
-            return
+            if sd.verify():
+                log.info("%s: up to date (%s)", st, sd.key[:12])
+                return
+            log.warning("%s: an output in %s failed its checksum; recomputing the stage", st, sd.path)
         t = time.perf_counter()
         fn(sd, *args)
         summary[st]["ran"] = True

@@ -346,3 +346,22 @@ def test_force_reruns_the_stage_and_everything_after(baked, tmp_path):
     summary = bake(load_scene(scene), BakeOptions(cache=cache, force=("surface",)))
     assert [st for st, s in summary.items() if s["ran"]] == ["surface", "export"]
     assert contents(cache) == ref
+
+
+def test_corrupted_stage_output_is_recomputed(baked, tmp_path, capsys):
+    scene, cache = copy_cache(baked, tmp_path)
+    ref = contents(cache)
+    doc = json.load(open(os.path.join(cache, "bake.json")))
+    p = os.path.join(cache, "emit", doc["keys"]["emit"][:12], "particles.npz")
+    open(p, "r+b").write(b"garbage")
+    assert cli.main(["bake", scene, "--cache", cache]) == 0
+    assert "emit: an output in" in capsys.readouterr().err
+    assert contents(cache) == ref
+
+
+def test_cli_threads_and_cache_arguments(tmp_path, capsys):
+    scene = tiny_scene(str(tmp_path))
+    assert cli.main(["bake", scene, "--cache", str(tmp_path / "c"), "--threads", "100000"]) == 2
+    assert "--threads must be between 1 and" in capsys.readouterr().err
+    assert cli.main(["info", str(tmp_path / "empty")]) == 2
+    assert "not a Marangoni cache (no bake.json)" in capsys.readouterr().err
