@@ -37,9 +37,19 @@ any extra term, and no curvature is ever computed.
 
     f_i = −∂Ψ/∂x̂_i |_{x̂=x} = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r)   [N]
 
-Grid arrays are dense, node-major ``(nx, ny[, nz], d)`` float64 with nodes at ``origin + i dx``
-(the layout of ``G[..., 1:]`` in :mod:`solver.transfer`). Kernels are serial ``@njit(cache=True)``
-with a fixed accumulation order (deterministic; surface work is small next to the bulk transfers).
+Two equivalent forms:
+
+* :class:`SurfaceEnergy` works on dense, node-major grid arrays ``(nx, ny[, nz], d)`` float64 with
+  nodes at ``origin + i dx`` (the layout of ``G[..., 1:]`` in :mod:`solver.transfer`): value,
+  gradient, linearize + Hessian-vector product, explicit force. Self-contained, used by the explicit
+  step and the finite-difference tests.
+* :class:`SurfaceTerm` is the per-point form that matches :class:`solver.implicit.Problem`'s other
+  energies: functions of L_r = ∇v̂(s_r) (psi_r, S_r = ∂psi_r/∂L_r, ∂²psi/∂L² : dL, node-diagonal
+  blocks), to be composed with that integrator's stencil table / gather / coloured scatter over its
+  compact active nodes (``tests/test_surface_energy.py`` checks that the two forms agree).
+
+Kernels are serial ``@njit(cache=True)`` with a fixed accumulation order (deterministic; surface work
+is small next to the bulk transfers).
 """
 from __future__ import annotations
 
@@ -268,6 +278,50 @@ def _skew(M, r0, c0, s, x0, x1, x2):
 
 
 @njit(cache=True)
+def _block3(a0, a1, a2, b0, b1, b2, wk, project, Hr):
+    """Hr (6, 6) = ∂²(wk |a × b|)/∂(a, b)², PSD-projected when ``project`` (see module docstring)."""
+    w0 = a1 * b2 - a2 * b1
+    w1 = a2 * b0 - a0 * b2
+    w2 = a0 * b1 - a1 * b0
+    lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if lw <= 0.0:
+        Hr[:, :] = 0.0
+        return
+    h = (w0 / lw, w1 / lw, w2 / lw)
+    M = np.zeros((3, 6))
+    _skew(M, 0, 0, -1.0, b0, b1, b2)
+    _skew(M, 0, 3, 1.0, a0, a1, a2)
+    P = np.empty((3, 3))
+    for x in range(3):
+        for y in range(3):
+            P[x, y] = (1.0 if x == y else 0.0) - h[x] * h[y]
+    c = wk / lw
+    for x in range(6):
+        for y in range(6):
+            acc = 0.0
+            for u in range(3):
+                for v in range(3):
+                    acc += M[u, x] * P[u, v] * M[v, y]
+            Hr[x, y] = c * acc
+    X = np.zeros((6, 6))
+    _skew(X, 0, 3, -wk, h[0], h[1], h[2])
+    _skew(X, 3, 0, wk, h[0], h[1], h[2])
+    for x in range(6):
+        for y in range(6):
+            Hr[x, y] += X[x, y]
+    if project:
+        lam, Q = np.linalg.eigh(Hr.copy())
+        if lam[0] < 0.0:
+            for x in range(6):
+                for y in range(6):
+                    acc = 0.0
+                    for e in range(6):
+                        if lam[e] > 0.0:
+                            acc += Q[x, e] * lam[e] * Q[y, e]
+                    Hr[x, y] = acc
+
+
+@njit(cache=True)
 def hessian_blocks_3d(s, n, wk, origin, dx, dt, vhat, project):
     """Per-surface-particle Hessian blocks (R, 6, 6) [N] w.r.t. (a1, a2) = (F̂ t1, F̂ t2):
 
@@ -278,8 +332,6 @@ def hessian_blocks_3d(s, n, wk, origin, dx, dt, vhat, project):
     inv_dx = 1.0 / dx
     R = s.shape[0]
     H = np.zeros((R, 6, 6))
-    M = np.zeros((3, 6))
-    P = np.empty((3, 3))
     for r in range(R):
         bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
         by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
@@ -316,38 +368,7 @@ def hessian_blocks_3d(s, n, wk, origin, dx, dt, vhat, project):
         lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
         if lw <= 0.0:
             continue
-        h = (w0 / lw, w1 / lw, w2 / lw)
-        M[:, :] = 0.0
-        _skew(M, 0, 0, -1.0, b0, b1, b2)
-        _skew(M, 0, 3, 1.0, a0, a1, a2)
-        for x in range(3):
-            for y in range(3):
-                P[x, y] = (1.0 if x == y else 0.0) - h[x] * h[y]
-        Hr = H[r]
-        c = wk[r] / lw
-        for x in range(6):
-            for y in range(6):
-                acc = 0.0
-                for u in range(3):
-                    for v in range(3):
-                        acc += M[u, x] * P[u, v] * M[v, y]
-                Hr[x, y] = c * acc
-        X = np.zeros((6, 6))
-        _skew(X, 0, 3, -wk[r], h[0], h[1], h[2])
-        _skew(X, 3, 0, wk[r], h[0], h[1], h[2])
-        for x in range(6):
-            for y in range(6):
-                Hr[x, y] += X[x, y]
-        if project:
-            lam, Q = np.linalg.eigh(Hr.copy())
-            if lam[0] < 0.0:
-                for x in range(6):
-                    for y in range(6):
-                        acc = 0.0
-                        for e in range(6):
-                            if lam[e] > 0.0:
-                                acc += Q[x, e] * lam[e] * Q[y, e]
-                        Hr[x, y] = acc
+        _block3(a0, a1, a2, b0, b1, b2, wk[r], project, H[r])
     return H
 
 
@@ -391,6 +412,191 @@ def hvp_3d(s, n, H, origin, dx, dt, dv, out):
                     e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
                     for c in range(3):
                         out[bx + i, by + j, bz + k, c] += y[c] * e1 + y[3 + c] * e2
+
+
+# ----------------------------------------------------------------------------------------------
+# per-point form for solver.implicit.Problem: functions of L_r = ∇v̂(s_r), F̂_r = I + dt L_r
+
+
+@njit(cache=True)
+def surface_eval(L, n, wk, dt, want, project, psi, S, H):
+    """Per surface particle: psi[r] = wk_r |cof(I + dt L_r) n_r| [J]; want ≥ 1: S[r] += ∂psi_r/∂L_r
+    [J s] (= dt ∂psi/∂F̂: 2D dt wk â tᵀ; 3D dt wk [(a2 × ŵ) t1ᵀ + (ŵ × a1) t2ᵀ]); want ≥ 2: H[r] the
+    Hessian block in a = F̂ t (2D, (R, 2, 2)) or (a1, a2) (3D, (R, 6, 6), PSD-projected if project).
+
+    L : (R, d, d) [1/s] velocity gradients at the surface particles (``gather_grad`` of the implicit
+    grid with the surface particles' stencil table); n : (R, d); wk : (R,) k_r dA_r [N].
+    """
+    R, d = n.shape
+    for r in range(R):
+        if d == 2:
+            t0 = -n[r, 1]
+            t1 = n[r, 0]
+            a0 = t0 + dt * (L[r, 0, 0] * t0 + L[r, 0, 1] * t1)
+            a1 = t1 + dt * (L[r, 1, 0] * t0 + L[r, 1, 1] * t1)
+            la = math.sqrt(a0 * a0 + a1 * a1)
+            psi[r] = wk[r] * la
+            if la <= 0.0:
+                if want >= 2:
+                    H[r, :, :] = 0.0
+                continue
+            u0 = a0 / la
+            u1 = a1 / la
+            if want >= 1:
+                c = dt * wk[r]
+                S[r, 0, 0] += c * u0 * t0
+                S[r, 0, 1] += c * u0 * t1
+                S[r, 1, 0] += c * u1 * t0
+                S[r, 1, 1] += c * u1 * t1
+            if want >= 2:
+                c = wk[r] / la
+                H[r, 0, 0] = c * (1.0 - u0 * u0)
+                H[r, 0, 1] = -c * u0 * u1
+                H[r, 1, 0] = -c * u0 * u1
+                H[r, 1, 1] = c * (1.0 - u1 * u1)
+        else:
+            p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+            a0 = p0 + dt * (L[r, 0, 0] * p0 + L[r, 0, 1] * p1 + L[r, 0, 2] * p2)
+            a1 = p1 + dt * (L[r, 1, 0] * p0 + L[r, 1, 1] * p1 + L[r, 1, 2] * p2)
+            a2 = p2 + dt * (L[r, 2, 0] * p0 + L[r, 2, 1] * p1 + L[r, 2, 2] * p2)
+            b0 = q0 + dt * (L[r, 0, 0] * q0 + L[r, 0, 1] * q1 + L[r, 0, 2] * q2)
+            b1 = q1 + dt * (L[r, 1, 0] * q0 + L[r, 1, 1] * q1 + L[r, 1, 2] * q2)
+            b2 = q2 + dt * (L[r, 2, 0] * q0 + L[r, 2, 1] * q1 + L[r, 2, 2] * q2)
+            w0 = a1 * b2 - a2 * b1
+            w1 = a2 * b0 - a0 * b2
+            w2 = a0 * b1 - a1 * b0
+            lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            psi[r] = wk[r] * lw
+            if want >= 2:
+                _block3(a0, a1, a2, b0, b1, b2, wk[r], project, H[r])
+            if want >= 1 and lw > 0.0:
+                h0 = w0 / lw
+                h1 = w1 / lw
+                h2 = w2 / lw
+                c = dt * wk[r]
+                g1 = (b1 * h2 - b2 * h1, b2 * h0 - b0 * h2, b0 * h1 - b1 * h0)
+                g2 = (h1 * a2 - h2 * a1, h2 * a0 - h0 * a2, h0 * a1 - h1 * a0)
+                tp = (p0, p1, p2)
+                tq = (q0, q1, q2)
+                for x in range(3):
+                    for y in range(3):
+                        S[r, x, y] += c * (g1[x] * tp[y] + g2[x] * tq[y])
+
+
+@njit(cache=True)
+def surface_hvp(dL, n, dt, H, dS):
+    """dS[r] += ∂²psi_r/∂L_r² : dL_r with the blocks H of :func:`surface_eval` (want = 2).
+    dL, dS : (R, d, d)."""
+    R, d = n.shape
+    da = np.empty(6)
+    y = np.empty(6)
+    for r in range(R):
+        if d == 2:
+            t0 = -n[r, 1]
+            t1 = n[r, 0]
+            d0 = dt * (dL[r, 0, 0] * t0 + dL[r, 0, 1] * t1)
+            d1 = dt * (dL[r, 1, 0] * t0 + dL[r, 1, 1] * t1)
+            y0 = H[r, 0, 0] * d0 + H[r, 0, 1] * d1
+            y1 = H[r, 1, 0] * d0 + H[r, 1, 1] * d1
+            dS[r, 0, 0] += dt * y0 * t0
+            dS[r, 0, 1] += dt * y0 * t1
+            dS[r, 1, 0] += dt * y1 * t0
+            dS[r, 1, 1] += dt * y1 * t1
+        else:
+            p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+            for x in range(3):
+                da[x] = dt * (dL[r, x, 0] * p0 + dL[r, x, 1] * p1 + dL[r, x, 2] * p2)
+                da[3 + x] = dt * (dL[r, x, 0] * q0 + dL[r, x, 1] * q1 + dL[r, x, 2] * q2)
+            for x in range(6):
+                acc = 0.0
+                for z in range(6):
+                    acc += H[r, x, z] * da[z]
+                y[x] = acc
+            tp = (p0, p1, p2)
+            tq = (q0, q1, q2)
+            for x in range(3):
+                for z in range(3):
+                    dS[r, x, z] += dt * (y[x] * tp[z] + y[3 + x] * tq[z])
+
+
+@njit(cache=True)
+def surface_diag(idx, gw, n, dt, H, diag):
+    """Node-diagonal d × d Hessian blocks of Ψ_σ, accumulated into diag (n_act, d, d) (block-Jacobi).
+
+    idx (R, 3^d) int64 compact node index or −1, gw (R, 3^d, d) ∇N_i(s_r) [1/m]: the stencil table
+    of the surface particles. With c = ∇N_i·t: 2D diag_i += dt² c² H_r; 3D diag_i += dt² [c1² H11 +
+    c1 c2 (H12 + H21) + c2² H22]. Serial (deterministic).
+    """
+    R, d = n.shape
+    ns = idx.shape[1]
+    for r in range(R):
+        if d == 2:
+            t0 = -n[r, 1]
+            t1 = n[r, 0]
+            for s in range(ns):
+                i = idx[r, s]
+                if i < 0:
+                    continue
+                c = dt * (gw[r, s, 0] * t0 + gw[r, s, 1] * t1)
+                c2 = c * c
+                for x in range(2):
+                    for z in range(2):
+                        diag[i, x, z] += c2 * H[r, x, z]
+        else:
+            p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+            for s in range(ns):
+                i = idx[r, s]
+                if i < 0:
+                    continue
+                c1 = dt * (gw[r, s, 0] * p0 + gw[r, s, 1] * p1 + gw[r, s, 2] * p2)
+                c2 = dt * (gw[r, s, 0] * q0 + gw[r, s, 1] * q1 + gw[r, s, 2] * q2)
+                for x in range(3):
+                    for z in range(3):
+                        diag[i, x, z] += (c1 * c1 * H[r, x, z] + c1 * c2 * (H[r, x, 3 + z] + H[r, 3 + x, z])
+                                          + c2 * c2 * H[r, 3 + x, 3 + z])
+
+
+class SurfaceTerm:
+    """Ψ_σ in the per-point form that :class:`solver.implicit.Problem` uses for its other energies.
+
+    The integrator builds a stencil table (idx, gw) for the surface particle positions s_r
+    (``implicit_grid.stencil_2d/3d``), gathers L_r = ∇v̂(s_r) with ``gather_grad``, calls
+    :meth:`eval` / :meth:`hvp` here, and scatters ``S`` / ``dS`` with ``scatter_stress`` (using
+    ``transfer.sort_particles`` of s_r); :meth:`diag` adds the block-Jacobi diagonal.
+
+    n : (R, d) unit normals; dA : (R,) [m or m²]; k : (R,) or scalar [N/m]; dt [s].
+    """
+
+    def __init__(self, n, dA, k, dt, project=True):
+        self.n = np.ascontiguousarray(n, np.float64)
+        R, d = self.n.shape
+        self.wk = np.ascontiguousarray(np.broadcast_to(np.asarray(k, np.float64), (R,))
+                                       * np.broadcast_to(np.asarray(dA, np.float64), (R,)))
+        self.dt = float(dt)
+        self.project = bool(project)
+        m = 2 if d == 2 else 6
+        self.H = np.zeros((R, m, m))
+        self.psi = np.zeros(R)
+        self.S = np.zeros((R, d, d))
+
+    def eval(self, L, want=1) -> float:
+        """Σ_r psi_r [J]; want ≥ 1 fills ``self.S`` = ∂psi/∂L (R, d, d) [J s] (overwritten), want ≥ 2
+        also caches the Hessian blocks for :meth:`hvp` / :meth:`diag`."""
+        if want >= 1:
+            self.S.fill(0.0)
+        surface_eval(L, self.n, self.wk, self.dt, int(want), self.project, self.psi, self.S, self.H)
+        return float(self.psi.sum())
+
+    def hvp(self, dL, out=None):
+        """∂²Ψ/∂L² : dL per point, (R, d, d); accumulated into ``out`` when given."""
+        dS = np.zeros_like(self.S) if out is None else out
+        surface_hvp(dL, self.n, self.dt, self.H, dS)
+        return dS
+
+    def diag(self, idx, gw, D):
+        """Add the node-diagonal blocks to D (n_act, d, d) in place."""
+        surface_diag(idx, gw, self.n, self.dt, self.H, D)
+        return D
 
 
 # ----------------------------------------------------------------------------------------------
