@@ -20,7 +20,8 @@ tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, ca
 ``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
 physical units: the mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s] must fall
-below ``model.newton_tol * dx / dt`` (position error per step below ``newton_tol`` cells).
+below ``model.newton_tol * dx / dt`` (position error per step below ``newton_tol`` cells) or below
+``model.newton_rtol`` times the residual of the initial guess v* when that is smaller (slow flows).
 
 Boundary conditions inside the solve. Each constrained node gets an orthogonal projector P_i onto its
 free directions (sticky: P = 0; slip: the wall normal removed; several walls/colliders: Gram–Schmidt of
@@ -349,7 +350,8 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     Raises :class:`SolveFailure` on non-finite values, a failed line search or the iteration cap.
     """
     model = prob.model
-    tol = model.newton_tol * model.grid.dx / prob.dt
+    atol = model.newton_tol * model.grid.dx / prob.dt
+    tol = None
     v = prob.feasible(prob.vstar.copy())
     E = prob.energy(v)
     if trace is not None:
@@ -365,6 +367,8 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             err = prob.residual_norm(g)
             if not math.isfinite(err):
                 raise SolveFailure(f"non-finite residual after {newton} Newton iteration(s)")
+            if tol is None:
+                tol = max(min(atol, model.newton_rtol * err), 1e-6 * atol)
             if err <= tol:
                 break
             if newton >= model.newton_max_iter:

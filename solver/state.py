@@ -326,7 +326,9 @@ class Model:
     dt_max, dt_min : bounds on the step [s]; a step below dt_min raises :class:`StepFailure`
     newton_tol : implicit integrator only: the Newton solve has converged when the mass-weighted RMS
         velocity residual sqrt(Σ_i |r_i|²/m_i / Σ_i m_i) [m/s] is below ``newton_tol * dx / dt``, i.e.
-        the position error per step is below ``newton_tol`` cells
+        the position error per step is below ``newton_tol`` cells, or below ``newton_rtol`` times the
+        residual of the initial guess, whichever is smaller (slow flows), but never below 1e-6 of the
+        first bound (round-off)
     newton_max_iter, cg_max_iter : iteration caps of the implicit solve (Newton; CG per Newton step)
     cg_forcing : largest inexact-Newton forcing term (CG relative tolerance), in (0, 1)
     """
@@ -342,6 +344,7 @@ class Model:
     dt_max: float = 1.0e-2
     dt_min: float = 1.0e-9
     newton_tol: float = 1.0e-5
+    newton_rtol: float = 1.0e-3
     newton_max_iter: int = 30
     cg_max_iter: int = 1000
     cg_forcing: float = 0.5
@@ -367,6 +370,8 @@ class Model:
                 raise InputError(f"model.{k} must be positive and finite, got {val}")
         if not (np.isfinite(self.newton_tol) and self.newton_tol > 0):
             raise InputError(f"model.newton_tol must be positive and finite, got {self.newton_tol}")
+        if not (0.0 < self.newton_rtol < 1.0):
+            raise InputError(f"model.newton_rtol must lie in (0, 1), got {self.newton_rtol}")
         for k in ("newton_max_iter", "cg_max_iter"):
             if int(getattr(self, k)) < 1:
                 raise InputError(f"model.{k} must be at least 1, got {getattr(self, k)}")
