@@ -56,11 +56,12 @@ def keep_mask(x: np.ndarray, walls_lo, walls_hi, collider_sdfs=()) -> np.ndarray
 
 
 def sample_trilinear(sdf: np.ndarray, origin, spacing: float, x: np.ndarray) -> np.ndarray:
-    """Trilinear lookup of a dense grid (nx, ny, nz) at points (N, 3); outside the grid: clamped."""
+    """Trilinear lookup of a dense grid (nx, ny, nz) at points (N, 3); outside the grid: far outside
+    (+1e30, as the solver reads it)."""
     from scipy.ndimage import map_coordinates
 
     idx = ((x - np.asarray(origin)) / spacing).T
-    return map_coordinates(sdf, idx, order=1, mode="nearest")
+    return map_coordinates(sdf, idx, order=1, mode="constant", cval=1.0e30)
 
 
 def make_particles(x: np.ndarray, spacing: float, density: float, material: int, velocity, first_id: int) -> Particles:

@@ -28,7 +28,7 @@ from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, SceneError, SimulationError
 from .geometry import SceneDesc
 from .scene import Scene
-from .voxelize import collider_velocity, dense_sdf
+from .voxelize import collider_velocity, crop_box, dense_sdf
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,14 @@ def material_index(scene: Scene, name: str) -> int:
 
 
 class ColliderSet:
-    """Solver colliders per frame from the voxelize stage's ``colliders.json`` and ``.vdb`` files."""
+    """Solver colliders per frame from the voxelize stage's ``colliders.json`` and ``.vdb`` files.
+
+    Each collider's dense SDF covers only its band's bounding box plus a margin (the solver treats
+    points outside an SDF grid as far outside). Static colliders with the same boundary condition and
+    friction are merged into one (union = pointwise min on their common box), computed once.
+    """
+
+    PAD = 6  # voxels beyond the band kept in the dense SDF
 
     def __init__(self, vox_dir: str, desc: SceneDesc, fps: float, first: int):
         with open(f"{vox_dir}/colliders.json") as f:
@@ -71,43 +78,55 @@ class ColliderSet:
         self.meshes = {m.name: m for m in desc.colliders}
         self.fps = fps
         self.first = first
-        self._sdf = {}
+        self._static = None
+        self._pose = {}
 
-    def _dense(self, fname: str, shape):
-        if fname not in self._sdf:
-            grids, _ = vdbio.read(f"{self.dir}/{fname}")
-            if len(self._sdf) > 64:  # animated colliders with many poses: keep memory bounded
-                self._sdf.clear()
-            self._sdf[fname] = dense_sdf(grids["surface"], shape)
-        return self._sdf[fname]
+    def _grid(self, fname: str):
+        grids, _ = vdbio.read(f"{self.dir}/{fname}")
+        return grids["surface"]
+
+    def _cropped(self, e, grids):
+        ijk0, shape = crop_box(grids, tuple(e["shape"]), self.PAD)
+        sdf = dense_sdf(grids[0], shape, ijk0)
+        for g in grids[1:]:
+            sdf = np.minimum(sdf, dense_sdf(g, shape, ijk0))
+        origin = np.asarray(e["origin"]) + np.asarray(ijk0) * e["voxel"]
+        return sdf, origin
+
+    def _static_colliders(self) -> list:
+        if self._static is None:
+            groups = {}
+            for e in self.entries:
+                if not self.meshes[e["name"]].animated:
+                    groups.setdefault((e["boundary"], e["friction"], e["voxel"]), []).append(e)
+            self._static = []
+            for (boundary, friction, voxel), es in groups.items():
+                sdf, origin = self._cropped(es[0], [self._grid(e["files"][0]) for e in es])
+                self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
+                                             boundary=boundary, friction=friction,
+                                             name=" + ".join(e["name"] for e in es)))
+        return self._static
 
     def at(self, frame: int) -> tuple:
-        """Colliders for the interval [frame, frame + 1].
-
-        Static colliders with the same boundary condition and friction are merged into one
-        (union = pointwise min of their SDFs on the shared lattice), so the solver samples fewer grids.
-        """
-        out, static = [], {}
+        """Colliders for the interval [frame, frame + 1]."""
+        out = list(self._static_colliders())
         for e in self.entries:
             mesh = self.meshes[e["name"]]
+            if not mesh.animated:
+                continue
             k = mesh.pose_index(frame)
             fname = e["files"][min(k, len(e["files"]) - 1)]
-            sdf = self._dense(fname, tuple(e["shape"]))
-            if not mesh.animated:
-                g = static.setdefault((e["boundary"], e["friction"]), [e, sdf, []])
-                g[1] = np.minimum(g[1], sdf)
-                g[2].append(e["name"])
-                continue
+            if fname not in self._pose:
+                if len(self._pose) > 8:  # many poses: keep memory bounded
+                    self._pose.clear()
+                self._pose[fname] = self._cropped(e, [self._grid(fname)])
+            sdf, origin = self._pose[fname]
             offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
-            origin = np.asarray(e["origin"]) + offset
-            out.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=e["voxel"],
+            out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],
                                 boundary=e["boundary"], friction=e["friction"],
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"]))
-        merged = [Collider(sdf=sdf, origin=tuple(e["origin"]), spacing=e["voxel"], boundary=e["boundary"],
-                           friction=e["friction"], name=" + ".join(names))
-                  for e, sdf, names in static.values()]
-        return tuple(merged + out)
+        return tuple(out)
 
 
 def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:

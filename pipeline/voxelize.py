@@ -49,11 +49,26 @@ def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half
     return vdbio.level_set_from_mesh(mesh.world_points(frame), mesh.triangles, origin, voxel, half_width)
 
 
-def dense_sdf(grid, shape) -> np.ndarray:
-    """(nx, ny, nz) float64 signed distance [m] over index box [0, shape), band extended (module doc)."""
+def crop_box(grids, shape, pad: int) -> tuple:
+    """(ijk0, sub_shape) of the index box holding every grid's active voxels plus ``pad`` voxels,
+    clipped to [0, shape). Outside it a collider is at least ``pad`` voxels away (the solver reads
+    points outside a collider's SDF grid as far outside)."""
+    boxes = [vdbio.active_bbox(g) for g in grids]
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
+        return (0, 0, 0), (2, 2, 2)
+    lo = np.maximum(np.min([b[0] for b in boxes], axis=0) - pad, 0)
+    hi = np.minimum(np.max([b[1] for b in boxes], axis=0) + pad, np.asarray(shape) - 1)
+    hi = np.maximum(hi, lo + 1)
+    return tuple(int(c) for c in lo), tuple(int(c) for c in hi - lo + 1)
+
+
+def dense_sdf(grid, shape, ijk0=(0, 0, 0)) -> np.ndarray:
+    """(nx, ny, nz) float64 signed distance [m] over the index box starting at ``ijk0`` with
+    ``shape`` voxels, band extended (module doc)."""
     h = vdbio.voxel_size(grid)
     bg = float(grid.background)
-    phi = vdbio.to_dense(grid, (0, 0, 0), shape).astype(np.float64)
+    phi = vdbio.to_dense(grid, ijk0, shape).astype(np.float64)
     inside = phi < 0
     band = np.abs(phi) < bg * (1 - 1e-6)
     if band.all():

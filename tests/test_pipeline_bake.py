@@ -298,6 +298,12 @@ def test_usd_stage_scene_with_animated_collider(tmp_path):
     op = paddle.AddTranslateOp()
     op.Set(Gf.Vec3d(0, 0, 0), 1001)
     op.Set(Gf.Vec3d(-6, 0, 0), 1004)
+    spinner = box("/World/spinner", (-2, 2, -8), (2, 6, 8))  # rotates about the stage's up (y) axis
+    UsdPhysics.CollisionAPI.Apply(spinner.GetPrim())
+    spinner.AddTranslateOp().Set(Gf.Vec3d(32, 0, 30))
+    rot = spinner.AddRotateYOp()
+    rot.Set(0.0, 1001)
+    rot.Set(90.0, 1004)
     frame = box("/World/bounds", (0, 0, 0), (40, 40, 40))  # sets the fitted domain; thin-walled not needed
     frame.GetPrim().CreateAttribute("marangoni:emitter", Sdf.ValueTypeNames.Bool).Set(False)
     UsdPhysics.CollisionAPI.Apply(frame.GetPrim())
@@ -312,9 +318,14 @@ def test_usd_stage_scene_with_animated_collider(tmp_path):
     doc = json.load(open(os.path.join(cache, "bake.json")))
     vox = os.path.join(cache, "voxelize", doc["keys"]["voxelize"][:12])
     cols = json.load(open(os.path.join(vox, "colliders.json")))["colliders"]
-    assert [c["name"] for c in cols] == ["/World/paddle"]
+    assert [c["name"] for c in cols] == ["/World/paddle", "/World/spinner"]
     assert cols[0]["files"] == ["World_paddle.vdb"] and len(cols[0]["offsets"]) == 4
     np.testing.assert_allclose(cols[0]["offsets"][3], [-0.06, 0, 0], atol=1e-9)
+    assert cols[1]["files"] == [f"World_spinner.{f}.vdb" for f in range(1001, 1005)] and cols[1]["offsets"] == []
+    g0, g3 = (vdb.read(os.path.join(vox, f"World_spinner.{f}.vdb"))[0]["surface"] for f in (1001, 1004))
+    (a0, b0), (a3, b3) = vdb.active_bbox(g0), vdb.active_bbox(g3)
+    ext0, ext3 = np.subtract(b0, a0), np.subtract(b3, a3)
+    assert ext0[0] < ext0[1] and ext3[0] > ext3[1]  # long side along y (Z-up) first, along x after 90 deg
     g, _ = vdb.read(os.path.join(vox, "World_paddle.vdb"))
     assert g["surface"].gridClass == "level set"
     out = Usd.Stage.Open(os.path.join(cache, "shot.usda"))
@@ -365,3 +376,17 @@ def test_cli_threads_and_cache_arguments(tmp_path, capsys):
     assert "--threads must be between 1 and" in capsys.readouterr().err
     assert cli.main(["info", str(tmp_path / "empty")]) == 2
     assert "not a Marangoni cache (no bake.json)" in capsys.readouterr().err
+
+
+def test_emitter_overlapping_a_collider_loses_the_overlap(tmp_path):
+    scene = tiny_scene(str(tmp_path), frames="1001-1002")
+    with open(scene, "a") as f:
+        f.write('\n[[collider]]\nname = "post"\nbox = [0.12, 0.12, 0.0, 0.2, 0.2, 0.34]\nboundary = "slip"\n')
+    cache = str(tmp_path / "cache")
+    bake(load_scene(scene), BakeOptions(cache=cache))
+    stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
+    x = np.asarray(UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1001))
+    inside = ((x > [0.12, 0.12, 0.0]) & (x < [0.2, 0.2, 0.34])).all(axis=1)
+    assert len(x) > 150 and not inside.any()
+    x2 = np.asarray(UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1002))
+    assert not ((x2 > [0.125, 0.125, 0.0]) & (x2 < [0.195, 0.195, 0.3])).all(axis=1).any()
