@@ -267,3 +267,75 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
                                 for k2 in range(d):
                                     acc += dP[a, k2] * q[k2]
                                 diag[i, a, b] += sc * acc
+
+
+@njit(parallel=True, cache=True)
+def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts, blocks,
+                color_ptr, out):
+    """out[i] += Σ_p (∂²e_p/∂L²: δL_p) ∇w_ip with δL_p = Σ_i dv_i ∇w_ipᵀ, in one coloured pass.
+
+    The Hessian-vector product of the elastic energy (liquid and solid, as :func:`elastic_hvp`) plus
+    the Newtonian viscosity of :mod:`solver.energy_viscous` (δS = dt η V⁰ J (δL + δLᵀ); the formula is
+    repeated here so the fused kernel stays self-contained), without the (N, d, d) intermediate
+    arrays. Gathering is race-free because ``dv`` is only read; the scatter writes nodes of blocks of
+    one colour only. out : (n_act, d) accumulated into.
+    """
+    ns = idx.shape[1]
+    d = out.shape[1]
+    for col in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[col], color_ptr[col + 1]):
+            kb = blocks[bb]
+            dL = np.empty((d, d))
+            dS = np.empty((d, d))
+            for j in range(starts[kb], starts[kb + 1]):
+                p = order[j]
+                for a in range(d):
+                    for b in range(d):
+                        dL[a, b] = 0.0
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i < 0:
+                        continue
+                    for a in range(d):
+                        va = dv[i, a]
+                        for b in range(d):
+                            dL[a, b] += va * gw[p, s, b]
+                mat = material[p]
+                if table[mat, 3] < 0.5:
+                    tr = 0.0
+                    for a in range(d):
+                        tr += dL[a, a]
+                    for a in range(d):
+                        for b in range(d):
+                            dS[a, b] = 0.0
+                        dS[a, a] = c[p] * tr
+                else:
+                    dF = np.empty((d, d))
+                    for a in range(d):
+                        for b in range(d):
+                            acc = 0.0
+                            for k in range(d):
+                                acc += dt * dL[a, k] * F[p, k, b]
+                            dF[a, b] = acc
+                    dP = _solid_dP(dF, U[p], V[p], Hs[p], pair[p])
+                    sc = dt * vol0[p]
+                    for a in range(d):
+                        for b in range(d):
+                            acc = 0.0
+                            for k in range(d):
+                                acc += dP[a, k] * F[p, b, k]
+                            dS[a, b] = sc * acc
+                kv = dt * table[mat, 4] * vol0[p] * J[p]
+                if kv != 0.0:
+                    for a in range(d):
+                        for b in range(d):
+                            dS[a, b] += kv * (dL[a, b] + dL[b, a])
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i < 0:
+                        continue
+                    for a in range(d):
+                        acc = 0.0
+                        for b in range(d):
+                            acc += dS[a, b] * gw[p, s, b]
+                        out[i, a] += acc

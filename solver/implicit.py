@@ -263,7 +263,16 @@ class Problem:
         return out
 
     def hessp(self, dv: np.ndarray) -> np.ndarray:
-        """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``."""
+        """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``
+        (one fused gather–apply–scatter pass, :func:`solver.energy_elastic.hessp_fused`)."""
+        p = self.p
+        out = self.m[:, None] * dv
+        _el.hessp_fused(dv, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
+                        self.U, self.V, self.Hs, self.pair, self.c, *self.sort, out)
+        return out
+
+    def hessp_unfused(self, dv: np.ndarray) -> np.ndarray:
+        """As :meth:`hessp`, by separate gather, per-energy and scatter kernels (cross-check in tests)."""
         p, dt = self.p, self.dt
         _ig.gather_grad(dv, self.idx, self.gw, self._L)
         self._S.fill(0.0)

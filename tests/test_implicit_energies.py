@@ -68,6 +68,8 @@ def test_hessian_vector_product_matches_central_differences(dim, name):
     h = 1e-6
     fd = (prob.gradient(v + h * dv) - prob.gradient(v - h * dv)) / (2 * h)
     assert np.abs(fd - Hd).max() <= 1e-6 * np.abs(Hd).max()
+    # the fused kernel used by CG equals the separate gather / per-energy / scatter kernels
+    np.testing.assert_allclose(Hd, prob.hessp_unfused(dv), rtol=1e-12, atol=1e-12 * np.abs(Hd).max())
 
 
 def test_block_diagonal_is_the_diagonal_of_the_hessian(dim):
