@@ -58,6 +58,16 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
     return math.sqrt(density * dx ** 3 / (2.0 * math.pi * k_max))
 
 
+def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
+    """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t)."""
+    g = model.grid
+    dx = g.dx
+    return sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
+                          support=None if opts.support is None else opts.support * dx,
+                          anchor=np.asarray(g.origin),
+                          per_cell=(g.dim == 3) if opts.per_cell is None else bool(opts.per_cell))
+
+
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | None = None,
          opts: SurfaceOptions = SurfaceOptions()):
     """Advance ``p`` by one explicit step with surface tension; returns (new Particles, info dict).
@@ -76,10 +86,7 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | Non
     g = model.grid
     d = g.dim
     dx = g.dx
-    surf = sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
-                          support=None if opts.support is None else opts.support * dx,
-                          anchor=np.asarray(g.origin),
-                          per_cell=(d == 3) if opts.per_cell is None else bool(opts.per_cell))
+    surf = make_surface(model, p, k, t, opts)
     q, smap = split(p, surf.s, surf.parent, dx, opts.resampling)
     if ws is None:
         ws = Workspace(model, q.n, q.x.dtype)

@@ -139,3 +139,76 @@ def test_cube_drop_starts_rounding_in_3d_with_momentum_conserved():
     com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
     assert np.abs(com - com0).max() < 1e-10 * dx
     assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-12 * p.mass.sum() * info["max_speed"]
+
+
+def _implicit_square(dt_factor, T, eta=5.0, k=1.0):
+    from solver import implicit_surface
+
+    dx = 1.0 / 64
+    n = 40
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    L = 16 * dx
+    c = np.full(2, n * dx / 2)
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 2)
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=eta),), gravity=(0.0, 0.0), walls=None)
+    dt = dt_factor * capillary_dt(1000.0, dx, k)
+    P0 = 0.0
+    t = 0.0
+    surf_energy = []
+    for i in range(int(np.ceil(T / dt))):
+        rep = {}
+        p, info = implicit_surface.step(model, p, dt, t, k, report=rep)
+        t += dt
+        surf_energy.append(info["energy"]["surface"])
+    S1, round1 = _roundness(p, dx)
+    P = np.abs((p.mass[:, None] * p.v).sum(0)).max()
+    return p, L, S1, round1, P - P0, np.array(surf_energy), info
+
+
+def test_implicit_square_drop_at_ten_times_the_capillary_limit():
+    """Backward Euler with Ψ_σ in the incremental potential (solver.implicit_surface), dt = 10 × the
+    explicit capillary limit sqrt(ρ dx³/(2πk)), k = 1 N/m: stable, round (spread < 1 %), the radius of
+    the explicit run (L/√π within 2 %), momentum zero to the Newton tolerance."""
+    p, L, S1, round1, P, Es, info = _implicit_square(10.0, 1.5)
+    A1, R1 = _enclosed(S1)
+    print(f"implicit 10x: roundness {round1:.4f}, R {R1:.5f} vs {L / np.sqrt(np.pi):.5f}, |P| {P:.1e}")
+    assert np.isfinite(p.v).all() and round1 < 0.01
+    assert R1 == pytest.approx(L / np.sqrt(np.pi), rel=0.02)
+    assert P < 1e-6 * p.mass.sum() * 0.05
+    assert Es[-1] < Es[0]
+
+
+def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable():
+    """dt = 100 × the capillary limit (three steps of 2.5 s): no blow-up, round, surface energy falls.
+    The radius is 5 % low: particles move ~2 dx per step along curved paths (advection volume loss)."""
+    p, L, S1, round1, P, Es, info = _implicit_square(100.0, 7.0)
+    A1, R1 = _enclosed(S1)
+    print(f"implicit 100x: roundness {round1:.4f}, R {R1:.5f} vs {L / np.sqrt(np.pi):.5f}, vmax {info['max_speed']:.2e}")
+    assert np.isfinite(p.v).all() and round1 < 0.01 and info["max_speed"] < 1e-2
+    assert R1 == pytest.approx(L / np.sqrt(np.pi), rel=0.07)
+    assert Es[-1] < 0.95 * 4 * L
+
+
+@pytest.mark.slow
+def test_implicit_cube_drop_in_3d():
+    """3D backward Euler with the PSD-projected surface Hessian, dt = 3 × the capillary limit: the
+    cube rounds (spread 0.109 → < 0.02) with momentum zero to the Newton tolerance. (At 10 × the
+    projected Newton needed more than 30 iterations here: advance()'s dt/2 retry takes over.)"""
+    from solver import implicit_surface
+
+    dx = 1.0 / 32
+    n = 24
+    grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
+    L = 8 * dx
+    c = np.full(3, n * dx / 2)
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 3)
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=2.0),), gravity=(0.0,) * 3, walls=None)
+    dt = 3.0 * capillary_dt(1000.0, dx, 1.0)
+    t = 0.0
+    for i in range(4):
+        p, info = implicit_surface.step(model, p, dt, t, 1.0)
+        t += dt
+    S = sample_surface(p.x, dx, per_cell=True)
+    r = np.linalg.norm(S.s - (p.mass[:, None] * p.x).sum(0) / p.mass.sum(), axis=1)
+    assert np.isfinite(p.v).all() and r.std() / r.mean() < 0.02
+    assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-6 * p.mass.sum() * 0.1

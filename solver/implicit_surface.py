@@ -1,0 +1,127 @@
+"""Backward-Euler step with surface tension: the surface energy Ψ_σ added to the implicit integrator's
+incremental potential (Chen et al. 2021, Alg. 1 with q̂ = v̂; Hyde et al. 2020).
+
+A thin plug-in over :mod:`solver.implicit` (owned by the integrator): :class:`SurfaceProblem`
+extends :class:`solver.implicit.Problem` by the per-point :class:`solver.energy_surface.SurfaceTerm`,
+
+    E(v̂) = E_implicit(v̂) + Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r|,
+
+with the surface particles' own stencil table over the Problem's compact active nodes, the same
+gather / coloured scatter kernels, the PSD-projected 3D blocks in the Hessian-vector product, and
+their node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
+so Newton iterates with the integrator's line search and forcing terms.
+
+One step (:func:`step`): surface particles → conservative split → P2G + Newton solve on the split
+state → G2P → merge → collider / wall projections.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import implicit_grid as _ig
+from . import transfer
+from .energy_surface import SurfaceTerm
+from .errors import StepFailure
+from .explicit import project_out_of_colliders
+from .implicit import ImplicitWorkspace, Problem, _check_dt, solve
+from .resample import merge, split
+from .state import Model, Particles
+from .surface_particles import SurfaceParticles
+from .surface_step import SurfaceOptions, make_surface
+
+
+class SurfaceProblem(Problem):
+    """:class:`solver.implicit.Problem` plus Ψ_σ of the surface particles ``surf``."""
+
+    def __init__(self, model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
+                 surf: SurfaceParticles, project: bool = True):
+        super().__init__(model, p, dt, t, ws, project)
+        g = model.grid
+        d = g.dim
+        R = surf.n_surface
+        self.surf = surf
+        self.term = SurfaceTerm(surf.n, surf.dA, surf.k, dt, project)
+        ws.node_idx[self.act] = np.arange(self.act.size, dtype=np.int64)
+        self.s_idx = np.empty((R, 3 ** d), np.int64)
+        self.s_gw = np.empty((R, 3 ** d, d))
+        sten = _ig.stencil_3d if d == 3 else _ig.stencil_2d
+        sten(surf.s, ws.origin, g.dx, ws.shape, ws.node_idx, self.s_idx, self.s_gw)
+        ws.node_idx[self.act] = -1
+        self.s_sort = transfer.sort_particles(surf.s, ws.origin, 1.0 / g.dx, ws.shape, transfer.BLOCK)
+        self._Ls = np.empty((R, d, d))
+        self.quadratic = False
+
+    def _surface(self, v, want):
+        _ig.gather_grad(v, self.s_idx, self.s_gw, self._Ls)
+        return self.term.eval(self._Ls, want)
+
+    def energy_parts(self, v: np.ndarray) -> dict:
+        """{"inertia", "elastic", "viscous", "surface"} contributions to E(v) [J]."""
+        e = super().energy_parts(v)
+        e["surface"] = self._surface(v, 0)
+        return e
+
+    def energy(self, v: np.ndarray) -> float:
+        return float(sum(self.energy_parts(v).values()))
+
+    def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
+        out = super().gradient(v, hessian)
+        self._surface(v, 2 if hessian else 1)
+        _ig.scatter_stress(self.term.S, self.s_idx, self.s_gw, *self.s_sort, out)
+        return out
+
+    def hessp(self, dv: np.ndarray) -> np.ndarray:
+        out = super().hessp(dv)
+        _ig.gather_grad(dv, self.s_idx, self.s_gw, self._Ls)
+        _ig.scatter_stress(self.term.hvp(self._Ls), self.s_idx, self.s_gw, *self.s_sort, out)
+        return out
+
+    def block_diag(self) -> np.ndarray:
+        D = super().block_diag()
+        self.term.diag(self.s_idx, self.s_gw, D)
+        return D
+
+
+def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
+         opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None):
+    """One backward-Euler step with surface tension; returns (new Particles, info dict).
+
+    k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
+    info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at
+    the solution [J]). Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
+    solve fails.
+    """
+    dt = _check_dt(dt)
+    g = model.grid
+    d = g.dim
+    surf = make_surface(model, p, k, t, opts)
+    q, smap = split(p, surf.s, surf.parent, g.dx, opts.resampling)
+    out = g.outside(q.x)
+    if out.size:
+        raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
+                          f"t = {t:.6g} s; enlarge the domain")
+    if ws is None:
+        ws = ImplicitWorkspace(model, q.n, q.x.dtype)
+    ws.resize(q.n)
+    prob = SurfaceProblem(model, q, dt, t, ws, surf)
+    v, rep = solve(prob)
+    if report is not None:
+        report.update(rep)
+    parts = prob.energy_parts(v)
+    Gf = ws.G.reshape(-1, d + 1)
+    Gf[prob.act, 1:] = v
+    F = q.F if q.F is not None else np.zeros((0, d, d), q.x.dtype)
+    g2p = transfer.g2p_3d if d == 3 else transfer.g2p_2d
+    g2p(ws.G, q.x, q.v, q.C, q.J, F, ws.origin, g.dx, dt, ws.speed2)
+    r = merge(q, smap)
+    if model.colliders:
+        project_out_of_colliders(model, r, t + dt)
+    if ws.wall_kind >= 0:
+        from . import boundary
+        boundary.project_box(r.x, r.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
+    vmax = float(np.sqrt((r.v * r.v).sum(axis=1).max()))
+    if not math.isfinite(vmax):
+        raise StepFailure(f"non-finite velocity after the implicit surface step at t = {t:.6g} s")
+    return r, {"surface": surf, "max_speed": vmax, "energy": parts}
