@@ -37,13 +37,13 @@ def read_bake(cache_root: str) -> dict:
         return json.load(f)
 
 
-def collider_meshes(cache_root: str) -> list:
-    """[(PolyData of the first pose, entry)] of the latest bake's colliders (for context in previews)."""
+def collider_meshes(cache_root: str) -> tuple:
+    """(voxelize folder, [(PolyData of the first pose, entry)]) of the latest bake's colliders."""
     doc = read_bake(cache_root)
     vdir = os.path.join(cache_root, "voxelize", doc["keys"]["voxelize"][:12])
     path = os.path.join(vdir, "colliders.json")
     if not os.path.exists(path):
-        return []
+        return vdir, []
     with open(path) as f:
         entries = json.load(f)["colliders"]
     out = []
@@ -51,7 +51,7 @@ def collider_meshes(cache_root: str) -> list:
         m = surface_mesh(os.path.join(vdir, e["files"][0]))
         if m is not None:
             out.append((m, e))
-    return out
+    return vdir, out
 
 
 def surface_mesh(path: str):
@@ -90,7 +90,7 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
     centre, ext = (lo + hi) / 2, float(np.max(hi - lo))
     camera = [tuple(centre + np.array([1.6, -2.2, 1.3]) * ext), tuple(centre), (0, 0, 1)]
     written = []
-    colliders = collider_meshes(cache_root)
+    vdir, colliders = collider_meshes(cache_root)
     first = min(files)
     pl = pv.Plotter(off_screen=True, window_size=list(size))
     for f, path in files.items():
@@ -100,8 +100,7 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
         for mesh, e in colliders:
             if len(e["files"]) > 1:  # per-pose files: show the pose of this frame
                 k = min(max(f - first, 0), len(e["files"]) - 1)
-                mesh = surface_mesh(os.path.join(os.path.dirname(path), "..", "..", "voxelize",
-                                                 read_bake(cache_root)["keys"]["voxelize"][:12], e["files"][k]))
+                mesh = surface_mesh(os.path.join(vdir, e["files"][k]))
                 if mesh is None:
                     continue
             elif e["offsets"]:

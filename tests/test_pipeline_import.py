@@ -205,3 +205,22 @@ def test_bad_usd_file(tmp_path):
     p.write_text("#usda 1.0\n(\n this is not usd\n")
     with pytest.raises(AssetError, match="garbage.usda: cannot open USD stage"):
         import_usd(str(p), frames=[1001])
+
+
+def test_import_key_follows_usd_content_and_sublayers(tmp_path):
+    from pipeline.stages import stage_keys
+
+    sub = make_stage(tmp_path / "sub.usda")
+    e = cube(sub, "/World/water", size=0.2)
+    emitter(e.GetPrim())
+    sub.GetRootLayer().Save()
+    top = make_stage(tmp_path / "top.usda")
+    top.GetRootLayer().subLayerPaths.append("./sub.usda")
+    top.GetRootLayer().Save()
+    scene = load_scene(str(tmp_path / "top.usda"))
+    k0 = {k: v[0] for k, v in stage_keys(scene).items()}
+    assert str(tmp_path / "sub.usda") in stage_keys(scene)["import"][1]["inputs"]
+    e.GetPointsAttr().Set([Gf.Vec3f(*(0.3 * c for c in p)) for p in CUBE_PTS])  # edit the sublayer only
+    sub.GetRootLayer().Save()
+    k1 = {k: v[0] for k, v in stage_keys(scene).items()}
+    assert all(k0[st] != k1[st] for st in k0)  # import changed, so every downstream key changed
