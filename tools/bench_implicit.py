@@ -1,0 +1,195 @@
+#!/usr/bin/env python3
+"""Implicit (backward Euler, Newton–Krylov) against explicit MPM on a stiff dam break.
+
+Scene (2D, as ``tests/test_validation_dam_break.py``): a water column of width a = 0.2 m and height
+2a in a 1.0 × 0.6 m tank with sticky walls, 2 × 2 particles per cell, J-based liquid with
+λ = 2.25·10⁷ Pa (sound speed c = 150 m/s, 50× the ~3 m/s surge speed, so the acoustic CFL step is
+~50× shorter than the advection step at equal CFL numbers 0.5).
+
+Part 1 — wall time to simulate 1 s of scene time, explicit at its stable step (``stable_dt``: the
+sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``), with the surge
+front against Martin & Moyce 1952 (n² = 2) over 1 ≤ T ≤ 3 for both, and Newton / CG iterations per
+implicit step. The last line printed is ``implicit_vs_explicit_speedup: X`` (explicit wall time divided
+by implicit).
+
+Part 2 — cost per step against particle count (the same column at finer grids, 10k particles up to
+``--max-particles``): the median wall time of a few implicit steps at the advection step of a 2.5 m/s
+flow and of explicit steps at the acoustic step, and a least-squares fit cost ∝ N^q.
+
+Threads default to 1: on the shared 2-core benchmark machine OpenMP wake-ups of small kernels cost more
+than they give (use ``--threads`` on a dedicated machine).
+
+Usage::
+
+    .venv/bin/python tools/bench_implicit.py                  # both parts
+    .venv/bin/python tools/bench_implicit.py --quick          # smoke run (coarse, short)
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from solver import GridSpec, Material, Model, Particles  # noqa: E402
+from solver import explicit, implicit  # noqa: E402
+
+MARTIN_MOYCE = np.array([
+    (0.41, 1.11), (0.84, 1.22), (1.19, 1.44), (1.43, 1.67), (1.63, 1.89), (1.83, 2.11), (1.98, 2.33),
+    (2.20, 2.56), (2.32, 2.78), (2.51, 3.00), (2.65, 3.22), (2.83, 3.44), (2.98, 3.67), (3.11, 3.89),
+    (3.33, 4.11)])
+A = 0.2
+G = 9.81
+LAMBDA = 2.25e7
+
+
+def column(res: int):
+    dx = 1.0 / res
+    grid = GridSpec.box((0.0, 0.0), (1.0, 0.6), dx)
+    wall = grid.wall_cells * dx
+    h = dx / 2
+    axes = [wall + (np.arange(int(round(A / h))) + 0.5) * h, wall + (np.arange(int(round(2 * A / h))) + 0.5) * h]
+    x = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+    p = Particles.create(x, 1000.0, vol0=h * h)
+    return grid, p, wall
+
+
+def model_for(grid, **kw):
+    return Model(grid, materials=(Material(bulk=LAMBDA),), walls="sticky", cfl=0.5, sound_cfl=0.5, **kw)
+
+
+def surge_front(x, dx, spacing, wall, a):
+    """Right edge of the last dx-wide column at least 0.047 a deep (as the validation test)."""
+    bins = np.floor(x[:, 0] / dx).astype(int)
+    depth = np.bincount(bins) * spacing * spacing / dx
+    deep = np.flatnonzero(depth >= 0.047 * a)
+    return (deep.max() + 1) * dx - wall
+
+
+def run_dam_break(integrator, res, t_end, newton_tol, nthreads):
+    grid, p, wall = column(res)
+    model = model_for(grid, newton_tol=newton_tol)
+    scale = math.sqrt(2 * G / A)
+    marks = [T / scale for T, _ in MARTIN_MOYCE] + [t_end]
+    marks = sorted(m for m in set(marks) if m <= t_end)
+    errs, events, steps = [], [], 0
+    t = 0.0
+    wall_time = 0.0
+    for m in marks:
+        st = None
+        t0 = time.perf_counter()
+        st = integrator.advance(model, p, t, m, nthreads=nthreads)
+        wall_time += time.perf_counter() - t0
+        steps += st.steps
+        events += [e for e in st.events if e.get("event") == "implicit_step"]
+        t = m
+        T = m * scale
+        for TT, Z in MARTIN_MOYCE:
+            if abs(TT - T) < 1e-9 and 1.0 <= TT <= 3.0:
+                errs.append(surge_front(p.x, grid.dx, grid.dx / 2, wall, A) / A / Z - 1.0)
+    errs = np.array(errs)
+    return {"wall": wall_time, "steps": steps, "n": p.n, "rms_err": float(np.sqrt(np.mean(errs ** 2))),
+            "max_err": float(np.abs(errs).max()), "events": events}
+
+
+def step_costs(res, nthreads, n_steps=3):
+    import numba
+    numba.set_num_threads(nthreads)
+    grid, p0, _ = column(res)
+    model = model_for(grid)
+    dt_imp = 0.5 * grid.dx / 2.5
+    dt_exp = explicit.stable_dt(model, 2.5)
+    out = {"n": p0.n}
+    p = p0.copy()
+    ws = implicit.ImplicitWorkspace(model, p.n)
+    times, cg, newton = [], [], []
+    for k in range(n_steps + 1):
+        rep = {}
+        t0 = time.perf_counter()
+        implicit.step(model, p, dt_imp, k * dt_imp, ws, rep)
+        if k:
+            times.append(time.perf_counter() - t0)
+            cg.append(rep["cg"])
+            newton.append(rep["newton"])
+    out.update(implicit=float(np.median(times)), cg=float(np.mean(cg)), newton=float(np.mean(newton)))
+    p = p0.copy()
+    ws = explicit.Workspace(model, p.n)
+    times = []
+    for k in range(3 * n_steps + 1):
+        t0 = time.perf_counter()
+        explicit.step(model, p, dt_exp, k * dt_exp, ws)
+        if k:
+            times.append(time.perf_counter() - t0)
+    out.update(explicit=float(np.median(times)), dt_ratio=dt_imp / dt_exp)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--res", type=int, default=64, help="cells per metre of the part-1 dam break")
+    ap.add_argument("--t-end", type=float, default=1.0, help="scene time of part 1 [s]")
+    ap.add_argument("--newton-tol", type=float, default=1e-3, help="implicit newton_tol [cells per step]")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--max-particles", type=float, default=7e5)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--skip-scaling", action="store_true")
+    args = ap.parse_args(argv)
+    import numba
+    numba.set_num_threads(args.threads)
+    if args.quick:
+        args.res, args.t_end, args.max_particles = 32, 0.35, 3e4
+
+    # warm the caches (compile) outside the timings
+    grid, p, _ = column(16)
+    for integ in (explicit, implicit):
+        integ.advance(model_for(grid), p.copy(), 0.0, 0.01, nthreads=args.threads)
+
+    print(f"# Part 1: stiff dam break, {args.res} cells/m, lambda = {LAMBDA:.3g} Pa "
+          f"(c = {math.sqrt(LAMBDA / 1000):.0f} m/s), {args.t_end} s of scene time, {args.threads} thread(s)")
+    res_e = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
+    res_i = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads)
+    ev = res_i["events"]
+    newton = np.array([e["newton"] for e in ev])
+    cg = np.array([e["cg"] for e in ev])
+    print(f"| integrator | particles | steps | wall time [s] | front error RMS / max (1<=T<=3) |")
+    print(f"|---|---|---|---|---|")
+    for name, r in (("explicit (sound CFL 0.5)", res_e), (f"implicit (advection CFL 0.5, newton_tol {args.newton_tol:g})", res_i)):
+        print(f"| {name} | {r['n']} | {r['steps']} | {r['wall']:.2f} | {100 * r['rms_err']:.1f} % / "
+              f"{100 * r['max_err']:.1f} % |")
+    print(f"implicit per step: Newton {newton.mean():.2f} (max {newton.max()}), CG {cg.mean():.1f} "
+          f"(max {cg.max()}), CG per Newton {cg.sum() / max(newton.sum(), 1):.1f}; "
+          f"explicit/implicit steps {res_e['steps'] / res_i['steps']:.1f}")
+
+    if not args.skip_scaling:
+        print("\n# Part 2: cost per step against particle count (column from rest, 3 steps each)")
+        print("| particles | implicit step [s] | Newton | CG | explicit step [s] | dt_imp / dt_exp | implicit / (explicit x dt ratio) |")
+        print("|---|---|---|---|---|---|---|")
+        rows = []
+        res = 177
+        while True:
+            r = step_costs(res, args.threads)
+            if r["n"] > args.max_particles:
+                break
+            rows.append(r)
+            print(f"| {r['n']} | {r['implicit']:.4f} | {r['newton']:.1f} | {r['cg']:.0f} | {r['explicit']:.5f} | "
+                  f"{r['dt_ratio']:.0f} | {r['implicit'] / (r['explicit'] * r['dt_ratio']):.2f} |", flush=True)
+            res = int(res * 2)
+            if len(rows) >= 4 and args.quick:
+                break
+        if len(rows) >= 2:
+            n = np.array([r["n"] for r in rows], float)
+            qi = np.polyfit(np.log(n), np.log([r["implicit"] for r in rows]), 1)[0]
+            qe = np.polyfit(np.log(n), np.log([r["explicit"] for r in rows]), 1)[0]
+            print(f"cost per step ~ N^q: implicit q = {qi:.2f}, explicit q = {qe:.2f}")
+    speedup = res_e["wall"] / res_i["wall"]
+    print(f"implicit_vs_explicit_speedup: {speedup:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
