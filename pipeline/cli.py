@@ -6,7 +6,8 @@
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
 
 Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure, 4 corrupted cache
-file, 5 cache busy (another bake holds it), 130 interrupted, 1 unexpected error.
+file, 5 cache busy (another bake holds it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM from a
+farm scheduler), 1 unexpected error. Completed frames are always kept: the next bake resumes.
 """
 from __future__ import annotations
 
@@ -22,7 +23,15 @@ from .errors import PipelineError
 
 log = logging.getLogger("marangoni")
 
-EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT = 0, 2, 3, 4, 5, 130
+EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT, EXIT_TERM = 0, 2, 3, 4, 5, 130, 143
+
+
+class Terminated(Exception):
+    """Raised from the SIGTERM handler so that the bake unwinds through its ``finally`` blocks."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
 
 
 def add_frames_args(p: argparse.ArgumentParser, help_text: str) -> None:
@@ -186,14 +195,22 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args)
     cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview}[args.command]
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return cmd(args)
+    except Terminated:
+        log.error("terminated (SIGTERM); completed frames are kept, the next bake resumes after them")
+        return EXIT_TERM
     except PipelineError as exc:
         log.error("%s", exc)
         return exc.exit_code
     except KeyboardInterrupt:
         log.error("interrupted; completed frames are kept, the next bake resumes after them")
         return EXIT_INTERRUPT
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

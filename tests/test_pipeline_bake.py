@@ -390,3 +390,30 @@ def test_emitter_overlapping_a_collider_loses_the_overlap(tmp_path):
     assert len(x) > 150 and not inside.any()
     x2 = np.asarray(UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1002))
     assert not ((x2 > [0.125, 0.125, 0.0]) & (x2 < [0.195, 0.195, 0.3])).all(axis=1).any()
+
+
+def test_a_busy_cache_is_refused(tmp_path, capsys):
+    from pipeline.cache import CacheLock
+
+    scene = tiny_scene(str(tmp_path))
+    with CacheLock(str(tmp_path / "cache")):
+        assert cli.main(["bake", scene, "--cache", str(tmp_path / "cache")]) == 5
+    assert "another bake is using this cache folder" in capsys.readouterr().err
+
+
+def test_sigterm_stops_cleanly_with_exit_143(tmp_path):
+    scene = tiny_scene(str(tmp_path), frames="1001-1012", dt_max=5e-4, name="term.toml")
+    cache = str(tmp_path / "cache")
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "bake", scene, "--cache", cache],
+                            cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(n.startswith("state.1002") for _, _, ns in
+                                             os.walk(os.path.join(cache, "simulate")) for n in ns):
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:  # pragma: no cover - finished before the signal arrived
+        pytest.skip("the bake finished before SIGTERM arrived")
+    assert proc.returncode == 143, err
+    assert "terminated (SIGTERM); completed frames are kept" in err
+    assert not [n for _, _, names in os.walk(cache) for n in names if is_tmp(n)]
