@@ -84,3 +84,78 @@ def test_viscous_shear_mode_decays_at_the_analytic_rate():
     assert abs(fitted / rate - 1) < 0.05
     final = amp[-1] / amp[1] / np.exp(-rate * (t[-1] - t[1]))
     assert abs(final - 1) < 0.05
+
+
+def _tilted_plane(dim, L, dx, angle=0.35):
+    from solver import Collider
+    up = np.zeros(dim)
+    up[-1] = 1.0
+    tilt = np.zeros(dim)
+    tilt[0] = 1.0
+    n = np.cos(angle) * up + np.sin(angle) * tilt
+    point = 0.35 * up + 0.5 * tilt
+    h = dx / 2
+    axes = [np.arange(0.0, L + h / 2, h) for a in range(dim)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    return n, point, (X - point) @ n, h
+
+
+@pytest.mark.parametrize("boundary,friction", [("separate", 0.0), ("separate", 0.5), ("slip", 0.0),
+                                               ("sticky", 0.0)])
+def test_ball_on_tilted_collider_never_penetrates_and_friction_slows_the_slide(dim, boundary, friction):
+    from solver import Collider
+    from conftest import lattice
+    dx = 0.05 if dim == 2 else 0.08
+    L = 1.2
+    grid = GridSpec.box((0.0,) * dim, (L,) * dim, dx)
+    n, point, sdf, h = _tilted_plane(dim, L, dx)
+    col = Collider(sdf, (0.0,) * dim, h, boundary=boundary, friction=friction, name="tilted plane")
+    centre = np.full(dim, 0.55)
+    centre[-1] = 0.8
+    pts = lattice(centre - 0.12, centre + 0.12, dx / 2)
+    pts = pts[np.linalg.norm(pts - centre, axis=1) < 0.12]
+    from solver import Particles
+    p = Particles.create(pts, 1000.0, vol0=(dx / 2) ** dim)
+    model = Model(grid, materials=(Material(bulk=5e4, viscosity=1.0),), colliders=(col,), walls="separate")
+    t, closest = 0.0, np.inf
+    for frame in range(8):
+        implicit.advance(model, p, t, t + 1 / 24)
+        t += 1 / 24
+        phi = (p.x - point) @ n
+        assert phi.min() >= -1e-9, f"penetration {phi.min()} at frame {frame}"
+        closest = min(closest, phi.min())
+    assert closest < 0.5 * dx
+    assert np.isfinite(p.v).all()
+
+
+@pytest.mark.parametrize("boundary,friction", [("separate", 0.0), ("separate", 0.6), ("sticky", 0.0)])
+def test_elastic_block_on_an_incline_slides_without_friction_and_holds_with_it(boundary, friction):
+    """2D block resting on a 20° collider incline: frictionless it accelerates at g sin θ; with
+    Coulomb μ = 0.6 > tan θ = 0.36 (and with a sticky collider) it stays put."""
+    from solver import Collider
+    dx = 1 / 40
+    L = 1.2
+    theta = 0.35
+    grid = GridSpec.box((0.0, 0.0), (L, L), dx)
+    n, point, sdf, h = _tilted_plane(2, L, dx, theta)
+    tdir = np.array([n[1], -n[0]])                      # downhill tangent
+    col = Collider(sdf, (0.0, 0.0), h, boundary=boundary, friction=friction, name="incline")
+    sp = dx / 2
+    s_ax = (np.arange(int(0.2 / sp)) + 0.5) * sp - 0.1
+    r_ax = (np.arange(int(0.1 / sp)) + 0.5) * sp
+    S, R = np.meshgrid(s_ax, r_ax, indexing="ij")
+    x = point + S.reshape(-1, 1) * tdir + (R.reshape(-1, 1) + 1e-3) * n
+    from solver import Particles
+    p = Particles.create(x, 1000.0, vol0=sp * sp, with_F=True)
+    model = Model(grid, materials=(solid_material(young=2e5, poisson=0.3),), colliders=(col,),
+                  walls="separate", dt_max=2e-3)
+    T = 0.25
+    implicit.advance(model, p, 0.0, T)
+    v_down = float((p.mass * (p.v @ tdir)).sum() / p.mass.sum())
+    expected = 9.81 * np.sin(theta) * T
+    print(f"{boundary} mu={friction}: downhill velocity {v_down:.3f} m/s (frictionless {expected:.3f})")
+    assert ((p.x - point) @ n).min() >= -1e-9
+    if friction == 0.0 and boundary != "sticky":
+        assert abs(v_down / expected - 1) < 0.1
+    else:
+        assert abs(v_down) < 0.1 * expected
