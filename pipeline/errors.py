@@ -5,6 +5,11 @@ is enough to fix the scene.
 """
 
 
+def a_role(role: str) -> str:
+    """"an emitter" / "a collider" for messages."""
+    return ("an " if role[:1] in "aeiou" else "a ") + role
+
+
 class PipelineError(Exception):
     """Base class; ``exit_code`` is what ``marangoni`` returns when it stops on this error."""
 

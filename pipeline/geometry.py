@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import AssetError
+from .errors import AssetError, a_role
 
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """Row-vector rotation taking Y-up coordinates (x, y, z) to Z-up (x, -z, y) (+90 deg about x)."""
@@ -160,13 +160,13 @@ def check_mesh(mesh: MeshDesc) -> None:
 
     where = f"{mesh.source}: {mesh.role} '{mesh.name}'"
     if mesh.triangles.size == 0 or mesh.points.shape[0] < 4:
-        raise AssetError(f"{where}: the mesh is empty or has fewer than 4 points; a {mesh.role} must be a "
+        raise AssetError(f"{where}: the mesh is empty or has fewer than 4 points; {a_role(mesh.role)} must be a "
                          "closed volume")
     if mesh.triangles.min() < 0 or mesh.triangles.max() >= mesh.points.shape[0]:
         raise AssetError(f"{where}: face vertex indices reference points that do not exist")
     tm = trimesh.Trimesh(mesh.world_points(), mesh.triangles, process=True)
     if not tm.is_watertight:
-        raise AssetError(f"{where}: mesh is not watertight (it has open edges or holes); a {mesh.role} must "
+        raise AssetError(f"{where}: mesh is not watertight (it has open edges or holes); {a_role(mesh.role)} must "
                          "be a closed surface: close the holes or give thin geometry a thickness")
     vol = abs(float(tm.volume))
     ext = float(np.max(tm.extents)) if len(tm.vertices) else 0.0

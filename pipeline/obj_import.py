@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import AssetError
+from .errors import AssetError, a_role
 from .geometry import MeshDesc, conversion_matrix
 
 
@@ -28,7 +28,7 @@ def import_obj(path: str, name: str, role: str, attrs: dict, up_axis: str = "Y",
     except Exception as exc:  # trimesh raises many types on bad files
         raise AssetError(f"{path}: cannot read OBJ: {exc}") from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
-        raise AssetError(f"{path}: OBJ file has no faces; a {role} must be a closed mesh")
+        raise AssetError(f"{path}: OBJ file has no faces; {a_role(role)} must be a closed mesh")
     m = conversion_matrix(up_axis, meters_per_unit)
     m[3, :3] = translate
     return _static(name, path, role, tm.vertices, tm.faces, m, attrs)

@@ -242,12 +242,21 @@ def points_name(frame: int) -> str:
     return f"points.{frame:04d}.usdc"
 
 
+CORE_ARRAYS = ("x", "v", "C", "J", "mass", "vol0", "material", "ids", "F")
+SCALAR_NAMES = {"T": "temperature", "c": "concentration"}
+
+
+def particle_scalars(p) -> dict:
+    """Per-particle float scalars beyond the core state (temperature, concentration, ... when the
+    solver carries them), under their studio names (``T`` -> ``temperature``)."""
+    return {SCALAR_NAMES.get(k, k): a for k, a in p.arrays().items()
+            if k not in CORE_ARRAYS and a.ndim == 1 and a.dtype.kind == "f"}
+
+
 def run_surface_frame(sd: StageDir, sim: StageDir, scene: Scene, desc, frame: int, key: str):
     p, _, t, _ = simulate.load_checkpoint(sim, frame)
     src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
-    scalars = {}
-    if "temperature" in p.arrays():  # pragma: no cover - heat is not in the solver yet
-        scalars["temperature"] = p.arrays()["temperature"]
+    scalars = particle_scalars(p)
     grids = surface.surface_grids(p.x, p.v, p.vol0, desc.lo, desc.dx, scene.surface, scalars)
     name = surface_name(frame)
     import solver
@@ -265,7 +274,7 @@ def run_export_frame(sd: StageDir, sim: StageDir, scene: Scene, frame: int):
     src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
     name = points_name(frame)
     usd_export.write_points(sd.file(name), frame, scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
-                            {"J": p.J, "material": p.material})
+                            {"J": p.J, "material": p.material, **particle_scalars(p)})
     sd.set_frame(frame, {name: sha256_file(sd.file(name))}, src=src)
 
 

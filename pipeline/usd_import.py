@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import AssetError
+from .errors import AssetError, a_role
 from .geometry import MeshDesc, conversion_matrix, convert_vector, fan_triangulate
 
 ATTR_PREFIX = "marangoni:"
@@ -101,7 +101,7 @@ def _mesh(prim, path, role, frames, caches, conv, up, mpu, overrides) -> MeshDes
     t0 = Usd.TimeCode(frames[0]) if frames else Usd.TimeCode.Default()
     pts = mesh.GetPointsAttr().Get(t0)
     if pts is None or len(pts) == 0:
-        raise AssetError(f"{where}: mesh has no points; a {role} must be a closed mesh")
+        raise AssetError(f"{where}: mesh has no points; {a_role(role)} must be a closed mesh")
     points = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t0) or [], np.int64)
     indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t0) or [], np.int64)
