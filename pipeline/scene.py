@@ -201,11 +201,15 @@ class SurfaceConfig:
 @dataclass(frozen=True)
 class ExportConfig:
     """[export]: USD output. ``points`` writes the per-frame ``UsdGeom.Points`` cache; ``volume``
-    references the VDB sequence; ``name`` is the top-level file and prim name."""
+    references the VDB sequence; ``name`` is the top-level file and prim name. ``up_axis`` ("Z" or
+    "Y") and ``meters_per_unit`` set the top-level stage's convention: the data stay Z-up metres and
+    ``/fluid`` carries the rotation/scale to the stage's axes and units (Houdini/Maya: "Y", 0.01)."""
 
     points: bool = True
     volume: bool = True
     name: str = ""
+    up_axis: str = "Z"
+    meters_per_unit: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -405,6 +409,10 @@ def validate(scene: Scene, file: str) -> Scene:
     su = scene.surface
     if not (su.voxel_scale > 0 and su.radius_scale > 0 and su.half_width >= 1 and su.smooth >= 0):
         raise SceneError(f"{file}: surface.voxel_scale and radius_scale must be > 0, half_width >= 1, smooth >= 0")
+    ex = scene.export
+    if ex.up_axis not in ("Y", "Z") or not ex.meters_per_unit > 0:
+        raise SceneError(f"{file}: export.up_axis must be 'Y' or 'Z' and export.meters_per_unit positive, got "
+                         f"{ex.up_axis!r}, {ex.meters_per_unit}")
     v = scene.voxelize
     if v.oversample < 1 or v.half_width < 1:
         raise SceneError(f"{file}: voxelize.oversample must be >= 1 and voxelize.half_width >= 1")

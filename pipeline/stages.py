@@ -414,11 +414,13 @@ def write_top_level(scene: Scene, dirs: dict, root: str) -> bool:
     top_path = edir.file(f"{scene.name}.usda")
     vdb_files = {f: os.path.relpath(sdir.file(surface_name(f)), edir.path) for f in vdb_frames}
     grids = ("surface", "vel") if scene.surface.velocity else ("surface",)
+    ex = scene.export
     data, written = usd_export.write_top_level(top_path, scene.name, scene.scene.fps, frames,
-                                               "." if pts_frames else None, vdb_files or None, grids)
+                                               "." if pts_frames else None, vdb_files or None, grids,
+                                               ex.up_axis, ex.meters_per_unit)
     written |= cache.write_if_changed(top_path, data)
     entry = usd_export.root_layer_text(scene.name, scene.scene.fps, frames[0], frames[-1],
-                                       os.path.relpath(top_path, root))
+                                       os.path.relpath(top_path, root), ex.up_axis, ex.meters_per_unit)
     written |= cache.write_if_changed(os.path.join(root, f"{scene.name}.usda"), entry)
     files = {n: sha256_file(edir.file(n)) for n in (f"{scene.name}.usda",) + (
         ("points.manifest.usda",) if pts_frames else ())}

@@ -24,11 +24,11 @@ ROOT = "/fluid"
 POINTS = "/fluid/particles"
 
 
-def _stage_metadata(stage, fps: float, start: int, end: int) -> None:
+def _stage_metadata(stage, fps: float, start: int, end: int, up_axis: str = "Z", mpu: float = 1.0) -> None:
     from pxr import UsdGeom
 
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.meters)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
     stage.SetTimeCodesPerSecond(fps)
     stage.SetFramesPerSecond(fps)
     stage.SetStartTimeCode(start)
@@ -71,23 +71,31 @@ def write_points(path: str, frame: int, fps: float, x, v, widths, ids, primvars:
 
 
 def write_top_level(path: str, name: str, fps: float, frames: list, points_dir: str | None,
-                    vdb_files: dict | None, grids: tuple = ("surface", "vel")) -> tuple:
+                    vdb_files: dict | None, grids: tuple = ("surface", "vel"), up_axis: str = "Z",
+                    meters_per_unit: float = 1.0) -> tuple:
     """Author the top-level stage; returns ``(bytes, manifest_written)``: the caller writes the bytes
     only when they changed; the clip manifest next to the clips is written only when it changed.
 
     points_dir : folder of ``points.####.usdc`` relative to ``path``'s folder (None: no particles)
     vdb_files : frame -> ``.vdb`` path relative to ``path``'s folder (None: no volume)
     grids : grid names present in the VDB files (``vel`` is bound only when listed)
+    up_axis, meters_per_unit : the stage's convention; ``/fluid`` gets ``rotateX = -90`` (Z-up data to
+        Y up) and ``scale = 1 / meters_per_unit`` as needed, so the clips and VDBs stay Z-up metres
     """
-    from pxr import Sdf, Usd, UsdGeom, UsdVol
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdVol
 
     frames = sorted(frames)
     start, end = (frames[0], frames[-1]) if frames else (0, 0)
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
-    _stage_metadata(stage, fps, start, end)
+    _stage_metadata(stage, fps, start, end, up_axis, meters_per_unit)
     root = UsdGeom.Xform.Define(stage, ROOT)
     stage.SetDefaultPrim(root.GetPrim())
+    if up_axis == "Y":
+        root.AddRotateXOp().Set(-90.0)
+    if meters_per_unit != 1.0:
+        s = 1.0 / meters_per_unit
+        root.AddScaleOp().Set(Gf.Vec3f(s, s, s))
     layer.documentation = f"Marangoni fluid cache '{name}': frames {start}-{end} at {fps:g} fps, metres, Z up"
     folder = os.path.dirname(os.path.abspath(path))
     manifest_written = False
@@ -148,7 +156,8 @@ def _declare_clip_attributes(prim, spec) -> None:
             UsdGeom.Primvar(attr).SetInterpolation(UsdGeom.Tokens.vertex)
 
 
-def root_layer_text(name: str, fps: float, start: int, end: int, sublayer: str) -> bytes:
+def root_layer_text(name: str, fps: float, start: int, end: int, sublayer: str, up_axis: str = "Z",
+                    meters_per_unit: float = 1.0) -> bytes:
     """Tiny stable entry-point layer (``CACHE/<name>.usda``) sublayering the current export.
 
     Stage metadata is not composed from sublayers, so it is authored here too.
@@ -156,8 +165,8 @@ def root_layer_text(name: str, fps: float, start: int, end: int, sublayer: str) 
     from pxr import Sdf, UsdGeom
 
     layer = Sdf.Layer.CreateAnonymous(".usda")
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
-    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.z)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, float(meters_per_unit))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
     layer.timeCodesPerSecond = fps
     layer.framesPerSecond = fps
     layer.startTimeCode = start

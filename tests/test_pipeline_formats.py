@@ -220,3 +220,20 @@ def test_surface_of_a_particle_ball():
     np.testing.assert_allclose(acc.getValue(ijk), (0, 0, -1), atol=1e-6)
     assert surface.surface_grids(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), (0, 0, 0), 0.04, cfg)[0] \
         .activeVoxelCount() == 0
+
+
+def test_top_level_stage_in_y_up_centimetres(tmp_path):
+    data = write_clip_sequence(tmp_path, [4, 4])
+    top = tmp_path / "fluid.usda"
+    text, _ = usd_export.write_top_level(str(top), "fluid", 24.0, sorted(data), ".", None,
+                                         up_axis="Y", meters_per_unit=0.01)
+    top.write_bytes(text)
+    stage = Usd.Stage.Open(str(top))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    prim = stage.GetPrimAtPath("/fluid/particles")
+    m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(1002))
+    x, _, ids = data[1002]
+    local = np.asarray(UsdGeom.Points(prim).GetPointsAttr().Get(1002), float)
+    world = local @ m[:3, :3] + m[3, :3]
+    want = x[np.argsort(ids)] @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]) * 100.0  # Z-up m -> Y-up cm
+    np.testing.assert_allclose(world, want, rtol=1e-6, atol=1e-4)
