@@ -4,6 +4,7 @@
                    [--force STAGE] [-v|-q]
     marangoni info [CACHE]
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
+    marangoni clean [CACHE] [--dry-run]
 
 Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure, 4 corrupted cache
 file, 5 cache busy (another bake holds it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM from a
@@ -78,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", "-o", default=None, metavar="DIR", help="output folder (default: CACHE/preview)")
     pr.add_argument("--size", default="640x480", metavar="WxH", help="image size in pixels")
     add_logging_args(pr)
+    c = sub.add_parser("clean", help="delete stage outputs the latest bake does not use ('old' in info)")
+    add_cache_arg(c, positional=True)
+    c.add_argument("--dry-run", "-n", action="store_true", help="only list what would be deleted")
+    add_logging_args(c)
     return ap
 
 
@@ -191,10 +196,33 @@ def cmd_preview(args) -> int:
     return EXIT_OK
 
 
+def cmd_clean(args) -> int:
+    import shutil
+
+    from .cache import CacheLock
+    from .preview import read_bake
+    from .stages import STAGES
+
+    root = os.path.abspath(args.cache)
+    doc = read_bake(root)
+    with CacheLock(root):
+        for st in STAGES:
+            folder = os.path.join(root, st)
+            if not os.path.isdir(folder):
+                continue
+            for d in sorted(os.listdir(folder)):
+                if d != doc["keys"][st][:12]:
+                    path = os.path.join(folder, d)
+                    log.info("%s %s", "would delete" if args.dry_run else "deleting", path)
+                    if not args.dry_run:
+                        shutil.rmtree(path)
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args)
-    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview}[args.command]
+    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview, "clean": cmd_clean}[args.command]
     import signal
 
     previous = signal.signal(signal.SIGTERM, _on_sigterm)

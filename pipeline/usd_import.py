@@ -17,12 +17,15 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
 """
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from .errors import AssetError, a_role
 from .geometry import MeshDesc, conversion_matrix, convert_vector, fan_triangulate
 
 ATTR_PREFIX = "marangoni:"
+log = logging.getLogger(__name__)
 
 
 def open_stage(path: str):
@@ -103,6 +106,9 @@ def _mesh(prim, path, role, frames, caches, conv, up, mpu, overrides) -> MeshDes
     if pts is None or len(pts) == 0:
         raise AssetError(f"{where}: mesh has no points; {a_role(role)} must be a closed mesh")
     points = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    if mesh.GetPointsAttr().ValueMightBeTimeVarying():
+        log.warning("%s: points are animated (a deforming mesh); the %s uses its shape at frame %s and "
+                    "follows only its transform", where, role, frames[0] if frames else "default")
     counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t0) or [], np.int64)
     indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t0) or [], np.int64)
     holes = np.asarray(mesh.GetHoleIndicesAttr().Get(t0) or [], np.int64)

@@ -417,3 +417,15 @@ def test_sigterm_stops_cleanly_with_exit_143(tmp_path):
     assert proc.returncode == 143, err
     assert "terminated (SIGTERM); completed frames are kept" in err
     assert not [n for _, _, names in os.walk(cache) for n in names if is_tmp(n)]
+
+
+def test_clean_removes_only_unused_stage_outputs(baked, tmp_path, capsys):
+    scene, cache = copy_cache(baked, tmp_path)
+    changed = tiny_scene(str(tmp_path), voxel_scale=0.75)
+    bake(load_scene(changed), BakeOptions(cache=cache, frames=load_scene(changed).frames))
+    assert len(os.listdir(os.path.join(cache, "surface"))) == 2
+    assert cli.main(["clean", cache, "-q"]) == 0
+    assert len(os.listdir(os.path.join(cache, "surface"))) == 1
+    assert len(os.listdir(os.path.join(cache, "simulate"))) == 1
+    summary = bake(load_scene(changed), BakeOptions(cache=cache))
+    assert not any(s["ran"] for s in summary.values())
