@@ -141,7 +141,8 @@ def test_resim_is_bit_identical_and_rewrites_only_its_frames(baked, tmp_path):
     ref = contents(cache)
     before = snapshot(cache)
     time.sleep(0.01)
-    assert cli.main(["bake", scene, "--cache", cache, "--frames", "1004-1006", "--resim", "-q"]) == 0
+    # on another thread count than the reference bake: the solver is deterministic across threads
+    assert cli.main(["bake", scene, "--cache", cache, "--frames", "1004-1006", "--resim", "-q", "--threads", "1"]) == 0
     after = snapshot(cache)
     rewritten = sorted(p for p in after if after[p] != before.get(p) and not p.endswith(".json"))
     frame_files = [p for p in rewritten if p.endswith((".npz", ".vdb", ".usdc"))]
