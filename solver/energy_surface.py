@@ -26,7 +26,8 @@ Hessian, per surface particle in the variables a (2) or (a1, a2) (6), chained th
 
 X is indefinite, so in 3D the 6 × 6 block is projected onto the PSD cone (eigenvalues clamped at zero,
 the per-element definiteness fix of DESIGN.md section 3) unless ``project=False``; the projected
-Hessian-vector product is then the one of an SPD Newton system.
+Hessian-vector product is then the one of an SPD Newton system. ``project`` may also name another
+fix: "clamp" (= True), "abs" (negative eigenvalues flipped), "gauss-newton" (X dropped), "none".
 
 Ψ_σ depends on v̂ only through F̂, which is invariant to a uniform shift of v̂ (Σ_i ∇N_i = 0) and
 rotates with a rigid rotation of x̂: the force −∂Ψ/∂x̂ conserves linear and angular momentum on the
@@ -279,7 +280,9 @@ def _skew(M, r0, c0, s, x0, x1, x2):
 
 @njit(cache=True)
 def _block3(a0, a1, a2, b0, b1, b2, wk, project, Hr):
-    """Hr (6, 6) = ∂²(wk |a × b|)/∂(a, b)², PSD-projected when ``project`` (see module docstring)."""
+    """Hr (6, 6) = ∂²(wk |a × b|)/∂(a, b)² with the definiteness fix ``project``: 0 none (exact),
+    1 negative eigenvalues clamped to 0, 2 negative eigenvalues flipped (|λ|), 3 Gauss-Newton (the
+    indefinite X term dropped)."""
     w0 = a1 * b2 - a2 * b1
     w1 = a2 * b0 - a0 * b2
     w2 = a0 * b1 - a1 * b0
@@ -303,21 +306,24 @@ def _block3(a0, a1, a2, b0, b1, b2, wk, project, Hr):
                 for v in range(3):
                     acc += M[u, x] * P[u, v] * M[v, y]
             Hr[x, y] = c * acc
+    if project == 3:  # Gauss-Newton: drop the indefinite X term
+        return
     X = np.zeros((6, 6))
     _skew(X, 0, 3, -wk, h[0], h[1], h[2])
     _skew(X, 3, 0, wk, h[0], h[1], h[2])
     for x in range(6):
         for y in range(6):
             Hr[x, y] += X[x, y]
-    if project:
+    if project == 1 or project == 2:
         lam, Q = np.linalg.eigh(Hr.copy())
         if lam[0] < 0.0:
             for x in range(6):
                 for y in range(6):
                     acc = 0.0
                     for e in range(6):
-                        if lam[e] > 0.0:
-                            acc += Q[x, e] * lam[e] * Q[y, e]
+                        le = lam[e] if project == 1 else abs(lam[e])
+                        if le > 0.0:
+                            acc += Q[x, e] * le * Q[y, e]
                     Hr[x, y] = acc
 
 
@@ -412,6 +418,18 @@ def hvp_3d(s, n, H, origin, dx, dt, dv, out):
                     e2 = dt * (N0 * q0 + N1 * q1 + N2 * q2)
                     for c in range(3):
                         out[bx + i, by + j, bz + k, c] += y[c] * e1 + y[3 + c] * e2
+
+
+PROJECT_MODES = {"none": 0, "clamp": 1, "abs": 2, "gauss-newton": 3}
+
+
+def project_mode(project) -> int:
+    """Kernel code of a definiteness fix: True/"clamp" 1, False/"none" 0, "abs" 2, "gauss-newton" 3."""
+    if isinstance(project, (bool, np.bool_)):
+        return 1 if project else 0
+    if project not in PROJECT_MODES:
+        raise InputError(f"definiteness fix must be a bool or one of {sorted(PROJECT_MODES)}, got {project!r}")
+    return PROJECT_MODES[project]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -573,7 +591,7 @@ class SurfaceTerm:
         self.wk = np.ascontiguousarray(np.broadcast_to(np.asarray(k, np.float64), (R,))
                                        * np.broadcast_to(np.asarray(dA, np.float64), (R,)))
         self.dt = float(dt)
-        self.project = bool(project)
+        self.project = project_mode(project)
         m = 2 if d == 2 else 6
         self.H = np.zeros((R, m, m))
         self.psi = np.zeros(R)
@@ -637,7 +655,7 @@ class SurfaceEnergy:
         if len(self.shape) != d + 1:
             raise InputError(f"grid shape {grid_shape} does not match {d}D surface particles")
         self.dt = float(dt)
-        self.project = bool(project)
+        self.project = project_mode(project)
         self.dim = d
         self.H = None
         self._check_inside()

@@ -36,13 +36,13 @@ class SurfaceProblem(Problem):
     """:class:`solver.implicit.Problem` plus Ψ_σ of the surface particles ``surf``."""
 
     def __init__(self, model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
-                 surf: SurfaceParticles, project: bool = True):
+                 surf: SurfaceParticles, project: bool = True, surface_fix="clamp"):
         super().__init__(model, p, dt, t, ws, project)
         g = model.grid
         d = g.dim
         R = surf.n_surface
         self.surf = surf
-        self.term = SurfaceTerm(surf.n, surf.dA, surf.k, dt, project)
+        self.term = SurfaceTerm(surf.n, surf.dA, surf.k, dt, surface_fix if project else False)
         ws.node_idx[self.act] = np.arange(self.act.size, dtype=np.int64)
         self.s_idx = np.empty((R, 3 ** d), np.int64)
         self.s_gw = np.empty((R, 3 ** d, d))
@@ -85,10 +85,11 @@ class SurfaceProblem(Problem):
 
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
-         opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None):
+         opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp"):
     """One backward-Euler step with surface tension; returns (new Particles, info dict).
 
     k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
+    surface_fix : definiteness fix of the 3D surface Hessian blocks ("clamp", "abs", "gauss-newton").
     info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at
     the solution [J]). Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
     solve fails.
@@ -105,7 +106,7 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     if ws is None:
         ws = ImplicitWorkspace(model, q.n, q.x.dtype)
     ws.resize(q.n)
-    prob = SurfaceProblem(model, q, dt, t, ws, surf)
+    prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix)
     v, rep = solve(prob)
     if report is not None:
         report.update(rep)

@@ -64,6 +64,11 @@ def test_2d_hessian_is_psd_and_3d_needs_and_gets_the_definiteness_fix(dim):
         assert lam.min() >= -1e-14 * lam.max()          # convex in 2D
     else:
         assert lam.min() < -1e-3 * lam.max()            # the 3D energy is not convex
+    for fix in ("abs", "gauss-newton"):
+        Ef, _, _ = _random_energy(dim, project=fix, seed=1, R=40)
+        Ef.linearize(v)
+        lam_f = np.linalg.eigvalsh(Ef.H)
+        assert lam_f.min() >= -1e-12 * lam_f.max(), fix
     Ep, _, _ = _random_energy(dim, project=True, seed=1, R=40)
     Ep.linearize(v)
     lam_p = np.linalg.eigvalsh(Ep.H)

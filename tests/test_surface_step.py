@@ -190,10 +190,12 @@ def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable()
 
 
 @pytest.mark.slow
-def test_implicit_cube_drop_in_3d():
-    """3D backward Euler with the PSD-projected surface Hessian, dt = 3 × the capillary limit: the
-    cube rounds (spread 0.109 → < 0.02) with momentum zero to the Newton tolerance. (At 10 × the
-    projected Newton needed more than 30 iterations here: advance()'s dt/2 retry takes over.)"""
+@pytest.mark.parametrize("fix,factor", [("clamp", 3.0), ("gauss-newton", 10.0)])
+def test_implicit_cube_drop_in_3d(fix, factor):
+    """3D backward Euler with a definiteness-fixed surface Hessian: the cube rounds (spread 0.109 →
+    < 0.02) with momentum zero to the Newton tolerance. Measured on the first step: clamped
+    eigenvalues converge in 12 Newton iterations at dt = 3 × the capillary limit but not in 30 at
+    10 × (advance()'s dt/2 retry would take over); Gauss-Newton (X dropped) converges in 9 / 22."""
     from solver import implicit_surface
 
     dx = 1.0 / 32
@@ -203,10 +205,10 @@ def test_implicit_cube_drop_in_3d():
     c = np.full(3, n * dx / 2)
     p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 3)
     model = Model(grid, materials=(Material(bulk=1e4, viscosity=2.0),), gravity=(0.0,) * 3, walls=None)
-    dt = 3.0 * capillary_dt(1000.0, dx, 1.0)
+    dt = factor * capillary_dt(1000.0, dx, 1.0)
     t = 0.0
-    for i in range(4):
-        p, info = implicit_surface.step(model, p, dt, t, 1.0)
+    for i in range(int(12 / factor)):
+        p, info = implicit_surface.step(model, p, dt, t, 1.0, surface_fix=fix)
         t += dt
     S = sample_surface(p.x, dx, per_cell=True)
     r = np.linalg.norm(S.s - (p.mass[:, None] * p.x).sum(0) / p.mass.sum(), axis=1)
