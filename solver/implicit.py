@@ -19,7 +19,8 @@ block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessia
 tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
 ``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
-physical units: the mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s] must fall
+physical units: the estimated velocity error, the mass-weighted RMS sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]
+of the block-Jacobi preconditioned residual z = D⁻¹ r (r/m where inertia dominates), must fall
 below ``model.newton_tol * dx / dt`` (position error per step below ``newton_tol`` cells) or below
 ``model.newton_rtol`` times the residual of the initial guess v* when that is smaller (slow flows).
 
@@ -299,6 +300,16 @@ class Problem:
         """Mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s]."""
         return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
 
+    def velocity_norm(self, z: np.ndarray) -> float:
+        """Mass-weighted RMS of a velocity field z (n_act, d): sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]."""
+        return math.sqrt(float((self.m * (z * z).sum(axis=1)).sum()) / self.mass_total)
+
+    def velocity_error(self, r: np.ndarray, Minv: np.ndarray) -> float:
+        """Estimated velocity error [m/s] of a residual r: the mass-weighted RMS of D⁻¹ r, D the
+        projected block diagonal of the Hessian (for mass-dominated nodes this is r/m; in stiff,
+        pressure-dominated directions it discounts the large stiffness, unlike |r|/m)."""
+        return self.velocity_norm(np.einsum("nij,nj->ni", Minv, r))
+
     def preconditioner(self):
         """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)."""
         D = self.block_diag()
@@ -329,14 +340,15 @@ def _inv_blocks(A: np.ndarray) -> np.ndarray:
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
-    """Solve P H P x = −P g by block-Jacobi PCG; stop when the residual norm ≤ tol [m/s]."""
+    """Solve P H P x = −P g by block-Jacobi PCG; stop when the velocity error estimate
+    :meth:`Problem.velocity_error` of the residual is ≤ tol [m/s]."""
     x = np.zeros_like(g)
     r = -g
     z = np.einsum("nij,nj->ni", Minv, r)
     d = z.copy()
     rz = float((r * z).sum())
     it = 0
-    while it < maxit and prob.residual_norm(r) > tol:
+    while it < maxit and prob.velocity_norm(z) > tol:
         Ad = prob.project(prob.hessp(d))
         dAd = float((d * Ad).sum())
         if not (dAd > 0.0 and math.isfinite(dAd)):
@@ -373,7 +385,8 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         while True:
             gfull = prob.gradient(v, hessian=True)
             g = prob.project(gfull.copy())
-            err = prob.residual_norm(g)
+            Minv = prob.preconditioner()
+            err = prob.velocity_error(g, Minv)
             if not math.isfinite(err):
                 raise SolveFailure(f"non-finite residual after {newton} Newton iteration(s)")
             if tol is None:
@@ -395,7 +408,6 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                         eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
                 eta_prev = eta
                 cg_tol = max(eta * err, 0.5 * tol)
-            Minv = prob.preconditioner()
             dv, its = _pcg(prob, g, Minv, cg_tol, model.cg_max_iter)
             cg += its
             slope = float((g * dv).sum())
@@ -445,7 +457,8 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         v[c] -= (1.0 - scale)[:, None] * vt
     if not np.isfinite(v).all():
         raise SolveFailure("non-finite grid velocity after the solve")
-    return v, {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases}
+    return v, {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases,
+               "momentum_residual": prob.residual_norm(g)}
 
 
 def stable_dt(model: Model, max_speed: float) -> float:

@@ -324,8 +324,9 @@ class Model:
     cfl : advection CFL number (dt <= cfl * dx / max|v|)
     sound_cfl : acoustic CFL number for explicit stepping (dt <= sound_cfl * dx / c)
     dt_max, dt_min : bounds on the step [s]; a step below dt_min raises :class:`StepFailure`
-    newton_tol : implicit integrator only: the Newton solve has converged when the mass-weighted RMS
-        velocity residual sqrt(Σ_i |r_i|²/m_i / Σ_i m_i) [m/s] is below ``newton_tol * dx / dt``, i.e.
+    newton_tol : implicit integrator only: the Newton solve has converged when the estimated velocity
+        error (mass-weighted RMS of the block-Jacobi preconditioned residual, m/s; |r_i|/m_i where
+        inertia dominates) is below ``newton_tol * dx / dt``, i.e.
         the position error per step is below ``newton_tol`` cells, or below ``newton_rtol`` times the
         residual of the initial guess, whichever is smaller (slow flows), but never below 1e-6 of the
         first bound (round-off)

@@ -79,7 +79,7 @@ def test_linear_momentum_is_conserved_to_the_solver_tolerance(dim, solid, tol):
         rep = {}
         implicit.step(model, p, dt, k * dt, ws, rep)
         # |Σ_i r_i| <= Σm * RMS residual (Cauchy-Schwarz), the only source of momentum error
-        bound += p.mass.sum() * rep["residual"]
+        bound += p.mass.sum() * rep["momentum_residual"]
     dP = np.abs((p.mass[:, None] * p.v).sum(0) - P0).max()
     scale = (p.mass * np.linalg.norm(p.v, axis=1)).sum()
     assert dP <= bound + 1e-13 * scale

@@ -71,9 +71,12 @@ def surge_front(x, dx, spacing, wall, a):
     return (deep.max() + 1) * dx - wall
 
 
-def run_dam_break(integrator, res, t_end, newton_tol, nthreads):
+def run_dam_break(integrator, res, t_end, newton_tol, nthreads, newton_rtol=1e-3, cfl=0.5):
     grid, p, wall = column(res)
-    model = model_for(grid, newton_tol=newton_tol)
+    model = model_for(grid, newton_tol=newton_tol, newton_rtol=newton_rtol)
+    if cfl != 0.5:
+        import dataclasses
+        model = dataclasses.replace(model, cfl=cfl)
     scale = math.sqrt(2 * G / A)
     marks = [T / scale for T, _ in MARTIN_MOYCE] + [t_end]
     marks = sorted(m for m in set(marks) if m <= t_end)
@@ -134,6 +137,9 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, default=64, help="cells per metre of the part-1 dam break")
     ap.add_argument("--t-end", type=float, default=1.0, help="scene time of part 1 [s]")
     ap.add_argument("--newton-tol", type=float, default=1e-3, help="implicit newton_tol [cells per step]")
+    ap.add_argument("--newton-rtol", type=float, default=0.05,
+                    help="implicit newton_rtol (residual reduction relative to the initial guess)")
+    ap.add_argument("--cfl", type=float, default=0.5, help="implicit advection CFL number")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--max-particles", type=float, default=7e5)
     ap.add_argument("--quick", action="store_true")
@@ -152,13 +158,14 @@ def main(argv=None) -> int:
     print(f"# Part 1: stiff dam break, {args.res} cells/m, lambda = {LAMBDA:.3g} Pa "
           f"(c = {math.sqrt(LAMBDA / 1000):.0f} m/s), {args.t_end} s of scene time, {args.threads} thread(s)")
     res_e = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
-    res_i = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads)
+    res_i = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads, args.newton_rtol,
+                          args.cfl)
     ev = res_i["events"]
     newton = np.array([e["newton"] for e in ev])
     cg = np.array([e["cg"] for e in ev])
     print(f"| integrator | particles | steps | wall time [s] | front error RMS / max (1<=T<=3) |")
     print(f"|---|---|---|---|---|")
-    for name, r in (("explicit (sound CFL 0.5)", res_e), (f"implicit (advection CFL 0.5, newton_tol {args.newton_tol:g})", res_i)):
+    for name, r in (("explicit (sound CFL 0.5)", res_e), (f"implicit (advection CFL {args.cfl:g}, newton_tol {args.newton_tol:g}, rtol {args.newton_rtol:g})", res_i)):
         print(f"| {name} | {r['n']} | {r['steps']} | {r['wall']:.2f} | {100 * r['rms_err']:.1f} % / "
               f"{100 * r['max_err']:.1f} % |")
     print(f"implicit per step: Newton {newton.mean():.2f} (max {newton.max()}), CG {cg.mean():.1f} "
@@ -171,10 +178,8 @@ def main(argv=None) -> int:
         print("|---|---|---|---|---|---|---|")
         rows = []
         res = 177
-        while True:
+        while 0.32 * res * res <= args.max_particles:        # particles of the column at this res
             r = step_costs(res, args.threads)
-            if r["n"] > args.max_particles:
-                break
             rows.append(r)
             print(f"| {r['n']} | {r['implicit']:.4f} | {r['newton']:.1f} | {r['cg']:.0f} | {r['explicit']:.5f} | "
                   f"{r['dt_ratio']:.0f} | {r['implicit'] / (r['explicit'] * r['dt_ratio']):.2f} |", flush=True)
