@@ -178,7 +178,7 @@ class Inflow:
 
     def add(self, p: Particles, frame: int, next_id: int) -> tuple:
         for e in self.entries:
-            if not e["start"] <= frame <= e["end"]:
+            if not e["start"] <= frame <= (e["end"] or self.scene.frames.end):
                 continue
             new = emitlib.inflow(p, self.templates[e["key"]], e["spacing"], e["density"], e["material"],
                                  e["velocity"], next_id)

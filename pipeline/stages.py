@@ -117,13 +117,32 @@ def input_files(scene: Scene) -> list:
     return sorted(files)
 
 
+def has_time_samples(paths) -> bool:
+    """True when any USD layer among ``paths`` holds time samples (animated transforms or points)."""
+    from pxr import Sdf
+
+    for p in paths:
+        if p.lower().endswith((".usd", ".usda", ".usdc")):
+            layer = Sdf.Layer.FindOrOpen(p)
+            if layer is not None and layer.ListAllTimeSamples():
+                return True
+    return False
+
+
 def stage_keys(scene: Scene) -> dict:
-    """stage -> (key, key document), computed without running anything."""
+    """stage -> (key, key document), computed without running anything.
+
+    The frame range enters only as its first frame, plus its end when an input is animated (the
+    import samples poses over the range): extending a static scene's range continues the simulation
+    from its last checkpoint instead of starting over.
+    """
     versions = _versions()
+    files = input_files(scene)
+    frames = scene.scene.frames if has_time_samples(files) else f"{scene.frames.start}-"
     configs = {
         "import": {"usd": scene.section("usd"), "emitter": scene.section("emitter"),
                    "collider": scene.section("collider"), "domain": scene.section("domain"),
-                   "frames": scene.scene.frames, "materials": [m.name for m in scene.material]},
+                   "frames": frames, "materials": [m.name for m in scene.material]},
         "voxelize": scene.section("voxelize"),
         "emit": {"emit": scene.section("emit"), "material": scene.section("material")},
         "simulate": {"solver": scene.section("solver"), "material": scene.section("material"),
@@ -132,7 +151,7 @@ def stage_keys(scene: Scene) -> dict:
         "surface": scene.section("surface"),
         "export": {"export": scene.section("export"), "name": scene.name, "fps": scene.scene.fps},
     }
-    inputs = {p: sha256_file(p) for p in input_files(scene) if os.path.isfile(p)}
+    inputs = {p: sha256_file(p) for p in files if os.path.isfile(p)}
     keys = {}
     for st in STAGES:
         code = cache.code_version(_code_modules(st, scene.scene.integrator), versions)
@@ -214,9 +233,9 @@ def run_emit(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, vox_dir: str)
             inflow.append({"key": k, "name": m.name, "spacing": spacing, "density": dens, "material": mat,
                            "velocity": list(a["velocity"]),
                            "start": a["start_frame"] or scene.frames.start,
-                           "end": a["end_frame"] or scene.frames.end})
-            log.info("emit: inflow emitter '%s': %d particles per refill, frames %d-%d", m.name, len(x),
-                     inflow[-1]["start"], inflow[-1]["end"])
+                           "end": a["end_frame"]})  # 0: until the scene's last frame (resolved when simulating)
+            log.info("emit: inflow emitter '%s': %d particles per refill, frames %d-%s", m.name, len(x),
+                     inflow[-1]["start"], a["end_frame"] or "end")
             continue
         if len(x) == 0:
             raise assets.AssetError(f"{m.source}: emitter '{m.name}' produced no particles: it is smaller than "

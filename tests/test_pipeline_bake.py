@@ -430,3 +430,18 @@ def test_clean_removes_only_unused_stage_outputs(baked, tmp_path, capsys):
     assert len(os.listdir(os.path.join(cache, "simulate"))) == 1
     summary = bake(load_scene(changed), BakeOptions(cache=cache))
     assert not any(s["ran"] for s in summary.values())
+
+
+def test_extending_the_frame_range_continues_from_the_last_checkpoint(baked, tmp_path):
+    scene, cache = copy_cache(baked, tmp_path)
+    before = snapshot(cache)
+    longer = tiny_scene(str(tmp_path), frames="1001-1010")
+    summary = bake(load_scene(longer), BakeOptions(cache=cache))
+    assert [st for st, s in summary.items() if s["ran"]] == ["simulate", "surface", "export"]
+    assert summary["simulate"]["frames"] == [1009, 1010]
+    assert summary["surface"]["frames"] == [1009, 1010]
+    after = snapshot(cache)
+    assert all(after[p] == st for p, st in before.items() if p.endswith((".npz", ".vdb", ".usdc")))
+    stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
+    assert stage.GetEndTimeCode() == 1010
+    assert len(UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1010)) > 100
