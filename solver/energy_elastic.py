@@ -339,3 +339,83 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                         for b in range(d):
                             acc += dS[a, b] * gw[p, s, b]
                         out[i, a] += acc
+
+
+@njit(cache=True)
+def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
+              U, V, Hs, pair, c, order, starts, blocks, color_ptr):
+    """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
+
+    g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses; Minv : (n_act, d, d) the
+    projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
+    projectors. H v = m v + :func:`hessp_fused` (v). Stops when the mass-weighted RMS of the
+    preconditioned residual, sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or
+    on a non-positive curvature. Returns (x, iterations).
+    """
+    n, d = g.shape
+    x = np.zeros((n, d))
+    r = -g
+    z = np.zeros((n, d))
+    for i in range(n):
+        for a in range(d):
+            acc = 0.0
+            for b in range(d):
+                acc += Minv[i, a, b] * r[i, b]
+            z[i, a] = acc
+    p = z.copy()
+    rz = 0.0
+    for i in range(n):
+        for a in range(d):
+            rz += r[i, a] * z[i, a]
+    Ap = np.zeros((n, d))
+    it = 0
+    while it < maxit:
+        zn = 0.0
+        for i in range(n):
+            s = 0.0
+            for a in range(d):
+                s += z[i, a] * z[i, a]
+            zn += m[i] * s
+        if np.sqrt(zn / mass_total) <= tol:
+            break
+        for i in range(n):
+            for a in range(d):
+                Ap[i, a] = m[i] * p[i, a]
+        hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
+                    blocks, color_ptr, Ap)
+        for q in range(cnode.shape[0]):
+            i = cnode[q]
+            tmp = np.empty(d)
+            for a in range(d):
+                acc = 0.0
+                for b in range(d):
+                    acc += cP[q, a, b] * Ap[i, b]
+                tmp[a] = acc
+            for a in range(d):
+                Ap[i, a] = tmp[a]
+        pAp = 0.0
+        for i in range(n):
+            for a in range(d):
+                pAp += p[i, a] * Ap[i, a]
+        if not (pAp > 0.0 and np.isfinite(pAp)):
+            break
+        alpha = rz / pAp
+        rz_new = 0.0
+        for i in range(n):
+            for a in range(d):
+                x[i, a] += alpha * p[i, a]
+                r[i, a] -= alpha * Ap[i, a]
+            for a in range(d):
+                acc = 0.0
+                for b in range(d):
+                    acc += Minv[i, a, b] * r[i, b]
+                z[i, a] = acc
+            for a in range(d):
+                rz_new += r[i, a] * z[i, a]
+        beta = rz_new / rz
+        for i in range(n):
+            for a in range(d):
+                p[i, a] = z[i, a] + beta * p[i, a]
+        rz = rz_new
+        it += 1
+    return x, it

@@ -300,6 +300,15 @@ class Problem:
         """Mass-weighted RMS velocity residual sqrt(Σ |r_i|²/m_i / Σ m_i) [m/s]."""
         return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
 
+    def pcg(self, g, Minv, tol, maxit):
+        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.energy_elastic.pcg_fused`."""
+        p = self.p
+        cnode = self.cnode.astype(np.int64)
+        cP = np.ascontiguousarray(self.cP) if cnode.size else np.zeros((0, self.d, self.d))
+        return _el.pcg_fused(np.ascontiguousarray(g), self.m, Minv, cnode, cP, float(tol), int(maxit),
+                             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material,
+                             self.table, self.dt, self.U, self.V, self.Hs, self.pair, self.c, *self.sort)
+
     def velocity_norm(self, z: np.ndarray) -> float:
         """Mass-weighted RMS of a velocity field z (n_act, d): sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]."""
         return math.sqrt(float((self.m * (z * z).sum(axis=1)).sum()) / self.mass_total)
@@ -408,7 +417,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                         eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
                 eta_prev = eta
                 cg_tol = max(eta * err, 0.5 * tol)
-            dv, its = _pcg(prob, g, Minv, cg_tol, model.cg_max_iter)
+            dv, its = prob.pcg(g, Minv, cg_tol, model.cg_max_iter)
             cg += its
             slope = float((g * dv).sum())
             if not (slope < 0.0 and math.isfinite(slope)):
