@@ -1,7 +1,7 @@
 """``marangoni`` command line: a thin ``main() -> int`` over the library.
 
     marangoni bake SCENE|default [--frames 1001-1100] [--cache DIR] [--resim] [--threads N]
-                   [--force STAGE] [-v|-q]
+                   [--jobs N] [--force STAGE] [-v|-q]
     marangoni info [CACHE]
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
     marangoni clean [CACHE] [--dry-run]
@@ -66,7 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_arg(b)
     b.add_argument("--resim", action="store_true",
                    help="re-simulate --frames from the checkpoint before them and rewrite their outputs")
-    b.add_argument("--threads", "-j", type=int, default=None, metavar="N", help="solver threads")
+    b.add_argument("--threads", "-t", type=int, default=None, metavar="N", help="solver threads")
+    b.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                   help="worker processes for per-frame surfacing and export (default 1)")
     b.add_argument("--force", action="append", default=[], choices=STAGES, metavar="STAGE",
                    help=f"recompute STAGE and everything after it ({', '.join(STAGES)}); repeatable")
     add_logging_args(b)
@@ -107,8 +109,12 @@ def cmd_bake(args) -> int:
     scene = load_scene(args.scene)
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     progress = sys.stderr.isatty() and not args.quiet
+    if args.jobs < 1:
+        from .errors import SceneError
+
+        raise SceneError(f"--jobs must be >= 1, got {args.jobs}")
     opts = BakeOptions(cache=args.cache, frames=frames, resim=args.resim, threads=args.threads,
-                       force=tuple(args.force), progress=progress)
+                       force=tuple(args.force), progress=progress, jobs=args.jobs)
     t = time.perf_counter()
     ctx = contextlib.nullcontext()
     if progress:

@@ -154,14 +154,19 @@ def particles_from(a: dict) -> tuple:
 
 
 def load_checkpoint(sd, frame: int) -> tuple:
-    """Verified load of checkpoint ``frame`` from stage dir ``sd``."""
+    """Verified load of checkpoint ``frame`` from stage dir ``sd``: (Particles, frame, time, next_id)."""
     e = sd.frame_entry(frame)
     name = checkpoint_name(frame)
     if not e or name not in e["files"]:
         raise CacheError(f"{sd.path}: no checkpoint for frame {frame}")
+    return load_checkpoint_file(sd.file(name), e["files"][name], frame)
+
+
+def load_checkpoint_file(path: str, sha256: str, frame: int) -> tuple:
+    """Load the checkpoint at ``path`` only if its content hashes to ``sha256``."""
     hint = (f"Re-simulate from the frame before it with '--frames {frame}-END --resim', or start over "
             "with '--force simulate'")
-    return particles_from(load_npz_verified(sd.file(name), e["files"][name], f"checkpoint of frame {frame}", hint))
+    return particles_from(load_npz_verified(path, sha256, f"checkpoint of frame {frame}", hint))
 
 
 class Inflow:

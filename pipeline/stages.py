@@ -38,7 +38,8 @@ class BakeOptions:
 
     cache : cache root folder; frames : output frames (None = the scene's range); resim : recompute
     ``frames`` from the checkpoint before them; threads : solver threads (None = Numba default);
-    force : stage names to recompute (with everything downstream); progress : show tqdm bars.
+    force : stage names to recompute (with everything downstream); progress : show tqdm bars;
+    jobs : worker processes for the per-frame surface and export stages (1 = in this process).
     """
 
     cache: str = "cache"
@@ -47,6 +48,7 @@ class BakeOptions:
     threads: int | None = None
     force: tuple = ()
     progress: bool = False
+    jobs: int = 1
 
 
 # ------------------------------------------------------------------------------------------------ keys
@@ -272,29 +274,76 @@ def particle_scalars(p) -> dict:
             if k not in CORE_ARRAYS and a.ndim == 1 and a.dtype.kind == "f"}
 
 
-def run_surface_frame(sd: StageDir, sim: StageDir, scene: Scene, desc, frame: int, key: str):
-    p, _, t, _ = simulate.load_checkpoint(sim, frame)
-    src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
-    scalars = particle_scalars(p)
-    grids = surface.surface_grids(p.x, p.v, p.vol0, desc.lo, desc.dx, scene.surface, scalars)
-    name = surface_name(frame)
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame of the surface or export stage: everything a worker process needs (picklable).
+
+    kind : "surface" or "export"; checkpoint, checkpoint_sha : the verified input; out : file to write;
+    lo, dx : domain node origin [m] and grid spacing [m]; key : the stage key (VDB metadata).
+    """
+
+    kind: str
+    frame: int
+    checkpoint: str
+    checkpoint_sha: str
+    out: str
+    scene: Scene
+    lo: tuple
+    dx: float
+    key: str
+
+
+def run_frame_job(job: FrameJob) -> tuple:
+    """Write one frame's output atomically; returns (frame, file name, sha256, log text)."""
     import solver
 
-    vdbio.write(sd.file(name), grids, {"frame": frame, "time": t, "fps": scene.scene.fps,
-                                       "dx": float(desc.dx * scene.surface.voxel_scale),
-                                       "solver_version": solver.__version__, "cache_key": key[:12],
-                                       "units": "m, m/s", "up_axis": "Z"})
-    sd.set_frame(frame, {name: sha256_file(sd.file(name))}, src=src)
-    return grids
+    p, _, t, _ = simulate.load_checkpoint_file(job.checkpoint, job.checkpoint_sha, job.frame)
+    scene = job.scene
+    t0 = time.perf_counter()
+    if job.kind == "surface":
+        grids = surface.surface_grids(p.x, p.v, p.vol0, job.lo, job.dx, scene.surface, particle_scalars(p))
+        vdbio.write(job.out, grids, {"frame": job.frame, "time": t, "fps": scene.scene.fps,
+                                     "dx": float(job.dx * scene.surface.voxel_scale),
+                                     "solver_version": solver.__version__, "cache_key": job.key[:12],
+                                     "units": "m, m/s", "up_axis": "Z"})
+        info = (f"{', '.join(g.name for g in grids)}, {grids[0].activeVoxelCount()} active voxels, "
+                f"{time.perf_counter() - t0:.2f} s")
+    else:
+        usd_export.write_points(job.out, job.frame, scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
+                                {"J": p.J, "material": p.material, **particle_scalars(p)})
+        info = f"{os.path.basename(job.out)}, {p.n} points"
+    return job.frame, os.path.basename(job.out), sha256_file(job.out), info
 
 
-def run_export_frame(sd: StageDir, sim: StageDir, scene: Scene, frame: int):
-    p, _, _, _ = simulate.load_checkpoint(sim, frame)
-    src = sim.frame_entry(frame)["files"][simulate.checkpoint_name(frame)]
-    name = points_name(frame)
-    usd_export.write_points(sd.file(name), frame, scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
-                            {"J": p.J, "material": p.material, **particle_scalars(p)})
-    sd.set_frame(frame, {name: sha256_file(sd.file(name))}, src=src)
+def run_frame_jobs(sd: StageDir, jobs: list, n_jobs: int, progress: bool, level: int) -> None:
+    """Run ``jobs`` (one stage) serially or on ``n_jobs`` worker processes; the manifest is updated
+    here, in the parent, as each frame completes (so a crash keeps every finished frame)."""
+    if not jobs:
+        return
+    bar = _Progress(progress, len(jobs), jobs[0].kind)
+    src = {j.frame: j.checkpoint_sha for j in jobs}
+
+    def done(result):
+        frame, name, digest, info = result
+        sd.set_frame(frame, {name: digest}, src=src[frame])
+        log.log(level, "%s frame %d: %s", jobs[0].kind, frame, info)
+        bar.update()
+
+    try:
+        if n_jobs > 1 and len(jobs) > 1:
+            import concurrent.futures as cf
+            import multiprocessing
+
+            ctx = multiprocessing.get_context("spawn")  # no fork after Numba/OpenMP threads started
+            with cf.ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
+                futures = [pool.submit(run_frame_job, j) for j in jobs]
+                for fut in cf.as_completed(futures):
+                    done(fut.result())
+        else:
+            for j in jobs:
+                done(run_frame_job(j))
+    finally:
+        bar.close()
 
 
 # ----------------------------------------------------------------------------------------------- bake
@@ -386,29 +435,23 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     def src(f):
         return sim.frame_entry(f)["files"][simulate.checkpoint_name(f)]
 
+    def job(kind, sd, f, name):
+        return FrameJob(kind=kind, frame=f, checkpoint=sim.file(simulate.checkpoint_name(f)),
+                        checkpoint_sha=src(f), out=sd.file(name), scene=scene, lo=tuple(desc.lo), dx=desc.dx,
+                        key=sd.key)
+
     if scene.surface.enabled:
         sdir = dirs["surface"]
         todo = [f for f in frames if not sdir.frame_done(f, src=src(f))]
-        bar = _Progress(opts.progress, len(todo), "surface")
-        for f in todo:
-            t = time.perf_counter()
-            grids = run_surface_frame(sdir, sim, scene, desc, f, sdir.key)
-            log.log(flvl, "surface frame %d: %s, %d active voxels, %.2f s", f, ", ".join(g.name for g in grids),
-                     grids[0].activeVoxelCount(), time.perf_counter() - t)
-            bar.update()
-        bar.close()
+        run_frame_jobs(sdir, [job("surface", sdir, f, surface_name(f)) for f in todo], opts.jobs, opts.progress,
+                       flvl)
         summary["surface"].update(ran=bool(todo), frames=todo)
         if not todo:
             log.info("surface: up to date (%s), frames %s", sdir.key[:12], frames)
 
     edir = dirs["export"]
     todo = [f for f in frames if scene.export.points and not edir.frame_done(f, src=src(f))]
-    bar = _Progress(opts.progress, len(todo), "export")
-    for f in todo:
-        run_export_frame(edir, sim, scene, f)
-        log.log(flvl, "export frame %d: %s", f, points_name(f))
-        bar.update()
-    bar.close()
+    run_frame_jobs(edir, [job("export", edir, f, points_name(f)) for f in todo], opts.jobs, opts.progress, flvl)
     top = write_top_level(scene, dirs, root)
     summary["export"].update(ran=bool(todo) or top, frames=todo)
     if not todo and not top:

@@ -445,3 +445,13 @@ def test_extending_the_frame_range_continues_from_the_last_checkpoint(baked, tmp
     stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
     assert stage.GetEndTimeCode() == 1010
     assert len(UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles")).GetPointsAttr().Get(1010)) > 100
+
+
+def test_parallel_surface_and_export_jobs_match_serial(baked, tmp_path):
+    scene, cache = copy_cache(baked, tmp_path)
+    ref = contents(cache)
+    assert cli.main(["bake", scene, "--cache", cache, "--force", "surface", "--jobs", "2", "-q"]) == 0
+    assert contents(cache) == ref
+    man = json.load(open(next(os.path.join(d, "manifest.json") for d, _, n in os.walk(os.path.join(cache, "surface"))
+                              if "manifest.json" in n)))
+    assert sorted(map(int, man["frames"])) == list(range(1001, 1009))
