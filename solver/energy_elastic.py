@@ -289,6 +289,22 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
             dS = np.empty((d, d))
             for j in range(starts[kb], starts[kb + 1]):
                 p = order[j]
+                mat = material[p]
+                if table[mat, 3] < 0.5 and table[mat, 4] == 0.0:
+                    # inviscid liquid: δS = c (div δv) I, so only the divergence is needed
+                    div = 0.0
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            for a in range(d):
+                                div += dv[i, a] * gw[p, s, a]
+                    cd = c[p] * div
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            for a in range(d):
+                                out[i, a] += cd * gw[p, s, a]
+                    continue
                 for a in range(d):
                     for b in range(d):
                         dL[a, b] = 0.0
@@ -300,7 +316,6 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                         va = dv[i, a]
                         for b in range(d):
                             dL[a, b] += va * gw[p, s, b]
-                mat = material[p]
                 if table[mat, 3] < 0.5:
                     tr = 0.0
                     for a in range(d):
@@ -368,6 +383,7 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
         for a in range(d):
             rz += r[i, a] * z[i, a]
     Ap = np.zeros((n, d))
+    tmp = np.empty(d)
     it = 0
     while it < maxit:
         zn = 0.0
@@ -385,7 +401,6 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
                     blocks, color_ptr, Ap)
         for q in range(cnode.shape[0]):
             i = cnode[q]
-            tmp = np.empty(d)
             for a in range(d):
                 acc = 0.0
                 for b in range(d):
