@@ -88,16 +88,19 @@ def _solver_modules(integrator: str):
 
 
 def _code_modules(stage: str, integrator: str = "explicit"):
+    """Source files whose content goes into a stage's key. The simulate stage's logic lives entirely
+    in :mod:`pipeline.simulate` (plus the solver), so edits to this orchestration module do not
+    invalidate simulations; the other stages' run functions live here, so it is part of their keys."""
     import pipeline.stages as me
 
-    base = [me, cache, scenemod]
+    base = [cache, scenemod]
     return base + {
-        "import": [assets, geometry, usd_import, obj_import],
-        "voxelize": [voxelize, vdbio, geometry],
-        "emit": [emit, geometry],
-        "simulate": [simulate, emit, voxelize] + _solver_modules(integrator),
-        "surface": [surface, vdbio],
-        "export": [usd_export],
+        "import": [me, assets, geometry, usd_import, obj_import],
+        "voxelize": [me, voxelize, vdbio, geometry],
+        "emit": [me, emit, geometry],
+        "simulate": [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(integrator),
+        "surface": [me, surface, vdbio],
+        "export": [me, usd_export],
     }[stage]
 
 
