@@ -7,7 +7,7 @@ Scene (2D, as ``tests/test_validation_dam_break.py``): a water column of width a
 ~50× shorter than the advection step at equal CFL numbers 0.5).
 
 Part 1 — wall time to simulate 1 s of scene time, explicit at its stable step (``stable_dt``: the
-sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``), with the surge
+sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``, CFL ``--cfl``, default 1), with the surge
 front against Martin & Moyce 1952 (n² = 2) over 1 ≤ T ≤ 3 for both, and Newton / CG iterations per
 implicit step. The last line printed is ``implicit_vs_explicit_speedup: X`` (explicit wall time divided
 by implicit).
@@ -100,13 +100,14 @@ def run_dam_break(integrator, res, t_end, newton_tol, nthreads, newton_rtol=1e-3
             "max_err": float(np.abs(errs).max()), "events": events}
 
 
-def step_costs(res, nthreads, n_steps=3):
+def step_costs(res, nthreads, cfl, newton_tol, newton_rtol, n_steps=3):
+    import dataclasses
     import numba
     numba.set_num_threads(nthreads)
     grid, p0, _ = column(res)
-    model = model_for(grid)
-    dt_imp = 0.5 * grid.dx / 2.5
-    dt_exp = explicit.stable_dt(model, 2.5)
+    model = dataclasses.replace(model_for(grid, newton_tol=newton_tol, newton_rtol=newton_rtol), cfl=cfl)
+    dt_imp = model.cfl * grid.dx / 2.5
+    dt_exp = explicit.stable_dt(dataclasses.replace(model, cfl=0.5), 2.5)
     out = {"n": p0.n}
     p = p0.copy()
     ws = implicit.ImplicitWorkspace(model, p.n)
@@ -139,7 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--newton-tol", type=float, default=1e-3, help="implicit newton_tol [cells per step]")
     ap.add_argument("--newton-rtol", type=float, default=0.05,
                     help="implicit newton_rtol (residual reduction relative to the initial guess)")
-    ap.add_argument("--cfl", type=float, default=0.5, help="implicit advection CFL number")
+    ap.add_argument("--cfl", type=float, default=1.0, help="implicit advection CFL number")
+    ap.add_argument("--repeats", type=int, default=2, help="part 1 runs per integrator (best wall time)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--max-particles", type=float, default=7e5)
     ap.add_argument("--quick", action="store_true")
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
     import numba
     numba.set_num_threads(args.threads)
     if args.quick:
-        args.res, args.t_end, args.max_particles = 32, 0.35, 3e4
+        args.res, args.t_end, args.max_particles, args.repeats = 32, 0.35, 3e4, 1
 
     # warm the caches (compile) outside the timings
     grid, p, _ = column(16)
@@ -157,9 +159,13 @@ def main(argv=None) -> int:
 
     print(f"# Part 1: stiff dam break, {args.res} cells/m, lambda = {LAMBDA:.3g} Pa "
           f"(c = {math.sqrt(LAMBDA / 1000):.0f} m/s), {args.t_end} s of scene time, {args.threads} thread(s)")
-    res_e = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
-    res_i = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads, args.newton_rtol,
+    res_e = res_i = None
+    for _ in range(args.repeats):          # the best of a few runs: the benchmark machine is shared
+        r = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
+        res_e = r if res_e is None or r["wall"] < res_e["wall"] else res_e
+        r = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads, args.newton_rtol,
                           args.cfl)
+        res_i = r if res_i is None or r["wall"] < res_i["wall"] else res_i
     ev = res_i["events"]
     newton = np.array([e["newton"] for e in ev])
     cg = np.array([e["cg"] for e in ev])
@@ -179,7 +185,7 @@ def main(argv=None) -> int:
         rows = []
         res = 177
         while 0.32 * res * res <= args.max_particles:        # particles of the column at this res
-            r = step_costs(res, args.threads)
+            r = step_costs(res, args.threads, args.cfl, args.newton_tol, args.newton_rtol)
             rows.append(r)
             print(f"| {r['n']} | {r['implicit']:.4f} | {r['newton']:.1f} | {r['cg']:.0f} | {r['explicit']:.5f} | "
                   f"{r['dt_ratio']:.0f} | {r['implicit'] / (r['explicit'] * r['dt_ratio']):.2f} |", flush=True)
