@@ -15,7 +15,9 @@ One step (DESIGN.md §3; Gast et al. 2015, Hyde et al. 2020, Chen et al. 2021 eq
    projections as the explicit core (colliders, box walls).
 
 Solver. Newton's method with a backtracking (Armijo) line search on E; each Newton direction from
-block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessian, matrix-free; the CG
+block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessian, matrix-free (one
+fused, race-free gather–apply–scatter pass per product, the CG loop compiled:
+:func:`solver.energy_elastic.pcg_fused`); the CG
 tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
 ``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
@@ -349,8 +351,8 @@ def _inv_blocks(A: np.ndarray) -> np.ndarray:
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
-    """Solve P H P x = −P g by block-Jacobi PCG; stop when the velocity error estimate
-    :meth:`Problem.velocity_error` of the residual is ≤ tol [m/s]."""
+    """Reference NumPy PCG for P H P x = −P g (the solver uses the compiled :meth:`Problem.pcg`; tests
+    compare the two); stops when the velocity error estimate of the residual is ≤ tol [m/s]."""
     x = np.zeros_like(g)
     r = -g
     z = np.einsum("nij,nj->ni", Minv, r)

@@ -107,3 +107,16 @@ def test_definiteness_fix_gives_a_symmetric_psd_hessian_equal_to_the_exact_one_w
         pr.gradient(np.zeros_like(v2), hessian=True)   # at v̂ = 0 the state is F itself
     a = np.random.default_rng(6).normal(size=v2.shape)
     np.testing.assert_allclose(mild.hessp(a), mild_exact.hessp(a), rtol=1e-10, atol=1e-10 * np.abs(mild.hessp(a)).max())
+
+
+def test_compiled_pcg_matches_the_reference_python_pcg(dim):
+    from solver.implicit import _pcg
+    prob, v, rng = _problem(dim, ENERGIES["mixed"], seed=7, project=True)
+    g = prob.project(prob.gradient(v, hessian=True))
+    Minv = prob.preconditioner()
+    x_ref, it_ref = _pcg(prob, g, Minv, 1e-8, 200)
+    x, it = prob.pcg(g, Minv, 1e-8, 200)
+    assert abs(it - it_ref) <= 1
+    np.testing.assert_allclose(x, x_ref, rtol=1e-6, atol=1e-8 * np.abs(x_ref).max())
+    # and it solved the (SPD) Newton system
+    assert np.abs(prob.hessp(x) + g).max() <= 1e-4 * np.abs(g).max()

@@ -7,7 +7,7 @@ Scene (2D, as ``tests/test_validation_dam_break.py``): a water column of width a
 ~50× shorter than the advection step at equal CFL numbers 0.5).
 
 Part 1 — wall time to simulate 1 s of scene time, explicit at its stable step (``stable_dt``: the
-sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``, CFL ``--cfl``, default 1), with the surge
+sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``, CFL ``--cfl``, default 0.5 as the explicit sound CFL; Newton tolerance ``--newton-tol`` 0.01 cells per step, ``--newton-rtol`` 0.2), with the surge
 front against Martin & Moyce 1952 (n² = 2) over 1 ≤ T ≤ 3 for both, and Newton / CG iterations per
 implicit step. The last line printed is ``implicit_vs_explicit_speedup: X`` (explicit wall time divided
 by implicit).
@@ -137,10 +137,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--res", type=int, default=64, help="cells per metre of the part-1 dam break")
     ap.add_argument("--t-end", type=float, default=1.0, help="scene time of part 1 [s]")
-    ap.add_argument("--newton-tol", type=float, default=1e-3, help="implicit newton_tol [cells per step]")
-    ap.add_argument("--newton-rtol", type=float, default=0.05,
+    ap.add_argument("--newton-tol", type=float, default=1e-2, help="implicit newton_tol [cells per step]")
+    ap.add_argument("--newton-rtol", type=float, default=0.2,
                     help="implicit newton_rtol (residual reduction relative to the initial guess)")
-    ap.add_argument("--cfl", type=float, default=1.0, help="implicit advection CFL number")
+    ap.add_argument("--cfl", type=float, default=0.5, help="implicit advection CFL number")
     ap.add_argument("--repeats", type=int, default=2, help="part 1 runs per integrator (best wall time)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--max-particles", type=float, default=7e5)
