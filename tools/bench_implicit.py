@@ -82,12 +82,12 @@ def run_dam_break(integrator, res, t_end, newton_tol, nthreads, newton_rtol=1e-3
     marks = sorted(m for m in set(marks) if m <= t_end)
     errs, events, steps = [], [], 0
     t = 0.0
-    wall_time = 0.0
+    wall_time = cpu_time = 0.0
     for m in marks:
-        st = None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         st = integrator.advance(model, p, t, m, nthreads=nthreads)
         wall_time += time.perf_counter() - t0
+        cpu_time += time.process_time() - c0
         steps += st.steps
         events += [e for e in st.events if e.get("event") == "implicit_step"]
         t = m
@@ -96,7 +96,7 @@ def run_dam_break(integrator, res, t_end, newton_tol, nthreads, newton_rtol=1e-3
             if abs(TT - T) < 1e-9 and 1.0 <= TT <= 3.0:
                 errs.append(surge_front(p.x, grid.dx, grid.dx / 2, wall, A) / A / Z - 1.0)
     errs = np.array(errs)
-    return {"wall": wall_time, "steps": steps, "n": p.n, "rms_err": float(np.sqrt(np.mean(errs ** 2))),
+    return {"wall": wall_time, "cpu": cpu_time, "steps": steps, "n": p.n, "rms_err": float(np.sqrt(np.mean(errs ** 2))),
             "max_err": float(np.abs(errs).max()), "events": events}
 
 
@@ -141,7 +141,7 @@ def main(argv=None) -> int:
     ap.add_argument("--newton-rtol", type=float, default=0.2,
                     help="implicit newton_rtol (residual reduction relative to the initial guess)")
     ap.add_argument("--cfl", type=float, default=0.5, help="implicit advection CFL number")
-    ap.add_argument("--repeats", type=int, default=2, help="part 1 runs per integrator (best wall time)")
+    ap.add_argument("--repeats", type=int, default=3, help="part 1 runs per integrator (best wall time)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--max-particles", type=float, default=7e5)
     ap.add_argument("--quick", action="store_true")
@@ -160,19 +160,22 @@ def main(argv=None) -> int:
     print(f"# Part 1: stiff dam break, {args.res} cells/m, lambda = {LAMBDA:.3g} Pa "
           f"(c = {math.sqrt(LAMBDA / 1000):.0f} m/s), {args.t_end} s of scene time, {args.threads} thread(s)")
     res_e = res_i = None
+    cpu_e = cpu_i = math.inf
     for _ in range(args.repeats):          # the best of a few runs: the benchmark machine is shared
-        r = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
-        res_e = r if res_e is None or r["wall"] < res_e["wall"] else res_e
-        r = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads, args.newton_rtol,
-                          args.cfl)
-        res_i = r if res_i is None or r["wall"] < res_i["wall"] else res_i
+        re_ = run_dam_break(explicit, args.res, args.t_end, 1e-5, args.threads)
+        ri_ = run_dam_break(implicit, args.res, args.t_end, args.newton_tol, args.threads, args.newton_rtol,
+                            args.cfl)
+        res_e = re_ if res_e is None or re_["wall"] < res_e["wall"] else res_e
+        res_i = ri_ if res_i is None or ri_["wall"] < res_i["wall"] else res_i
+        cpu_e, cpu_i = min(cpu_e, re_["cpu"]), min(cpu_i, ri_["cpu"])
     ev = res_i["events"]
     newton = np.array([e["newton"] for e in ev])
     cg = np.array([e["cg"] for e in ev])
-    print(f"| integrator | particles | steps | wall time [s] | front error RMS / max (1<=T<=3) |")
-    print(f"|---|---|---|---|---|")
+    print("| integrator | particles | steps | wall time [s] (best of runs) | CPU time [s] | front error RMS / max (1<=T<=3) |")
+    print("|---|---|---|---|---|---|")
     for name, r in (("explicit (sound CFL 0.5)", res_e), (f"implicit (advection CFL {args.cfl:g}, newton_tol {args.newton_tol:g}, rtol {args.newton_rtol:g})", res_i)):
-        print(f"| {name} | {r['n']} | {r['steps']} | {r['wall']:.2f} | {100 * r['rms_err']:.1f} % / "
+        cpu = cpu_e if r is res_e else cpu_i
+        print(f"| {name} | {r['n']} | {r['steps']} | {r['wall']:.2f} | {cpu:.2f} | {100 * r['rms_err']:.1f} % / "
               f"{100 * r['max_err']:.1f} % |")
     print(f"implicit per step: Newton {newton.mean():.2f} (max {newton.max()}), CG {cg.mean():.1f} "
           f"(max {cg.max()}), CG per Newton {cg.sum() / max(newton.sum(), 1):.1f}; "
@@ -197,6 +200,7 @@ def main(argv=None) -> int:
             qi = np.polyfit(np.log(n), np.log([r["implicit"] for r in rows]), 1)[0]
             qe = np.polyfit(np.log(n), np.log([r["explicit"] for r in rows]), 1)[0]
             print(f"cost per step ~ N^q: implicit q = {qi:.2f}, explicit q = {qe:.2f}")
+    print(f"CPU-time speedup (less sensitive to other load on a shared machine): {cpu_e / cpu_i:.2f}")
     speedup = res_e["wall"] / res_i["wall"]
     print(f"implicit_vs_explicit_speedup: {speedup:.2f}")
     return 0
