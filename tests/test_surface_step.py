@@ -141,7 +141,7 @@ def test_cube_drop_starts_rounding_in_3d_with_momentum_conserved():
     assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-12 * p.mass.sum() * info["max_speed"]
 
 
-def _implicit_square(dt_factor, T, eta=5.0, k=1.0):
+def _implicit_square(dt_factor, T, eta=5.0, k=1.0, newton_max_iter=30):
     from solver import implicit_surface
 
     dx = 1.0 / 64
@@ -150,7 +150,8 @@ def _implicit_square(dt_factor, T, eta=5.0, k=1.0):
     L = 16 * dx
     c = np.full(2, n * dx / 2)
     p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 2)
-    model = Model(grid, materials=(Material(bulk=1e4, viscosity=eta),), gravity=(0.0, 0.0), walls=None)
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=eta),), gravity=(0.0, 0.0), walls=None,
+                  newton_max_iter=newton_max_iter)
     dt = dt_factor * capillary_dt(1000.0, dx, k)
     P0 = 0.0
     t = 0.0
@@ -180,8 +181,9 @@ def test_implicit_square_drop_at_ten_times_the_capillary_limit():
 
 def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable():
     """dt = 100 × the capillary limit (three steps of 2.5 s): no blow-up, round, surface energy falls.
-    The radius is 5 % low: particles move ~2 dx per step along curved paths (advection volume loss)."""
-    p, L, S1, round1, P, Es, info = _implicit_square(100.0, 7.0)
+    The radius is 5 % low: particles move ~2 dx per step along curved paths (advection volume loss).
+    Newton needs 43 / 24 / 17 iterations for the three steps (measured), hence the raised cap."""
+    p, L, S1, round1, P, Es, info = _implicit_square(100.0, 7.0, newton_max_iter=100)
     A1, R1 = _enclosed(S1)
     print(f"implicit 100x: roundness {round1:.4f}, R {R1:.5f} vs {L / np.sqrt(np.pi):.5f}, vmax {info['max_speed']:.2e}")
     assert np.isfinite(p.v).all() and round1 < 0.01 and info["max_speed"] < 1e-2
