@@ -3,8 +3,11 @@
 Lattice spacing ``s = dx / particles_per_cell**(1/3)``; sample k sits at ``lo + (k + 0.5) s`` on the
 global lattice anchored at the domain's node origin (so neighbouring emitters line up), displaced by
 a uniform jitter in ``[-jitter/2, jitter/2] * s`` per axis from ``numpy.random.default_rng([seed, i])``
-for emitter i (deterministic, independent of the other emitters). Samples outside the mesh
-(``trimesh.Trimesh.contains``), inside a collider, or outside the box walls are dropped. Each particle
+for emitter i (deterministic, independent of the other emitters). Samples outside the mesh, inside a
+collider, or outside the box walls are dropped. Inside/outside comes from the mesh's OpenVDB level set
+(``createLevelSetFromPolygons`` at voxel ``s / 2``, trilinear lookup): memory and time scale with the
+emitter's volume, unlike ray-casting ``trimesh.Trimesh.contains``, which ran out of memory on a
+200k-point, 5k-triangle test here. Each particle
 gets ``vol0 = s**3`` and ``mass = density * vol0``.
 
 ``fill`` emitters create their particles once, at the first frame. ``inflow`` emitters keep their
@@ -18,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from solver.state import Particles
 
+from . import vdb as vdbio
 from .geometry import MeshDesc
 
 
@@ -28,8 +32,6 @@ def lattice_spacing(dx: float, ppc: int) -> float:
 
 def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, frame: int | None = None) -> np.ndarray:
     """(N, 3) jittered lattice points [m] inside ``mesh`` (its pose at ``frame``)."""
-    import trimesh
-
     pts = mesh.world_points(frame)
     anchor = np.asarray(anchor, float)
     k0 = np.floor((pts.min(axis=0) - anchor) / spacing).astype(int) - 1
@@ -38,10 +40,17 @@ def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, fra
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     rng = np.random.default_rng(seed)
     grid = grid + (rng.random(grid.shape) - 0.5) * (jitter * spacing)
-    tm = trimesh.Trimesh(pts, mesh.triangles, process=True)
-    if tm.volume < 0:
-        tm.invert()
-    return np.ascontiguousarray(grid[tm.contains(grid)])
+    return np.ascontiguousarray(grid[inside_mesh(pts, mesh.triangles, grid, anchor, spacing / 2)])
+
+
+def inside_mesh(vertices: np.ndarray, triangles: np.ndarray, x: np.ndarray, anchor, voxel: float) -> np.ndarray:
+    """Boolean (N,): points ``x`` (N, 3) inside the closed mesh, from its level set at ``voxel`` [m]."""
+    g = vdbio.level_set_from_mesh(vertices, triangles, anchor, voxel, half_width=3.0)
+    anchor = np.asarray(anchor, float)
+    lo = np.floor((vertices.min(axis=0) - anchor) / voxel).astype(int) - 4
+    hi = np.ceil((vertices.max(axis=0) - anchor) / voxel).astype(int) + 4
+    phi = vdbio.to_dense(g, lo, hi - lo + 1)
+    return sample_trilinear(phi, anchor + lo * voxel, voxel, x) < 0
 
 
 def keep_mask(x: np.ndarray, walls_lo, walls_hi, collider_sdfs=()) -> np.ndarray:
