@@ -224,3 +224,19 @@ def test_import_key_follows_usd_content_and_sublayers(tmp_path):
     sub.GetRootLayer().Save()
     k1 = {k: v[0] for k, v in stage_keys(scene).items()}
     assert all(k0[st] != k1[st] for st in k0)  # import changed, so every downstream key changed
+
+
+def test_bad_obj_inputs(tmp_path):
+    from pipeline.obj_import import import_obj
+
+    empty = tmp_path / "empty.obj"
+    empty.write_text("v 0 0 0\n")
+    with pytest.raises(AssetError, match=r"empty.obj: OBJ file has no faces; an emitter must be a closed mesh"):
+        import_obj(str(empty), "e", "emitter", {})
+    sheet = tmp_path / "sheet.obj"  # a single quad: open
+    sheet.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n")
+    sc = validate(Scene(collider=(ShapeConfig(obj=str(sheet)),), emitter=(ShapeConfig(box=(0.1,) * 3 + (0.2,) * 3),),
+                        domain=dataclasses.replace(Scene().domain, lo=(0, 0, 0), hi=(1, 1, 1))), "t.toml")
+    with pytest.raises(AssetError, match=r"sheet.obj: collider 'sheet': mesh is not watertight .* give thin "
+                                         r"geometry a thickness"):
+        import_scene(sc)
