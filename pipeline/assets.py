@@ -27,7 +27,7 @@ def import_scene(scene: Scene) -> SceneDesc:
     frames = list(scene.frames)
     meshes = []
     for u in scene.usd:
-        meshes += import_usd(u.path, frames, roots=u.prims)
+        meshes += import_usd(u.path, frames, roots=u.prims, fps=scene.scene.fps)
     for role, entries in (("collider", scene.collider), ("emitter", scene.emitter)):
         for e in entries:
             attrs = _entry_attrs(e, role, scene)
@@ -36,7 +36,7 @@ def import_scene(scene: Scene) -> SceneDesc:
             elif e.obj:
                 meshes.append(import_obj(e.obj, e.name, role, attrs, e.up_axis, e.meters_per_unit, e.translate))
             else:
-                found = import_usd(e.usd, frames, roots=(e.prim,), role=role, overrides=attrs)
+                found = import_usd(e.usd, frames, roots=(e.prim,), role=role, overrides=attrs, fps=scene.scene.fps)
                 if not found:
                     raise AssetError(f"{e.usd}: prim '{e.prim}' has no UsdGeom.Mesh below it to use as {role} "
                                      f"'{e.name}'")

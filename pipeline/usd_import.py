@@ -12,8 +12,9 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
 * ``metersPerUnit`` (fallback 0.01) and ``upAxis`` (fallback Y) are honoured: everything comes out in
   metres, Z up; world transforms come from ``UsdGeom.XformCache``; instance proxies are traversed;
   n-gons are fan-triangulated, ``holeIndices`` skipped, ``orientation = leftHanded`` flips the winding;
-* USD time code == frame number. A mesh whose world transform changes over the scene's frames gets one
-  pose per frame (an animated collider).
+* scene frame ``f`` is USD time code ``first + (f - first) * timeCodesPerSecond / fps`` (= ``f`` when
+  the stage and the scene share a rate, the usual case). A mesh whose world transform changes over the
+  scene's frames gets one pose per frame (an animated collider).
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ def _matrix(cache, prim) -> np.ndarray:
     return np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4)
 
 
-def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: dict | None = None) -> list:
+def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: dict | None = None,
+               fps: float | None = None) -> list:
     """Colliders and emitters of the stage at ``path``.
 
     Parameters
@@ -62,6 +64,7 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
     role : force every mesh found to "collider" or "emitter" (scene-file entries pointing at a prim);
         then meshes need no tags
     overrides : attribute values that replace what the prims author (scene-file entries)
+    fps : the scene's frame rate; None = time code equals frame number
     """
     from pxr import Usd, UsdGeom, UsdPhysics
 
@@ -70,7 +73,9 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
     up = str(UsdGeom.GetStageUpAxis(stage)).upper()
     conv = conversion_matrix(up, mpu)
     frames = [int(f) for f in frames]
-    caches = [UsdGeom.XformCache(Usd.TimeCode(f)) for f in frames]
+    rate = 1.0 if fps is None else float(stage.GetTimeCodesPerSecond()) / float(fps)
+    codes = [frames[0] + (f - frames[0]) * rate for f in frames] if frames else []
+    caches = [UsdGeom.XformCache(Usd.TimeCode(c)) for c in codes]
     if not roots:
         roots = [p.GetPath().pathString for p in stage.GetPseudoRoot().GetChildren()]
     meshes = []
@@ -91,17 +96,17 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
             r = role or ("emitter" if is_emit else "collider" if is_col else None)
             if r is None:
                 continue
-            meshes.append(_mesh(p, path, r, frames, caches, conv, up, mpu, overrides or {}))
+            meshes.append(_mesh(p, path, r, frames, codes, caches, conv, up, mpu, overrides or {}))
     return meshes
 
 
-def _mesh(prim, path, role, frames, caches, conv, up, mpu, overrides) -> MeshDesc:
+def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> MeshDesc:
     from pxr import Usd, UsdGeom
 
     name = prim.GetPath().pathString
     where = f"{path}: prim '{name}'"
     mesh = UsdGeom.Mesh(prim)
-    t0 = Usd.TimeCode(frames[0]) if frames else Usd.TimeCode.Default()
+    t0 = Usd.TimeCode(codes[0]) if codes else Usd.TimeCode.Default()
     pts = mesh.GetPointsAttr().Get(t0)
     if pts is None or len(pts) == 0:
         raise AssetError(f"{where}: mesh has no points; {a_role(role)} must be a closed mesh")

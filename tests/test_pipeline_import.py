@@ -240,3 +240,18 @@ def test_bad_obj_inputs(tmp_path):
     with pytest.raises(AssetError, match=r"sheet.obj: collider 'sheet': mesh is not watertight .* give thin "
                                          r"geometry a thickness"):
         import_scene(sc)
+
+
+def test_scene_fps_maps_to_stage_time_codes(tmp_path):
+    stage = make_stage(tmp_path / "anim48.usda")
+    stage.SetTimeCodesPerSecond(48)
+    m = cube(stage, "/World/paddle", size=0.1)
+    UsdPhysics.CollisionAPI.Apply(m.GetPrim())
+    op = m.AddTranslateOp()
+    op.Set(Gf.Vec3d(0, 0, 0), 1001)
+    op.Set(Gf.Vec3d(0, 0, 1.0), 1049)  # one second at 48 time codes per second
+    stage.GetRootLayer().Save()
+    (pad,) = import_usd(str(tmp_path / "anim48.usda"), frames=range(1001, 1026), fps=24.0)
+    np.testing.assert_allclose(pad.world_points(1013).mean(axis=0), [0, 0, 0.5], atol=1e-9)  # 0.5 s in
+    (same,) = import_usd(str(tmp_path / "anim48.usda"), frames=range(1001, 1026))
+    np.testing.assert_allclose(same.world_points(1013).mean(axis=0), [0, 0, 0.25], atol=1e-9)
