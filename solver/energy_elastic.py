@@ -365,7 +365,7 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
     projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
     projectors. H v = m v + :func:`hessp_fused` (v). Stops when the mass-weighted RMS of the
     preconditioned residual, sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or
-    on a non-positive curvature. Returns (x, iterations).
+    on a non-positive curvature. Returns (x, iterations, final preconditioned residual norm [m/s]).
     """
     n, d = g.shape
     x = np.zeros((n, d))
@@ -385,14 +385,16 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
     Ap = np.zeros((n, d))
     tmp = np.empty(d)
     it = 0
-    while it < maxit:
+    znorm = 0.0
+    while True:
         zn = 0.0
         for i in range(n):
             s = 0.0
             for a in range(d):
                 s += z[i, a] * z[i, a]
             zn += m[i] * s
-        if np.sqrt(zn / mass_total) <= tol:
+        znorm = np.sqrt(zn / mass_total)
+        if znorm <= tol or it >= maxit:
             break
         for i in range(n):
             for a in range(d):
@@ -433,4 +435,4 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
                 p[i, a] = z[i, a] + beta * p[i, a]
         rz = rz_new
         it += 1
-    return x, it
+    return x, it, znorm

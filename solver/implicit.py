@@ -419,7 +419,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                         eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
                 eta_prev = eta
                 cg_tol = max(eta * err, 0.5 * tol)
-            dv, its = prob.pcg(g, Minv, cg_tol, model.cg_max_iter)
+            dv, its, cg_err = prob.pcg(g, Minv, cg_tol, model.cg_max_iter)
             cg += its
             slope = float((g * dv).sum())
             if not (slope < 0.0 and math.isfinite(slope)):
@@ -442,6 +442,13 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             err_prev = err
             if trace is not None:
                 trace.append(E)
+            if prob.quadratic and alpha == 1.0 and cg_err <= tol:
+                # E is quadratic: the full CG step solved the Newton system, so the CG residual is the
+                # new gradient's; only the (cheap, unpreconditioned) gradient is needed for the walls
+                err = cg_err
+                gfull = prob.gradient(v)
+                g = prob.project(gfull.copy())
+                break
         # separating walls: release nodes whose wall reaction would be tensile
         if releases >= 4:
             break

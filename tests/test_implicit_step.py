@@ -147,9 +147,9 @@ def test_small_dt_implicit_agrees_with_explicit_on_a_dam_break():
     assert rms[0] / rms[1] > 1.6                          # first order in dt
 
 
-def test_stiff_liquid_dam_break_at_the_advection_step_is_stable_and_dissipative():
+def test_stiff_liquid_dam_break_at_the_advection_step_is_stable_and_dissipative(dim):
     # c = sqrt(λ/ρ) = 150 m/s, 50x the ~3 m/s surge speed: the sound-speed CFL step is 50x shorter
-    grid, p = _dam(lam=2.25e7)
+    grid, p = _dam(dim=dim, res=32 if dim == 2 else 16, lam=2.25e7)
     mat = Material(bulk=2.25e7)
     model = Model(grid, materials=(mat,), walls="separate", cfl=0.5, sound_cfl=0.5)
     ws = implicit.ImplicitWorkspace(model, p.n)
@@ -165,7 +165,7 @@ def test_stiff_liquid_dam_break_at_the_advection_step_is_stable_and_dissipative(
     sound_dt = model.sound_cfl * grid.dx / mat.sound_speed
     ratio = np.median(dts) / sound_dt
     print(f"{len(dts)} steps, median dt / sound-CFL dt = {ratio:.1f}, vmax {vmax:.2f} m/s")
-    assert ratio > 20
+    assert ratio > (20 if dim == 2 else 10)
     dE = np.diff(E)
     assert dE.max() <= 1e-9 * abs(E[0]), f"energy rose by {dE.max():.3g} J (E0 {E[0]:.4g} J)"
     assert E[-1] < E[0]
@@ -252,3 +252,17 @@ def test_empty_particle_set_is_rejected():
         implicit.step(Model(grid), empty, 0.01)
     with pytest.raises(InputError, match=r"t1 > t0"):
         implicit.advance(Model(grid), p, 0.1, 0.1)
+
+
+@pytest.mark.slow
+def test_stiff_implicit_dam_break_surge_front_matches_martin_moyce():
+    """The stiff (c = 150 m/s) dam break of tools/bench_implicit.py at 64 cells/m, implicit at the
+    advection step: surge front within 10 % of Martin & Moyce 1952 for 1 <= T <= 3. Measured: RMS 6.6 %,
+    max 8.5 % (explicit at its sound-CFL step on the same scene: 8.1 %, 10.2 %)."""
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tools"))
+    import bench_implicit
+    r = bench_implicit.run_dam_break(implicit, 64, 0.34, 1e-2, 1, newton_rtol=0.2)
+    print(f"front error RMS {r['rms_err']:.3f}, max {r['max_err']:.3f}, {r['steps']} steps")
+    assert r["max_err"] < 0.10
