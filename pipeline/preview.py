@@ -92,10 +92,10 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
     written = []
     vdir, colliders = collider_meshes(cache_root)
     first = min(files)
-    pl = pv.Plotter(off_screen=True, window_size=list(size))
+    pl = pv.Plotter(off_screen=True, window_size=list(size), lighting="three lights")
+    pl.set_background("white")
     for f, path in files.items():
-        pl.clear()
-        pl.set_background("white")
+        pl.clear_actors()  # (clear() would also remove the lights)
         pl.add_mesh(box, style="wireframe", color="gray")
         for mesh, e in colliders:
             if len(e["files"]) > 1:  # per-pose files: show the pose of this frame
@@ -109,7 +109,8 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
             pl.add_mesh(mesh, color=(0.6, 0.6, 0.6), opacity=0.5)
         mesh = surface_mesh(path)
         if mesh is not None:
-            pl.add_mesh(mesh, color=(0.25, 0.5, 0.9), smooth_shading=True, specular=0.4)
+            pl.add_mesh(mesh.compute_normals(split_vertices=False), color=(0.25, 0.5, 0.9), smooth_shading=True,
+                        specular=0.5, specular_power=30, ambient=0.15, diffuse=0.8)
         pl.add_text(f"frame {f}", font_size=10, color="black")
         pl.camera_position = camera
         png = os.path.join(out_dir, f"surface.{f:04d}.png")
