@@ -73,14 +73,16 @@ def sample_trilinear(sdf: np.ndarray, origin, spacing: float, x: np.ndarray) -> 
     return map_coordinates(sdf, idx, order=1, mode="constant", cval=1.0e30)
 
 
-def make_particles(x: np.ndarray, spacing: float, density: float, material: int, velocity, first_id: int) -> Particles:
-    """Particles at ``x`` (N, 3) with ``vol0 = spacing**3`` and the given velocity [m/s]."""
+def make_particles(x: np.ndarray, spacing: float, density: float, material: int, velocity, first_id: int,
+                   with_F: bool = False) -> Particles:
+    """Particles at ``x`` (N, 3) with ``vol0 = spacing**3`` and the given velocity [m/s]; ``with_F``
+    gives them a deformation gradient (scenes with a solid material)."""
     return Particles.create(x, density, material=material, v=np.asarray(velocity, float), first_id=first_id,
-                            vol0=spacing ** 3)
+                            vol0=spacing ** 3, with_F=with_F)
 
 
-def empty_particles() -> Particles:
-    return Particles.create(np.zeros((0, 3)), 1000.0, vol0=1.0)
+def empty_particles(with_F: bool = False) -> Particles:
+    return Particles.create(np.zeros((0, 3)), 1000.0, vol0=1.0, with_F=with_F)
 
 
 def inflow(state: Particles, template: np.ndarray, spacing: float, density: float, material: int,
@@ -89,4 +91,4 @@ def inflow(state: Particles, template: np.ndarray, spacing: float, density: floa
     if state.n:
         d, _ = cKDTree(state.x).query(template, k=1, distance_upper_bound=0.75 * spacing)
         template = template[~np.isfinite(d)]
-    return make_particles(template, spacing, density, material, velocity, first_id)
+    return make_particles(template, spacing, density, material, velocity, first_id, with_F=state.F is not None)

@@ -223,7 +223,8 @@ def run_emit(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, vox_dir: str)
     wlo, whi = np.maximum(wlo, ilo), np.minimum(whi, ihi)
     cols = simulate.ColliderSet(vox_dir, desc, scene.scene.fps, scene.frames.start)
     sdfs = [(c.sdf, c.origin, c.spacing) for c in cols.at(scene.frames.start)]
-    p = emit.empty_particles()
+    with_F = any(m.kind == "solid" for m in scene.material)
+    p = emit.empty_particles(with_F)
     next_id = 0
     inflow, templates = [], {}
     for i, m in enumerate(desc.emitters):
@@ -246,7 +247,7 @@ def run_emit(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, vox_dir: str)
             raise assets.AssetError(f"{m.source}: emitter '{m.name}' produced no particles: it is smaller than "
                                     f"the particle spacing ({spacing:.3g} m), inside a collider, or outside the "
                                     "domain walls")
-        new = emit.make_particles(x, spacing, dens, mat, a["velocity"], next_id)
+        new = emit.make_particles(x, spacing, dens, mat, a["velocity"], next_id, with_F)
         p = p.concatenate(new)
         next_id += new.n
         log.info("emit: '%s': %d particles (spacing %.4g m)", m.name, new.n, spacing)

@@ -455,3 +455,14 @@ def test_parallel_surface_and_export_jobs_match_serial(baked, tmp_path):
     man = json.load(open(next(os.path.join(d, "manifest.json") for d, _, n in os.walk(os.path.join(cache, "surface"))
                               if "manifest.json" in n)))
     assert sorted(map(int, man["frames"])) == list(range(1001, 1009))
+
+
+def test_solid_material_scene_checkpoints_the_deformation_gradient(tmp_path):
+    scene = tiny_scene(str(tmp_path), frames="1001-1003")
+    with open(scene, "a") as f:
+        f.write('\n[[material]]\nname = "jelly"\nkind = "solid"\ndensity = 1000.0\nbulk = 1e5\nmu = 3e4\n')
+    cache = str(tmp_path / "cache")
+    bake(load_scene(scene), BakeOptions(cache=cache))
+    doc = json.load(open(os.path.join(cache, "bake.json")))
+    with np.load(os.path.join(cache, "simulate", doc["keys"]["simulate"][:12], "state.1003.npz")) as z:
+        assert z["F"].shape == (z["x"].shape[0], 3, 3) and not np.allclose(z["F"], np.eye(3))
