@@ -2,7 +2,7 @@
 
     marangoni bake SCENE|default [--frames 1001-1100] [--cache DIR] [--resim] [--threads N]
                    [--jobs N] [--force STAGE] [-v|-q]
-    marangoni info [CACHE]
+    marangoni info [CACHE] [--verify]
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
     marangoni clean [CACHE] [--dry-run]
 
@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_logging_args(b)
     i = sub.add_parser("info", help="stages, keys, frames present and what is stale in a cache")
     add_cache_arg(i, positional=True)
+    i.add_argument("--verify", action="store_true",
+                   help="also check every file against its manifest checksum (exit 4 when one fails)")
     add_logging_args(i)
     pr = sub.add_parser("preview", help="render the surface of each frame to PNG plus a contact sheet")
     add_cache_arg(pr, positional=True)
@@ -150,6 +152,9 @@ def cmd_info(args) -> int:
             note = f" (cannot re-read it: {exc})"
     else:
         note = " (file no longer exists: staleness unknown)"
+    from .cache import sha256_file
+
+    bad = []
     print(f"cache  {root}")
     print(f"scene  {doc.get('scene')}{note}")
     print(f"usd    {os.path.join(root, doc.get('name', '?') + '.usda')}")
@@ -166,10 +171,27 @@ def cmd_info(args) -> int:
         stale = "" if current is None else ("  STALE (scene changed: next bake recomputes)"
                                             if current[st] != key else "  current")
         print(f"{st:9s} {key[:12]}  {what}{stale}")
+        if args.verify and m:
+            listed = dict(m.get("files", {}))
+            for e in m.get("frames", {}).values():
+                listed.update(e["files"])
+            for name, digest in sorted(listed.items()):
+                p = os.path.join(path, name)
+                if not os.path.exists(p):
+                    bad.append(f"{p}: missing")
+                elif sha256_file(p) != digest:
+                    bad.append(f"{p}: checksum mismatch (corrupted or truncated)")
         others = sorted(d for d in os.listdir(os.path.join(root, st)) if d != key[:12]) if os.path.isdir(
             os.path.join(root, st)) else []
         for d in others:
             print(f"{'':9s} {d}  old (not used by the latest bake)")
+    if args.verify:
+        for b in bad:
+            print(f"BAD    {b}")
+        print("verify: all files match their checksums" if not bad else f"verify: {len(bad)} bad file(s); "
+              "re-run the bake to recompute them (checkpoints: --frames F-END --resim)")
+        if bad:
+            return EXIT_CACHE
     return EXIT_OK
 
 

@@ -466,3 +466,15 @@ def test_solid_material_scene_checkpoints_the_deformation_gradient(tmp_path):
     doc = json.load(open(os.path.join(cache, "bake.json")))
     with np.load(os.path.join(cache, "simulate", doc["keys"]["simulate"][:12], "state.1003.npz")) as z:
         assert z["F"].shape == (z["x"].shape[0], 3, 3) and not np.allclose(z["F"], np.eye(3))
+
+
+def test_info_verify_finds_a_corrupted_file(baked, tmp_path, capsys):
+    scene, cache = copy_cache(baked, tmp_path)
+    assert cli.main(["info", cache, "--verify"]) == 0
+    assert "verify: all files match their checksums" in capsys.readouterr().out
+    doc = json.load(open(os.path.join(cache, "bake.json")))
+    vdbf = os.path.join(cache, "surface", doc["keys"]["surface"][:12], "surface.1003.vdb")
+    open(vdbf, "r+b").write(b"\0\0\0\0")
+    assert cli.main(["info", cache, "--verify"]) == 4
+    out = capsys.readouterr().out
+    assert "surface.1003.vdb: checksum mismatch" in out and "1 bad file(s)" in out
