@@ -71,6 +71,8 @@ class ImplicitWorkspace(Workspace):
     def __init__(self, model: Model, n_particles: int, dtype=np.float64):
         super().__init__(model, n_particles, dtype)
         self.node_idx = np.full(model.grid.n_nodes, -1, np.int64)
+        self.warm_dv = None     # (N, d) last step's v̂ − v* at the particles (warm start), or None
+        self.warm_dt = 1.0      # the step that produced warm_dv [s]
 
 
 def _check_dt(dt) -> float:
@@ -113,8 +115,9 @@ class Problem:
         S = 3 ** d
         self.idx = np.empty((p.n, S), np.int64)
         self.gw = np.empty((p.n, S, d))
+        self.w = np.empty((p.n, S))
         sten = _ig.stencil_3d if d == 3 else _ig.stencil_2d
-        sten(p.x, ws.origin, g.dx, ws.shape, ws.node_idx, self.idx, self.gw)
+        sten(p.x, ws.origin, g.dx, ws.shape, ws.node_idx, self.idx, self.gw, self.w)
         ws.node_idx[self.act] = -1                      # leave the map clean for the next step
         self.table = ws.table
         solid = self.table[p.material, 3] >= 0.5 if p.n else np.zeros(0, bool)
@@ -135,6 +138,18 @@ class Problem:
         self.mass_total = float(self.m.sum())
         sample_colliders(model, ws, t)
         self._build_constraints()
+        # warm start: the previous step's correction v̂ − v* carried by the particles, as momentum
+        self.corr = None
+        if model.warm_start and ws.warm_dv is not None and ws.warm_dv.shape == (p.n, d):
+            mc = np.zeros((na, d))
+            _ig.scatter_weighted(p.mass, ws.warm_dv, self.idx, self.w, *self.sort, mc)
+            self.corr = mc / self.m[:, None] * (dt / ws.warm_dt)   # an impulse: scales with the step
+
+    def correction_to_particles(self, v: np.ndarray) -> np.ndarray:
+        """(N, d) particle interpolation of v − v* (the step's velocity correction), for the warm start."""
+        out = np.empty((self.p.n, self.d))
+        _ig.interp_nodes(v - self.vstar, self.idx, self.w, out)
+        return out
 
     # --- constraints ---------------------------------------------------------------------------
     def _build_constraints(self):
@@ -384,7 +399,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     model = prob.model
     atol = model.newton_tol * model.grid.dx / prob.dt
     tol = None
-    v = prob.feasible(prob.vstar.copy())
+    v = prob.feasible(prob.vstar.copy() if prob.corr is None else prob.vstar + prob.corr)
     E = prob.energy(v)
     if trace is not None:
         trace.append(E)
@@ -401,7 +416,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             if not math.isfinite(err):
                 raise SolveFailure(f"non-finite residual after {newton} Newton iteration(s)")
             if tol is None:
-                tol = max(min(atol, model.newton_rtol * err), 1e-6 * atol)
+                # relative part: against the velocity change of the step (the warm start's size too)
+                ref = err if prob.corr is None else max(err, prob.velocity_norm(prob.corr))
+                tol = max(min(atol, model.newton_rtol * ref), 1e-6 * atol)
             if err <= tol:
                 break
             if newton >= model.newton_max_iter:
@@ -513,6 +530,8 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
     v, rep = solve(prob)
     if report is not None:
         report.update(rep)
+    ws.warm_dv = prob.correction_to_particles(v) if model.warm_start else None
+    ws.warm_dt = dt
     Gf = ws.G.reshape(-1, d + 1)
     Gf[prob.act, 1:] = v
     F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)

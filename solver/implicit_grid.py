@@ -35,13 +35,13 @@ def _weights(xi):
 
 
 @njit(parallel=True, cache=True)
-def stencil_3d(x, origin, dx, shape, node_idx, idx, gw):
+def stencil_3d(x, origin, dx, shape, node_idx, idx, gw, w):
     """Per-particle stencil table in 3D.
 
     x : (N, 3) [m]; origin : (3,) [m]; shape : (3,) int64 node counts; node_idx : (nx*ny*nz,) int64
     compact index of each grid node or −1 (inactive). Fills idx : (N, 27) int64 (−1 where the node is
-    inactive, which happens only where the weight and its gradient vanish) and gw : (N, 27, 3) ∇w_ip
-    [1/m]; stencil slot s = 9 a + 3 b + c for offsets (a, b, c).
+    inactive, which happens only where the weight and its gradient vanish), gw : (N, 27, 3) ∇w_ip
+    [1/m] and w : (N, 27) w_ip; stencil slot s = 9 a + 3 b + c for offsets (a, b, c).
     """
     inv_dx = 1.0 / dx
     ny = shape[1]
@@ -65,12 +65,13 @@ def stencil_3d(x, origin, dx, shape, node_idx, idx, gw):
                     gw[p, s, 0] = gx[a] * wy[b] * wz[c]
                     gw[p, s, 1] = wx[a] * gy[b] * wz[c]
                     gw[p, s, 2] = wx[a] * wy[b] * gz[c]
+                    w[p, s] = wx[a] * wy[b] * wz[c]
                     s += 1
 
 
 @njit(parallel=True, cache=True)
-def stencil_2d(x, origin, dx, shape, node_idx, idx, gw):
-    """2D version of :func:`stencil_3d`: idx (N, 9), gw (N, 9, 2), slot s = 3 a + b."""
+def stencil_2d(x, origin, dx, shape, node_idx, idx, gw, w):
+    """2D version of :func:`stencil_3d`: idx (N, 9), gw (N, 9, 2), w (N, 9), slot s = 3 a + b."""
     inv_dx = 1.0 / dx
     ny = shape[1]
     for p in prange(x.shape[0]):
@@ -87,6 +88,7 @@ def stencil_2d(x, origin, dx, shape, node_idx, idx, gw):
                 idx[p, s] = node_idx[flat]
                 gw[p, s, 0] = gx[a] * wy[b]
                 gw[p, s, 1] = wx[a] * gy[b]
+                w[p, s] = wx[a] * wy[b]
                 s += 1
 
 
@@ -132,3 +134,38 @@ def scatter_stress(S, idx, gw, order, starts, blocks, color_ptr, out):
                         for b in range(d):
                             acc += S[p, a, b] * gw[p, s, b]
                         out[i, a] += acc
+
+
+@njit(parallel=True, cache=True)
+def interp_nodes(v, idx, w, out):
+    """out_p = Σ_s w[p, s] v[idx[p, s]]: node field (n_act, d) interpolated to the particles (N, d)."""
+    n, S = idx.shape
+    d = v.shape[1]
+    for p in prange(n):
+        for a in range(d):
+            out[p, a] = 0.0
+        for s in range(S):
+            i = idx[p, s]
+            if i < 0:
+                continue
+            for a in range(d):
+                out[p, a] += w[p, s] * v[i, a]
+
+
+@njit(parallel=True, cache=True)
+def scatter_weighted(mass, f, idx, w, order, starts, blocks, color_ptr, out):
+    """out[i] += Σ_p w_ip m_p f_p (P2G of a particle field f (N, d) as momentum), coloured blocks."""
+    ns = idx.shape[1]
+    d = out.shape[1]
+    for c in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[c], color_ptr[c + 1]):
+            k = blocks[bb]
+            for j in range(starts[k], starts[k + 1]):
+                p = order[j]
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i < 0:
+                        continue
+                    ww = w[p, s] * mass[p]
+                    for a in range(d):
+                        out[i, a] += ww * f[p, a]

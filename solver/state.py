@@ -332,6 +332,9 @@ class Model:
         first bound (round-off)
     newton_max_iter, cg_max_iter : iteration caps of the implicit solve (Newton; CG per Newton step)
     cg_forcing : largest inexact-Newton forcing term (CG relative tolerance), in (0, 1)
+    warm_start : implicit only: start each Newton solve from v* plus the previous step's velocity
+        correction carried by the particles (within one ``advance`` call, so runs stay reproducible
+        from frame checkpoints)
     """
 
     grid: GridSpec
@@ -349,6 +352,7 @@ class Model:
     newton_max_iter: int = 30
     cg_max_iter: int = 1000
     cg_forcing: float = 0.5
+    warm_start: bool = True
 
     def __post_init__(self):
         d = self.grid.dim
