@@ -574,13 +574,90 @@ def surface_diag(idx, gw, n, dt, H, diag):
                                           + c2 * c2 * H[r, 3 + x, 3 + z])
 
 
+@njit(cache=True)
+def surface_stencil(s, origin, dx, shape, node_idx, idx, gw):
+    """Stencil table of the surface particles over compact grid nodes (2D or 3D).
+
+    s : (R, d) [m]; shape : (d,) int64 node counts; node_idx : (prod(shape),) int64 compact index of
+    each node or −1 (inactive: its contribution is dropped, as for massless nodes in Hyde 2020).
+    Fills idx (R, 3^d) int64 and gw (R, 3^d, d) ∇N_i(s_r) [1/m]; slot order a, b(, c) row-major.
+    """
+    R, d = s.shape
+    inv_dx = 1.0 / dx
+    for r in range(R):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        if d == 2:
+            q = 0
+            for a in range(3):
+                for b in range(3):
+                    idx[r, q] = node_idx[(bx + a) * shape[1] + by + b]
+                    gw[r, q, 0] = gx[a] * wy[b]
+                    gw[r, q, 1] = wx[a] * gy[b]
+                    q += 1
+        else:
+            bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[r, 2] - origin[2]) * inv_dx)
+            wz = (wz0, wz1, wz2)
+            gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+            q = 0
+            for a in range(3):
+                for b in range(3):
+                    for c in range(3):
+                        idx[r, q] = node_idx[((bx + a) * shape[1] + by + b) * shape[2] + bz + c]
+                        gw[r, q, 0] = gx[a] * wy[b] * wz[c]
+                        gw[r, q, 1] = wx[a] * gy[b] * wz[c]
+                        gw[r, q, 2] = wx[a] * wy[b] * gz[c]
+                        q += 1
+
+
+@njit(cache=True)
+def surface_gather(v, idx, gw, L):
+    """L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d)."""
+    R, S = idx.shape
+    d = v.shape[1]
+    for r in range(R):
+        for a in range(d):
+            for b in range(d):
+                L[r, a, b] = 0.0
+        for q in range(S):
+            i = idx[r, q]
+            if i < 0:
+                continue
+            for a in range(d):
+                for b in range(d):
+                    L[r, a, b] += v[i, a] * gw[r, q, b]
+
+
+@njit(cache=True)
+def surface_scatter(S, idx, gw, out):
+    """out[i] += Σ_r S_r ∇N_i(s_r) over the compact nodes (serial, fixed order: deterministic)."""
+    R, ns = idx.shape
+    d = out.shape[1]
+    for r in range(R):
+        for q in range(ns):
+            i = idx[r, q]
+            if i < 0:
+                continue
+            for a in range(d):
+                acc = 0.0
+                for b in range(d):
+                    acc += S[r, a, b] * gw[r, q, b]
+                out[i, a] += acc
+
+
 class SurfaceTerm:
     """Ψ_σ in the per-point form that :class:`solver.implicit.Problem` uses for its other energies.
 
-    The integrator builds a stencil table (idx, gw) for the surface particle positions s_r
-    (``implicit_grid.stencil_2d/3d``), gathers L_r = ∇v̂(s_r) with ``gather_grad``, calls
-    :meth:`eval` / :meth:`hvp` here, and scatters ``S`` / ``dS`` with ``scatter_stress`` (using
-    ``transfer.sort_particles`` of s_r); :meth:`diag` adds the block-Jacobi diagonal.
+    The integrator builds a stencil table (idx, gw) for the surface particle positions s_r over its
+    compact active nodes (:func:`surface_stencil`), gathers L_r = ∇v̂(s_r) (:func:`surface_gather`),
+    calls :meth:`eval` / :meth:`hvp` here, and scatters ``S`` / ``dS`` back to node forces
+    (:func:`surface_scatter`); :meth:`diag` adds the block-Jacobi diagonal. (The integrator's own
+    ``implicit_grid`` gather/scatter kernels compute the same thing; these keep this module
+    self-contained.)
 
     n : (R, d) unit normals; dA : (R,) [m or m²]; k : (R,) or scalar [N/m]; dt [s].
     """

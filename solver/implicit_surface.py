@@ -6,8 +6,8 @@ extends :class:`solver.implicit.Problem` by the per-point :class:`solver.energy_
 
     E(v̂) = E_implicit(v̂) + Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r|,
 
-with the surface particles' own stencil table over the Problem's compact active nodes, the same
-gather / coloured scatter kernels, the PSD-projected 3D blocks in the Hessian-vector product, and
+with the surface particles' own stencil table over the Problem's compact active nodes (gather /
+scatter kernels of :mod:`solver.energy_surface`), the PSD-projected 3D blocks in the Hessian-vector product, and
 their node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
 so Newton iterates with the integrator's line search and forcing terms.
 
@@ -20,9 +20,8 @@ import math
 
 import numpy as np
 
-from . import implicit_grid as _ig
 from . import transfer
-from .energy_surface import SurfaceTerm
+from .energy_surface import SurfaceTerm, surface_gather, surface_scatter, surface_stencil
 from .errors import StepFailure
 from .explicit import project_out_of_colliders
 from .implicit import ImplicitWorkspace, Problem, _check_dt, solve
@@ -46,15 +45,13 @@ class SurfaceProblem(Problem):
         ws.node_idx[self.act] = np.arange(self.act.size, dtype=np.int64)
         self.s_idx = np.empty((R, 3 ** d), np.int64)
         self.s_gw = np.empty((R, 3 ** d, d))
-        sten = _ig.stencil_3d if d == 3 else _ig.stencil_2d
-        sten(surf.s, ws.origin, g.dx, ws.shape, ws.node_idx, self.s_idx, self.s_gw)
+        surface_stencil(surf.s, ws.origin, g.dx, ws.shape, ws.node_idx, self.s_idx, self.s_gw)
         ws.node_idx[self.act] = -1
-        self.s_sort = transfer.sort_particles(surf.s, ws.origin, 1.0 / g.dx, ws.shape, transfer.BLOCK)
         self._Ls = np.empty((R, d, d))
         self.quadratic = False
 
     def _surface(self, v, want):
-        _ig.gather_grad(v, self.s_idx, self.s_gw, self._Ls)
+        surface_gather(v, self.s_idx, self.s_gw, self._Ls)
         return self.term.eval(self._Ls, want)
 
     def energy_parts(self, v: np.ndarray) -> dict:
@@ -69,13 +66,13 @@ class SurfaceProblem(Problem):
     def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
         out = super().gradient(v, hessian)
         self._surface(v, 2 if hessian else 1)
-        _ig.scatter_stress(self.term.S, self.s_idx, self.s_gw, *self.s_sort, out)
+        surface_scatter(self.term.S, self.s_idx, self.s_gw, out)
         return out
 
     def hessp(self, dv: np.ndarray) -> np.ndarray:
         out = super().hessp(dv)
-        _ig.gather_grad(dv, self.s_idx, self.s_gw, self._Ls)
-        _ig.scatter_stress(self.term.hvp(self._Ls), self.s_idx, self.s_gw, *self.s_sort, out)
+        surface_gather(dv, self.s_idx, self.s_gw, self._Ls)
+        surface_scatter(self.term.hvp(self._Ls), self.s_idx, self.s_gw, out)
         return out
 
     def block_diag(self) -> np.ndarray:

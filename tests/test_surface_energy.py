@@ -173,12 +173,11 @@ def test_marangoni_force_points_to_higher_k():
     print('Marangoni share of cap force along +x:', fm[caps][:, 0].sum() / np.abs(fm[caps]).sum())
 
 
-def test_per_point_form_with_the_implicit_grid_kernels_matches(dim):
-    """SurfaceTerm (functions of L_r = ∇v̂(s_r)) composed with the implicit integrator's stencil table,
-    gather and coloured scatter gives the same value, gradient, Hessian-vector product as
-    SurfaceEnergy, and its block diagonal equals the Hessian's node-diagonal blocks."""
-    from solver import implicit_grid as ig
-    from solver.energy_surface import SurfaceTerm
+def test_per_point_form_matches_the_grid_form(dim):
+    """SurfaceTerm (functions of L_r = ∇v̂(s_r)) composed with the compact-node stencil table, gather
+    and scatter gives the same value, gradient and Hessian-vector product as SurfaceEnergy, and its
+    block diagonal equals the Hessian's node-diagonal blocks."""
+    from solver.energy_surface import SurfaceTerm, surface_gather, surface_scatter, surface_stencil
 
     E, v, rng = _random_energy(dim, project=True)
     R = E.s.shape[0]
@@ -187,23 +186,22 @@ def test_per_point_form_with_the_implicit_grid_kernels_matches(dim):
     S3 = 3 ** dim
     idx = np.empty((R, S3), np.int64)
     gw = np.empty((R, S3, dim))
-    (ig.stencil_3d if dim == 3 else ig.stencil_2d)(E.s, E.origin, E.dx, shape, node_idx, idx, gw)
-    sort = transfer.sort_particles(E.s, E.origin, 1.0 / E.dx, shape, transfer.BLOCK)
+    surface_stencil(E.s, E.origin, E.dx, shape, node_idx, idx, gw)
     term = SurfaceTerm(E.n, E.dA, E.k, E.dt, project=True)
     vc = np.ascontiguousarray(v.reshape(-1, dim))
     L = np.empty((R, dim, dim))
-    ig.gather_grad(vc, idx, gw, L)
+    surface_gather(vc, idx, gw, L)
     val = term.eval(L, want=2)
     assert val == pytest.approx(E.value(v), rel=1e-13)
     g = np.zeros_like(vc)
-    ig.scatter_stress(term.S, idx, gw, *sort, g)
+    surface_scatter(term.S, idx, gw, g)
     assert np.allclose(g, E.gradient(v).reshape(-1, dim), rtol=1e-12, atol=1e-15)
     E.linearize(v)
     dv = rng.normal(size=v.shape)
     dL = np.empty((R, dim, dim))
-    ig.gather_grad(np.ascontiguousarray(dv.reshape(-1, dim)), idx, gw, dL)
+    surface_gather(np.ascontiguousarray(dv.reshape(-1, dim)), idx, gw, dL)
     hv = np.zeros_like(vc)
-    ig.scatter_stress(term.hvp(dL), idx, gw, *sort, hv)
+    surface_scatter(term.hvp(dL), idx, gw, hv)
     assert np.allclose(hv, E.hvp(dv).reshape(-1, dim), rtol=1e-10, atol=1e-14)
     D = term.diag(idx, gw, np.zeros((vc.shape[0], dim, dim)))
     for i in np.unique(idx[idx >= 0])[::7]:
@@ -212,3 +210,8 @@ def test_per_point_form_with_the_implicit_grid_kernels_matches(dim):
             e[i, a] = 1.0
             col = E.hvp(e.reshape(v.shape)).reshape(-1, dim)[i]
             assert np.allclose(D[i, :, a], col, rtol=1e-10, atol=1e-14 * np.abs(D).max())
+    # the integrator's own gather (solver.implicit_grid) gives the same L
+    from solver import implicit_grid as ig
+    L2 = np.empty_like(L)
+    ig.gather_grad(vc, idx, gw, L2)
+    assert np.allclose(L2, L, rtol=1e-14, atol=1e-14)
