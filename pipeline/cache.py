@@ -239,16 +239,22 @@ class StageDir:
         e = self.frame_entry(frame)
         if not e or (src is not None and e.get("src") != src):
             return False
+        sizes = e.get("sizes", {})
         for name, digest in e["files"].items():
             p = self.file(name)
-            if not os.path.exists(p):
+            try:
+                size = os.stat(p).st_size
+            except FileNotFoundError:
+                return False
+            if name in sizes and size != sizes[name]:  # cheap truncation check on every bake
                 return False
             if verify and sha256_file(p) != digest:
                 return False
         return True
 
     def set_frame(self, frame: int, files: dict, src: str = "", save: bool = True) -> None:
-        self.manifest["frames"][str(frame)] = {"files": dict(files), "src": src}
+        sizes = {n: os.stat(self.file(n)).st_size for n in files}
+        self.manifest["frames"][str(frame)] = {"files": dict(files), "sizes": sizes, "src": src}
         if save:
             self.save()
 

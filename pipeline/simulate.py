@@ -207,6 +207,9 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
     done = first - 1
     while done + 1 <= last and sd.frame_done(done + 1):
         done += 1
+    if done < last and sd.frame_entry(done + 1):
+        log.warning("simulate: the checkpoint of frame %d is missing or truncated (size differs from the "
+                    "manifest); it is not loaded and is recomputed from frame %d", done + 1, done)
     if done == last:
         return []
     advance = get_advance(scene.scene.integrator)

@@ -211,8 +211,9 @@ def test_corrupted_checkpoint_is_detected_and_not_loaded(baked, tmp_path, capsys
     scene, cache = copy_cache(baked, tmp_path)
     doc = json.load(open(os.path.join(cache, "bake.json")))
     ck = os.path.join(cache, "simulate", doc["keys"]["simulate"][:12], "state.1005.npz")
-    data = open(ck, "rb").read()
-    open(ck, "wb").write(data[: len(data) - 64])  # truncated
+    data = bytearray(open(ck, "rb").read())
+    data[-100] ^= 0xFF  # corrupted, same size: only the checksum can tell
+    open(ck, "wb").write(bytes(data))
     rc = cli.main(["bake", scene, "--cache", cache, "--frames", "1006-1008", "--resim"])
     assert rc == 4
     err = capsys.readouterr().err
@@ -221,6 +222,13 @@ def test_corrupted_checkpoint_is_detected_and_not_loaded(baked, tmp_path, capsys
     assert "simulate frame 1006" not in err
     # following the hint recovers, bit-identical to the uninterrupted bake
     assert cli.main(["bake", scene, "--cache", cache, "--frames", "1005-1008", "--resim", "-q"]) == 0
+    assert contents(cache) == contents(baked[1])
+    capsys.readouterr()
+    # truncated: caught by its size before any load, recomputed from the frame before
+    open(ck, "wb").write(bytes(data[: len(data) // 2]))
+    assert cli.main(["bake", scene, "--cache", cache]) == 0
+    err = capsys.readouterr().err
+    assert "the checkpoint of frame 1005 is missing or truncated" in err and "resuming from the checkpoint of frame 1004" in err
     assert contents(cache) == contents(baked[1])
 
 
@@ -478,3 +486,15 @@ def test_info_verify_finds_a_corrupted_file(baked, tmp_path, capsys):
     assert cli.main(["info", cache, "--verify"]) == 4
     out = capsys.readouterr().out
     assert "surface.1003.vdb: checksum mismatch" in out and "1 bad file(s)" in out
+
+
+def test_truncated_frame_output_is_rewritten(baked, tmp_path):
+    scene, cache = copy_cache(baked, tmp_path)
+    ref = contents(cache)
+    doc = json.load(open(os.path.join(cache, "bake.json")))
+    p = os.path.join(cache, "export", doc["keys"]["export"][:12], "points.1004.usdc")
+    data = open(p, "rb").read()
+    open(p, "wb").write(data[:100])
+    summary = bake(load_scene(scene), BakeOptions(cache=cache))
+    assert summary["export"]["frames"] == [1004] and not summary["simulate"]["ran"]
+    assert contents(cache) == ref
