@@ -266,3 +266,19 @@ def test_stiff_implicit_dam_break_surge_front_matches_martin_moyce():
     r = bench_implicit.run_dam_break(implicit, 64, 0.34, 1e-2, 1, newton_rtol=0.2)
     print(f"front error RMS {r['rms_err']:.3f}, max {r['max_err']:.3f}, {r['steps']} steps")
     assert r["max_err"] < 0.10
+
+
+def test_warm_start_saves_iterations_and_changes_the_answer_only_within_tolerance():
+    import dataclasses
+    grid, p0 = _dam(lam=2e6)
+    model = Model(grid, materials=(Material(bulk=2e6),), walls="separate", newton_tol=1e-4)
+    out = {}
+    for warm in (False, True):
+        m = dataclasses.replace(model, warm_start=warm)
+        p = p0.copy()
+        st = implicit.advance(m, p, 0.0, 0.05)
+        out[warm] = (p, sum(e["cg"] for e in st.events if e["event"] == "implicit_step"), st.steps)
+    (pc, cg_cold, n_cold), (pw, cg_warm, n_warm) = out[False], out[True]
+    print(f"CG iterations cold {cg_cold}, warm {cg_warm} ({n_cold} / {n_warm} steps)")
+    assert cg_warm < cg_cold
+    assert np.abs(pc.x - pw.x).max() < 0.02 * grid.dx

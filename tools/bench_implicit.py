@@ -13,8 +13,9 @@ implicit step. The last line printed is ``implicit_vs_explicit_speedup: X`` (exp
 by implicit).
 
 Part 2 — cost per step against particle count (the same column at finer grids, 10k particles up to
-``--max-particles``): the median wall time of a few implicit steps at the advection step of a 2.5 m/s
-flow and of explicit steps at the acoustic step, and a least-squares fit cost ∝ N^q.
+``--max-particles``): the median wall time of a few implicit steps (cold-started Newton: from rest the
+warm start would make them nearly free) at the advection step of a 2.5 m/s flow and of explicit steps
+at the acoustic step, and a least-squares fit cost ∝ N^q.
 
 Threads default to 1: on the shared 2-core benchmark machine OpenMP wake-ups of small kernels cost more
 than they give (use ``--threads`` on a dedicated machine).
@@ -105,7 +106,9 @@ def step_costs(res, nthreads, cfl, newton_tol, newton_rtol, n_steps=3):
     import numba
     numba.set_num_threads(nthreads)
     grid, p0, _ = column(res)
-    model = dataclasses.replace(model_for(grid, newton_tol=newton_tol, newton_rtol=newton_rtol), cfl=cfl)
+    # cold starts: from rest the warm start makes later steps nearly free, which is not the cost of a flow
+    model = dataclasses.replace(model_for(grid, newton_tol=newton_tol, newton_rtol=newton_rtol), cfl=cfl,
+                                warm_start=False)
     dt_imp = model.cfl * grid.dx / 2.5
     dt_exp = explicit.stable_dt(dataclasses.replace(model, cfl=0.5), 2.5)
     out = {"n": p0.n}
@@ -182,7 +185,8 @@ def main(argv=None) -> int:
           f"explicit/implicit steps {res_e['steps'] / res_i['steps']:.1f}")
 
     if not args.skip_scaling:
-        print("\n# Part 2: cost per step against particle count (column from rest, 3 steps each)")
+        print("\n# Part 2: cost per step against particle count (column from rest, 3 steps each, implicit "
+              "without warm start)")
         print("| particles | implicit step [s] | Newton | CG | explicit step [s] | dt_imp / dt_exp | implicit / (explicit x dt ratio) |")
         print("|---|---|---|---|---|---|---|")
         rows = []
