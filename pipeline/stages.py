@@ -186,9 +186,12 @@ def _fmt(v):
 def run_voxelize(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, key: str):
     cfg = scene.voxelize
     origin, voxel, shape = voxelize.index_space(desc.lo, desc.hi, desc.dx, cfg.oversample)
-    entries, files = [], []
-    for m in desc.colliders:
+    entries, files, used = [], [], set()
+    for i, m in enumerate(desc.colliders):
         base = voxelize.safe_name(m.name)
+        if base in used:  # e.g. "/World/a_b" and "/World/a/b"
+            base = f"{base}_{i}"
+        used.add(base)
         if m.animated and not m.rigid_motion_is_translation():
             poses = [int(f) for f in m.frames]
             names = [f"{base}.{f:04d}.vdb" for f in poses]
