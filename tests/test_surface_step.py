@@ -155,12 +155,19 @@ def _implicit_square(dt_factor, T, eta=5.0, k=1.0, newton_max_iter=30):
     dt = dt_factor * capillary_dt(1000.0, dx, k)
     P0 = 0.0
     t = 0.0
-    surf_energy = []
+    lam = model.materials[0].bulk
+
+    def total_energy(q):
+        """Kinetic (APIC, with the affine part) + surface (k Σ dA of a fresh level set) + elastic [J]."""
+        ke = 0.5 * (q.mass * (q.v ** 2).sum(1)).sum() + 0.5 * (q.mass * (q.C ** 2).sum((1, 2))).sum() * dx * dx / 4
+        return ke + k * sample_surface(q.x, dx).total_area() + (q.vol0 * lam / 2 * (q.J - 1) ** 2).sum()
+
+    surf_energy = [total_energy(p)]
     for i in range(int(np.ceil(T / dt))):
         rep = {}
         p, info = implicit_surface.step(model, p, dt, t, k, report=rep)
         t += dt
-        surf_energy.append(info["energy"]["surface"])
+        surf_energy.append(total_energy(p))
     S1, round1 = _roundness(p, dx)
     P = np.abs((p.mass[:, None] * p.v).sum(0)).max()
     return p, L, S1, round1, P - P0, np.array(surf_energy), info
@@ -176,11 +183,14 @@ def test_implicit_square_drop_at_ten_times_the_capillary_limit():
     assert np.isfinite(p.v).all() and round1 < 0.01
     assert R1 == pytest.approx(L / np.sqrt(np.pi), rel=0.02)
     assert P < 1e-6 * p.mass.sum() * 0.05
-    assert Es[-1] < Es[0]
+    # the total energy falls step by step; at rest it jitters by ~4e-5 of E (the surface is re-sampled
+    # from a fresh level set every step, measured rise 3.5e-5 J of 0.87 J on the last step)
+    assert Es[-1] < 0.92 * Es[0] and (np.diff(Es) <= 1e-4 * Es[0]).all(), Es
 
 
 def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable():
-    """dt = 100 × the capillary limit (three steps of 2.5 s): no blow-up, round, surface energy falls.
+    """dt = 100 × the capillary limit (three steps of 2.5 s), k = 1 N/m: no blow-up, no NaN, round, and
+    the total energy (kinetic + surface + elastic) never rises (measured 0.9655, 0.8409, 0.8379, 0.8378 J).
     The radius is 5 % low: particles move ~2 dx per step along curved paths (advection volume loss).
     Newton needs 43 / 24 / 17 iterations for the three steps (measured), hence the raised cap."""
     p, L, S1, round1, P, Es, info = _implicit_square(100.0, 7.0, newton_max_iter=100)
@@ -188,7 +198,8 @@ def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable()
     print(f"implicit 100x: roundness {round1:.4f}, R {R1:.5f} vs {L / np.sqrt(np.pi):.5f}, vmax {info['max_speed']:.2e}")
     assert np.isfinite(p.v).all() and round1 < 0.01 and info["max_speed"] < 1e-2
     assert R1 == pytest.approx(L / np.sqrt(np.pi), rel=0.07)
-    assert Es[-1] < 0.95 * 4 * L
+    assert (np.diff(Es) <= 0.0).all(), Es
+    assert Es[-1] < 0.9 * Es[0]
 
 
 @pytest.mark.slow
