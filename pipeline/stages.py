@@ -21,7 +21,7 @@ import numpy as np
 from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
 from . import usd_import, vdb as vdbio, voxelize
 from .cache import StageDir, sha256_file
-from .errors import SceneError
+from .errors import SceneError, SimulationError
 from .scene import FrameRange, Scene
 
 log = logging.getLogger(__name__)
@@ -427,17 +427,29 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     todo = sum(1 for f in range(scene.frames.start, frames.end + 1) if not sim.frame_done(f) or
                (resim_from is not None and f >= resim_from))
     bar = _Progress(opts.progress, todo, "simulate")
+    failure = None
     try:
         done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, frames.end, resim_from,
                             opts.threads, bar, flvl)
+    except SimulationError as exc:  # surface and export what was simulated, then report the failure
+        failure, done = exc, []
     finally:
         bar.close()
     summary["simulate"].update(ran=bool(done), frames=done)
-    if not done:
+    if not done and failure is None:
         log.info("simulate: up to date (%s), frames %d-%d", sim.key[:12], scene.frames.start, frames.end)
     if opts.resim:  # rewrite the re-simulated frames' downstream outputs too
         dirs["surface"].drop_frames(frames)
         dirs["export"].drop_frames(frames)
+    if failure is not None:
+        last = frames.start - 1
+        while last + 1 <= frames.end and sim.frame_done(last + 1):
+            last += 1
+        if last < frames.start:
+            raise failure
+        log.warning("simulation failed after frame %d; writing the surface and USD outputs of frames %d-%d "
+                    "(simulated before the failure)", last, frames.start, last)
+        frames = FrameRange(frames.start, last)
 
     def src(f):
         return sim.frame_entry(f)["files"][simulate.checkpoint_name(f)]
@@ -467,6 +479,8 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
                 "name": scene.name, "keys": {st: keys[st][0] for st in STAGES}}
     cache.write_if_changed(os.path.join(root, "bake.json"),
                            (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
+    if failure is not None:
+        raise failure
     return summary
 
 

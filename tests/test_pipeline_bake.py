@@ -248,6 +248,10 @@ def test_cli_exit_codes_for_bad_input(tmp_path, capsys):
     assert cli.main(["bake", str(boom), "--cache", str(tmp_path / "c2")]) == 3
     err = capsys.readouterr().err
     assert "ERROR" in err and "simulate frame 1002" in err and "dt_min" in err
+    # what was simulated before the failure is still surfaced and exported
+    assert "simulation failed after frame 1001; writing the surface and USD outputs of frames 1001-1001" in err
+    stage = Usd.Stage.Open(str(tmp_path / "c2" / "tiny.usda"))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1001, 1001)
 
 
 def test_info_reports_stale_stages(baked, tmp_path, capsys):
