@@ -88,10 +88,17 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
     surface_fix : definiteness fix of the 3D surface Hessian blocks ("clamp", "abs", "gauss-newton").
     info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at
-    the solution [J]). Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
+    the solution [J]); a constant k == 0 runs :func:`solver.implicit.step` with no surface work. Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
     solve fails.
     """
     dt = _check_dt(dt)
+    if not callable(k) and float(k) == 0.0:
+        # no surface tension in this scene: the plain implicit step, no level set, no resampling
+        from .implicit import step as plain_step
+        q = p.copy()
+        rep = {} if report is None else report
+        vmax = plain_step(model, q, dt, t, ws, rep)
+        return q, {"surface": None, "max_speed": vmax, "energy": None}
     g = model.grid
     d = g.dim
     surf = make_surface(model, p, k, t, opts)

@@ -262,3 +262,23 @@ def test_static_drop_laplace_pressure_2d():
           f"parasitic max speed {info['max_speed']:.2e} m/s = {info['max_speed'] / v_cap:.2%} of sqrt(k/(rho R))")
     assert dp == pytest.approx(k / Rs, rel=0.03)
     assert info["max_speed"] < 0.02 * v_cap
+
+
+def test_no_surface_tension_skips_the_surface_work():
+    """k == 0: the surface steps are exactly the plain explicit / implicit steps (no level set)."""
+    from solver import explicit, implicit, implicit_surface
+
+    dx = 1.0 / 32
+    grid = GridSpec((0.0, 0.0), dx, (24, 24))
+    c = np.full(2, 12 * dx)
+    p = Particles.create(lattice(c - 4 * dx, c + 4 * dx, dx / 2), 1000.0, vol0=(dx / 2) ** 2)
+    p.v[:] = np.random.default_rng(0).normal(size=p.v.shape) * 0.01
+    model = Model(grid, materials=(Material(bulk=1e3),), gravity=(0.0, -9.81), walls=None)
+    q, info = step(model, p, 1e-3, 0.0, 0.0)
+    ref = p.copy()
+    explicit.step(model, ref, 1e-3, 0.0)
+    assert info["surface"] is None and np.array_equal(q.x, ref.x) and np.array_equal(q.v, ref.v)
+    q, info = implicit_surface.step(model, p, 1e-2, 0.0, 0.0)
+    ref = p.copy()
+    implicit.step(model, ref, 1e-2, 0.0)
+    assert info["surface"] is None and np.array_equal(q.x, ref.x) and np.array_equal(q.v, ref.v)
