@@ -80,6 +80,32 @@ class SurfaceProblem(Problem):
         self.term.diag(self.s_idx, self.s_gw, D)
         return D
 
+    def pcg(self, g, Minv, tol, maxit):
+        """(P H P) x = −g by block-Jacobi PCG through :meth:`hessp` (the integrator's compiled PCG
+        knows only its own energies). Returns (x, iterations, final velocity-error estimate [m/s])."""
+        x = np.zeros_like(g)
+        r = -g
+        z = np.einsum("nij,nj->ni", Minv, r)
+        d = z.copy()
+        rz = float((r * z).sum())
+        it = 0
+        err = self.velocity_norm(z)
+        while it < maxit and err > tol:
+            Ad = self.project(self.hessp(d))
+            dAd = float((d * Ad).sum())
+            if not (dAd > 0.0 and math.isfinite(dAd)):
+                break
+            a = rz / dAd
+            x += a * d
+            r -= a * Ad
+            z = np.einsum("nij,nj->ni", Minv, r)
+            rz_new = float((r * z).sum())
+            d = z + (rz_new / rz) * d
+            rz = rz_new
+            it += 1
+            err = self.velocity_norm(z)
+        return x, it, err
+
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
          opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp"):
