@@ -107,7 +107,7 @@ class SolverConfig:
     """[solver]: time stepping (see ``solver.state.Model``)."""
 
     cfl: float = 0.5
-    sound_cfl: float = 0.5
+    sound_cfl: float = 0.6
     dt_max: float = 1.0e-2
     dt_min: float = 1.0e-9
 

@@ -322,7 +322,7 @@ class Model:
     wall_friction : Coulomb coefficient on the box walls
     colliders : tuple of :class:`Collider`
     cfl : advection CFL number (dt <= cfl * dx / max|v|)
-    sound_cfl : acoustic CFL number for explicit stepping (dt <= sound_cfl * dx / c)
+    sound_cfl : acoustic CFL number for explicit stepping (dt <= sound_cfl * dx / (c sqrt(d)))
     dt_max, dt_min : bounds on the step [s]; a step below dt_min raises :class:`StepFailure`
     newton_tol : implicit integrator only: the Newton solve has converged when the estimated velocity
         error (mass-weighted RMS of the block-Jacobi preconditioned residual, m/s; |r_i|/m_i where
@@ -344,7 +344,7 @@ class Model:
     wall_friction: float = 0.0
     colliders: tuple = ()
     cfl: float = 0.5
-    sound_cfl: float = 0.5
+    sound_cfl: float = 0.6
     dt_max: float = 1.0e-2
     dt_min: float = 1.0e-9
     newton_tol: float = 1.0e-5

@@ -52,7 +52,7 @@ def test_hydrostatic_column_comes_to_rest_with_rho_g_h(dim, dx, width):
     hi = (width - 2 * dx,) * (dim - 1) + (2 * dx + H,)
     p = block(dim, lo, hi, dx, density=rho)
     model = Model(grid, materials=(Material(density=rho, bulk=lam, viscosity=eta),), walls="separate",
-                  sound_cfl=0.3)
+                  sound_cfl=0.6)
     t = 0.0
     for k in range(60):
         advance(model, p, t, t + 0.05)

@@ -5,11 +5,13 @@ T = t sqrt(2 g / a). The front is where the liquid layer is at least one capilla
 (l_c = sqrt(σ/(ρ g)) = 2.7 mm for water, 0.047 a for Martin & Moyce's a = 57 mm column): in the
 experiment surface tension blunts the nose, so a sheet thinner than l_c is not what they timed.
 
-Measured (python tests/.. dam_break_errors, 2 threads): RMS relative front error over 1 <= T <= 3 is
-5.8 % at 56 cells per metre, 2.8 % at 64, 1.7 % at 80, 2.8 % at 96, 5.5 % at 128. The no-slip layer is
-one cell thick, so refinement reduces the wall drag, and past 80 cells the front runs ahead toward the
-inviscid answer (about +15 % at T = 1.2 with slip walls, the usual lead of simulations over this
-experiment). The test pins the 64 -> 80 pair, where the finer run is closer.
+Measured with ``dam_break_errors`` (2 threads): RMS relative front error over 1 <= T <= 3 is 2.5 % at
+64 cells per metre, 1.8 % at 80, 2.9 % at 96 (max 4.5 %, 4.2 %, 4.9 %); with the earlier acoustic step
+5.8 % at 56 and 5.5 % at 128. The no-slip layer is one cell thick, so refinement reduces the wall drag,
+and past 80 cells the front runs ahead toward the inviscid answer (about +15 % at T = 1.2 with slip
+walls, the usual lead of simulations over this experiment). The test pins the 64 -> 80 pair, where
+the finer run is closer; it does not show convergence to the experiment, which an inviscid model
+cannot give.
 """
 import numpy as np
 import pytest
@@ -39,7 +41,7 @@ def dam_break_errors(res, a=0.2, g=9.81):
     wall = grid.wall_cells * dx
     p = block(2, (wall, wall), (wall + a, wall + 2 * a), dx)
     # c = 40 m/s, ten times the fastest surge speed: the liquid is effectively incompressible
-    model = Model(grid, materials=(Material(bulk=1.6e6),), walls="sticky", sound_cfl=0.4)
+    model = Model(grid, materials=(Material(bulk=1.6e6),), walls="sticky", sound_cfl=0.6)
     scale = np.sqrt(2 * g / a)
     t = 0.0
     errors = []
