@@ -43,6 +43,40 @@ def liquid_pressure(J, material, table):
     return out
 
 
+@njit(parallel=True, cache=True)
+def material_stress(J, F, C, vol0, material, table, out):
+    """V_p⁰ τ_p for liquids and fixed-corotated solids (explicit force; the implicit integrator's
+    energy gradient at v̂ = 0 is dt times this, see tests/test_implicit_energies.py).
+
+    Liquid rows as :func:`liquid_stress`. Solid rows (kind 1): τ = P Fᵀ = 2 μ (F − R) Fᵀ + λ (J − 1) J I
+    with R the rotation of the polar decomposition of F (Stomakhin et al. 2012) and J = det F; plus
+    η J (C + Cᵀ) for either kind. F : (N, d, d) (may have 0 rows when no particle is solid).
+    """
+    n = J.shape[0]
+    d = out.shape[1]
+    for p in prange(n):
+        mat = material[p]
+        lam = table[mat, 1]
+        eta = vol0[p] * table[mat, 4] * J[p]
+        if table[mat, 3] < 0.5:
+            s = vol0[p] * lam * J[p] * (J[p] - 1.0)
+            for a in range(d):
+                for b in range(d):
+                    out[p, a, b] = eta * (C[p, a, b] + C[p, b, a]) + (s if a == b else 0.0)
+        else:
+            mu = table[mat, 2]
+            Fp = np.ascontiguousarray(F[p])
+            U, sig, Vt = np.linalg.svd(Fp)
+            R = U @ Vt
+            Jf = np.linalg.det(Fp)
+            tau = 2.0 * mu * (Fp - R) @ Fp.T
+            for a in range(d):
+                tau[a, a] += lam * (Jf - 1.0) * Jf
+            for a in range(d):
+                for b in range(d):
+                    out[p, a, b] = vol0[p] * tau[a, b] + eta * (C[p, a, b] + C[p, b, a])
+
+
 def solid_material(name: str = "solid", density: float = 1000.0, young: float = 1.0e5,
                    poisson: float = 0.3, viscosity: float = 0.0):
     """A fixed-corotated solid :class:`~solver.state.Material` from Young's modulus E [Pa] and Poisson

@@ -120,3 +120,22 @@ def test_compiled_pcg_matches_the_reference_python_pcg(dim):
     np.testing.assert_allclose(x, x_ref, rtol=1e-6, atol=1e-8 * np.abs(x_ref).max())
     # and it solved the (SPD) Newton system
     assert np.abs(prob.hessp(x) + g).max() <= 1e-4 * np.abs(g).max()
+
+
+def test_implicit_gradient_at_rest_is_dt_times_the_explicit_stress(dim):
+    """The implicit energy's gradient at ∇v̂ = 0 is the explicit force impulse: S = dt V⁰ τ(F, J)
+    (liquid and fixed-corotated rows; viscosity contributes nothing at ∇v̂ = 0)."""
+    from solver.materials import material_stress
+    prob, v, rng = _problem(dim, ENERGIES["mixed"], seed=8)
+    p = prob.p
+    L = np.zeros((p.n, dim, dim))
+    S = np.zeros_like(L)
+    from solver import energy_elastic as el
+    el.elastic_eval(L, p.J, prob.F, p.vol0, p.material, prob.table, prob.dt, 1, 0, np.empty(p.n), S,
+                    prob.U, prob.V, prob.Hs, prob.pair, prob.c)
+    tau = np.empty_like(S)
+    material_stress(p.J, p.F, np.zeros_like(p.C), p.vol0, p.material, prob.table, tau)
+    solid = prob.table[p.material, 3] > 0.5
+    # solids use det F, liquids the tracked J: the same when J = det F
+    np.testing.assert_allclose(S[~solid], prob.dt * tau[~solid], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(S[solid], prob.dt * tau[solid], rtol=1e-10, atol=1e-12 * np.abs(tau).max())
