@@ -26,6 +26,11 @@ of the block-Jacobi preconditioned residual z = D⁻¹ r (r/m where inertia domi
 below ``model.newton_tol * dx / dt`` (position error per step below ``newton_tol`` cells) or below
 ``model.newton_rtol`` times the residual of the initial guess v* when that is smaller (slow flows).
 
+Initial guess: v* (P2G velocities plus gravity), plus — ``model.warm_start`` — the previous step's
+velocity correction v̂ − v* carried by the particles (interpolated at the end of a step, P2G'd as
+momentum at the next, scaled by the step ratio). It lives in the workspace of one ``advance`` call, so
+a run restarted from a frame checkpoint repeats the uninterrupted one exactly.
+
 Boundary conditions inside the solve. Each constrained node gets an orthogonal projector P_i onto its
 free directions (sticky: P = 0; slip: the wall normal removed; several walls/colliders: Gram–Schmidt of
 their normals) and the fixed part (I − P_i) v_c of the wall velocity. The iterate starts feasible and
