@@ -3,7 +3,7 @@
 One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.materials`):
 
 1. sort particles by coloured block (:func:`solver.transfer.sort_particles`);
-2. particle stresses V_p⁰ τ_p;
+2. particle stresses V_p⁰ τ_p (liquid kernel unless the scene has a solid material);
 3. P2G of mass, momentum and the force impulse −dt Σ_p V_p⁰ τ_p ∇w_ip;
 4. grid update: v_i = (m v)_i / m_i + dt g, walls and colliders (:mod:`solver.boundary`);
 5. G2P of v, C, ∇v; J ← J (1 + dt tr ∇v); x ← x + dt v;
@@ -37,6 +37,7 @@ class Workspace:
         self.shape = np.asarray(g.shape, np.int64)
         self.gravity = np.asarray(model.gravity, dtype)
         self.table = model.material_table().astype(dtype)
+        self.has_solid = any(m.kind == "solid" for m in model.materials)
         self.stress = np.zeros((n_particles, d, d), dtype)
         self.speed2 = np.zeros(n_particles, dtype)
         nc = len(model.colliders)
@@ -127,10 +128,13 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
                           "enable walls or enlarge the domain")
     order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
                                                                transfer.BLOCK)
-    materials.liquid_stress(p.J, p.C, p.vol0, p.material, ws.table, ws.stress)
+    F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
+    if ws.has_solid:
+        materials.material_stress(p.J, F, p.C, p.vol0, p.material, ws.table, ws.stress)
+    else:
+        materials.liquid_stress(p.J, p.C, p.vol0, p.material, ws.table, ws.stress)
     ws.G.fill(0.0)
     sample_colliders(model, ws, t)
-    F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
     if d == 3:
         transfer.p2g_3d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
                         g.dx, dt, ws.G)

@@ -196,3 +196,26 @@ def test_particle_leaving_the_domain_mid_run_stops_with_its_id():
     with pytest.raises(StepFailure, match=r"particle\(s\) left the simulation domain at t = 0\.1\d* s, first id \d+ at "
                                           r"\[0\.9"):
         advance(Model(grid, walls=None, gravity=(0.0, 0.0)), p, 0.0, 0.5)
+
+
+def test_explicit_elastic_block_keeps_its_shape_after_landing():
+    """A fixed-corotated block dropped on the floor with the explicit integrator: it lands, stays
+    finite and stays a block (a liquid of the same bulk modulus would spread)."""
+    from solver.materials import solid_material
+    dx = 0.05
+    grid = GridSpec.box((0.0, 0.0), (1.0, 1.0), dx)
+    lo, hi = np.array([0.35, 0.3]), np.array([0.65, 0.6])
+    p = block(2, lo, hi, dx, with_F=True)
+    mat = solid_material(young=2e5, poisson=0.3)
+    model = Model(grid, materials=(mat,), walls="separate")
+    width0 = np.ptp(p.x[:, 0])
+    t = 0.0
+    lowest = np.inf
+    for _ in range(12):
+        advance(model, p, t, t + 1 / 24)
+        t += 1 / 24
+        lowest = min(lowest, p.x[:, 1].min())
+    assert np.all(np.isfinite(p.x))
+    assert lowest < 3 * dx                                  # it fell onto the floor (grid BC within a cell)
+    assert abs(np.ptp(p.x[:, 0]) / width0 - 1.0) < 0.1      # and did not spread like a liquid
+    assert np.abs(np.linalg.det(p.F) - 1.0).max() < 0.2

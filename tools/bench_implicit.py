@@ -60,8 +60,15 @@ def column(res: int):
     return grid, p, wall
 
 
+# Explicit runs at the largest acoustic step found stable on this scene: dt = sound_cfl dx / (c sqrt(2))
+# with sound_cfl = 1.0 (0.71 dx / c) ran 1 s; 1.2 blew up at t = 0.35 s, 1.4 at 0.014 s (/tmp sweep,
+# 13 Dec 2026). The implicit integrator ignores sound_cfl.
+EXPLICIT_SOUND_CFL = 1.0
+
+
 def model_for(grid, **kw):
-    return Model(grid, materials=(Material(bulk=LAMBDA),), walls="sticky", cfl=0.5, sound_cfl=0.5, **kw)
+    return Model(grid, materials=(Material(bulk=LAMBDA),), walls="sticky", cfl=0.5,
+                 sound_cfl=EXPLICIT_SOUND_CFL, **kw)
 
 
 def surge_front(x, dx, spacing, wall, a):
