@@ -351,3 +351,37 @@ def test_surface_problem_cg_uses_the_surface_hessian():
     # and the surface part matters: without it the same x does not solve the system
     res0 = prob.project(implicit_surface.Problem.hessp(prob, x)) + g
     assert np.linalg.norm(res0) > 1e-2 * np.linalg.norm(g)
+
+
+@pytest.mark.slow
+def test_static_drop_laplace_pressure_3d():
+    """3D ball R = 10 dx, k = 1 N/m, backward Euler at 5 × the capillary limit: the mean inner
+    pressure is 2k/R within 2 % once the start-up transient has passed (measured −0.3 … +0.6 % over
+    steps 3–9); the parasitic velocity (measured 1.9e-3 m/s, 2.4 % of sqrt(k/(ρR))) decays."""
+    from solver import implicit_surface
+
+    dx = 1.0 / 64
+    n = 32
+    grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
+    R = 10 * dx
+    c = np.full(3, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 3)
+    lam, k = 1e4, 1.0
+    model = Model(grid, materials=(Material(bulk=lam, viscosity=1.0),), gravity=(0.0,) * 3, walls=None,
+                  newton_max_iter=100)
+    dt = 5 * capillary_dt(1000.0, dx, k)
+    t = 0.0
+    errs, speeds = [], []
+    for i in range(8):
+        p, info = implicit_surface.step(model, p, dt, t, k)
+        t += dt
+        com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+        S = info["surface"]
+        Rs = np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA)
+        inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
+        errs.append(float(np.mean(-lam * (p.J[inner] - 1.0))) * Rs / (2 * k) - 1)
+        speeds.append(info["max_speed"])
+    print(f"3D Laplace relative errors per step {np.round(errs, 4)}; parasitic speeds {np.array(speeds)}")
+    assert np.abs(errs[3:]).max() < 0.02
+    assert speeds[-1] < speeds[0] and speeds[-1] < 0.05 * np.sqrt(k / (1000.0 * R))
