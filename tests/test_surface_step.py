@@ -356,8 +356,9 @@ def test_surface_problem_cg_uses_the_surface_hessian():
 @pytest.mark.slow
 def test_static_drop_laplace_pressure_3d():
     """3D ball R = 10 dx, k = 1 N/m, backward Euler at 5 × the capillary limit: the mean inner
-    pressure is 2k/R within 2 % once the start-up transient has passed (measured −0.3 … +0.6 % over
-    steps 3–9); the parasitic velocity (measured 1.9e-3 m/s, 2.4 % of sqrt(k/(ρR))) decays."""
+    pressure is 2k/R within 2 % once the start-up transient has passed (measured −0.24 … +0.22 % over
+    steps 4–8, −2.2 % / +2.7 % on steps 1–2); the parasitic velocity (measured 7.1e-3 → 2.0e-3 m/s,
+    2.5 % of sqrt(k/(ρR)) at the end) decays."""
     from solver import implicit_surface
 
     dx = 1.0 / 64
