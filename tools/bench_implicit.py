@@ -183,7 +183,7 @@ def main(argv=None) -> int:
     cg = np.array([e["cg"] for e in ev])
     print("| integrator | particles | steps | wall time [s] (best of runs) | CPU time [s] | front error RMS / max (1<=T<=3) |")
     print("|---|---|---|---|---|---|")
-    for name, r in (("explicit (sound CFL 0.5)", res_e), (f"implicit (advection CFL {args.cfl:g}, newton_tol {args.newton_tol:g}, rtol {args.newton_rtol:g})", res_i)):
+    for name, r in ((f"explicit (dt = {EXPLICIT_SOUND_CFL:g} dx / (c sqrt 2), its largest stable step)", res_e), (f"implicit (advection CFL {args.cfl:g}, newton_tol {args.newton_tol:g}, rtol {args.newton_rtol:g})", res_i)):
         cpu = cpu_e if r is res_e else cpu_i
         print(f"| {name} | {r['n']} | {r['steps']} | {r['wall']:.2f} | {cpu:.2f} | {100 * r['rms_err']:.1f} % / "
               f"{100 * r['max_err']:.1f} % |")
