@@ -11,6 +11,10 @@ import numba as _numba
 # (workqueue 0.61 ms). Prefer OpenMP unless the user chose a layer.
 if "NUMBA_THREADING_LAYER" not in _os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in _os.environ:
     _numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+# OpenMP threads that spin at the end of each of a step's parallel regions starve their partner when
+# another job holds a core: tools/bench_transfers.py measured a 2-thread step at 71-118 ms spinning and
+# 10-18 ms passive on a loaded 2-core machine, and 0-9 % slower (7-9 % less CPU) on free cores.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from .errors import InputError, SolverError, StepFailure
 from .state import Collider, GridSpec, Material, Model, Particles, StepStats

@@ -131,26 +131,58 @@ def sort_particles(x, origin, inv_dx, shape, block):
     return order, starts, blocks, color_ptr
 
 
+@njit(cache=True, inline="always")
+def _weights_t(xi, c05, c075, c1, c15, c2):
+    """:func:`_weights` in the precision of ``xi`` (typed constants, so float32 stays float32).
+
+    Returns (base, o0, o1, o2, w0, w1, w2, g0, g1, g2) with o_k = k − fx the node offsets in cells.
+    """
+    fb = np.floor(xi - c05)
+    base = int(fb)
+    fx = xi - fb
+    t0 = c15 - fx
+    t1 = fx - c1
+    t2 = fx - c05
+    return base, -fx, c1 - fx, c2 - fx, c05 * t0 * t0, c075 - t1 * t1, c05 * t2 * t2, -t0, -c2 * t1, t2
+
+
 @njit(parallel=True, cache=True)
 def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, dt, G):
     """3D APIC P2G of mass and momentum, with the explicit stress force fused in.
 
     x, v : (N, 3); C : (N, 3, 3); mass : (N,); stress : (N, 3, 3) V_p⁰ τ_p [J] (Kirchhoff stress times
-    rest volume; zeros for no force); G : (nx, ny, nz, 4) zeroed on entry, filled with
-    [m_i, (m v)_i] (momentum after the force impulse dt f_i).
+    rest volume; zeros for no force); G : (nx, ny, nz, 4) C-contiguous, zeroed on entry, filled with
+    [m_i, (m v)_i] (momentum after the force impulse dt f_i). Arithmetic follows the dtype of x.
     """
-    inv_dx = 1.0 / dx
+    T = x.dtype.type
+    c05 = T(0.5)
+    c075 = T(0.75)
+    c1 = T(1.0)
+    c15 = T(1.5)
+    c2 = T(2.0)
+    h = T(dx)
+    tdt = T(dt)
+    inv_dx = c1 / h
+    sy = G.shape[2] * 4
+    sx = G.shape[1] * sy
+    Gf = G.reshape(-1)
     for c in range(color_ptr.shape[0] - 1):
         for bb in prange(color_ptr[c], color_ptr[c + 1]):
             k = blocks[bb]
             for j in range(starts[k], starts[k + 1]):
                 p = order[j]
-                bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((x[p, 0] - origin[0]) * inv_dx)
-                by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((x[p, 1] - origin[1]) * inv_dx)
-                bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((x[p, 2] - origin[2]) * inv_dx)
+                bx, ox0, ox1, ox2, wx0, wx1, wx2, gx0, gx1, gx2 = _weights_t(
+                    (x[p, 0] - origin[0]) * inv_dx, c05, c075, c1, c15, c2)
+                by, oy0, oy1, oy2, wy0, wy1, wy2, gy0, gy1, gy2 = _weights_t(
+                    (x[p, 1] - origin[1]) * inv_dx, c05, c075, c1, c15, c2)
+                bz, oz0, oz1, oz2, wz0, wz1, wz2, gz0, gz1, gz2 = _weights_t(
+                    (x[p, 2] - origin[2]) * inv_dx, c05, c075, c1, c15, c2)
                 wx = (wx0, wx1, wx2)
                 wy = (wy0, wy1, wy2)
                 wz = (wz0, wz1, wz2)
+                ox = (ox0, ox1, ox2)
+                oy = (oy0, oy1, oy2)
+                oz = (oz0, oz1, oz2)
                 gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
                 gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
                 gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
@@ -158,40 +190,41 @@ def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
                 mv0 = m * v[p, 0]
                 mv1 = m * v[p, 1]
                 mv2 = m * v[p, 2]
-                a00 = m * C[p, 0, 0] * dx
-                a01 = m * C[p, 0, 1] * dx
-                a02 = m * C[p, 0, 2] * dx
-                a10 = m * C[p, 1, 0] * dx
-                a11 = m * C[p, 1, 1] * dx
-                a12 = m * C[p, 1, 2] * dx
-                a20 = m * C[p, 2, 0] * dx
-                a21 = m * C[p, 2, 1] * dx
-                a22 = m * C[p, 2, 2] * dx
-                s00 = dt * stress[p, 0, 0]
-                s01 = dt * stress[p, 0, 1]
-                s02 = dt * stress[p, 0, 2]
-                s10 = dt * stress[p, 1, 0]
-                s11 = dt * stress[p, 1, 1]
-                s12 = dt * stress[p, 1, 2]
-                s20 = dt * stress[p, 2, 0]
-                s21 = dt * stress[p, 2, 1]
-                s22 = dt * stress[p, 2, 2]
+                a00 = m * C[p, 0, 0] * h
+                a01 = m * C[p, 0, 1] * h
+                a02 = m * C[p, 0, 2] * h
+                a10 = m * C[p, 1, 0] * h
+                a11 = m * C[p, 1, 1] * h
+                a12 = m * C[p, 1, 2] * h
+                a20 = m * C[p, 2, 0] * h
+                a21 = m * C[p, 2, 1] * h
+                a22 = m * C[p, 2, 2] * h
+                s00 = tdt * stress[p, 0, 0]
+                s01 = tdt * stress[p, 0, 1]
+                s02 = tdt * stress[p, 0, 2]
+                s10 = tdt * stress[p, 1, 0]
+                s11 = tdt * stress[p, 1, 1]
+                s12 = tdt * stress[p, 1, 2]
+                s20 = tdt * stress[p, 2, 0]
+                s21 = tdt * stress[p, 2, 1]
+                s22 = tdt * stress[p, 2, 2]
+                base = bx * sx + by * sy + bz * 4
                 for a in range(3):
-                    d0 = a - fx
+                    d0 = ox[a]
                     for b in range(3):
-                        d1 = b - fy
+                        d1 = oy[b]
                         wab = wx[a] * wy[b]
                         for cc in range(3):
-                            d2 = cc - fz
+                            d2 = oz[cc]
                             w = wab * wz[cc]
                             n0 = gx[a] * wy[b] * wz[cc]
                             n1 = wx[a] * gy[b] * wz[cc]
                             n2 = wab * gz[cc]
-                            g = G[bx + a, by + b, bz + cc]
-                            g[0] += w * m
-                            g[1] += w * (mv0 + a00 * d0 + a01 * d1 + a02 * d2) - (s00 * n0 + s01 * n1 + s02 * n2)
-                            g[2] += w * (mv1 + a10 * d0 + a11 * d1 + a12 * d2) - (s10 * n0 + s11 * n1 + s12 * n2)
-                            g[3] += w * (mv2 + a20 * d0 + a21 * d1 + a22 * d2) - (s20 * n0 + s21 * n1 + s22 * n2)
+                            q = base + a * sx + b * sy + cc * 4
+                            Gf[q] += w * m
+                            Gf[q + 1] += w * (mv0 + a00 * d0 + a01 * d1 + a02 * d2) - (s00 * n0 + s01 * n1 + s02 * n2)
+                            Gf[q + 2] += w * (mv1 + a10 * d0 + a11 * d1 + a12 * d2) - (s10 * n0 + s11 * n1 + s12 * n2)
+                            Gf[q + 3] += w * (mv2 + a20 * d0 + a21 * d1 + a22 * d2) - (s20 * n0 + s21 * n1 + s22 * n2)
 
 
 @njit(parallel=True, cache=True)
@@ -237,66 +270,90 @@ def p2g_2d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
 def g2p_3d(G, x, v, C, J, F, origin, dx, dt, speed2):
     """3D APIC G2P and particle update (symplectic Euler).
 
-    G : (nx, ny, nz, 4) with the new grid velocities in G[..., 1:]. Updates in place:
+    G : (nx, ny, nz, 4) C-contiguous, with the new grid velocities in G[..., 1:]. Updates in place:
     v_p = Σ w v_i;  C_p = 4/dx² Σ w v_i (x_i − x_p)ᵀ;  ∇v_p = Σ v_i ∇w_ipᵀ;
     J_p ← J_p (1 + dt tr ∇v_p);  F_p ← (I + dt ∇v_p) F_p when F has N rows (pass shape (0, 3, 3)
-    when no material needs F);  x_p ← x_p + dt v_p. speed2 : (N,) receives |v_p|².
+    when no material needs F; then only tr ∇v is formed);  x_p ← x_p + dt v_p.
+    speed2 : (N,) receives |v_p|². Arithmetic follows the dtype of x.
     """
-    inv_dx = 1.0 / dx
+    T = x.dtype.type
+    c05 = T(0.5)
+    c075 = T(0.75)
+    c1 = T(1.0)
+    c15 = T(1.5)
+    c2 = T(2.0)
+    zero = T(0.0)
+    h = T(dx)
+    tdt = T(dt)
+    inv_dx = c1 / h
     n = x.shape[0]
     has_F = F.shape[0] == n
-    cscale = 4.0 * inv_dx  # 4/dx² times the dx of the cell-unit offsets
+    cscale = T(4.0) * inv_dx  # 4/dx² times the dx of the cell-unit offsets
+    sy = G.shape[2] * 4
+    sx = G.shape[1] * sy
+    Gf = G.reshape(-1)
     for p in prange(n):
-        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((x[p, 0] - origin[0]) * inv_dx)
-        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((x[p, 1] - origin[1]) * inv_dx)
-        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((x[p, 2] - origin[2]) * inv_dx)
+        bx, ox0, ox1, ox2, wx0, wx1, wx2, gx0, gx1, gx2 = _weights_t(
+            (x[p, 0] - origin[0]) * inv_dx, c05, c075, c1, c15, c2)
+        by, oy0, oy1, oy2, wy0, wy1, wy2, gy0, gy1, gy2 = _weights_t(
+            (x[p, 1] - origin[1]) * inv_dx, c05, c075, c1, c15, c2)
+        bz, oz0, oz1, oz2, wz0, wz1, wz2, gz0, gz1, gz2 = _weights_t(
+            (x[p, 2] - origin[2]) * inv_dx, c05, c075, c1, c15, c2)
         wx = (wx0, wx1, wx2)
         wy = (wy0, wy1, wy2)
         wz = (wz0, wz1, wz2)
+        ox = (ox0, ox1, ox2)
+        oy = (oy0, oy1, oy2)
+        oz = (oz0, oz1, oz2)
         gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
         gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
         gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
-        v0 = 0.0
-        v1 = 0.0
-        v2 = 0.0
-        b00 = b01 = b02 = b10 = b11 = b12 = b20 = b21 = b22 = 0.0
-        l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
+        v0 = zero
+        v1 = zero
+        v2 = zero
+        b00 = b01 = b02 = b10 = b11 = b12 = b20 = b21 = b22 = zero
+        l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = zero
+        base = bx * sx + by * sy + bz * 4
         for a in range(3):
-            d0 = a - fx
+            d0 = ox[a]
             for b in range(3):
-                d1 = b - fy
+                d1 = oy[b]
                 wab = wx[a] * wy[b]
                 for cc in range(3):
-                    d2 = cc - fz
+                    d2 = oz[cc]
                     w = wab * wz[cc]
+                    q = base + a * sx + b * sy + cc * 4
+                    u0 = Gf[q + 1]
+                    u1 = Gf[q + 2]
+                    u2 = Gf[q + 3]
+                    wu0 = w * u0
+                    wu1 = w * u1
+                    wu2 = w * u2
+                    v0 += wu0
+                    v1 += wu1
+                    v2 += wu2
+                    b00 += wu0 * d0
+                    b01 += wu0 * d1
+                    b02 += wu0 * d2
+                    b10 += wu1 * d0
+                    b11 += wu1 * d1
+                    b12 += wu1 * d2
+                    b20 += wu2 * d0
+                    b21 += wu2 * d1
+                    b22 += wu2 * d2
                     n0 = gx[a] * wy[b] * wz[cc]
                     n1 = wx[a] * gy[b] * wz[cc]
                     n2 = wab * gz[cc]
-                    g = G[bx + a, by + b, bz + cc]
-                    u0 = g[1]
-                    u1 = g[2]
-                    u2 = g[3]
-                    v0 += w * u0
-                    v1 += w * u1
-                    v2 += w * u2
-                    b00 += w * u0 * d0
-                    b01 += w * u0 * d1
-                    b02 += w * u0 * d2
-                    b10 += w * u1 * d0
-                    b11 += w * u1 * d1
-                    b12 += w * u1 * d2
-                    b20 += w * u2 * d0
-                    b21 += w * u2 * d1
-                    b22 += w * u2 * d2
                     l00 += u0 * n0
-                    l01 += u0 * n1
-                    l02 += u0 * n2
-                    l10 += u1 * n0
                     l11 += u1 * n1
-                    l12 += u1 * n2
-                    l20 += u2 * n0
-                    l21 += u2 * n1
                     l22 += u2 * n2
+                    if has_F:
+                        l01 += u0 * n1
+                        l02 += u0 * n2
+                        l10 += u1 * n0
+                        l12 += u1 * n2
+                        l20 += u2 * n0
+                        l21 += u2 * n1
         v[p, 0] = v0
         v[p, 1] = v1
         v[p, 2] = v2
@@ -309,7 +366,7 @@ def g2p_3d(G, x, v, C, J, F, origin, dx, dt, speed2):
         C[p, 2, 0] = cscale * b20
         C[p, 2, 1] = cscale * b21
         C[p, 2, 2] = cscale * b22
-        J[p] *= 1.0 + dt * (l00 + l11 + l22)
+        J[p] *= c1 + tdt * (l00 + l11 + l22)
         if has_F:
             f = F[p].copy()
             for r in range(3):
@@ -317,10 +374,10 @@ def g2p_3d(G, x, v, C, J, F, origin, dx, dt, speed2):
                 lr1 = l01 if r == 0 else (l11 if r == 1 else l21)
                 lr2 = l02 if r == 0 else (l12 if r == 1 else l22)
                 for s in range(3):
-                    F[p, r, s] = f[r, s] + dt * (lr0 * f[0, s] + lr1 * f[1, s] + lr2 * f[2, s])
-        x[p, 0] += dt * v0
-        x[p, 1] += dt * v1
-        x[p, 2] += dt * v2
+                    F[p, r, s] = f[r, s] + tdt * (lr0 * f[0, s] + lr1 * f[1, s] + lr2 * f[2, s])
+        x[p, 0] += tdt * v0
+        x[p, 1] += tdt * v1
+        x[p, 2] += tdt * v2
         speed2[p] = v0 * v0 + v1 * v1 + v2 * v2
 
 
