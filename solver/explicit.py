@@ -140,7 +140,10 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
                         g.dx, dt, ws.G)
         boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
-        transfer.g2p_3d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+        if p.F is None:
+            transfer.g2p_liquid_3d(ws.G, p.x, p.v, p.C, p.J, ws.origin, g.dx, dt, ws.speed2)
+        else:
+            transfer.g2p_3d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
     else:
         transfer.p2g_2d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
                         g.dx, dt, ws.G)

@@ -382,6 +382,141 @@ def g2p_3d(G, x, v, C, J, F, origin, dx, dt, speed2):
 
 
 @njit(parallel=True, cache=True)
+def g2p_liquid_3d(G, x, v, C, J, origin, dx, dt, speed2):
+    """:func:`g2p_3d` for particles without F (liquids): forms only tr ∇v for the J update.
+
+    Same arguments and results as :func:`g2p_3d` less F
+    the innermost stencil loop is written out,
+    which measured 25 ms against 35 ms for :func:`g2p_3d` on 197k float32 particles, 2 threads
+    (/tmp A/B of 13 Dec 2026
+    tools/bench_transfers.py has the step-level figures).
+    """
+    T = x.dtype.type
+    c05 = T(0.5)
+    c075 = T(0.75)
+    c1 = T(1.0)
+    c15 = T(1.5)
+    c2 = T(2.0)
+    zero = T(0.0)
+    h = T(dx)
+    tdt = T(dt)
+    inv_dx = c1 / h
+    n = x.shape[0]
+    cscale = T(4.0) * inv_dx
+    sy = G.shape[2] * 4
+    sx = G.shape[1] * sy
+    Gf = G.reshape(-1)
+    for p in prange(n):
+        bx, ox0, ox1, ox2, wx0, wx1, wx2, gx0, gx1, gx2 = _weights_t(
+            (x[p, 0] - origin[0]) * inv_dx, c05, c075, c1, c15, c2)
+        by, oy0, oy1, oy2, wy0, wy1, wy2, gy0, gy1, gy2 = _weights_t(
+            (x[p, 1] - origin[1]) * inv_dx, c05, c075, c1, c15, c2)
+        bz, oz0, oz1, oz2, wz0, wz1, wz2, gz0, gz1, gz2 = _weights_t(
+            (x[p, 2] - origin[2]) * inv_dx, c05, c075, c1, c15, c2)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        ox = (ox0, ox1, ox2)
+        oy = (oy0, oy1, oy2)
+        gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+        gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+        gz0 *= inv_dx
+        gz1 *= inv_dx
+        gz2 *= inv_dx
+        v0 = zero
+        v1 = zero
+        v2 = zero
+        div = zero
+        b00 = b01 = b02 = b10 = b11 = b12 = b20 = b21 = b22 = zero
+        base = bx * sx + by * sy + bz * 4
+        for a in range(3):
+            d0 = ox[a]
+            for b in range(3):
+                d1 = oy[b]
+                wab = wx[a] * wy[b]
+                gab = gx[a] * wy[b]
+                hab = wx[a] * gy[b]
+                q = base + a * sx + b * sy
+                # cc = 0, 1, 2 written out (no tuple indexed by a loop variable in the innermost body)
+                u0 = Gf[q + 1]
+                u1 = Gf[q + 2]
+                u2 = Gf[q + 3]
+                w = wab * wz0
+                wu0 = w * u0
+                wu1 = w * u1
+                wu2 = w * u2
+                v0 += wu0
+                v1 += wu1
+                v2 += wu2
+                b00 += wu0 * d0
+                b01 += wu0 * d1
+                b02 += wu0 * oz0
+                b10 += wu1 * d0
+                b11 += wu1 * d1
+                b12 += wu1 * oz0
+                b20 += wu2 * d0
+                b21 += wu2 * d1
+                b22 += wu2 * oz0
+                div += u0 * (gab * wz0) + u1 * (hab * wz0) + u2 * (wab * gz0)
+                u0 = Gf[q + 5]
+                u1 = Gf[q + 6]
+                u2 = Gf[q + 7]
+                w = wab * wz1
+                wu0 = w * u0
+                wu1 = w * u1
+                wu2 = w * u2
+                v0 += wu0
+                v1 += wu1
+                v2 += wu2
+                b00 += wu0 * d0
+                b01 += wu0 * d1
+                b02 += wu0 * oz1
+                b10 += wu1 * d0
+                b11 += wu1 * d1
+                b12 += wu1 * oz1
+                b20 += wu2 * d0
+                b21 += wu2 * d1
+                b22 += wu2 * oz1
+                div += u0 * (gab * wz1) + u1 * (hab * wz1) + u2 * (wab * gz1)
+                u0 = Gf[q + 9]
+                u1 = Gf[q + 10]
+                u2 = Gf[q + 11]
+                w = wab * wz2
+                wu0 = w * u0
+                wu1 = w * u1
+                wu2 = w * u2
+                v0 += wu0
+                v1 += wu1
+                v2 += wu2
+                b00 += wu0 * d0
+                b01 += wu0 * d1
+                b02 += wu0 * oz2
+                b10 += wu1 * d0
+                b11 += wu1 * d1
+                b12 += wu1 * oz2
+                b20 += wu2 * d0
+                b21 += wu2 * d1
+                b22 += wu2 * oz2
+                div += u0 * (gab * wz2) + u1 * (hab * wz2) + u2 * (wab * gz2)
+        v[p, 0] = v0
+        v[p, 1] = v1
+        v[p, 2] = v2
+        C[p, 0, 0] = cscale * b00
+        C[p, 0, 1] = cscale * b01
+        C[p, 0, 2] = cscale * b02
+        C[p, 1, 0] = cscale * b10
+        C[p, 1, 1] = cscale * b11
+        C[p, 1, 2] = cscale * b12
+        C[p, 2, 0] = cscale * b20
+        C[p, 2, 1] = cscale * b21
+        C[p, 2, 2] = cscale * b22
+        J[p] *= c1 + tdt * div
+        x[p, 0] += tdt * v0
+        x[p, 1] += tdt * v1
+        x[p, 2] += tdt * v2
+        speed2[p] = v0 * v0 + v1 * v1 + v2 * v2
+
+
+@njit(parallel=True, cache=True)
 def g2p_2d(G, x, v, C, J, F, origin, dx, dt, speed2):
     """2D APIC G2P and particle update; as :func:`g2p_3d` with G of shape (nx, ny, 3)."""
     inv_dx = 1.0 / dx

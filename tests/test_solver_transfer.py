@@ -143,3 +143,26 @@ def test_sort_groups_particles_by_colour_without_shared_nodes(dim):
                     nodes.add(tuple(b + np.array(off)))
             for nd in nodes:
                 assert touched.setdefault(nd, k) == k, "two blocks of one colour write the same node"
+
+
+def test_liquid_g2p_matches_the_general_g2p_and_conserves_momenta():
+    grid, p = _random_state(3, seed=13)
+    G = _p2g(grid, p)
+    m = G[..., 0]
+    G[..., 1:] = np.where(m[..., None] > 0, G[..., 1:] / np.where(m > 0, m, 1.0)[..., None], 0.0)
+    q = p.copy()
+    origin = np.asarray(grid.origin)
+    transfer.g2p_3d(G, p.x, p.v, p.C, p.J, np.zeros((0, 3, 3)), origin, grid.dx, 1e-3, np.zeros(p.n))
+    transfer.g2p_liquid_3d(G, q.x, q.v, q.C, q.J, origin, grid.dx, 1e-3, np.zeros(q.n))
+    for k in ("x", "v", "C"):
+        np.testing.assert_array_equal(getattr(p, k), getattr(q, k), err_msg=k)
+    np.testing.assert_allclose(q.J, p.J, rtol=1e-14)
+    # with dt = 0 the liquid kernel is an exact APIC round trip too
+    r = q.copy()
+    G2 = _p2g(grid, r)
+    m2 = G2[..., 0]
+    G2[..., 1:] = np.where(m2[..., None] > 0, G2[..., 1:] / np.where(m2 > 0, m2, 1.0)[..., None], 0.0)
+    La = angular_momentum_particles(r, grid.dx)
+    transfer.g2p_liquid_3d(G2, r.x, r.v, r.C, r.J, origin, grid.dx, 0.0, np.zeros(r.n))
+    lscale = np.sum(r.mass * np.linalg.norm(r.x, axis=1) * np.linalg.norm(r.v, axis=1))
+    assert np.all(np.abs(np.asarray(angular_momentum_particles(r, grid.dx)) - np.asarray(La)) <= 1e-12 * lscale)
