@@ -179,13 +179,13 @@ def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
                     (x[p, 2] - origin[2]) * inv_dx, c05, c075, c1, c15, c2)
                 wx = (wx0, wx1, wx2)
                 wy = (wy0, wy1, wy2)
-                wz = (wz0, wz1, wz2)
                 ox = (ox0, ox1, ox2)
                 oy = (oy0, oy1, oy2)
-                oz = (oz0, oz1, oz2)
                 gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
                 gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
-                gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+                gz0 *= inv_dx
+                gz1 *= inv_dx
+                gz2 *= inv_dx
                 m = mass[p]
                 mv0 = m * v[p, 0]
                 mv1 = m * v[p, 1]
@@ -214,17 +214,37 @@ def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
                     for b in range(3):
                         d1 = oy[b]
                         wab = wx[a] * wy[b]
-                        for cc in range(3):
-                            d2 = oz[cc]
-                            w = wab * wz[cc]
-                            n0 = gx[a] * wy[b] * wz[cc]
-                            n1 = wx[a] * gy[b] * wz[cc]
-                            n2 = wab * gz[cc]
-                            q = base + a * sx + b * sy + cc * 4
-                            Gf[q] += w * m
-                            Gf[q + 1] += w * (mv0 + a00 * d0 + a01 * d1 + a02 * d2) - (s00 * n0 + s01 * n1 + s02 * n2)
-                            Gf[q + 2] += w * (mv1 + a10 * d0 + a11 * d1 + a12 * d2) - (s10 * n0 + s11 * n1 + s12 * n2)
-                            Gf[q + 3] += w * (mv2 + a20 * d0 + a21 * d1 + a22 * d2) - (s20 * n0 + s21 * n1 + s22 * n2)
+                        gab = gx[a] * wy[b]
+                        hab = wx[a] * gy[b]
+                        e0 = mv0 + a00 * d0 + a01 * d1
+                        e1 = mv1 + a10 * d0 + a11 * d1
+                        e2 = mv2 + a20 * d0 + a21 * d1
+                        q = base + a * sx + b * sy
+                        # the three z nodes written out (no tuple indexed by a loop variable here)
+                        w = wab * wz0
+                        n0 = gab * wz0
+                        n1 = hab * wz0
+                        n2 = wab * gz0
+                        Gf[q] += w * m
+                        Gf[q + 1] += w * (e0 + a02 * oz0) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 2] += w * (e1 + a12 * oz0) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 3] += w * (e2 + a22 * oz0) - (s20 * n0 + s21 * n1 + s22 * n2)
+                        w = wab * wz1
+                        n0 = gab * wz1
+                        n1 = hab * wz1
+                        n2 = wab * gz1
+                        Gf[q + 4] += w * m
+                        Gf[q + 5] += w * (e0 + a02 * oz1) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 6] += w * (e1 + a12 * oz1) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 7] += w * (e2 + a22 * oz1) - (s20 * n0 + s21 * n1 + s22 * n2)
+                        w = wab * wz2
+                        n0 = gab * wz2
+                        n1 = hab * wz2
+                        n2 = wab * gz2
+                        Gf[q + 8] += w * m
+                        Gf[q + 9] += w * (e0 + a02 * oz2) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 10] += w * (e1 + a12 * oz2) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 11] += w * (e2 + a22 * oz2) - (s20 * n0 + s21 * n1 + s22 * n2)
 
 
 @njit(parallel=True, cache=True)
