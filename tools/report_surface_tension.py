@@ -1,0 +1,556 @@
+"""Surface-tension validation report: writes docs/validation/surface_tension.md (and a PNG plot).
+
+    .venv/bin/python tools/report_surface_tension.py [--quick]
+
+1. 3D oscillating drop, mode l = 2, zero gravity, inviscid: a ball of radius R started with the l = 2
+   potential flow v = A (−x, −y, 2z) (C = ∇v). The second moment Q(t) = Σ m (2z² − x² − y²) / Σ m is
+   fitted by a damped sinusoid; its angular frequency is compared with
+   ω₀² = l(l−1)(l+2) k / (ρ R³) (explicit) and with the backward-Euler value atan(ω₀ dt)/dt
+   (implicit). Sweep: three resolutions (R in cells) × three time steps, implicit and explicit, with
+   wall times (speed against error).
+2. Cost of resampling (level set, isocontour, nearest particle, split, merge) as a share of the step,
+   timed by wrapping those functions (the step functions' ``info`` carries no timings).
+3. The fast 2D validations (Laplace pressure, n = 2 oscillation, square → circle radius).
+4. Last line printed: ``worst_relative_error: X`` over the validation checks (section "Validation
+   checks" of the markdown says which runs count).
+
+One Numba thread (small scenes on a shared 2-core machine), float64.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numba  # noqa: E402
+
+from solver import GridSpec, Material, Model, Particles  # noqa: E402
+from solver import implicit_surface, resample, surface_particles, surface_step  # noqa: E402
+from solver.errors import StepFailure  # noqa: E402
+from solver.surface_step import capillary_dt  # noqa: E402
+
+# ------------------------------------------------------------------------------------------------
+# 3D drop parameters (SI)
+RHO = 1000.0          # density [kg/m³]
+K = 1.0               # surface tension [N/m]
+R_DROP = 0.1          # nominal radius [m]
+L_MODE = 2
+KAPPA_R = 0.2         # acoustic parameter ω₀R/c: sets the bulk modulus λ = ρ (ω₀ R / KAPPA_R)²
+EPS = 0.05            # initial velocity amplitude: z-displacement amplitude ≈ EPS R
+PERIODS = 1.5         # simulated time in periods of the expected (discrete) frequency
+# Newton stopping rule of the implicit runs: velocity error estimate below NEWTON_VFRAC × the initial
+# velocity amplitude 2AR (solver.state.Model.newton_tol set to that in cells per step, newton_rtol = 0.5
+# so the absolute bound governs). Measured at R = 4 cells, ω₀dt = 0.25: the model defaults (1e-5 cells,
+# 1e-3 relative) give −7.01 %, newton_tol 1e-2 / rtol 0.05 (~3 Newton iterations) −9.56 %: a loose rule
+# biases the frequency low. The defaults are not reached at R = 8 cells, ω₀dt = 0.5: Newton with the
+# clamped 3D surface Hessian converges linearly and stalls near 5e-5 m/s; such a run is retried with
+# NEWTON_VFRAC_RETRY and flagged in the table.
+NEWTON_VFRAC = 2e-3
+NEWTON_VFRAC_RETRY = 1e-2
+OMEGA0 = math.sqrt(L_MODE * (L_MODE - 1) * (L_MODE + 2) * K / (RHO * R_DROP ** 3))
+LAMBDA = RHO * (OMEGA0 * R_DROP / KAPPA_R) ** 2
+
+
+def lattice(lo, hi, spacing):
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    axes = [lo[a] + (np.arange(int(round((hi[a] - lo[a]) / spacing))) + 0.5) * spacing for a in range(len(lo))]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+
+
+# ------------------------------------------------------------------------------------------------
+# timers around the resampling pieces
+
+class Timers:
+    PIECES = ("level_set", "isocontour", "per_cell", "nearest", "split", "merge")
+
+    def __init__(self):
+        self.t = {k: 0.0 for k in self.PIECES}
+
+    def wrap(self, name, f):
+        def g(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **kw)
+            finally:
+                self.t[name] += time.perf_counter() - t0
+        return g
+
+    @contextlib.contextmanager
+    def active(self):
+        saved = []
+        targets = [(surface_particles, "particle_level_set", "level_set"),
+                   (surface_particles, "isocontour", "isocontour"),
+                   (surface_particles, "merge_facets_per_cell", "per_cell"),
+                   (surface_particles, "nearest_particle", "nearest"),
+                   (surface_step, "split", "split"), (surface_step, "merge", "merge"),
+                   (implicit_surface, "split", "split"), (implicit_surface, "merge", "merge")]
+        for mod, attr, name in targets:
+            f = getattr(mod, attr)
+            saved.append((mod, attr, f))
+            setattr(mod, attr, self.wrap(name, f))
+        try:
+            yield self
+        finally:
+            for mod, attr, f in saved:
+                setattr(mod, attr, f)
+
+    def total(self):
+        return sum(self.t.values())
+
+
+# ------------------------------------------------------------------------------------------------
+# frequency fit
+
+def fit_frequency(ts, qs, om_guess):
+    """Angular frequency of a damped sinusoid a e^{−γt} sin(ω t + φ) + c fitted to (ts, qs)."""
+    from scipy.optimize import curve_fit
+
+    def f(t, a, g, w, ph, c):
+        return a * np.exp(-g * t) * np.sin(w * t + ph) + c
+
+    if len(ts) < 8:
+        return float("nan"), float("nan"), float("nan")
+    amp = float(np.abs(qs).max())
+    best = None
+    for w0 in (0.8 * om_guess, om_guess, 1.2 * om_guess):
+        try:
+            par, _ = curve_fit(f, ts, qs, p0=(amp, 0.0, w0, 0.0, 0.0), maxfev=20000)
+        except (RuntimeError, ValueError):
+            continue
+        res = float(((f(ts, *par) - qs) ** 2).sum())
+        if best is None or res < best[0]:
+            best = (res, par)
+    if best is None:
+        return float("nan"), float("nan"), float("nan")
+    res, par = best
+    rel_res = math.sqrt(res / max(float((qs ** 2).sum()), 1e-300))
+    return float(abs(par[2])), float(par[1]), rel_res
+
+
+# ------------------------------------------------------------------------------------------------
+# 3D l = 2 drop
+
+def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=None,
+           vfrac: float = NEWTON_VFRAC, newton_tol: float | None = None, newton_rtol: float = 0.5):
+    """One run: R = nc cells; returns a dict of results (ω measured / analytic / BE, errors, timings)."""
+    dx = R_DROP / nc
+    n = 2 * nc + 8
+    grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
+    c = np.full(3, n * dx / 2)
+    x = lattice(c - R_DROP, c + R_DROP, dx / 2)
+    x = x[np.linalg.norm(x - c, axis=1) < R_DROP]
+    p = Particles.create(x, RHO, vol0=(dx / 2) ** 3)
+    # radius from the particle volume (lattice counting), used for the analytic frequency
+    R = (3.0 * float(p.vol0.sum()) / (4.0 * math.pi)) ** (1.0 / 3.0)
+    om0 = math.sqrt(L_MODE * (L_MODE - 1) * (L_MODE + 2) * K / (RHO * R ** 3))
+    A = EPS * om0 / 2.0
+    v_amp = 2 * A * R
+    if newton_tol is None:
+        newton_tol = vfrac * v_amp * dt / dx
+    rel = p.x - c
+    p.v[:, 0], p.v[:, 1], p.v[:, 2] = -A * rel[:, 0], -A * rel[:, 1], 2 * A * rel[:, 2]
+    p.C[:] = np.diag([-A, -A, 2 * A])
+    model = Model(grid, materials=(Material(density=RHO, bulk=LAMBDA, viscosity=0.0),), gravity=(0.0,) * 3,
+                  walls=None, newton_max_iter=100, newton_tol=newton_tol, newton_rtol=newton_rtol)
+    if integrator == "implicit":
+        om_ref = math.atan(om0 * dt) / dt
+        stepf = implicit_surface.step
+    else:
+        om_ref = om0
+        stepf = surface_step.step
+    steps = int(math.ceil(periods * 2 * math.pi / om_ref / dt))
+    timers = Timers()
+    newton = []
+    ts, qs = [0.0], [0.0]
+    t = 0.0
+    t0 = time.perf_counter()
+    with timers.active():
+        for i in range(steps):
+            if integrator == "implicit":
+                rep = {}
+                p, info = stepf(model, p, dt, t, K, report=rep)
+                newton.append(rep.get("newton", 0))
+            else:
+                p, info = stepf(model, p, dt, t, K)
+            t += dt
+            r = p.x - (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+            ts.append(t)
+            qs.append(float((p.mass * (2 * r[:, 2] ** 2 - r[:, 0] ** 2 - r[:, 1] ** 2)).sum() / p.mass.sum()))
+    wall = time.perf_counter() - t0
+    ts, qs = np.array(ts), np.array(qs)
+    om, gamma, fit_res = fit_frequency(ts, qs, om_ref)
+    out = {"nc": nc, "integrator": integrator, "dt": dt, "dt_cap": capillary_dt(RHO, dx, K), "steps": steps,
+           "particles": p.n, "surface": info["surface"].n_surface, "R": R, "omega0": om0, "omega_ref": om_ref,
+           "omega": om, "gamma": gamma, "fit_res": fit_res, "err": om / om_ref - 1.0, "err_vs_omega0": om / om0 - 1.0,
+           "wall": wall, "timers": dict(timers.t), "resample": timers.total(),
+           "newton_mean": float(np.mean(newton)) if newton else 0.0, "ts": ts, "qs": qs,
+           "newton_tol": newton_tol, "newton_rtol": newton_rtol, "newton_vtol": newton_tol * dx / dt,
+           "v_amp": v_amp}
+    if log:
+        log(f"  3D {integrator:8s} R={nc} cells dt={dt:.4g} s ({dt / out['dt_cap']:.2f} x cap): "
+            f"{steps} steps, omega {om:.4f} vs {om_ref:.4f} ({out['err']:+.2%}), wall {wall:.1f} s, "
+            f"resampling {out['resample'] / wall:.0%}" + (f", Newton {out['newton_mean']:.1f}/step" if newton else ""))
+    return out
+
+
+def explicit_dt(nc: int) -> float:
+    """Largest explicit step of the drop: min(capillary limit, acoustic limit of stable_dt)."""
+    dx = R_DROP / nc
+    model = Model(GridSpec((0.0,) * 3, dx, (8,) * 3), materials=(Material(density=RHO, bulk=LAMBDA),),
+                  gravity=(0.0,) * 3, walls=None)
+    from solver.explicit import stable_dt
+    return min(0.5 * capillary_dt(RHO, dx, K), stable_dt(model, 0.0))
+
+
+# ------------------------------------------------------------------------------------------------
+# 2D validations (the fast versions of tests/test_surface_step.py)
+
+def laplace_2d():
+    dx = 1.0 / 64
+    n = 32
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    R = 10 * dx
+    c = np.full(2, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
+    lam, k = 1e4, 1.0
+    model = Model(grid, materials=(Material(bulk=lam, viscosity=1.0),), gravity=(0.0, 0.0), walls=None)
+    dt = 10 * capillary_dt(1000.0, dx, k)
+    t = 0.0
+    t0 = time.perf_counter()
+    for i in range(5):
+        p, info = implicit_surface.step(model, p, dt, t, k)
+        t += dt
+    wall = time.perf_counter() - t0
+    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    S = info["surface"]
+    Rs = np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA)
+    inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
+    dp = float(np.mean(-lam * (p.J[inner] - 1.0)))
+    v_cap = math.sqrt(k / (1000.0 * R))
+    return {"name": "2D static drop, Laplace pressure Δp = k/R", "setup": "R = 10 dx, implicit dt = 10 × capillary limit, 5 steps",
+            "measured": f"{dp:.4f} Pa", "reference": f"{k / Rs:.4f} Pa", "err": dp * Rs / k - 1.0, "wall": wall,
+            "note": f"parasitic max speed {info['max_speed'] / v_cap:.2%} of sqrt(k/(ρR))"}
+
+
+def oscillation_2d(T_end=10.5, dt=0.1):
+    dx = 1.0 / 64
+    R = 10 * dx
+    n = 34
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    c = np.full(2, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
+    A = 0.1
+    rel = p.x - c
+    p.v[:, 0], p.v[:, 1] = A * rel[:, 0], -A * rel[:, 1]
+    p.C[:] = np.diag([A, -A])
+    k = 1.0
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=0.0),), gravity=(0.0, 0.0), walls=None,
+                  newton_max_iter=100)
+    om0 = math.sqrt(6 * k / (1000.0 * R ** 3))
+    om_be = math.atan(om0 * dt) / dt
+    ts, ds = [0.0], [0.0]
+    t = 0.0
+    t0 = time.perf_counter()
+    for i in range(int(round(T_end / dt))):
+        p, info = implicit_surface.step(model, p, dt, t, k)
+        t += dt
+        r = p.x - (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+        ts.append(t)
+        ds.append(float((p.mass * (r[:, 0] ** 2 - r[:, 1] ** 2)).sum() / p.mass.sum()))
+    wall = time.perf_counter() - t0
+    om, gamma, fit_res = fit_frequency(np.array(ts), np.array(ds), om_be)
+    return {"name": "2D oscillating drop n = 2, ω vs atan(ω₀dt)/dt",
+            "setup": f"R = 10 dx, implicit dt = {dt} s = {dt / capillary_dt(1000.0, dx, k):.1f} × capillary limit, {T_end} s",
+            "measured": f"{om:.4f} rad/s", "reference": f"{om_be:.4f} rad/s", "err": om / om_be - 1.0, "wall": wall,
+            "note": f"ω₀ = {om0:.4f} rad/s (damped-sinusoid fit; the slow test uses zero crossings)"}
+
+
+def square_to_circle():
+    dx = 1.0 / 64
+    n = 40
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    L = 16 * dx
+    c = np.full(2, n * dx / 2)
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 2)
+    eta, k = 5.0, 1.0
+    model = Model(grid, materials=(Material(density=1000.0, bulk=1e3, viscosity=eta),), gravity=(0.0, 0.0),
+                  walls=None)
+    dt = min(0.5 * capillary_dt(1000.0, dx, k), 0.8 * 1000.0 * dx * dx / (8 * eta), 0.5 * dx / model.max_sound_speed)
+    t = 0.0
+    t0 = time.perf_counter()
+    for i in range(int(math.ceil(1.5 / dt))):
+        p, info = surface_step.step(model, p, dt, t, k)
+        t += dt
+    wall = time.perf_counter() - t0
+    S = surface_particles.sample_surface(p.x, dx)
+    A = float(np.sum(np.sum(S.s * S.n, axis=1) * S.dA)) / 2.0
+    R1 = math.sqrt(A / math.pi)
+    J = float(np.average(p.J, weights=p.vol0))
+    R_inc = R1 / math.sqrt(J)
+    ref = L / math.sqrt(math.pi)
+    return {"name": "2D square → circle, final radius L/√π",
+            "setup": "L = 16 dx, explicit dt = half the capillary limit, 1.5 s, η = 5 Pa s",
+            "measured": f"{R_inc:.5f} m (J-corrected; contour {R1:.5f} m)", "reference": f"{ref:.5f} m",
+            "err": R_inc / ref - 1.0, "wall": wall, "note": f"mean J = {J:.4f}"}
+
+
+# ------------------------------------------------------------------------------------------------
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="two resolutions, one dt each (smoke run)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "validation" / "surface_tension.md"))
+    ap.add_argument("--from-dump", help="rewrite the markdown and plot from a REPORT_DUMP pickle of an earlier run")
+    args = ap.parse_args()
+    if args.from_dump:
+        import pickle
+        with open(args.from_dump, "rb") as fh:
+            runs, v2, total, resolutions, failures, extra = pickle.load(fh)
+        worst, checks = write_report(Path(args.out), runs, v2, total, resolutions, failures, extra)
+        print(f"worst_relative_error: {worst:.4g}")
+        return
+    numba.set_num_threads(1)
+    T_START = time.perf_counter()
+    log = lambda s: print(s, flush=True)  # noqa: E731
+
+    # warm-up compile of every kernel on a tiny drop (not timed)
+    drop3d(3, "implicit", 0.2, periods=0.1)
+    drop3d(3, "explicit", explicit_dt(3), periods=0.01)
+
+    resolutions = (4, 6) if args.quick else RESOLUTIONS
+    omdts = (0.5,) if args.quick else IMPLICIT_OMEGA_DT
+    runs = []
+    failures = []
+    log(f"3D l=2 drop: R = {R_DROP} m, k = {K} N/m, rho = {RHO}, lambda = {LAMBDA:.1f} Pa, omega0 = {OMEGA0:.4f} rad/s")
+
+    def attempt(*a, retry=True, **kw):
+        try:
+            return drop3d(*a, log=log, **kw)
+        except StepFailure as e:
+            log(f"  FAILED {a}: {e}")
+            failures.append({"nc": a[0], "integrator": a[1], "dt": a[2], "omega_dt": a[2] * OMEGA0,
+                             "why": str(e), "kw": kw})
+            if retry and a[1] == "implicit" and "newton_tol" not in kw:
+                r = attempt(*a, retry=False, vfrac=NEWTON_VFRAC_RETRY, **kw)
+                if r:
+                    r["retried"] = True
+                return r
+            return None
+
+    for nc in resolutions:
+        for w in omdts:
+            r = attempt(nc, "implicit", w / OMEGA0)
+            if r:
+                runs.append(r)
+        for f in ((1.0,) if args.quick else EXPLICIT_FRACTIONS[nc]):
+            r = attempt(nc, "explicit", f * explicit_dt(nc), periods=EXPLICIT_PERIODS)
+            if r:
+                runs.append(r)
+    extra = []
+    if not args.quick:
+        log("Newton stopping rule: model defaults and a loose rule vs the sweep's rule")
+        nc, w = TOL_CHECK
+        for tol, rtol in ((1e-5, 1e-3), (1e-2, 0.05)):
+            r = attempt(nc, "implicit", w / OMEGA0, retry=False, newton_tol=tol, newton_rtol=rtol)
+            if r:
+                extra.append(r)
+    log("2D validations")
+    v2 = []
+    for fn in (laplace_2d, oscillation_2d, square_to_circle):
+        r = fn()
+        log(f"  {r['name']}: {r['measured']} vs {r['reference']} ({r['err']:+.2%}), wall {r['wall']:.1f} s")
+        v2.append(r)
+    total = time.perf_counter() - T_START
+    if os.environ.get("REPORT_DUMP"):
+        import pickle
+        with open(os.environ["REPORT_DUMP"], "wb") as fh:
+            pickle.dump((runs, v2, total, resolutions, failures, extra), fh)
+    worst, checks = write_report(Path(args.out), runs, v2, total, resolutions, failures, extra)
+    log(f"total wall time {total:.0f} s")
+    print(f"worst_relative_error: {worst:.4g}")
+
+
+RESOLUTIONS = (4, 6, 8)
+IMPLICIT_OMEGA_DT = (0.125, 0.25, 0.5)   # ω₀ dt of the implicit runs (0.75 and 1.0 fail at R = 8 cells)
+# fractions of the explicit stable step per resolution (explicit is acoustic-limited: ~700 steps per
+# period at R = 8 cells, 63 ms per step there, so the smaller fractions run at the coarse resolutions)
+EXPLICIT_FRACTIONS = {4: (1.0, 0.5, 0.25), 6: (1.0, 0.5), 8: (1.0,)}
+TOL_CHECK = (4, 0.25)                    # reruns with other Newton rules
+EXPLICIT_PERIODS = 1.0                  # explicit: no numerical damping, one period is enough for the fit
+
+
+def plot(path, runs):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    markers = {4: "o", 5: "v", 6: "s", 8: "^", 10: "D"}
+    for integ, col in (("implicit", "tab:blue"), ("explicit", "tab:red")):
+        for nc in sorted({r["nc"] for r in runs}):
+            rr = [r for r in runs if r["integrator"] == integ and r["nc"] == nc]
+            if not rr:
+                continue
+            ax[0].loglog([r["wall"] for r in rr], [max(abs(r["err"]), 1e-5) for r in rr], "-" + markers.get(nc, "x"),
+                         color=col, label=f"{integ}, R = {nc} dx")
+            ax[1].loglog([r["wall"] for r in rr], [max(abs(r["err_vs_omega0"]), 1e-5) for r in rr],
+                         "-" + markers.get(nc, "x"), color=col, label=f"{integ}, R = {nc} dx")
+    ax[0].set_title("error against the integrator's own reference\n(implicit: atan(ω₀dt)/dt, explicit: ω₀)")
+    ax[1].set_title("error against the continuum ω₀ (no BE correction)")
+    for a in ax:
+        a.set_xlabel("wall time [s] (1 Numba thread)")
+        a.set_ylabel("|relative frequency error|")
+        a.axhline(0.02, color="gray", ls=":", lw=1)
+        a.grid(True, which="both", alpha=0.3)
+    ax[0].legend(fontsize=7)
+    fig.suptitle("3D oscillating drop l = 2: speed against error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    png = path.with_suffix(".png")
+    have_plot = plot(png, runs)
+    best = max(resolutions)
+    checks = [(f"3D l=2 drop, {r['integrator']}, R = {r['nc']} dx, dt = {r['dt']:.4g} s", r["err"])
+              for r in runs if r["nc"] == best]
+    checks += [(r["name"], r["err"]) for r in v2]
+    worst = max(abs(e) if math.isfinite(e) else math.inf for _, e in checks)
+    L = []
+    w = L.append
+    w("# Surface tension: validation report")
+    w("")
+    w(f"Generated by `.venv/bin/python tools/report_surface_tension.py` on "
+      f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, total wall time **{total:.0f} s**; "
+      f"{platform.machine()} machine with {os.cpu_count()} cores shared with other jobs (wall times vary, "
+      f"up to 2× between identical runs), one Numba thread, float64.")
+    w("")
+    w("## 1. 3D oscillating drop, mode l = 2, zero gravity")
+    w("")
+    w(f"Ball of nominal radius R = {R_DROP} m filled at 2 × 2 × 2 particles per cell, ρ = {RHO:g} kg/m³, "
+      f"k = {K:g} N/m, inviscid (η = 0), bulk modulus λ = {LAMBDA:.0f} Pa "
+      f"(sound speed c = {math.sqrt(LAMBDA / RHO):.3f} m/s, ω₀R/c = {KAPPA_R}: the compressible l = 2 "
+      f"frequency is lower by (ω₀R/c)²/28 = {KAPPA_R ** 2 / 28:.2%}, neglected; the static Laplace "
+      f"compression 2k/(Rλ) = {2 * K / (R_DROP * LAMBDA):.1%} leaves ρR³ and so ω₀ unchanged), 4 empty cells "
+      "around the drop, no walls. "
+      f"Start: the l = 2 potential flow v = A (−x, −y, 2z), C = ∇v, A = {EPS} ω₀/2 (z-displacement amplitude "
+      f"≈ {EPS:.0%} of R). Measured: the second moment Q(t) = Σ m (2z² − x² − y²)/Σ m after every step, "
+      "fitted (least squares, Q(0) = 0 included) by a e^(−γt) sin(ωt + φ) + c. "
+      f"Analytic: ω₀² = l(l−1)(l+2) k/(ρR³) with R from the particle volume (ω₀ = {OMEGA0:.4f} rad/s "
+      f"at R = {R_DROP} m, period {2 * math.pi / OMEGA0:.3f} s); the implicit integrator is compared "
+      "with the backward-Euler value ω_BE = atan(ω₀ dt)/dt (the discrete frequency of backward Euler on a "
+      "harmonic oscillator), the explicit one with ω₀. Implicit: "
+      f"{PERIODS} periods of ω_BE at ω₀dt = {', '.join(str(v) for v in IMPLICIT_OMEGA_DT)}, Newton stopping "
+      f"rule: velocity error estimate below {NEWTON_VFRAC:g} × the initial velocity amplitude 2AR "
+      "(newton_tol set to that in cells per step, newton_rtol = 0.5); a run whose Newton solve hits the "
+      f"100-iteration cap is retried at {NEWTON_VFRAC_RETRY:g} × 2AR and marked *retried*; explicit "
+      "(symplectic Euler): "
+      f"{EXPLICIT_PERIODS} period at "
+      + "; ".join(f"R = {nc}: {', '.join(str(v) for v in fr)}" for nc, fr in EXPLICIT_FRACTIONS.items())
+      + " × its largest stable step min(½ capillary limit sqrt(ρdx³/(2πk)), acoustic limit 0.6 dx/(c√3)) "
+      "(explicit is acoustic-limited here; the smaller fractions only at the coarser resolutions to keep "
+      "the report within ~10 minutes). Wall time: the stepping loop only (kernels compiled beforehand).")
+    w("")
+    w("| integrator | R [cells] | particles | surface particles | dt [s] | dt / capillary limit | ω₀dt | steps "
+      "| Newton / step | Newton tol [m/s] | ω measured [rad/s] | reference [rad/s] | error vs reference | error vs ω₀ | fit residual "
+      "| wall [s] | resampling share |")
+    w("|" + "---|" * 17)
+    for r in runs:
+        w(f"| {r['integrator']} | {r['nc']} | {r['particles']} | {r['surface']} | {r['dt']:.4g} | "
+          f"{r['dt'] / r['dt_cap']:.2f} | {r['omega0'] * r['dt']:.3f} | {r['steps']} | "
+          f"{r['newton_mean']:.1f} | "
+          + (f"{r['newton_vtol']:.1e}" + (" *retried*" if r.get("retried") else "") if r["integrator"] == "implicit" else "–")
+          + f" | {r['omega']:.4f} | {r['omega_ref']:.4f} | {r['err']:+.2%} | "
+          f"{r['err_vs_omega0']:+.2%} | {r['fit_res']:.1e} | {r['wall']:.1f} | {r['resample'] / r['wall']:.0%} |"
+          .replace("| 0.0 |", "| – |"))
+    w("")
+    for r in extra:
+        same = [q for q in runs if q["integrator"] == r["integrator"] and q["nc"] == r["nc"]
+                and abs(q["dt"] - r["dt"]) < 1e-12]
+        cmp = (f" (sweep's rule: {same[0]['err']:+.2%}, {same[0]['newton_mean']:.1f} Newton iterations per step, "
+               f"{same[0]['wall']:.1f} s)") if same else ""
+        w(f"Newton stopping rule check: R = {r['nc']} cells, ω₀dt = {r['omega0'] * r['dt']:.3f}, "
+          f"newton_tol = {r['newton_tol']:g}, newton_rtol = {r['newton_rtol']:g}: error {r['err']:+.2%}, "
+          f"{r['newton_mean']:.1f} Newton iterations per step, {r['wall']:.1f} s{cmp}.")
+        w("")
+    for f in failures:
+        w(f"Failed run: {f['integrator']}, R = {f['nc']} cells, ω₀dt = {f['omega_dt']:.3f} "
+          f"(dt = {f['dt']:.4g} s = {f['dt'] / capillary_dt(RHO, R_DROP / f['nc'], K):.1f} × capillary limit): {f['why']}. "
+          "Backward Euler itself is unconditionally stable here; the implicit solve (Newton with the clamped "
+          "3D surface Hessian, 100-iteration cap) is what limits the step in 3D."
+          + (" Retried with the looser rule (table)." if f["integrator"] == "implicit" and "newton_tol" not in f["kw"] else ""))
+        w("")
+    if have_plot:
+        w(f"![speed against error]({png.name})")
+        w("")
+        w(f"`{png.name}`: left, |error| against the integrator's own reference; right, against the continuum "
+          "ω₀ (what a user sees: backward Euler's numerical frequency lag grows with ω₀dt). The dotted line "
+          "is 2 %.")
+    else:
+        w("(no plot: matplotlib is not installed)")
+    w("")
+    w("Finer resolution (not rerun here, it takes ~2 minutes): the slow test "
+      "`tests/test_validation_surface_3d.py` runs the implicit drop at R = 10 cells, ω₀dt = 0.125 "
+      "(33.5k particles); measured 13 Dec 2026: −3.07 % against atan(ω₀dt)/dt, 5.0 Newton iterations per "
+      "step, 137 s. At ω₀dt = 0.125 the error falls with resolution roughly like 1/R (R = 6, 8, 10 cells: "
+      "see the table and the slow test), so the issue's 2 % would need R ≈ 16 cells. At R = 10 cells, "
+      "ω₀dt = 0.25 the Newton solve hit the 100-iteration cap (residual 5.9e-4 m/s).")
+    w("")
+    w("## 2. Cost of resampling")
+    w("")
+    w("Seconds spent in the pieces of the surface work, summed over each run's steps, as a share of the "
+      "stepping wall time (timed by wrapping `surface_particles.particle_level_set`, `isocontour`, "
+      "`merge_facets_per_cell`, `nearest_particle` and `resample.split` / `merge`; the rest of the step is "
+      "P2G, the surface force or Newton solve, G2P).")
+    w("")
+    w("| integrator | R [cells] | dt [s] | level set | isocontour | per-cell merge | nearest particle | split | "
+      "merge | resampling total | share of the step |")
+    w("|" + "---|" * 11)
+    for r in runs:
+        tt = r["timers"]
+        w(f"| {r['integrator']} | {r['nc']} | {r['dt']:.4g} | " + " | ".join(f"{tt[k]:.2f}" for k in Timers.PIECES)
+          + f" | {r['resample']:.2f} | {r['resample'] / r['wall']:.0%} |")
+    w("")
+    w("## 3. 2D validations (fast versions, as in `tests/test_surface_step.py`)")
+    w("")
+    w("| validation | setup | measured | reference | relative error | wall [s] | note |")
+    w("|---|---|---|---|---|---|---|")
+    for r in v2:
+        w(f"| {r['name']} | {r['setup']} | {r['measured']} | {r['reference']} | {r['err']:+.2%} | {r['wall']:.1f} | {r['note']} |")
+    w("")
+    w("## Validation checks")
+    w("")
+    w(f"`worst_relative_error` is the largest |relative error| over these checks: the 3D drop at the finest "
+      f"resolution of the sweep (R = {best} cells, every time step, both integrators) and the 2D validations. "
+      "The coarser 3D resolutions are convergence data and do not count.")
+    w("")
+    for name, e in checks:
+        w(f"- {name}: {e:+.2%}")
+    w("")
+    w(f"worst_relative_error: {worst:.4g}")
+    w("")
+    path.write_text("\n".join(L))
+    return worst, checks
+
+
+if __name__ == "__main__":
+    main()
