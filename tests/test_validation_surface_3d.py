@@ -9,7 +9,8 @@ fitted by a damped sinusoid over 1.5 periods.
 
 HONEST STATUS (measured 13 Dec 2026, see the report): the issue asks for 2 %; this does NOT reach it.
 Measured −3.07 % at R = 10 cells, ω₀dt = 0.125 (dt = 3.5 × the capillary limit; 76 steps, 5.0 Newton
-iterations per step, 137 s on the shared 2-core machine, one Numba thread). The error is a
+iterations per step, 109 s as a pytest run, 137 s with another job on the shared 2-core machine,
+one Numba thread). The error is a
 spatial-resolution error, not a time-step one: at ω₀dt = 0.125 it falls as R = 6, 8, 10 cells:
 −4.13 %, −3.52 %, −3.07 % (slightly slower than 1/R; 2 % would need R ≈ 16 cells, ~8× the particles,
 not affordable here), and the explicit step at its stable step shows the same size of error (−3.3 % at

@@ -511,9 +511,14 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
     w("Finer resolution (not rerun here, it takes ~2 minutes): the slow test "
       "`tests/test_validation_surface_3d.py` runs the implicit drop at R = 10 cells, ω₀dt = 0.125 "
       "(33.5k particles); measured 13 Dec 2026: −3.07 % against atan(ω₀dt)/dt, 5.0 Newton iterations per "
-      "step, 137 s. At ω₀dt = 0.125 the error falls with resolution roughly like 1/R (R = 6, 8, 10 cells: "
+      "step, 109 s. At ω₀dt = 0.125 the error falls with resolution roughly like 1/R (R = 6, 8, 10 cells: "
       "see the table and the slow test), so the issue's 2 % would need R ≈ 16 cells. At R = 10 cells, "
-      "ω₀dt = 0.25 the Newton solve hit the 100-iteration cap (residual 5.9e-4 m/s).")
+      "ω₀dt = 0.25 the Newton solve hit the 100-iteration cap (residual 5.9e-4 m/s). "
+      "Beyond the atan correction the implicit error still depends on dt (first order): measured "
+      "separately at R = 6 cells, ω₀dt = 0.0625 gives −3.86 % (0.125: −4.13 %, explicit: −3.26 %), and a "
+      "10× tighter Newton rule at ω₀dt = 0.125 −4.00 %; so at R = 8 cells part of the gap to the explicit "
+      "run (−1.90 %) is this time-discretisation error of the MPM step (advection, resampling from the "
+      "step's start), not the Newton tolerance.")
     w("")
     w("## 2. Cost of resampling")
     w("")
