@@ -53,12 +53,30 @@ def bspline_weights(xi):
     return base, np.array([w0, w1, w2]), np.array([g0, g1, g2])
 
 
+@njit(parallel=True, cache=True)
+def _count_outside(x, origin, inv_dx, shape):
+    n, d = x.shape
+    bad = 0
+    for p in prange(n):
+        ok = True
+        for a in range(d):
+            xi = (x[p, a] - origin[a]) * inv_dx - 0.5
+            if not (xi >= 0.0 and xi < shape[a] - 2):
+                ok = False
+        if not ok:
+            bad += 1
+    return bad
+
+
 @njit(cache=True)
 def first_outside(x, origin, inv_dx, shape):
     """Index of the first particle whose B-spline stencil leaves the grid (or NaN position), else −1.
 
-    Valid particles have base node 0 <= floor(x/dx − 0.5) <= shape − 3 on every axis.
+    Valid particles have base node 0 <= floor(x/dx − 0.5) <= shape − 3 on every axis. The common case
+    (none outside) is one parallel pass.
     """
+    if _count_outside(x, origin, inv_dx, shape) == 0:
+        return -1
     n, d = x.shape
     for p in range(n):
         for a in range(d):
@@ -66,6 +84,22 @@ def first_outside(x, origin, inv_dx, shape):
             if not (xi >= 0.0 and xi < shape[a] - 2):
                 return p
     return -1
+
+
+@njit(parallel=True, cache=True)
+def _block_keys(x, origin, inv_dx, half, block, per_color):
+    """Sort key per particle: colour * per_color + index of its block within the colour."""
+    n, d = x.shape
+    keys = np.empty(n, np.int64)
+    for p in prange(n):
+        col = 0
+        lin = 0
+        for a in range(d):
+            b = int(np.floor((x[p, a] - origin[a]) * inv_dx - 0.5)) // block
+            col |= (b & 1) << a
+            lin = lin * half[a] + (b >> 1)
+        keys[p] = col * per_color + lin
+    return keys
 
 
 @njit(cache=True)
@@ -94,15 +128,7 @@ def sort_particles(x, origin, inv_dx, shape, block):
         per_color *= half[a]
     ncol = 1 << d
     nkeys = ncol * per_color
-    keys = np.empty(n, np.int64)
-    for p in range(n):
-        col = 0
-        lin = 0
-        for a in range(d):
-            b = int(np.floor((x[p, a] - origin[a]) * inv_dx - 0.5)) // block
-            col |= (b & 1) << a
-            lin = lin * half[a] + (b >> 1)
-        keys[p] = col * per_color + lin
+    keys = _block_keys(x, origin, inv_dx, half, block, per_color)
     counts = np.zeros(nkeys + 1, np.int64)
     for p in range(n):
         counts[keys[p] + 1] += 1
