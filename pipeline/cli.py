@@ -35,6 +35,18 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def _caused_by_terminated(exc: BaseException) -> bool:
+    """True when ``exc`` wraps a :class:`Terminated` (a SIGTERM that arrived while Numba was loading a
+    cached kernel surfaces as a ``SystemError`` whose cause is the handler's exception)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Terminated):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def add_frames_args(p: argparse.ArgumentParser, help_text: str) -> None:
     """Reusable ``--frames`` group (studio ranges ``1001-1100`` or a single frame)."""
     p.add_argument("--frames", "-f", metavar="START-END", help=help_text)
@@ -265,6 +277,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         log.error("interrupted; completed frames are kept, the next bake resumes after them")
         return EXIT_INTERRUPT
+    except Exception as exc:
+        if not _caused_by_terminated(exc):
+            raise
+        log.error("terminated (SIGTERM); completed frames are kept, the next bake resumes after them")
+        return EXIT_TERM
     finally:
         signal.signal(signal.SIGTERM, previous)
 
