@@ -282,17 +282,6 @@ def project_particles_2d(sdf, sdf_origin, spacing, shift, vel, x, v):
     return moved
 
 
-def sdf_lookup(collider_sdf, origin, spacing, points):
-    """Vectorised SDF value at points (M, d) for tests and diagnostics (NumPy, not a kernel)."""
-    pts = np.asarray(points, float)
-    out = np.empty(len(pts))
-    for q, pt in enumerate(pts):
-        if pts.shape[1] == 3:
-            out[q] = _sdf3(collider_sdf, origin[0], origin[1], origin[2], spacing, pt[0], pt[1], pt[2])[0]
-        else:
-            out[q] = _sdf2(collider_sdf, origin[0], origin[1], spacing, pt[0], pt[1])[0]
-    return out
-
 
 @njit(parallel=True, cache=True)
 def project_box(x, v, lo, hi, kind):

@@ -119,9 +119,10 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
     ws.resize(p.n)
     g = model.grid
     d = g.dim
-    if transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape) >= 0:
+    bad = transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape)
+    if bad >= 0:
         out = g.outside(p.x)
-        i = int(out[0]) if out.size else transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape)
+        i = int(out[0]) if out.size else bad
         lo, hi = g.interior_bounds()
         raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, first "
                           f"id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
