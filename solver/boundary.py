@@ -282,7 +282,6 @@ def project_particles_2d(sdf, sdf_origin, spacing, shift, vel, x, v):
     return moved
 
 
-
 @njit(parallel=True, cache=True)
 def project_box(x, v, lo, hi, kind):
     """Keep particles inside the box walls [lo, hi] (d,) [m]: positions beyond a wall plane are moved
