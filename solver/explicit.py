@@ -130,15 +130,20 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
     order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
                                                                transfer.BLOCK)
     F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
+    fused = d == 3 and not ws.has_solid  # 3D liquids: the stress is formed inside P2G
     if ws.has_solid:
         materials.material_stress(p.J, F, p.C, p.vol0, p.material, ws.table, ws.stress)
-    else:
+    elif not fused:
         materials.liquid_stress(p.J, p.C, p.vol0, p.material, ws.table, ws.stress)
     ws.G.fill(0.0)
     sample_colliders(model, ws, t)
     if d == 3:
-        transfer.p2g_3d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
-                        g.dx, dt, ws.G)
+        if fused:
+            transfer.p2g_liquid_3d(p.x, p.v, p.C, p.mass, p.J, p.vol0, p.material, ws.table, order, starts,
+                                   blocks, color_ptr, ws.origin, g.dx, dt, ws.G)
+        else:
+            transfer.p2g_3d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
+                            g.dx, dt, ws.G)
         boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
         if p.F is None:

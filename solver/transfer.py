@@ -274,6 +274,108 @@ def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
 
 
 @njit(parallel=True, cache=True)
+def p2g_liquid_3d(x, v, C, mass, J, vol0, material, table, order, starts, blocks, color_ptr, origin, dx, dt, G):
+    """:func:`p2g_3d` for liquid-only scenes with the stress of
+    :func:`solver.materials.liquid_stress` formed in place (J, vol0 : (N,); material : (N,) int32;
+    table : (n_mat, 5) as ``Model.material_table()``), saving the (N, 3, 3) stress pass."""
+    T = x.dtype.type
+    c05 = T(0.5)
+    c075 = T(0.75)
+    c1 = T(1.0)
+    c15 = T(1.5)
+    c2 = T(2.0)
+    h = T(dx)
+    tdt = T(dt)
+    inv_dx = c1 / h
+    sy = G.shape[2] * 4
+    sx = G.shape[1] * sy
+    Gf = G.reshape(-1)
+    for c in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[c], color_ptr[c + 1]):
+            k = blocks[bb]
+            for j in range(starts[k], starts[k + 1]):
+                p = order[j]
+                bx, ox0, ox1, ox2, wx0, wx1, wx2, gx0, gx1, gx2 = _weights_t(
+                    (x[p, 0] - origin[0]) * inv_dx, c05, c075, c1, c15, c2)
+                by, oy0, oy1, oy2, wy0, wy1, wy2, gy0, gy1, gy2 = _weights_t(
+                    (x[p, 1] - origin[1]) * inv_dx, c05, c075, c1, c15, c2)
+                bz, oz0, oz1, oz2, wz0, wz1, wz2, gz0, gz1, gz2 = _weights_t(
+                    (x[p, 2] - origin[2]) * inv_dx, c05, c075, c1, c15, c2)
+                wx = (wx0, wx1, wx2)
+                wy = (wy0, wy1, wy2)
+                ox = (ox0, ox1, ox2)
+                oy = (oy0, oy1, oy2)
+                gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+                gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
+                gz0 *= inv_dx
+                gz1 *= inv_dx
+                gz2 *= inv_dx
+                m = mass[p]
+                mv0 = m * v[p, 0]
+                mv1 = m * v[p, 1]
+                mv2 = m * v[p, 2]
+                a00 = m * C[p, 0, 0] * h
+                a01 = m * C[p, 0, 1] * h
+                a02 = m * C[p, 0, 2] * h
+                a10 = m * C[p, 1, 0] * h
+                a11 = m * C[p, 1, 1] * h
+                a12 = m * C[p, 1, 2] * h
+                a20 = m * C[p, 2, 0] * h
+                a21 = m * C[p, 2, 1] * h
+                a22 = m * C[p, 2, 2] * h
+                mat = material[p]
+                Jp = J[p]
+                ps = tdt * vol0[p] * table[mat, 1] * Jp * (Jp - c1)
+                eta = tdt * vol0[p] * table[mat, 4] * Jp
+                s00 = eta * (C[p, 0, 0] + C[p, 0, 0]) + ps
+                s01 = eta * (C[p, 0, 1] + C[p, 1, 0])
+                s02 = eta * (C[p, 0, 2] + C[p, 2, 0])
+                s10 = s01
+                s11 = eta * (C[p, 1, 1] + C[p, 1, 1]) + ps
+                s12 = eta * (C[p, 1, 2] + C[p, 2, 1])
+                s20 = s02
+                s21 = s12
+                s22 = eta * (C[p, 2, 2] + C[p, 2, 2]) + ps
+                base = bx * sx + by * sy + bz * 4
+                for a in range(3):
+                    d0 = ox[a]
+                    for b in range(3):
+                        d1 = oy[b]
+                        wab = wx[a] * wy[b]
+                        gab = gx[a] * wy[b]
+                        hab = wx[a] * gy[b]
+                        e0 = mv0 + a00 * d0 + a01 * d1
+                        e1 = mv1 + a10 * d0 + a11 * d1
+                        e2 = mv2 + a20 * d0 + a21 * d1
+                        q = base + a * sx + b * sy
+                        # the three z nodes written out (no tuple indexed by a loop variable here)
+                        w = wab * wz0
+                        n0 = gab * wz0
+                        n1 = hab * wz0
+                        n2 = wab * gz0
+                        Gf[q] += w * m
+                        Gf[q + 1] += w * (e0 + a02 * oz0) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 2] += w * (e1 + a12 * oz0) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 3] += w * (e2 + a22 * oz0) - (s20 * n0 + s21 * n1 + s22 * n2)
+                        w = wab * wz1
+                        n0 = gab * wz1
+                        n1 = hab * wz1
+                        n2 = wab * gz1
+                        Gf[q + 4] += w * m
+                        Gf[q + 5] += w * (e0 + a02 * oz1) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 6] += w * (e1 + a12 * oz1) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 7] += w * (e2 + a22 * oz1) - (s20 * n0 + s21 * n1 + s22 * n2)
+                        w = wab * wz2
+                        n0 = gab * wz2
+                        n1 = hab * wz2
+                        n2 = wab * gz2
+                        Gf[q + 8] += w * m
+                        Gf[q + 9] += w * (e0 + a02 * oz2) - (s00 * n0 + s01 * n1 + s02 * n2)
+                        Gf[q + 10] += w * (e1 + a12 * oz2) - (s10 * n0 + s11 * n1 + s12 * n2)
+                        Gf[q + 11] += w * (e2 + a22 * oz2) - (s20 * n0 + s21 * n1 + s22 * n2)
+
+
+@njit(parallel=True, cache=True)
 def p2g_2d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, dt, G):
     """2D APIC P2G; as :func:`p2g_3d` with G of shape (nx, ny, 3) = [m_i, (m v)_i]."""
     inv_dx = 1.0 / dx

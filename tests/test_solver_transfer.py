@@ -166,3 +166,21 @@ def test_liquid_g2p_matches_the_general_g2p_and_conserves_momenta():
     transfer.g2p_liquid_3d(G2, r.x, r.v, r.C, r.J, origin, grid.dx, 0.0, np.zeros(r.n))
     lscale = np.sum(r.mass * np.linalg.norm(r.x, axis=1) * np.linalg.norm(r.v, axis=1))
     assert np.all(np.abs(np.asarray(angular_momentum_particles(r, grid.dx)) - np.asarray(La)) <= 1e-12 * lscale)
+
+
+def test_fused_liquid_p2g_matches_stress_then_p2g():
+    from solver import Material, Model
+    from solver.materials import liquid_stress
+    grid, p = _random_state(3, seed=17)
+    p.J[:] = 1.0 + 0.05 * np.random.default_rng(2).normal(size=p.n)
+    table = Model(grid, materials=(Material(bulk=3e4, viscosity=0.5),)).material_table()
+    S = np.zeros((p.n, 3, 3))
+    liquid_stress(p.J, p.C, p.vol0, p.material, table, S)
+    G1 = _p2g(grid, p, dt=1e-3, stress=S)
+    G2 = np.zeros_like(G1)
+    origin = np.asarray(grid.origin)
+    order, starts, blocks, cptr = transfer.sort_particles(p.x, origin, 1.0 / grid.dx,
+                                                          np.asarray(grid.shape, np.int64), transfer.BLOCK)
+    transfer.p2g_liquid_3d(p.x, p.v, p.C, p.mass, p.J, p.vol0, p.material, table, order, starts, blocks,
+                           cptr, origin, grid.dx, 1e-3, G2)
+    np.testing.assert_allclose(G2, G1, rtol=0, atol=1e-13 * np.abs(G1).max())
