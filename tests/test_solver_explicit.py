@@ -219,3 +219,14 @@ def test_explicit_elastic_block_keeps_its_shape_after_landing():
     assert lowest < 3 * dx                                  # it fell onto the floor (grid BC within a cell)
     assert abs(np.ptp(p.x[:, 0]) / width0 - 1.0) < 0.1      # and did not spread like a liquid
     assert np.abs(np.linalg.det(p.F) - 1.0).max() < 0.2
+
+
+def test_substeps_are_equal_and_sum_to_the_frame():
+    """A block at rest with dt_max = 1/100 s: a 1/24 s frame takes exactly ceil(100/24) = 5 equal steps."""
+    dx = 1 / 32
+    grid = GridSpec.box((0.0, 0.0), (0.5, 0.5), dx)
+    p = block(2, (2 * dx, 2 * dx), (0.2, 0.3), dx)
+    model = Model(grid, dt_max=1e-2, gravity=(0.0, 0.0), materials=(Material(bulk=10.0),))
+    stats = advance(model, p, 2.0, 2.0 + 1 / 24)
+    assert stats.steps == 5
+    assert stats.dt_min_used == stats.dt_max_used == pytest.approx((1 / 24) / 5, rel=1e-14)
