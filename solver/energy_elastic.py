@@ -358,14 +358,16 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
 
 @njit(cache=True)
 def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
-              U, V, Hs, pair, c, order, starts, blocks, color_ptr):
+              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only):
     """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
 
     g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses; Minv : (n_act, d, d) the
     projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
-    projectors. H v = m v + :func:`hessp_fused` (v). Stops when the mass-weighted RMS of the
+    projectors. H v = m v + :func:`hessp_fused` (v), or :func:`liquid_hvp` (v) when ``liquid_only``
+    (every particle an inviscid liquid). Stops when the mass-weighted RMS of the
     preconditioned residual, sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or
-    on a non-positive curvature. Returns (x, iterations, final preconditioned residual norm [m/s]).
+    on a non-positive curvature. Returns (x, iterations, final preconditioned residual norm [m/s],
+    final residual r = −P g − P H P x (n_act, d) [kg m/s]).
     """
     n, d = g.shape
     x = np.zeros((n, d))
@@ -399,8 +401,11 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
         for i in range(n):
             for a in range(d):
                 Ap[i, a] = m[i] * p[i, a]
-        hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-                    blocks, color_ptr, Ap)
+        if liquid_only:
+            liquid_hvp(p, idx, gw, c, order, starts, blocks, color_ptr, Ap)
+        else:
+            hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
+                        blocks, color_ptr, Ap)
         for q in range(cnode.shape[0]):
             i = cnode[q]
             for a in range(d):
@@ -435,4 +440,85 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
                 p[i, a] = z[i, a] + beta * p[i, a]
         rz = rz_new
         it += 1
-    return x, it, znorm
+    return x, it, znorm, r
+
+
+
+@njit(parallel=True, cache=True)
+def liquid_hvp(dv, idx, gw, c, order, starts, blocks, color_ptr, out):
+    """out[i] += Σ_p c_p (Σ_j δv_j·∇w_jp) ∇w_ip: the Hessian-vector product of an inviscid liquid
+    (kind 0, η = 0: δS = c (div δv) I, :func:`hessp_fused`) with the d = 2 / d = 3 sums written out,
+    about twice as fast as the generic loop. Race-free coloured blocks as :func:`hessp_fused` (same
+    bits on any thread count). dv, out : (n_act, d); c : (N,) from :func:`elastic_eval` (want = 2)."""
+    ns = idx.shape[1]
+    d = dv.shape[1]
+    for col in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[col], color_ptr[col + 1]):
+            kb = blocks[bb]
+            for j in range(starts[kb], starts[kb + 1]):
+                p = order[j]
+                div = 0.0
+                if d == 2:
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            div += dv[i, 0] * gw[p, s, 0] + dv[i, 1] * gw[p, s, 1]
+                    cd = c[p] * div
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            out[i, 0] += cd * gw[p, s, 0]
+                            out[i, 1] += cd * gw[p, s, 1]
+                else:
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            div += dv[i, 0] * gw[p, s, 0] + dv[i, 1] * gw[p, s, 1] + dv[i, 2] * gw[p, s, 2]
+                    cd = c[p] * div
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i >= 0:
+                            out[i, 0] += cd * gw[p, s, 0]
+                            out[i, 1] += cd * gw[p, s, 1]
+                            out[i, 2] += cd * gw[p, s, 2]
+
+
+@njit(parallel=True, cache=True)
+def liquid_grad_diag(v, idx, gw, J, vol0, material, table, dt, order, starts, blocks, color_ptr, out,
+                     diag, c):
+    """Gradient, Hessian cache and node-diagonal Hessian blocks of an inviscid liquid in one pass.
+
+    For every particle (all kind 0, η = 0): div_p = Σ_i v̂_i·∇w_ip, Ĵ = J_p (1 + dt div_p),
+    S_p = V⁰ λ (Ĵ − 1) J_p dt (the stress ∂e/∂L = S_p I), c_p = V⁰ λ J_p² dt²; then
+    out[i] += S_p ∇w_ip (the elastic part of ∂E/∂v̂, :func:`elastic_eval` + scatter) and
+    diag[i] += c_p ∇w_ip ∇w_ipᵀ (:func:`elastic_diag`), race-free by coloured blocks. v, out :
+    (n_act, d); diag : (n_act, d, d) accumulated into; c : (N,) written.
+    """
+    ns = idx.shape[1]
+    d = v.shape[1]
+    for col in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[col], color_ptr[col + 1]):
+            kb = blocks[bb]
+            for j in range(starts[kb], starts[kb + 1]):
+                p = order[j]
+                mat = material[p]
+                lam = table[mat, 1]
+                div = 0.0
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i >= 0:
+                        for a in range(d):
+                            div += v[i, a] * gw[p, s, a]
+                Jp = J[p]
+                Jh = Jp * (1.0 + dt * div)
+                sc = vol0[p] * lam * (Jh - 1.0) * Jp * dt
+                cp = vol0[p] * lam * Jp * Jp * dt * dt
+                c[p] = cp
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i >= 0:
+                        for a in range(d):
+                            ga = gw[p, s, a]
+                            out[i, a] += sc * ga
+                            for b in range(d):
+                                diag[i, a, b] += cp * ga * gw[p, s, b]

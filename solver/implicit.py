@@ -55,6 +55,7 @@ import numpy as np
 
 from . import energy_elastic as _el
 from . import energy_viscous as _vi
+from . import implicit_constraints as _ic
 from . import implicit_grid as _ig
 from . import transfer
 from .errors import InputError, StepFailure
@@ -129,6 +130,8 @@ class Problem:
         self.has_solid = bool(solid.any())
         self.has_visc = bool((self.table[:, 4] > 0).any())
         self.quadratic = not self.has_solid
+        self.liquid_only = self.quadratic and not self.has_visc   # every particle an inviscid liquid
+        self._diag = None
         self.F = p.F if (self.has_solid and p.F is not None) else np.zeros((0, d, d))
         ns = p.n if self.has_solid else 0
         self.U = np.zeros((ns, d, d))
@@ -160,38 +163,27 @@ class Problem:
     def _build_constraints(self):
         """Collect wall/collider constraints of active nodes (see the module docstring)."""
         model, ws, d = self.model, self.ws, self.d
-        shape = model.grid.shape
-        coords = np.unravel_index(self.act, shape)
-        nodes, normals, kinds, mus, vels = [], [], [], [], []
+        shape = np.asarray(model.grid.shape, np.int64)
+        parts = []
         if ws.wall_kind >= 0:
-            wc = model.grid.wall_cells
-            for a in range(d):
-                for side, sel in ((1.0, coords[a] <= wc), (-1.0, coords[a] >= shape[a] - 1 - wc)):
-                    k = np.flatnonzero(sel)
-                    if k.size:
-                        nrm = np.zeros((k.size, d))
-                        nrm[:, a] = side
-                        nodes.append(k)
-                        normals.append(nrm)
-                        kinds.append(np.full(k.size, ws.wall_kind))
-                        mus.append(np.full(k.size, model.wall_friction))
-                        vels.append(np.zeros((k.size, d)))
+            kn, ka, ks = _ic.box_wall_constraints(self.act, shape, int(model.grid.wall_cells))
+            nrm = np.zeros((kn.size, d))
+            nrm[np.arange(kn.size), ka] = ks
+            parts.append((kn, nrm, np.full(kn.size, ws.wall_kind, np.int64),
+                          np.full(kn.size, float(model.wall_friction)), np.zeros((kn.size, d))))
         if model.colliders:
             phi = ws.node_phi.reshape(-1)[self.act]
             cid = ws.node_id.reshape(-1)[self.act]
             k = np.flatnonzero((cid >= 0) & (phi <= 0.0))
             if k.size:
-                nodes.append(k)
-                normals.append(ws.node_n.reshape(-1, d)[self.act[k]])
-                kinds.append(ws.col_kind[cid[k]])
-                mus.append(ws.col_mu[cid[k]])
-                vels.append(ws.col_vel[cid[k]])
-        if nodes:
-            self.k_node = np.concatenate(nodes)
-            self.k_n = np.concatenate(normals)
-            self.k_kind = np.concatenate(kinds).astype(np.int64)
-            self.k_mu = np.concatenate(mus)
-            self.k_vel = np.concatenate(vels)
+                parts.append((k, ws.node_n.reshape(-1, d)[self.act[k]], ws.col_kind[cid[k]].astype(np.int64),
+                              ws.col_mu[cid[k]].astype(np.float64), ws.col_vel[cid[k]].astype(np.float64)))
+        if len(parts) == 1:
+            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel = parts[0]
+        elif parts:
+            cat = [np.concatenate([q[j] for q in parts]) for j in range(5)]
+            o = np.argsort(cat[0], kind="stable")     # node order; within a node: walls, then colliders
+            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel = (np.ascontiguousarray(a[o]) for a in cat)
         else:
             self.k_node = np.zeros(0, np.int64)
             self.k_n = np.zeros((0, d))
@@ -199,58 +191,26 @@ class Problem:
             self.k_mu = np.zeros(0)
             self.k_vel = np.zeros((0, d))
         # separating constraints are active only for nodes moving into the wall
-        vrel = self.vstar[self.k_node] - self.k_vel
-        vn = (vrel * self.k_n).sum(axis=1)
-        self.k_on = (self.k_kind != SEPARATE) | (vn < 0.0)
+        sep = self.k_kind == SEPARATE
+        self.k_on = np.ones(self.k_node.size, bool)
+        if sep.any():
+            vrel = self.vstar[self.k_node[sep]] - self.k_vel[sep]
+            self.k_on[sep] = (vrel * self.k_n[sep]).sum(axis=1) < 0.0
         self._assemble_projectors()
 
     def _assemble_projectors(self):
-        d = self.d
-        on = np.flatnonzero(self.k_on)
-        kn, kk = self.k_node[on], self.k_kind[on]
-        o = np.argsort(kn, kind="stable")
-        kn, on, kk = kn[o], on[o], kk[o]
-        self.cnode, first, inv = np.unique(kn, return_index=True, return_inverse=True)
-        nc = self.cnode.size
-        rank = np.arange(kn.size) - first[inv]
-        Q = np.zeros((nc, d, d))        # orthonormal constrained directions (columns)
-        cnt = np.zeros(nc, np.int64)
-        sticky = np.zeros(nc, bool)
-        np.logical_or.at(sticky, inv, kk == STICKY)
-        vel = np.zeros((nc, d))
-        mu = np.zeros(nc)
-        np.maximum.at(mu, inv, self.k_mu[on])
-        for r in range(int(rank.max()) + 1 if rank.size else 0):
-            sel = np.flatnonzero(rank == r)
-            ci = inv[sel]
-            nrm = self.k_n[on[sel]].copy()
-            vel[ci] = np.where((np.abs(self.k_vel[on[sel]]).sum(1) > 0)[:, None], self.k_vel[on[sel]], vel[ci])
-            for q in range(d):
-                proj = np.einsum("nk,nk->n", nrm, Q[ci, :, q])
-                nrm -= proj[:, None] * Q[ci, :, q]
-            nn = np.linalg.norm(nrm, axis=1)
-            ok = (nn > 1e-6) & (cnt[ci] < d)
-            ci_ok = ci[ok]
-            Q[ci_ok, :, cnt[ci_ok]] = nrm[ok] / nn[ok, None]
-            cnt[ci_ok] += 1
-        P = np.broadcast_to(np.eye(d), (nc, d, d)).copy() - np.einsum("nik,njk->nij", Q, Q)
-        P[sticky] = 0.0
-        self.cP = P
-        self.cfix = vel - np.einsum("nij,nj->ni", P, vel)   # (I − P) v_c
-        self.cvel = vel
-        self.cmu = np.where(sticky, 0.0, mu)
-        self.csticky = sticky
+        (self.cnode, self.cP, self.cfix, self.cvel, self.cmu,
+         self.csticky) = _ic.assemble_projectors(self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel,
+                                                 self.k_on, STICKY)
 
     def project(self, r: np.ndarray) -> np.ndarray:
         """Zero the constrained components of r (n_act, d) in place and return it."""
-        if self.cnode.size:
-            r[self.cnode] = np.einsum("nij,nj->ni", self.cP, r[self.cnode])
+        _ic.project_rows(self.cnode, self.cP, r)
         return r
 
     def feasible(self, v: np.ndarray) -> np.ndarray:
         """Replace the constrained components of v by the wall's: P v + (I − P) v_c (in place)."""
-        if self.cnode.size:
-            v[self.cnode] = np.einsum("nij,nj->ni", self.cP, v[self.cnode]) + self.cfix
+        _ic.feasible_rows(self.cnode, self.cP, self.cfix, v)
         return v
 
     # --- energy and derivatives ---------------------------------------------------------------
@@ -279,9 +239,20 @@ class Problem:
         return e["inertia"] + e["elastic"] + e["viscous"]
 
     def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
-        """∂E/∂v̂ (n_act, d) [kg m/s], unprojected; with hessian=True also caches the Hessian at v."""
-        self._eval(v, 2 if hessian else 1)
+        """∂E/∂v̂ (n_act, d) [kg m/s], unprojected; with hessian=True also caches the Hessian at v
+        (for an inviscid liquid in one fused pass with the node-diagonal blocks,
+        :func:`solver.energy_elastic.liquid_grad_diag`)."""
         out = self.m[:, None] * (v - self.vstar)
+        self._diag = None
+        if hessian and self.liquid_only:
+            p, d = self.p, self.d
+            D = np.zeros((self.m.size, d, d))
+            _el.liquid_grad_diag(v, self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt,
+                                 *self.sort, out, D, self.c)
+            D[:, np.arange(d), np.arange(d)] += self.m[:, None]
+            self._diag = D
+            return out
+        self._eval(v, 2 if hessian else 1)
         _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
         return out
 
@@ -309,6 +280,8 @@ class Problem:
 
     def block_diag(self) -> np.ndarray:
         """Node-diagonal d×d blocks of the Hessian (n_act, d, d) at the cached point."""
+        if getattr(self, "_diag", None) is not None:
+            return self._diag.copy()
         p, d = self.p, self.d
         D = np.zeros((self.m.size, d, d))
         D[:, np.arange(d), np.arange(d)] = self.m[:, None]
@@ -323,13 +296,17 @@ class Problem:
         return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
 
     def pcg(self, g, Minv, tol, maxit):
-        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.energy_elastic.pcg_fused`."""
+        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.energy_elastic.pcg_fused`.
+
+        Returns (x, iterations, final velocity-error estimate [m/s]); the final residual
+        r = −g − P H P x is kept as ``self.cg_residual`` (for a quadratic E, −r is the new gradient
+        and E(v + x) − E(v) = ½ (g·x − r·x) exactly)."""
         p = self.p
-        cnode = self.cnode.astype(np.int64)
-        cP = np.ascontiguousarray(self.cP) if cnode.size else np.zeros((0, self.d, self.d))
-        return _el.pcg_fused(np.ascontiguousarray(g), self.m, Minv, cnode, cP, float(tol), int(maxit),
-                             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material,
-                             self.table, self.dt, self.U, self.V, self.Hs, self.pair, self.c, *self.sort)
+        x, it, err, self.cg_residual = _el.pcg_fused(
+            np.ascontiguousarray(g), self.m, Minv, self.cnode, self.cP, float(tol), int(maxit),
+            self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
+            self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only)
+        return x, it, err
 
     def velocity_norm(self, z: np.ndarray) -> float:
         """Mass-weighted RMS of a velocity field z (n_act, d): sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]."""
@@ -339,35 +316,14 @@ class Problem:
         """Estimated velocity error [m/s] of a residual r: the mass-weighted RMS of D⁻¹ r, D the
         projected block diagonal of the Hessian (for mass-dominated nodes this is r/m; in stiff,
         pressure-dominated directions it discounts the large stiffness, unlike |r|/m)."""
-        return self.velocity_norm(np.einsum("nij,nj->ni", Minv, r))
+        z = np.empty_like(r)
+        _ig.apply_blocks(Minv, r, z)
+        return self.velocity_norm(z)
 
     def preconditioner(self):
-        """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)."""
-        D = self.block_diag()
-        if self.cnode.size:
-            P = self.cP
-            Dc = np.einsum("nij,njk,nkl->nil", P, D[self.cnode], P)
-            Dc += np.broadcast_to(np.eye(self.d), P.shape) - P
-            D[self.cnode] = Dc
-        Minv = _inv_blocks(D)
-        if self.cnode.size:
-            Minv[self.cnode] = np.einsum("nij,njk,nkl->nil", self.cP, Minv[self.cnode], self.cP)
-        return Minv
-
-
-def _inv_blocks(A: np.ndarray) -> np.ndarray:
-    """Inverse of each 2×2 or 3×3 block of A (n, d, d) by cofactors (vectorised, no LAPACK call)."""
-    if A.shape[1] == 2:
-        a, b, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
-        det = a * d - b * c
-        out = np.empty_like(A)
-        out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d, -b, -c, a
-        return out / det[:, None, None]
-    c0 = np.cross(A[:, 1], A[:, 2])
-    c1 = np.cross(A[:, 2], A[:, 0])
-    c2 = np.cross(A[:, 0], A[:, 1])
-    det = (A[:, 0] * c0).sum(axis=1)
-    return np.stack([c0, c1, c2], axis=2) / det[:, None, None]
+        """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)
+        (:func:`solver.implicit_constraints.block_jacobi_inverse`)."""
+        return _ic.block_jacobi_inverse(self.block_diag(), self.cnode, self.cP)
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
@@ -400,18 +356,26 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
 
     ``trace``, when given, receives E at the start and at every accepted Newton iterate (tests).
     Raises :class:`SolveFailure` on non-finite values, a failed line search or the iteration cap.
+
+    Quadratic E (``prob.quadratic``: liquids and viscosity only): the full CG step is checked without
+    re-evaluating E, by the exact decrease E(v + x) − E(v) = ½ (g·x − r·x) from the CG residual r,
+    and the new projected gradient is −r; the line search (and the energy evaluations) run only when
+    that decrease is not negative and finite. The unprojected gradient, which the separating walls
+    and friction need, is evaluated only when the scene has such constraints.
     """
     model = prob.model
     atol = model.newton_tol * model.grid.dx / prob.dt
     tol = None
     v = prob.feasible(prob.vstar.copy() if prob.corr is None else prob.vstar + prob.corr)
-    E = prob.energy(v)
+    E = None if (prob.quadratic and trace is None) else prob.energy(v)   # lazily where not needed
     if trace is not None:
         trace.append(E)
     newton = cg = 0
     err0 = err_prev = None
     eta_prev = model.cg_forcing
     releases = 0
+    need_full = bool(prob.k_node.size) and bool((prob.k_kind == SEPARATE).any() or (prob.k_mu > 0).any())
+    gfull = None
     while True:
         while True:
             gfull = prob.gradient(v, hessian=True)
@@ -447,6 +411,25 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             if not (slope < 0.0 and math.isfinite(slope)):
                 raise SolveFailure(f"no descent direction at Newton iteration {newton} "
                                    f"(g·δ = {slope:.3g}, residual {err:.3g} m/s)")
+            if prob.quadratic:
+                r = prob.cg_residual
+                dE = 0.5 * (slope - float((r * dv).sum()))
+                if dE < 0.0 and math.isfinite(dE) and math.isfinite(cg_err):
+                    v = v + dv
+                    newton += 1
+                    err_prev = err
+                    if E is not None:
+                        E += dE
+                    if trace is not None:
+                        trace.append(prob.energy(v))
+                    if cg_err <= tol:
+                        # the CG residual is the new projected gradient: converged without re-evaluating
+                        err, g = cg_err, -r
+                        gfull = prob.gradient(v) if need_full else None
+                        break
+                    continue
+                if E is None:
+                    E = prob.energy(v)
             alpha = 1.0
             for _ in range(40):
                 vt = v + alpha * dv
@@ -464,13 +447,6 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             err_prev = err
             if trace is not None:
                 trace.append(E)
-            if prob.quadratic and alpha == 1.0 and cg_err <= tol:
-                # E is quadratic: the full CG step solved the Newton system, so the CG residual is the
-                # new gradient's; only the (cheap, unpreconditioned) gradient is needed for the walls
-                err = cg_err
-                gfull = prob.gradient(v)
-                g = prob.project(gfull.copy())
-                break
         # separating walls: release nodes whose wall reaction would be tensile
         if releases >= 4:
             break
@@ -524,13 +500,13 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
     ws.resize(p.n)
     g = model.grid
     d = g.dim
-    out = g.outside(p.x)
-    if out.size:
-        i = int(out[0])
+    if transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape) >= 0:
+        out = g.outside(p.x)
+        i = int(out[0]) if out.size else int(transfer.first_outside(p.x, ws.origin, 1.0 / g.dx, ws.shape))
         lo, hi = g.interior_bounds()
-        raise StepFailure(f"{out.size} particle(s) left the simulation domain at t = {t:.6g} s, first id "
-                          f"{int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
-                          "enable walls or enlarge the domain")
+        raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, "
+                          f"first id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. "
+                          f"{hi.tolist()}); enable walls or enlarge the domain")
     prob = Problem(model, p, dt, t, ws)
     v, rep = solve(prob)
     if report is not None:

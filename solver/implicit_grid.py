@@ -169,3 +169,15 @@ def scatter_weighted(mass, f, idx, w, order, starts, blocks, color_ptr, out):
                     ww = w[p, s] * mass[p]
                     for a in range(d):
                         out[i, a] += ww * f[p, a]
+
+
+@njit(cache=True)
+def apply_blocks(A, r, out):
+    """out_i = A_i r_i for node blocks A (n, d, d) and a node field r (n, d) (e.g. the preconditioner)."""
+    n, d = r.shape
+    for i in range(n):
+        for a in range(d):
+            acc = 0.0
+            for b in range(d):
+                acc += A[i, a, b] * r[i, b]
+            out[i, a] = acc
