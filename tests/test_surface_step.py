@@ -233,10 +233,24 @@ def test_implicit_cube_drop_in_3d(fix, factor):
 
 def test_static_drop_laplace_pressure_2d():
     """A disc of radius R = 10 dx in zero gravity, backward Euler at 10 × the capillary limit: the
-    mean pressure −λ (J − 1) of the inner particles (r < R/2) is the Laplace jump k/R (R the contour's
-    mean radius) within 3 % (measured +2.0 % after 5 steps; at R = 16 dx it wanders between −0.3 % and
-    +2.2 % over 3 s while the per-particle J noise grows, see the report), and the parasitic velocity
-    stays below 1 % of the capillary velocity sqrt(k/(ρR))."""
+    drop's mean pressure p̄ = Σ V p / Σ V (V = V⁰J the particle volumes, p = −λ (J − 1)) is the Laplace
+    jump k/R (R the contour's mean radius) within 2 % on every step after the start-up transient
+    (steps 3–8), and the parasitic velocity stays below 2 % of the capillary velocity sqrt(k/(ρR)).
+
+    Why the mean over the whole drop and not over the inner particles: the per-particle pressure is
+    not a well-defined field in MPM. Its spread is as large as k/R itself (measured std 1.08 k/R at
+    r < 7 dx after 8 steps) and sits almost entirely in the null space of the grid force
+    f_i = Σ_p V_p p_p ∇N_i(x_p) (4 particles per cell, 2 force components per node): the RMS interior
+    nodal force of the actual pressure is 2.3e-4 N against 9.4e-2 N for the same deviations shuffled
+    over the particles. Nothing restores that pattern, so a sub-region mean (the earlier r < R/2: +2.0 %
+    on step 5, drifting to +2.4 % by step 20) measures the noise. The level of the pressure is fixed
+    only by the discrete virtual work of a uniform dilation v = εx (represented exactly by the
+    quadratic B-splines): 2 Σ V p = k Σ_r dA_r, i.e. p̄ = k P/(2V), which is the 2D Laplace law for
+    the drop as a whole. Measured (steps 3–8): p̄ R/k − 1 = −1.24 … −1.30 % against the contour radius
+    (−0.58 … −0.64 % against the volume radius sqrt(V/π)); this is p̄ = k R_c/R_V² with the contour
+    0.067 dx inside the particle volume (R_c = 0.9933 R_V, the level-set offset); step 1 −2.0 %,
+    step 2 −0.8 % (start-up transient). The inner-particle mean is printed for comparison only.
+    """
     from solver import implicit_surface
 
     dx = 1.0 / 64
@@ -250,18 +264,25 @@ def test_static_drop_laplace_pressure_2d():
     model = Model(grid, materials=(Material(bulk=lam, viscosity=1.0),), gravity=(0.0, 0.0), walls=None)
     dt = 10 * capillary_dt(1000.0, dx, k)
     t = 0.0
-    for i in range(5):
+    errs, errs_vol, errs_inner = [], [], []
+    for i in range(8):
         p, info = implicit_surface.step(model, p, dt, t, k)
         t += dt
-    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
-    S = info["surface"]
-    Rs = np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA)
-    inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
-    dp = float(np.mean(-lam * (p.J[inner] - 1.0)))
+        com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+        S = sample_surface(p.x, dx, anchor=np.zeros(2))
+        Rs = np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA)
+        V = p.vol0 * p.J
+        pr = -lam * (p.J - 1.0)
+        dp = float(np.average(pr, weights=V))
+        errs.append(dp * Rs / k - 1.0)
+        errs_vol.append(dp * np.sqrt(V.sum() / np.pi) / k - 1.0)
+        inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
+        errs_inner.append(float(pr[inner].mean()) * Rs / k - 1.0)
     v_cap = np.sqrt(k / (1000.0 * R))
-    print(f"Laplace: mean inner pressure {dp:.4f} Pa vs k/R {k / Rs:.4f} Pa ({dp * Rs / k - 1:+.2%}); "
-          f"parasitic max speed {info['max_speed']:.2e} m/s = {info['max_speed'] / v_cap:.2%} of sqrt(k/(rho R))")
-    assert dp == pytest.approx(k / Rs, rel=0.03)
+    print(f"Laplace 2D, mean pressure vs k/R per step: contour R {np.round(errs, 4)}, volume R "
+          f"{np.round(errs_vol, 4)}; inner-particle mean (not asserted) {np.round(errs_inner, 4)}; "
+          f"parasitic max speed {info['max_speed'] / v_cap:.2%} of sqrt(k/(rho R))")
+    assert np.abs(errs[2:]).max() < 0.02
     assert info["max_speed"] < 0.02 * v_cap
 
 
