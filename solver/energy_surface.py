@@ -27,7 +27,28 @@ Hessian, per surface particle in the variables a (2) or (a1, a2) (6), chained th
 X is indefinite, so in 3D the 6 × 6 block is projected onto the PSD cone (eigenvalues clamped at zero,
 the per-element definiteness fix of DESIGN.md section 3) unless ``project=False``; the projected
 Hessian-vector product is then the one of an SPD Newton system. ``project`` may also name another
-fix: "clamp" (= True), "abs" (negative eigenvalues flipped), "gauss-newton" (X dropped), "none".
+fix: "clamp" (= True), "abs" (negative eigenvalues flipped), "gauss-newton" (X dropped), "none", or
+"convex", which replaces the energy itself (below).
+
+**Convex surrogate (3D, "convex").** With A = [a1 a2] = F̂ [t1 t2] (3 × 2, singular values σ1, σ2):
+
+    ψ̃_r = k_r dA_r ((σ1 + σ2)/2)² = k_r dA_r (|a1|² + |a2|² + 2 |a1 × a2|)/4
+        = k_r dA_r [σ1 σ2 + (σ1 − σ2)²/4]                          ≥ ψ_r = k_r dA_r σ1 σ2
+
+(the mean of the Dirichlet and the area energies). It is convex in A (the square of the nuclear norm),
+so Ψ̃_σ(v̂) is convex and its exact Hessian, ½ (area Hessian) + ½ k dA I₆, is PSD with no eigenvalue
+fix: Newton keeps its quadratic convergence. It equals the area for isotropic in-plane stretch, has
+the same gradient as the area at F̂ = I (so the explicit force is unchanged) and the same curvature for
+normal tilting; the difference is a penalty k dA (σ1 − σ2)²/4 on the in-plane deviatoric stretch of the
+step, O(dt² |∇v̂|²) like the area error of the linear map F̂ = I + dt ∇v̂ itself (a surface viscosity of
+order k dt). Why it is needed: that linear map loses area under an in-plane shear, |a1 × a2| = 1 − ε²
+for a1 = t1 + ε t2, a2 = t2 + ε t1 (X above; a continuous flow would keep it), so at F̂ ≈ I the exact
+Ψ_σ has negative curvature ≈ −k dA dt²|∇N|² per node, which outweighs the node mass ρ dx³ once
+k dt²/(ρ dx³) ≳ 1, i.e. beyond ~2.5 × the capillary limit dt_c = sqrt(ρ dx³/(2π k)). The incremental
+potential's minimiser then folds the surface (measured on a cube of 8 dx, dt = 100 dt_c: local area
+ratios |cof(F̂) n| down to 6e-6, Ψ_σ 0.33 → 0.047 J, nodes moving > 100 cells); with clamped
+eigenvalues Newton slides along these directions until its iteration cap. Since ψ̃ ≥ ψ with equality
+at v̂ = 0, minimising E with Ψ̃_σ still bounds the exact incremental potential: E_exact(v̂) ≤ E(0).
 
 Ψ_σ depends on v̂ only through F̂, which is invariant to a uniform shift of v̂ (Σ_i ∇N_i = 0) and
 rotates with a rigid rotation of x̂: the force −∂Ψ/∂x̂ conserves linear and angular momentum on the
@@ -282,13 +303,17 @@ def _skew(M, r0, c0, s, x0, x1, x2):
 def _block3(a0, a1, a2, b0, b1, b2, wk, project, Hr):
     """Hr (6, 6) = ∂²(wk |a × b|)/∂(a, b)² with the definiteness fix ``project``: 0 none (exact),
     1 negative eigenvalues clamped to 0, 2 negative eigenvalues flipped (|λ|), 3 Gauss-Newton (the
-    indefinite X term dropped)."""
+    indefinite X term dropped); 4 the exact Hessian of the convex surrogate
+    wk (|a|² + |b|² + 2 |a × b|)/4 (:data:`CONVEX`), i.e. ½ the area Hessian + ½ wk I₆ (PSD)."""
     w0 = a1 * b2 - a2 * b1
     w1 = a2 * b0 - a0 * b2
     w2 = a0 * b1 - a1 * b0
     lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     if lw <= 0.0:
         Hr[:, :] = 0.0
+        if project == 4:
+            for x in range(6):
+                Hr[x, x] = 0.5 * wk
         return
     h = (w0 / lw, w1 / lw, w2 / lw)
     M = np.zeros((3, 6))
@@ -314,6 +339,12 @@ def _block3(a0, a1, a2, b0, b1, b2, wk, project, Hr):
     for x in range(6):
         for y in range(6):
             Hr[x, y] += X[x, y]
+    if project == 4:  # convex surrogate: ½ (exact area Hessian) + ½ wk I₆ (the Dirichlet part)
+        for x in range(6):
+            for y in range(6):
+                Hr[x, y] *= 0.5
+            Hr[x, x] += 0.5 * wk
+        return
     if project == 1 or project == 2:
         lam, Q = np.linalg.eigh(Hr.copy())
         if lam[0] < 0.0:
@@ -420,7 +451,8 @@ def hvp_3d(s, n, H, origin, dx, dt, dv, out):
                         out[bx + i, by + j, bz + k, c] += y[c] * e1 + y[3 + c] * e2
 
 
-PROJECT_MODES = {"none": 0, "clamp": 1, "abs": 2, "gauss-newton": 3}
+PROJECT_MODES = {"none": 0, "clamp": 1, "abs": 2, "gauss-newton": 3, "convex": 4}
+CONVEX = 4  # kernel code of the convex surrogate energy (module docstring, "Convex surrogate")
 
 
 def project_mode(project) -> int:
@@ -484,16 +516,27 @@ def surface_eval(L, n, wk, dt, want, project, psi, S, H):
             w1 = a2 * b0 - a0 * b2
             w2 = a0 * b1 - a1 * b0
             lw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-            psi[r] = wk[r] * lw
+            cvx = project == CONVEX
+            if cvx:   # wk (|a1|² + |a2|² + 2 |a1 × a2|)/4 = wk ((σ1 + σ2)/2)²
+                psi[r] = wk[r] * (0.5 * lw + 0.25 * (a0 * a0 + a1 * a1 + a2 * a2 + b0 * b0 + b1 * b1 + b2 * b2))
+            else:
+                psi[r] = wk[r] * lw
             if want >= 2:
                 _block3(a0, a1, a2, b0, b1, b2, wk[r], project, H[r])
-            if want >= 1 and lw > 0.0:
-                h0 = w0 / lw
-                h1 = w1 / lw
-                h2 = w2 / lw
+            if want >= 1 and (lw > 0.0 or cvx):
                 c = dt * wk[r]
-                g1 = (b1 * h2 - b2 * h1, b2 * h0 - b0 * h2, b0 * h1 - b1 * h0)
-                g2 = (h1 * a2 - h2 * a1, h2 * a0 - h0 * a2, h0 * a1 - h1 * a0)
+                if lw > 0.0:
+                    h0 = w0 / lw
+                    h1 = w1 / lw
+                    h2 = w2 / lw
+                    g1 = (b1 * h2 - b2 * h1, b2 * h0 - b0 * h2, b0 * h1 - b1 * h0)
+                    g2 = (h1 * a2 - h2 * a1, h2 * a0 - h0 * a2, h0 * a1 - h1 * a0)
+                else:
+                    g1 = (0.0, 0.0, 0.0)
+                    g2 = (0.0, 0.0, 0.0)
+                if cvx:
+                    g1 = (0.5 * (g1[0] + a0), 0.5 * (g1[1] + a1), 0.5 * (g1[2] + a2))
+                    g2 = (0.5 * (g2[0] + b0), 0.5 * (g2[1] + b1), 0.5 * (g2[2] + b2))
                 tp = (p0, p1, p2)
                 tq = (q0, q1, q2)
                 for x in range(3):
@@ -733,6 +776,8 @@ class SurfaceEnergy:
             raise InputError(f"grid shape {grid_shape} does not match {d}D surface particles")
         self.dt = float(dt)
         self.project = project_mode(project)
+        if self.project == CONVEX:
+            raise InputError("the convex surrogate is a per-point SurfaceTerm energy; SurfaceEnergy is the area")
         self.dim = d
         self.H = None
         self._check_inside()
