@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from solver.errors import InputError, StepFailure
-from solver.state import Collider, GridSpec, Material, Model, Particles
+from solver.state import Collider, GridSpec, Material, Model, Particles, StepStats
 
 from . import emit as emitlib
 from . import vdb as vdbio
@@ -238,7 +238,8 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         model = build_model(scene, desc, colliders.at(f - 1))
         wall = time.perf_counter()
         try:
-            st = advance(model, p, t0, t1, threads)
+            # nothing to step before an emitter's first particles (both integrators reject an empty set)
+            st = advance(model, p, t0, t1, threads) if p.n else StepStats()
         except StepFailure as exc:
             raise SimulationError(f"simulate frame {f} ({t0:.4g}-{t1:.4g} s): {exc}") from None
         except InputError as exc:

@@ -185,7 +185,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     stats = stats if stats is not None else StepStats()
     p = particles
     if p.n == 0:
-        return stats
+        raise InputError("the particle set is empty: nothing to advance (emit particles first)")
     ws = Workspace(model, p.n, p.x.dtype)
     order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
     p.permute(order)

@@ -364,6 +364,20 @@ def test_inflow_emitter_adds_particles_over_its_frames_with_stable_ids(tmp_path)
     np.testing.assert_allclose(v, np.tile([0, 0, -1.0], (len(v), 1)))
 
 
+def test_inflow_emitter_starting_after_the_first_frame_bakes_empty_frames(tmp_path):
+    scene = tiny_scene(str(tmp_path), frames="1001-1004")
+    text = open(scene).read().replace('box = [0.1, 0.1, 0.1, 0.22, 0.22, 0.3]',
+                                      'box = [0.16, 0.16, 0.22, 0.24, 0.24, 0.3]\nmode = "inflow"\n'
+                                      'velocity = [0.0, 0.0, -1.0]\nstart_frame = 1003\nend_frame = 1004')
+    open(scene, "w").write(text)
+    cache = str(tmp_path / "cache")
+    bake(load_scene(scene), BakeOptions(cache=cache, threads=1))
+    stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
+    pts = UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles"))
+    n = [len(pts.GetIdsAttr().Get(f) or []) for f in range(1001, 1005)]
+    assert n[0] == n[1] == 0 and 0 < n[2] < n[3], n
+
+
 def test_force_reruns_the_stage_and_everything_after(baked, tmp_path):
     scene, cache = copy_cache(baked, tmp_path)
     ref = contents(cache)

@@ -186,6 +186,9 @@ def test_bad_material_and_time_arguments_are_named():
         advance(Model(grid), p, 0.1, 0.1)
     with pytest.raises(InputError, match=r"t1 > t0"):
         advance(Model(grid), p, 0.0, float("nan"))
+    # an empty set is an error for both integrators (the pipeline skips frames before an emitter starts)
+    with pytest.raises(InputError, match=r"particle set is empty"):
+        advance(Model(grid), Particles.create(np.zeros((0, 2)), 1000.0, vol0=1e-4), 0.0, 0.01)
 
 
 def test_particle_leaving_the_domain_mid_run_stops_with_its_id():
