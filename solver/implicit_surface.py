@@ -109,6 +109,29 @@ class SurfaceProblem(Problem):
         return x, it, err
 
 
+def solve_surface(prob: SurfaceProblem, trace: list | None = None) -> tuple:
+    """:func:`solver.implicit.solve`, then — with no wall or collider constraints — the exact
+    minimisation of E along the uniform translation v̂ → v̂ + c (returns (v̂, report) as solve does).
+
+    Only the inertia depends on a uniform shift (Ψ_σ, elastic and viscous energies see ∇v̂ only, and
+    Σ_i ∇N_i = 0), so c = −Σ_i g_i / Σ_i m_i [m/s] with g = ∂E/∂v̂, which makes Σ_i m_i (v̂_i − v_i*) =
+    −Σ_i f_i^internal = 0: the step conserves linear momentum to round-off and E can only fall. The
+    Newton stopping rule cannot see this error: it measures D⁻¹ g with D the Hessian's block diagonal,
+    and at large steps D_i/m_i ~ λ dt²/(ρ dx²) + k dt²/(ρ dx³) ≫ 1 (measured median 1.2e5 at dt = 100 × the
+    capillary limit, dx = 1/32, λ = 1e4 Pa), so the net force Σ g was 20 × tol Σ m at convergence.
+    ``report["translation"]`` is |c| [m/s].
+    """
+    v, rep = solve(prob, trace)
+    c = np.zeros(prob.d)
+    if prob.cnode.size == 0:
+        c = -prob.gradient(v).sum(axis=0) / prob.mass_total
+        v = v + c[None, :]
+        if trace is not None:
+            trace.append(prob.energy(v))
+    rep["translation"] = float(np.linalg.norm(c))
+    return v, rep
+
+
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
          opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp"):
     """One backward-Euler step with surface tension; returns (new Particles, info dict).
@@ -142,7 +165,7 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
         ws = ImplicitWorkspace(model, q.n, q.x.dtype)
     ws.resize(q.n)
     prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix)
-    v, rep = solve(prob)
+    v, rep = solve_surface(prob)
     if report is not None:
         report.update(rep)
     parts = prob.energy_parts(v)
