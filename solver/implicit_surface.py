@@ -11,6 +11,25 @@ scatter kernels of :mod:`solver.energy_surface`), the PSD-projected 3D blocks in
 their node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
 so Newton iterates with the integrator's line search and forcing terms.
 
+The liquid's pressure geometric term (:meth:`SurfaceProblem._pressure_geometric`). The integrator
+linearises the volume ratio, Ĵ = J (1 + dt tr L̂), L̂ = ∇v̂, which drops the second-order part of
+det(I + dt L̂). Under surface tension that part carries the O(1) Laplace pressure p = −λ (J − 1), and
+it is what cancels the surface energy's own second-order loss: for the l = 2 mode v̂ = a G x of a ball
+(G = diag(−1, −1, 2)) the area of the linearly mapped sphere changes by −(8π/5) R² (dt a)² (the map
+I + dt a G loses volume 3 (dt a)²), and only with the pressure's 3 p V (dt a)² = 8π k R² (dt a)² does
+the step's incremental stiffness become the mode's (32π/5) k R². Without it the implicit part of the
+capillary force has the wrong sign: the oscillation grew (fitted e-folding rate −0.039 /s instead of
+backward Euler's +0.17 /s) and its frequency was 0.6–1.1 % lower than atan(ω dt)/dt of the explicit
+(semi-discrete) value at R = 6–8 cells, ω₀ dt = 0.125 (``docs/validation/surface_tension.md``). The term
+
+    Ψ_p(v̂) = −Σ_p V_p p_p [det(I + dt L̂_p) − 1 − dt tr L̂_p],   V_p = V⁰_p J_p, p_p = −λ (J_p − 1),
+
+(pressure frozen at the start of the step) is added to E; it vanishes with its gradient at v̂ = 0, so
+static equilibria are unchanged. Its Hessian is indefinite (−V p [(tr dL)² − tr(dL²)] at F̂ = I); the
+Hessian-vector product uses its PSD part V p dt² |dev sym dL|² (exact for traceless strains, the l = 2
+mode; the dropped rotation/dilation parts are O(p/λ) next to the elastic term), so Newton stays a
+descent method on the exact E.
+
 One step (:func:`step`): surface particles → conservative split → P2G + Newton solve on the split
 state → G2P → merge → collider / wall projections.
 """
@@ -21,6 +40,7 @@ import math
 import numpy as np
 
 from . import transfer
+from . import implicit_grid as _ig
 from .energy_surface import SurfaceTerm, surface_gather, surface_scatter, surface_stencil
 from .errors import StepFailure
 from .explicit import project_out_of_colliders
@@ -35,7 +55,8 @@ class SurfaceProblem(Problem):
     """:class:`solver.implicit.Problem` plus Ψ_σ of the surface particles ``surf``."""
 
     def __init__(self, model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
-                 surf: SurfaceParticles, project: bool = True, surface_fix="clamp"):
+                 surf: SurfaceParticles, project: bool = True, surface_fix="clamp",
+                 pressure_geometric: bool = True):
         super().__init__(model, p, dt, t, ws, project)
         g = model.grid
         d = g.dim
@@ -51,6 +72,41 @@ class SurfaceProblem(Problem):
         ws.node_idx[self.act] = -1
         self._Ls = np.empty((R, d, d))
         self.quadratic = False
+        # V_p p_p [J] of the liquid particles for the pressure geometric term (module docstring)
+        liquid = self.table[p.material, 3] < 0.5
+        self.w_geo = (np.where(liquid, p.vol0 * p.J * (-self.table[p.material, 1] * (p.J - 1.0)), 0.0)
+                      if pressure_geometric else None)
+        self._Lp = np.empty((p.n, d, d)) if pressure_geometric else None
+
+    def _pressure_geometric(self, v, want):
+        """Ψ_p(v) [J] (module docstring) and, when ``want``, its stress ∂Ψ_p/∂L̂ (N, d, d) [J s]
+        = −V p dt (cof(I + dt L̂) − I)."""
+        _ig.gather_grad(v, self.idx, self.gw, self._Lp)
+        d, dt = self.d, self.dt
+        F = np.eye(d)[None] + dt * self._Lp
+        q = np.linalg.det(F) - 1.0 - dt * np.trace(self._Lp, axis1=1, axis2=2)
+        e = -float((self.w_geo * q).sum())
+        if not want:
+            return e, None
+        if d == 2:
+            cof = np.stack([np.stack([F[:, 1, 1], -F[:, 1, 0]], -1), np.stack([-F[:, 0, 1], F[:, 0, 0]], -1)], 1)
+        else:
+            cof = np.empty_like(F)
+            cof[:, :, 0] = np.cross(F[:, :, 1], F[:, :, 2])
+            cof[:, :, 1] = np.cross(F[:, :, 2], F[:, :, 0])
+            cof[:, :, 2] = np.cross(F[:, :, 0], F[:, :, 1])
+        cof -= np.eye(d)[None]
+        return e, np.ascontiguousarray(-(self.w_geo * dt)[:, None, None] * cof)
+
+    def _pressure_geometric_hvp(self, dv):
+        """PSD part of the Hessian of Ψ_p applied to dv, as a stress (N, d, d): V p dt² dev sym dL."""
+        _ig.gather_grad(dv, self.idx, self.gw, self._Lp)
+        d = self.d
+        sym = 0.5 * (self._Lp + self._Lp.transpose(0, 2, 1))
+        tr = np.trace(sym, axis1=1, axis2=2) / d
+        for a in range(d):
+            sym[:, a, a] -= tr
+        return np.ascontiguousarray((np.maximum(self.w_geo, 0.0) * self.dt ** 2)[:, None, None] * sym)
 
     def _surface(self, v, want):
         surface_gather(v, self.s_idx, self.s_gw, self._Ls)
@@ -60,6 +116,8 @@ class SurfaceProblem(Problem):
         """{"inertia", "elastic", "viscous", "surface"} contributions to E(v) [J]."""
         e = super().energy_parts(v)
         e["surface"] = self._surface(v, 0)
+        if self.w_geo is not None:
+            e["pressure_geometric"] = self._pressure_geometric(v, 0)[0]
         return e
 
     def energy(self, v: np.ndarray) -> float:
@@ -69,12 +127,16 @@ class SurfaceProblem(Problem):
         out = super().gradient(v, hessian)
         self._surface(v, 2 if hessian else 1)
         surface_scatter(self.term.S, self.s_idx, self.s_gw, out)
+        if self.w_geo is not None:
+            _ig.scatter_stress(self._pressure_geometric(v, 1)[1], self.idx, self.gw, *self.sort, out)
         return out
 
     def hessp(self, dv: np.ndarray) -> np.ndarray:
         out = super().hessp(dv)
         surface_gather(dv, self.s_idx, self.s_gw, self._Ls)
         surface_scatter(self.term.hvp(self._Ls), self.s_idx, self.s_gw, out)
+        if self.w_geo is not None:
+            _ig.scatter_stress(self._pressure_geometric_hvp(dv), self.idx, self.gw, *self.sort, out)
         return out
 
     def block_diag(self) -> np.ndarray:
@@ -133,7 +195,8 @@ def solve_surface(prob: SurfaceProblem, trace: list | None = None) -> tuple:
 
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
-         opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp"):
+         opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp",
+         pressure_geometric: bool = True):
     """One backward-Euler step with surface tension; returns (new Particles, info dict).
 
     k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
@@ -141,6 +204,8 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     "convex": the convex surrogate energy of :mod:`solver.energy_surface` (exact PSD Hessian; the one
     that converges at large steps in 3D: 4–5 Newton iterations at dt = 3–100 × the capillary limit on
     a cube of 8 dx, where "clamp" needs 7, 24 and fails at 30 ×; 2D is convex and unaffected).
+    pressure_geometric : add the liquid pressure's second-order volume term Ψ_p (module docstring;
+    False only to measure what it changes).
     info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at
     the solution [J]); a constant k == 0 runs :func:`solver.implicit.step` with no surface work. Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
     solve fails.
@@ -164,7 +229,8 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     if ws is None:
         ws = ImplicitWorkspace(model, q.n, q.x.dtype)
     ws.resize(q.n)
-    prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix)
+    prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix,
+                          pressure_geometric=pressure_geometric)
     v, rep = solve_surface(prob)
     if report is not None:
         report.update(rep)

@@ -204,12 +204,15 @@ def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fix,factor", [("clamp", 3.0), ("gauss-newton", 10.0)])
+@pytest.mark.parametrize("fix,factor", [("clamp", 3.0), ("gauss-newton", 10.0), ("convex", 10.0),
+                                        ("convex", 100.0)])
 def test_implicit_cube_drop_in_3d(fix, factor):
     """3D backward Euler with a definiteness-fixed surface Hessian: the cube rounds (spread 0.109 →
     < 0.02) with momentum zero to the Newton tolerance. Newton iterations of the first step
-    (measured): clamped eigenvalues 7 at dt = 3 × the capillary limit, 24 at 10 ×; Gauss-Newton (X
-    dropped) 6 / 13; flipped eigenvalues (|λ|) 11 / 46."""
+    (measured): clamped eigenvalues 7 at dt = 3 × the capillary limit, 24 at 10 ×, the cap of 100 at
+    30 × and 100 × (the surface folds, see :mod:`solver.energy_surface`); Gauss-Newton (X dropped)
+    6 / 13; flipped eigenvalues (|λ|) 11 / 46; the convex surrogate energy ("convex") 4 / 4, 4 at
+    30 ×, 5 at 100 ×."""
     from solver import implicit_surface
 
     dx = 1.0 / 32
@@ -222,7 +225,7 @@ def test_implicit_cube_drop_in_3d(fix, factor):
                   newton_max_iter=100)
     dt = factor * capillary_dt(1000.0, dx, 1.0)
     t = 0.0
-    for i in range(int(12 / factor)):
+    for i in range(int(12 / factor) or 2):   # two steps at 100 ×
         p, info = implicit_surface.step(model, p, dt, t, 1.0, surface_fix=fix)
         t += dt
     S = sample_surface(p.x, dx, per_cell=True)
@@ -310,7 +313,8 @@ def test_no_surface_tension_skips_the_surface_work():
 def test_oscillating_drop_2d_frequency():
     """2D drop R = 10 dx, k = 1 N/m, η = 0, started with the n = 2 potential flow v = A (x, −y):
     the oscillation of Σ m (x² − y²) has ω within 2 % of the backward-Euler value atan(ω₀ dt)/dt,
-    ω₀² = (n³ − n) k/(ρR³) (measured −1.6 % at dt = 0.1 s = 4 × the capillary limit)."""
+    ω₀² = (n³ − n) k/(ρR³) (measured −1.54 % at dt = 0.1 s = 4 × the capillary limit; −1.6 % before
+    the pressure geometric term of solver.implicit_surface)."""
     from solver import implicit_surface
 
     dx = 1.0 / 64
@@ -407,3 +411,61 @@ def test_static_drop_laplace_pressure_3d():
     print(f"3D Laplace relative errors per step {np.round(errs, 4)}; parasitic speeds {np.array(speeds)}")
     assert np.abs(errs[3:]).max() < 0.02
     assert speeds[-1] < speeds[0] and speeds[-1] < 0.05 * np.sqrt(k / (1000.0 * R))
+
+
+def _pressurised_disc_problem(pressure_geometric, R_cells=10, lam=1e4, k=1.0):
+    """SurfaceProblem of a disc of R = R_cells dx at its Laplace compression J = 1 − k/(Rλ), at rest."""
+    from solver import implicit_surface
+    from solver.implicit import ImplicitWorkspace
+    from solver.resample import split
+
+    dx = 1.0 / 64
+    n = 2 * R_cells + 12
+    grid = GridSpec((0.0, 0.0), dx, (n, n))
+    R = R_cells * dx
+    c = np.full(2, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
+    p.J[:] = 1.0 - k / (R * lam)
+    model = Model(grid, materials=(Material(bulk=lam, viscosity=0.0),), gravity=(0.0, 0.0), walls=None)
+    surf = sample_surface(p.x, dx, k=k, anchor=np.zeros(2))
+    q, _ = split(p, surf.s, surf.parent, dx)
+    ws = ImplicitWorkspace(model, q.n)
+    dt = 4 * capillary_dt(1000.0, dx, k)
+    prob = implicit_surface.SurfaceProblem(model, q, dt, 0.0, ws, surf, pressure_geometric=pressure_geometric)
+    nodes = np.stack(np.unravel_index(prob.act, tuple(ws.shape)), 1) * dx + np.asarray(ws.origin)
+    Rs = np.average(np.linalg.norm(surf.s - c, axis=1), weights=surf.dA)
+    return prob, nodes - c, Rs, dt, k
+
+
+def test_pressure_geometric_term_gives_the_mode_its_incremental_stiffness():
+    """The step's incremental stiffness of the n = 2 mode v̂ = a G x, G = diag(1, −1), of a disc at its
+    Laplace pressure. The linear map I + dt a G loses area (det = 1 − h², h = dt a), so the contour's
+    length grows only by π R h²/2, a third of the area-preserving ellipse's 3π R h²/2; the pressure's
+    second-order volume term (solver.implicit_surface, Ψ_p = −Σ V p (det F̂ − 1 − tr(F̂ − I))) adds the
+    missing π k R h². Checked: d²(Ψ_σ + Ψ_p)/dh² = 3π k R within 3 % with the term, ≈ π k R (within
+    10 %) without; and the gradient of the full E matches its finite difference."""
+    out = {}
+    for geo in (True, False):
+        prob, xn, Rs, dt, k = _pressurised_disc_problem(geo)
+        G = np.diag([1.0, -1.0])
+        mode = xn @ G.T
+
+        def E(h):
+            v = prob.vstar + (h / dt) * mode
+            e = prob.energy_parts(v)
+            return e["surface"] + e.get("pressure_geometric", 0.0)
+
+        hh = 2e-3
+        out[geo] = (E(hh) - 2 * E(0.0) + E(-hh)) / hh ** 2 / (np.pi * k * Rs)
+        if geo:
+            rng = np.random.default_rng(1)
+            v = prob.vstar + 0.01 * rng.normal(size=prob.vstar.shape)
+            dv = rng.normal(size=v.shape) * 1e-3
+            g = prob.gradient(v)
+            eps = 1e-3
+            fd = (prob.energy(v + eps * dv) - prob.energy(v - eps * dv)) / (2 * eps)
+            assert float((g * dv).sum()) == pytest.approx(fd, rel=1e-5)
+    print(f"n = 2 incremental stiffness / (pi k R): with the pressure term {out[True]:.4f}, without {out[False]:.4f}")
+    assert out[True] == pytest.approx(3.0, rel=0.03)
+    assert out[False] == pytest.approx(1.0, rel=0.1)
