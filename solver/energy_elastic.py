@@ -358,13 +358,14 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
 
 @njit(cache=True)
 def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
-              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only):
+              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only, xp, origin, dx, idx32):
     """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
 
     g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses; Minv : (n_act, d, d) the
     projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
     projectors. H v = m v + :func:`hessp_fused` (v), or :func:`liquid_hvp` (v) when ``liquid_only``
-    (every particle an inviscid liquid). Stops when the mass-weighted RMS of the
+    (every particle an inviscid liquid; it recomputes ∇w from the positions xp (N, d) [m], grid
+    ``origin``/``dx``, with the int32 copy ``idx32`` of the stencil table). Stops when the mass-weighted RMS of the
     preconditioned residual, sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or
     on a non-positive curvature. Returns (x, iterations, final preconditioned residual norm [m/s],
     final residual r = −P g − P H P x (n_act, d) [kg m/s]).
@@ -402,7 +403,7 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
             for a in range(d):
                 Ap[i, a] = m[i] * p[i, a]
         if liquid_only:
-            liquid_hvp(p, idx, gw, c, order, starts, blocks, color_ptr, Ap)
+            liquid_hvp(p, xp, origin, dx, idx32, c, order, starts, blocks, color_ptr, Ap)
         else:
             hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
                         blocks, color_ptr, Ap)
@@ -444,44 +445,86 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
 
 
 
+
+@njit(cache=True, inline="always")
+def _weights(xi):
+    """Quadratic B-spline stencil along one axis (copy of solver.implicit_grid._weights: Numba's
+    cache does not see changes in other modules). Returns (base, w0, w1, w2, g0, g1, g2), g = dw/dxi."""
+    base = int(np.floor(xi - 0.5))
+    fx = xi - base
+    t0 = 1.5 - fx
+    t1 = fx - 1.0
+    t2 = fx - 0.5
+    return base, 0.5 * t0 * t0, 0.75 - t1 * t1, 0.5 * t2 * t2, -t0, -2.0 * t1, t2
+
+
 @njit(parallel=True, cache=True)
-def liquid_hvp(dv, idx, gw, c, order, starts, blocks, color_ptr, out):
+def liquid_hvp(dv, x, origin, dx, idx, c, order, starts, blocks, color_ptr, out):
     """out[i] += Σ_p c_p (Σ_j δv_j·∇w_jp) ∇w_ip: the Hessian-vector product of an inviscid liquid
-    (kind 0, η = 0: δS = c (div δv) I, :func:`hessp_fused`) with the d = 2 / d = 3 sums written out,
-    about twice as fast as the generic loop. Race-free coloured blocks as :func:`hessp_fused` (same
-    bits on any thread count). dv, out : (n_act, d); c : (N,) from :func:`elastic_eval` (want = 2)."""
-    ns = idx.shape[1]
+    (kind 0, η = 0: δS = c (div δv) I, as :func:`hessp_fused`).
+
+    The weight gradients ∇w_ip [1/m] are recomputed from the positions x (N, d) [m] (the same
+    arithmetic as :func:`solver.implicit_grid.stencil_2d` / ``stencil_3d``, so the same bits) instead
+    of read from the (N, 3^d, d) table, and idx is the stencil's compact node index table as int32
+    (N, 3^d): per particle and product 52 instead of 216 bytes in 2D, 132 instead of 864 in 3D — CG
+    at production sizes is memory-bound. The d = 2 / 3 sums are written out. Race-free coloured
+    blocks (same bits on any thread count). dv, out : (n_act, d); c : (N,) from the Hessian cache.
+    """
     d = dv.shape[1]
+    inv_dx = 1.0 / dx
     for col in range(color_ptr.shape[0] - 1):
         for bb in prange(color_ptr[col], color_ptr[col + 1]):
             kb = blocks[bb]
             for j in range(starts[kb], starts[kb + 1]):
                 p = order[j]
+                bx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((x[p, 0] - origin[0]) * inv_dx)
+                by, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((x[p, 1] - origin[1]) * inv_dx)
+                wx = (wx0, wx1, wx2)
+                wy = (wy0, wy1, wy2)
+                gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
+                gy = (gy0 * inv_dx, gy1 * inv_dx, gy2 * inv_dx)
                 div = 0.0
                 if d == 2:
-                    for s in range(ns):
-                        i = idx[p, s]
-                        if i >= 0:
-                            div += dv[i, 0] * gw[p, s, 0] + dv[i, 1] * gw[p, s, 1]
+                    s = 0
+                    for a in range(3):
+                        for b in range(3):
+                            i = idx[p, s]
+                            if i >= 0:
+                                div += dv[i, 0] * (gx[a] * wy[b]) + dv[i, 1] * (wx[a] * gy[b])
+                            s += 1
                     cd = c[p] * div
-                    for s in range(ns):
-                        i = idx[p, s]
-                        if i >= 0:
-                            out[i, 0] += cd * gw[p, s, 0]
-                            out[i, 1] += cd * gw[p, s, 1]
+                    s = 0
+                    for a in range(3):
+                        for b in range(3):
+                            i = idx[p, s]
+                            if i >= 0:
+                                out[i, 0] += cd * (gx[a] * wy[b])
+                                out[i, 1] += cd * (wx[a] * gy[b])
+                            s += 1
                 else:
-                    for s in range(ns):
-                        i = idx[p, s]
-                        if i >= 0:
-                            div += dv[i, 0] * gw[p, s, 0] + dv[i, 1] * gw[p, s, 1] + dv[i, 2] * gw[p, s, 2]
+                    bz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((x[p, 2] - origin[2]) * inv_dx)
+                    wz = (wz0, wz1, wz2)
+                    gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
+                    s = 0
+                    for a in range(3):
+                        for b in range(3):
+                            for e in range(3):
+                                i = idx[p, s]
+                                if i >= 0:
+                                    div += (dv[i, 0] * (gx[a] * wy[b] * wz[e]) + dv[i, 1] * (wx[a] * gy[b] * wz[e])
+                                            + dv[i, 2] * (wx[a] * wy[b] * gz[e]))
+                                s += 1
                     cd = c[p] * div
-                    for s in range(ns):
-                        i = idx[p, s]
-                        if i >= 0:
-                            out[i, 0] += cd * gw[p, s, 0]
-                            out[i, 1] += cd * gw[p, s, 1]
-                            out[i, 2] += cd * gw[p, s, 2]
-
+                    s = 0
+                    for a in range(3):
+                        for b in range(3):
+                            for e in range(3):
+                                i = idx[p, s]
+                                if i >= 0:
+                                    out[i, 0] += cd * (gx[a] * wy[b] * wz[e])
+                                    out[i, 1] += cd * (wx[a] * gy[b] * wz[e])
+                                    out[i, 2] += cd * (wx[a] * wy[b] * gz[e])
+                                s += 1
 
 @njit(parallel=True, cache=True)
 def liquid_grad_diag(v, idx, gw, J, vol0, material, table, dt, order, starts, blocks, color_ptr, out,

@@ -131,6 +131,8 @@ class Problem:
         self.has_visc = bool((self.table[:, 4] > 0).any())
         self.quadratic = not self.has_solid
         self.liquid_only = self.quadratic and not self.has_visc   # every particle an inviscid liquid
+        # the CG product of a liquid reads the stencil as int32 and recomputes ∇w (memory traffic)
+        self.idx32 = self.idx.astype(np.int32) if self.liquid_only else np.zeros((0, S), np.int32)
         self._diag = None
         self.F = p.F if (self.has_solid and p.F is not None) else np.zeros((0, d, d))
         ns = p.n if self.has_solid else 0
@@ -305,7 +307,8 @@ class Problem:
         x, it, err, self.cg_residual = _el.pcg_fused(
             np.ascontiguousarray(g), self.m, Minv, self.cnode, self.cP, float(tol), int(maxit),
             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
-            self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only)
+            self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only, p.x, self.ws.origin,
+            float(self.model.grid.dx), self.idx32)
         return x, it, err
 
     def velocity_norm(self, z: np.ndarray) -> float:

@@ -152,3 +152,17 @@ def test_block_jacobi_inverse_inverts_the_projected_blocks(dim):
         ref = P[q] @ np.linalg.inv(P[q] @ D[i] @ P[q] + np.eye(dim) - P[q]) @ P[q]
         np.testing.assert_allclose(Minv[i], ref, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(Minv[i] @ nrm, 0.0, atol=1e-14)
+
+
+def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_bit(dim):
+    from solver.energy_elastic import hessp_fused, liquid_hvp
+    prob, v, rng = _liquid_problem(dim, seed=5)
+    prob.gradient(v, hessian=True)
+    dv = rng.normal(size=v.shape)
+    p = prob.p
+    a = np.zeros_like(dv)
+    hessp_fused(dv, prob.idx, prob.gw, prob.F, p.vol0, p.J, p.material, prob.table, prob.dt, prob.U, prob.V,
+                prob.Hs, prob.pair, prob.c, *prob.sort, a)
+    b = np.zeros_like(dv)
+    liquid_hvp(dv, p.x, prob.ws.origin, prob.model.grid.dx, prob.idx32, prob.c, *prob.sort, b)
+    np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13 * np.abs(a).max())

@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cfl", type=float, default=0.5, help="implicit advection CFL number")
     ap.add_argument("--repeats", type=int, default=3, help="part 1 runs per integrator (best wall time)")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--max-particles", type=float, default=7e5)
+    ap.add_argument("--max-particles", type=float, default=1.05e6)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
     args = ap.parse_args(argv)
@@ -197,13 +197,14 @@ def main(argv=None) -> int:
         print("| particles | implicit step [s] | Newton | CG | explicit step [s] | dt_imp / dt_exp | implicit / (explicit x dt ratio) |")
         print("|---|---|---|---|---|---|---|")
         rows = []
-        res = 177
-        while 0.32 * res * res <= args.max_particles:        # particles of the column at this res
+        # particle counts ~10k · 2^k (grid spacing / sqrt 2 each time) up to --max-particles
+        for res in (177, 250, 354, 500, 707, 1000, 1414, 1768):
+            if 0.32 * res * res > args.max_particles:        # particles of the column at this res
+                break
             r = step_costs(res, args.threads, args.cfl, args.newton_tol, args.newton_rtol)
             rows.append(r)
             print(f"| {r['n']} | {r['implicit']:.4f} | {r['newton']:.1f} | {r['cg']:.0f} | {r['explicit']:.5f} | "
                   f"{r['dt_ratio']:.0f} | {r['implicit'] / (r['explicit'] * r['dt_ratio']):.2f} |", flush=True)
-            res = int(res * 2)
             if len(rows) >= 4 and args.quick:
                 break
         if len(rows) >= 2:
