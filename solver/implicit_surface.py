@@ -51,6 +51,18 @@ from .surface_particles import SurfaceParticles
 from .surface_step import SurfaceOptions, make_surface
 
 
+def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: float) -> str:
+    """The 3D surface treatment for ``surface_fix="auto"``: "convex" (the convex surrogate energy of
+    :mod:`solver.energy_surface`) once k_max dt² > ρ_min dx³, i.e. dt > √(2π) ≈ 2.5 × the capillary
+    limit sqrt(ρ dx³/(2π k)), where the area's negative in-plane-shear curvature (≈ k dt² per node)
+    outgrows the node mass ρ dx³ and Newton with clamped eigenvalues slows down (measured on a cube of
+    8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); "clamp" (the exact area,
+    the more accurate at small steps: 3D l = 2 drop R = 6 dx, ω₀dt = 0.125, frequency −3.39 % with
+    clamp, −3.95 % with convex against atan(ω₀dt)/dt, the surrogate's in-plane penalty damping the
+    mode) below that and in 2D. dt [s], dx [m], k_max [N/m], rho_min [kg/m³]."""
+    return "convex" if dim == 3 and k_max * dt * dt > rho_min * dx ** 3 else "clamp"
+
+
 class SurfaceProblem(Problem):
     """:class:`solver.implicit.Problem` plus Ψ_σ of the surface particles ``surf``."""
 
@@ -62,6 +74,10 @@ class SurfaceProblem(Problem):
         d = g.dim
         R = surf.n_surface
         self.surf = surf
+        if surface_fix == "auto":
+            rho = float((p.mass / p.vol0).min()) if p.n else 1.0
+            surface_fix = auto_surface_fix(d, dt, g.dx, float(np.max(surf.k, initial=0.0)), rho)
+        self.surface_fix = surface_fix
         # "convex" names the energy (its Hessian is exact and PSD): kept when project is False
         fix = surface_fix if (project or surface_fix == "convex") else False
         self.term = SurfaceTerm(surf.n, surf.dA, surf.k, dt, fix)
@@ -80,7 +96,10 @@ class SurfaceProblem(Problem):
 
     def _pressure_geometric(self, v, want):
         """Ψ_p(v) [J] (module docstring) and, when ``want``, its stress ∂Ψ_p/∂L̂ (N, d, d) [J s]
-        = −V p dt (cof(I + dt L̂) − I)."""
+        = −V p dt (cof(I + dt L̂) − I). With ``surface_fix="convex"``: its convex quadratic part
+        (:meth:`_pressure_geometric_convex`)."""
+        if self.surface_fix == "convex":
+            return self._pressure_geometric_convex(v, want)
         _ig.gather_grad(v, self.idx, self.gw, self._Lp)
         d, dt = self.d, self.dt
         F = np.eye(d)[None] + dt * self._Lp
@@ -97,6 +116,27 @@ class SurfaceProblem(Problem):
             cof[:, :, 2] = np.cross(F[:, :, 0], F[:, :, 1])
         cof -= np.eye(d)[None]
         return e, np.ascontiguousarray(-(self.w_geo * dt)[:, None, None] * cof)
+
+    def _pressure_geometric_convex(self, v, want):
+        """The convex form of Ψ_p used with the convex surface surrogate:
+
+            Ψ_p⁺(v̂) = ½ Σ_p V_p max(p_p, 0) dt² |dev sym L̂_p|²   [J],  stress V p⁺ dt² dev sym L̂ [J s],
+
+        the second-order part of Ψ_p for traceless strains (the l = 2 mode) and exactly the quadratic
+        form whose Hessian :meth:`_pressure_geometric_hvp` applies, so Newton is exact on it. The full
+        Ψ_p is cubic in dt L̂ and, with p frozen, unbounded below: at dt = 100 × the capillary limit
+        (cube of 8 dx, second step, p > 0) Newton diverged to non-finite values after 65 iterations with
+        it and converged in 6 with this form."""
+        _ig.gather_grad(v, self.idx, self.gw, self._Lp)
+        sym = 0.5 * (self._Lp + self._Lp.transpose(0, 2, 1))
+        tr = np.trace(sym, axis1=1, axis2=2) / self.d
+        for a in range(self.d):
+            sym[:, a, a] -= tr
+        w = np.maximum(self.w_geo, 0.0) * self.dt ** 2
+        e = 0.5 * float((w * (sym * sym).sum(axis=(1, 2))).sum())
+        if not want:
+            return e, None
+        return e, np.ascontiguousarray(w[:, None, None] * sym)
 
     def _pressure_geometric_hvp(self, dv):
         """PSD part of the Hessian of Ψ_p applied to dv, as a stress (N, d, d): V p dt² dev sym dL."""
@@ -201,9 +241,11 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
 
     k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
     surface_fix : definiteness fix of the 3D surface Hessian blocks ("clamp", "abs", "gauss-newton"), or
+    "auto" (:func:`auto_surface_fix`: "convex" above ~2.5 × the capillary limit in 3D), or
     "convex": the convex surrogate energy of :mod:`solver.energy_surface` (exact PSD Hessian; the one
     that converges at large steps in 3D: 4–5 Newton iterations at dt = 3–100 × the capillary limit on
-    a cube of 8 dx, where "clamp" needs 7, 24 and fails at 30 ×; 2D is convex and unaffected).
+    a cube of 8 dx, where "clamp" needs 7, 24 and fails at 30 ×; 2D is convex and unaffected; the
+    pressure term is then its convex quadratic part, :meth:`SurfaceProblem._pressure_geometric_convex`).
     pressure_geometric : add the liquid pressure's second-order volume term Ψ_p (module docstring;
     False only to measure what it changes).
     info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at

@@ -155,3 +155,64 @@ def test_perturbed_ball_at_a_hundred_times_the_capillary_limit_in_3d():
     assert (np.diff(E) < 0).all(), E
     assert max(disp) < 2.0
     assert aspect(p) < 1.0 + 0.5 * (a0 - 1.0)
+
+
+def _small_problem(factor, surface_fix, Rc=4.0):
+    """A SurfaceProblem for an off-centre ellipsoid of semi-axes (1.25, 1, 0.8) × Rc cells, dx = 1/32,
+    k = 1 N/m, at dt = factor × the capillary limit."""
+    from solver.implicit import ImplicitWorkspace
+    from solver.implicit_surface import SurfaceProblem
+    from solver.resample import split
+    from solver.surface_step import SurfaceOptions, make_surface
+
+    dx, n = 1.0 / 32, 20
+    grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
+    c = np.full(3, n * dx / 2) + np.array([0.3, 0.1, -0.2]) * dx
+    R = Rc * dx
+    x = lattice(c - 1.3 * R, c + 1.3 * R, dx / 2)
+    p = Particles.create(x[(((x - c) / (np.array([1.25, 1.0, 0.8]) * R)) ** 2).sum(1) < 1], 1000.0,
+                         vol0=(dx / 2) ** 3)
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=2.0),), gravity=(0.0,) * 3, walls=None,
+                  newton_max_iter=30)
+    surf = make_surface(model, p, 1.0, 0.0, SurfaceOptions())
+    q, _ = split(p, surf.s, surf.parent, dx)
+    ws = ImplicitWorkspace(model, q.n)
+    return SurfaceProblem(model, q, factor * capillary_dt(1000.0, dx, 1.0), 0.0, ws, surf,
+                          surface_fix=surface_fix)
+
+
+def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
+    """surface_fix="auto": the exact area with clamped eigenvalues while k dt² < ρ dx³ (dt < √(2π)
+    ≈ 2.5 × the capillary limit), the convex surrogate beyond; 2D always keeps the area."""
+    from solver.implicit_surface import auto_surface_fix
+
+    assert _small_problem(2.0, "auto", Rc=2.5).surface_fix == "clamp"
+    prob = _small_problem(3.0, "auto", Rc=2.5)
+    assert prob.surface_fix == "convex" and prob.term.project == 4
+    dx = 1.0 / 32
+    assert auto_surface_fix(2, 100.0, dx, 1.0, 1000.0) == "clamp"
+    assert auto_surface_fix(3, 0.99 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "clamp"
+    assert auto_surface_fix(3, 1.01 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "convex"
+
+
+def test_solve_surface_conserves_momentum_where_the_newton_rule_cannot_see_it():
+    """dt = 100 × the capillary limit, asymmetric drop, no walls: after Newton the net force Σ g =
+    Σ m (v̂ − v*) exceeds tol × Σ m (the stopping rule weighs g by the Hessian diagonal, D/m ~ 1e5);
+    the translation step of solve_surface brings it to round-off and lowers E."""
+    from solver.implicit import solve
+    from solver.implicit_surface import solve_surface
+
+    prob = _small_problem(100.0, "convex")
+    v0, rep0 = solve(prob)
+    M = prob.mass_total
+    P0 = np.abs((prob.m[:, None] * (v0 - prob.vstar)).sum(0)).max()
+    E0 = prob.energy(v0)
+    prob = _small_problem(100.0, "convex")
+    v, rep = solve_surface(prob)
+    P = np.abs((prob.m[:, None] * (v - prob.vstar)).sum(0)).max()
+    vmax = np.abs(v).max()
+    print(f"net momentum change: Newton {P0:.2e}, after translation {P:.2e} kg m/s (tol x M "
+          f"{rep['tol'] * M:.2e}); Newton {rep['newton']}; dE {prob.energy(v) - E0:.2e} J")
+    assert P0 > rep0["tol"] * M
+    assert P < 1e-12 * M * vmax
+    assert prob.energy(v) <= E0

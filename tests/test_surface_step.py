@@ -204,9 +204,9 @@ def test_implicit_square_drop_at_a_hundred_times_the_capillary_limit_is_stable()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fix,factor", [("clamp", 3.0), ("gauss-newton", 10.0), ("convex", 10.0),
-                                        ("convex", 100.0)])
-def test_implicit_cube_drop_in_3d(fix, factor):
+@pytest.mark.parametrize("fix,factor,steps", [("clamp", 3.0, 4), ("gauss-newton", 10.0, 1), ("convex", 10.0, 2),
+                                              ("convex", 100.0, 2)])
+def test_implicit_cube_drop_in_3d(fix, factor, steps):
     """3D backward Euler with a definiteness-fixed surface Hessian: the cube rounds (spread 0.109 →
     < 0.02) with momentum zero to the Newton tolerance. Newton iterations of the first step
     (measured): clamped eigenvalues 7 at dt = 3 × the capillary limit, 24 at 10 ×, the cap of 100 at
@@ -225,7 +225,7 @@ def test_implicit_cube_drop_in_3d(fix, factor):
                   newton_max_iter=100)
     dt = factor * capillary_dt(1000.0, dx, 1.0)
     t = 0.0
-    for i in range(int(12 / factor) or 2):   # two steps at 100 ×
+    for i in range(steps):
         p, info = implicit_surface.step(model, p, dt, t, 1.0, surface_fix=fix)
         t += dt
     S = sample_surface(p.x, dx, per_cell=True)
