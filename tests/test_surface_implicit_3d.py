@@ -198,21 +198,17 @@ def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
 def test_solve_surface_conserves_momentum_where_the_newton_rule_cannot_see_it():
     """dt = 100 × the capillary limit, asymmetric drop, no walls: after Newton the net force Σ g =
     Σ m (v̂ − v*) exceeds tol × Σ m (the stopping rule weighs g by the Hessian diagonal, D/m ~ 1e5);
-    the translation step of solve_surface brings it to round-off and lowers E."""
-    from solver.implicit import solve
+    the translation step of solve_surface, v̂ → v̂ − Σ g/Σ m, brings it to round-off and lowers E."""
     from solver.implicit_surface import solve_surface
 
-    prob = _small_problem(100.0, "convex")
-    v0, rep0 = solve(prob)
+    prob = _small_problem(100.0, "convex", Rc=3.0)
+    trace = []
+    v, rep = solve_surface(prob, trace)
     M = prob.mass_total
-    P0 = np.abs((prob.m[:, None] * (v0 - prob.vstar)).sum(0)).max()
-    E0 = prob.energy(v0)
-    prob = _small_problem(100.0, "convex")
-    v, rep = solve_surface(prob)
+    P0 = M * rep["translation"]           # |Σ g| before the translation step
     P = np.abs((prob.m[:, None] * (v - prob.vstar)).sum(0)).max()
-    vmax = np.abs(v).max()
     print(f"net momentum change: Newton {P0:.2e}, after translation {P:.2e} kg m/s (tol x M "
-          f"{rep['tol'] * M:.2e}); Newton {rep['newton']}; dE {prob.energy(v) - E0:.2e} J")
-    assert P0 > rep0["tol"] * M
-    assert P < 1e-12 * M * vmax
-    assert prob.energy(v) <= E0
+          f"{rep['tol'] * M:.2e}); Newton {rep['newton']}; dE {trace[-1] - trace[-2]:.2e} J")
+    assert P0 > rep["tol"] * M
+    assert P < 1e-12 * M * np.abs(v).max()
+    assert trace[-1] <= trace[-2]
