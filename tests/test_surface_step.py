@@ -249,10 +249,11 @@ def test_static_drop_laplace_pressure_2d():
     on step 5, drifting to +2.4 % by step 20) measures the noise. The level of the pressure is fixed
     only by the discrete virtual work of a uniform dilation v = εx (represented exactly by the
     quadratic B-splines): 2 Σ V p = k Σ_r dA_r, i.e. p̄ = k P/(2V), which is the 2D Laplace law for
-    the drop as a whole. Measured (steps 3–8): p̄ R/k − 1 = −1.24 … −1.30 % against the contour radius
-    (−0.58 … −0.64 % against the volume radius sqrt(V/π)); this is p̄ = k R_c/R_V² with the contour
+    the drop as a whole. Measured (steps 3–8): p̄ R/k − 1 = −1.22 … −1.29 % against the contour radius
+    (−0.57 … −0.63 % against the volume radius sqrt(V/π)); this is p̄ = k R_c/R_V² with the contour
     0.067 dx inside the particle volume (R_c = 0.9933 R_V, the level-set offset); step 1 −2.0 %,
-    step 2 −0.8 % (start-up transient). The inner-particle mean is printed for comparison only.
+    step 2 −0.7 % (start-up transient); parasitic speed 0.97 %. The inner-particle mean is printed for
+    comparison only (+1.9 … +2.3 % on steps 3–8).
     """
     from solver import implicit_surface
 
