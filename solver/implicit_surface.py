@@ -58,8 +58,9 @@ def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: floa
     outgrows the node mass ρ dx³ and Newton with clamped eigenvalues slows down (measured on a cube of
     8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); "clamp" (the exact area,
     the more accurate at small steps: 3D l = 2 drop R = 6 dx, ω₀dt = 0.125, frequency −3.39 % with
-    clamp, −3.95 % with convex against atan(ω₀dt)/dt, the surrogate's in-plane penalty damping the
-    mode) below that and in 2D. dt [s], dx [m], k_max [N/m], rho_min [kg/m³]."""
+    clamp (−3.51 % with the bounded pressure term Ψ_p⁺, −4.00 % without Ψ_p), −3.89 % with convex against
+    atan(ω₀dt)/dt, fitted damping 0.29 /s instead of 0.18 /s: the surrogate's in-plane penalty damps
+    the mode) below that and in 2D. dt [s], dx [m], k_max [N/m], rho_min [kg/m³]."""
     return "convex" if dim == 3 and k_max * dt * dt > rho_min * dx ** 3 else "clamp"
 
 
