@@ -51,13 +51,15 @@ EPS = 0.05            # initial velocity amplitude: z-displacement amplitude ≈
 PERIODS = 1.5         # simulated time in periods of the expected (discrete) frequency
 # Newton stopping rule of the implicit runs: velocity error estimate below NEWTON_VFRAC × the initial
 # velocity amplitude 2AR (solver.state.Model.newton_tol set to that in cells per step, newton_rtol = 0.5
-# so the absolute bound governs). Measured at R = 4 cells, ω₀dt = 0.25: the model defaults (1e-5 cells,
-# 1e-3 relative) give −7.01 %, newton_tol 1e-2 / rtol 0.05 (~3 Newton iterations) −9.56 %: a loose rule
-# biases the frequency low. The defaults are not reached at R = 8 cells, ω₀dt = 0.5: Newton with the
-# clamped 3D surface Hessian converges linearly and stalls near 5e-5 m/s; such a run is retried with
-# NEWTON_VFRAC_RETRY and flagged in the table.
-NEWTON_VFRAC = 2e-3
-NEWTON_VFRAC_RETRY = 1e-2
+# so the absolute bound governs). The estimate (solver.implicit.Problem.velocity_error) divides the
+# residual by the block-Jacobi diagonal, which holds the pressure stiffness λ dt²/dx² ≈ (c dt/dx)² m
+# (14–39 × the node mass at ω₀dt = 0.125, R = 6–10 cells); the l = 2 mode is divergence-free and
+# mass-dominated, so its velocity error is underestimated by about that factor. Measured at R = 8 cells,
+# ω₀dt = 0.125 (before the pressure geometric term): NEWTON_VFRAC 2e-3 −3.52 %, 2e-4 −3.03 %,
+# 2e-5 −3.02 %: 2e-3 stopped early enough to bias the frequency low by 0.5 %, 2e-4 is converged.
+# A run whose Newton solve hits the 100-iteration cap is retried with NEWTON_VFRAC_RETRY and flagged.
+NEWTON_VFRAC = 2e-4
+NEWTON_VFRAC_RETRY = 2e-3   # the earlier rule
 OMEGA0 = math.sqrt(L_MODE * (L_MODE - 1) * (L_MODE + 2) * K / (RHO * R_DROP ** 3))
 LAMBDA = RHO * (OMEGA0 * R_DROP / KAPPA_R) ** 2
 
@@ -217,7 +219,11 @@ def explicit_dt(nc: int) -> float:
 # ------------------------------------------------------------------------------------------------
 # 2D validations (the fast versions of tests/test_surface_step.py)
 
-def laplace_2d():
+def laplace_2d(steps=8, after=2):
+    """2D static drop as in tests/test_surface_step.py: the drop's volume-mean pressure Σ V p / Σ V
+    (V = V⁰J, p = −λ(J − 1); fixed by the discrete virtual work 2 Σ V p = k × perimeter, whereas the
+    per-particle pressure's spread lies in the MPM null space) against k/R, R the contour's mean radius;
+    the worst step after the first ``after`` steps (start-up transient)."""
     dx = 1.0 / 64
     n = 32
     grid = GridSpec((0.0, 0.0), dx, (n, n))
@@ -229,20 +235,32 @@ def laplace_2d():
     model = Model(grid, materials=(Material(bulk=lam, viscosity=1.0),), gravity=(0.0, 0.0), walls=None)
     dt = 10 * capillary_dt(1000.0, dx, k)
     t = 0.0
-    t0 = time.perf_counter()
-    for i in range(5):
+    wall = 0.0
+    rows = []
+    for i in range(steps):
+        t0 = time.perf_counter()
         p, info = implicit_surface.step(model, p, dt, t, k)
+        wall += time.perf_counter() - t0
         t += dt
-    wall = time.perf_counter() - t0
-    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
-    S = info["surface"]
-    Rs = np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA)
-    inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
-    dp = float(np.mean(-lam * (p.J[inner] - 1.0)))
+        com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+        S = surface_particles.sample_surface(p.x, dx, anchor=np.zeros(2))
+        Rs = float(np.average(np.linalg.norm(S.s - com, axis=1), weights=S.dA))
+        V = p.vol0 * p.J
+        dp = float(np.average(-lam * (p.J - 1.0), weights=V))
+        inner = np.linalg.norm(p.x - com, axis=1) < 0.5 * Rs
+        dpi = float(np.mean(-lam * (p.J[inner] - 1.0)))
+        rows.append((dp, Rs, dp * Rs / k - 1.0, dp * math.sqrt(V.sum() / math.pi) / k - 1.0, dpi * Rs / k - 1.0))
+    late = rows[after:]
+    worst = max(late, key=lambda r: abs(r[2]))
     v_cap = math.sqrt(k / (1000.0 * R))
-    return {"name": "2D static drop, Laplace pressure Δp = k/R", "setup": "R = 10 dx, implicit dt = 10 × capillary limit, 5 steps",
-            "measured": f"{dp:.4f} Pa", "reference": f"{k / Rs:.4f} Pa", "err": dp * Rs / k - 1.0, "wall": wall,
-            "note": f"parasitic max speed {info['max_speed'] / v_cap:.2%} of sqrt(k/(ρR))"}
+    return {"name": "2D static drop, Laplace pressure Δp = k/R",
+            "setup": f"R = 10 dx, implicit dt = 10 × capillary limit, steps {after + 1}–{steps}, worst step",
+            "measured": f"{worst[0]:.4f} Pa", "reference": f"{k / worst[1]:.4f} Pa", "err": worst[2], "wall": wall,
+            "note": (f"volume-mean pressure; against the volume radius sqrt(V/π): "
+                     f"{min(r[3] for r in late):+.2%} … {max(r[3] for r in late):+.2%}; the inner-particle "
+                     f"mean (r < R/2, not a valid measure: null-space noise) {min(r[4] for r in late):+.2%} … "
+                     f"{max(r[4] for r in late):+.2%}; parasitic max speed {info['max_speed'] / v_cap:.2%} "
+                     "of sqrt(k/(ρR))")}
 
 
 def oscillation_2d(T_end=10.5, dt=0.1):
@@ -471,16 +489,18 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       "the report within ~10 minutes). Wall time: the stepping loop only (kernels compiled beforehand).")
     w("")
     w("| integrator | R [cells] | particles | surface particles | dt [s] | dt / capillary limit | ω₀dt | steps "
-      "| Newton / step | Newton tol [m/s] | ω measured [rad/s] | reference [rad/s] | error vs reference | error vs ω₀ | fit residual "
-      "| wall [s] | resampling share |")
-    w("|" + "---|" * 17)
+      "| Newton / step | Newton tol [m/s] | ω measured [rad/s] | reference [rad/s] | error vs reference | error vs ω₀ "
+      "| decay rate γ [1/s] (BE: ln(1+ω₀²dt²)/(2dt)) | fit residual | wall [s] | resampling share |")
+    w("|" + "---|" * 18)
     for r in runs:
         w(f"| {r['integrator']} | {r['nc']} | {r['particles']} | {r['surface']} | {r['dt']:.4g} | "
           f"{r['dt'] / r['dt_cap']:.2f} | {r['omega0'] * r['dt']:.3f} | {r['steps']} | "
           f"{r['newton_mean']:.1f} | "
           + (f"{r['newton_vtol']:.1e}" + (" *retried*" if r.get("retried") else "") if r["integrator"] == "implicit" else "–")
           + f" | {r['omega']:.4f} | {r['omega_ref']:.4f} | {r['err']:+.2%} | "
-          f"{r['err_vs_omega0']:+.2%} | {r['fit_res']:.1e} | {r['wall']:.1f} | {r['resample'] / r['wall']:.0%} |"
+          f"{r['err_vs_omega0']:+.2%} | {r['gamma']:+.3f}"
+          + (f" ({math.log(1 + (r['omega0'] * r['dt']) ** 2) / (2 * r['dt']):.3f})" if r["integrator"] == "implicit" else "")
+          + f" | {r['fit_res']:.1e} | {r['wall']:.1f} | {r['resample'] / r['wall']:.0%} |"
           .replace("| 0.0 |", "| – |"))
     w("")
     for r in extra:
@@ -508,18 +528,38 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
     else:
         w("(no plot: matplotlib is not installed)")
     w("")
-    w("Finer resolution (not rerun here, it takes ~2 minutes): the slow test "
+    w("Finer resolution (not rerun here, it takes ~8 minutes): the slow test "
       "`tests/test_validation_surface_3d.py` runs the implicit drop at R = 10 cells, ω₀dt = 0.125 "
-      "(33.5k particles); measured 13 Dec 2026: −3.07 % against atan(ω₀dt)/dt, 5.0 Newton iterations per "
-      "step, 109 s. At ω₀dt = 0.125 the error falls with resolution roughly like 1/R (R = 6, 8, 10 cells: "
-      "see the table and the slow test), so the issue's 2 % would need R ≈ 16 cells. At R = 10 cells, "
-      "ω₀dt = 0.25 the Newton solve hit the 100-iteration cap (residual 5.9e-4 m/s). "
-      "Beyond the atan correction the implicit error still depends on dt (first order): measured "
-      "separately at R = 6 cells, ω₀dt = 0.0625 gives −3.86 % (0.125: −4.13 %, explicit: −3.26 %), and a "
-      "10× tighter Newton rule at ω₀dt = 0.125 −4.00 %; so at R = 8 cells part of the gap to the explicit "
-      "run (−1.90 %) is this time-discretisation error of the MPM step (advection, resampling from the "
-      "step's start), not the Newton tolerance.")
+      "(33.5k particles) and asserts the issue's 2 %; measured 13 Dec 2026: −1.57 % against atan(ω₀dt)/dt "
+      "(−2.08 % against ω₀), decay rate +0.183 /s (backward Euler 0.175), 11.0 Newton iterations per step, "
+      "418–497 s.")
     w("")
+    w("What the implicit error was, and what is left (measured 13 Dec 2026, one Numba thread):")
+    w("")
+    w("1. **Missing pressure geometric term (fixed).** The integrator linearises the liquid's volume "
+      "ratio, Ĵ = J (1 + dt tr ∇v̂), which drops the second-order part of det(I + dt ∇v̂). Under surface "
+      "tension that part carries the Laplace pressure and cancels the surface energy's own second-order "
+      "area loss under the linear map I + dt ∇v̂ (for the l = 2 mode −(8π/5) R² h² of area against the "
+      "pressure's 8π k R² h², h = dt a): without it the step's incremental capillary stiffness was −¼ of "
+      "the mode's (2D, n = 2: ⅓; `tests/test_surface_step.py::test_pressure_geometric_term_gives_the_mode_its_incremental_stiffness` "
+      "measures 0.98 → 3.00 × πkR against 3), a θ = −¼ scheme: at R = 6 cells, ω₀dt = 0.125 the fitted "
+      "decay rate was −0.039 /s (the oscillation grew; backward Euler gives +0.176) and the frequency "
+      "−4.00 % against atan(ω₀dt)/dt (−3.59 % at ω₀dt = 0.0625: the extra first-order dt dependence); "
+      "with the term (`solver/implicit_surface.py`) +0.180 /s and −3.39 %, the explicit step at the "
+      "same resolution −3.26 %. R = 8 cells: −3.03 % → −2.18 %.")
+    w("2. **Newton rule too loose (fixed).** The stopping rule's velocity-error estimate divides the "
+      "residual by the Hessian's block diagonal, which holds the pressure stiffness ≈ (c dt/dx)² m "
+      "(14–39 × the node mass here); the l = 2 mode is divergence-free and mass-dominated, so its error "
+      "reads that much too small. At R = 8 cells, ω₀dt = 0.125 (before fix 1): 2e-3 × 2AR −3.52 %, "
+      "2e-4 × 2AR −3.03 %, 2e-5 × 2AR −3.02 %; the sweep now uses 2e-4.")
+    w("3. **Spatial error (left, shared with the explicit step).** APIC's affine inertia: with quadratic "
+      "B-splines the lumped grid mass adds D = dx²/4 per axis to every particle's second moment, so the "
+      "mode's inertia Σ m (x² + y² + 4z²) grows by 6 D M, i.e. by 1.25 (dx/R)² (3.5 %, 1.9 %, 1.2 % at R = "
+      "6, 8, 10 cells; ω lower by half that), and the level-set contour sits 0.04–0.07 dx inside the "
+      "particle volume (mean contour radius −1.18 %, −0.65 %, −0.41 %; the capillary stiffness scales with "
+      "R_contour²). Together ≈ −2.9 %, −1.6 %, −1.0 % against the measured explicit −3.26 %, −1.90 % (R = 6, "
+      "8). The Q-moment fit itself is unbiased to +0.07 % (a synthetic exact l = 2 signal with the same "
+      "amplitude and sampling).")
     w("## 2. Cost of resampling")
     w("")
     w("Seconds spent in the pieces of the surface work, summed over each run's steps, as a share of the "
