@@ -16,6 +16,7 @@ Units: metres, seconds, kilograms, kelvin; Z up (gravity along -z) inside the pi
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import tomllib
@@ -114,7 +115,8 @@ class SolverConfig:
 
 @dataclass(frozen=True)
 class MaterialConfig:
-    """[[material]]: density [kg/m^3], bulk λ [Pa], shear mu [Pa], viscosity [Pa s]."""
+    """[[material]]: density [kg/m^3], bulk λ [Pa], shear mu [Pa], viscosity [Pa s], surface_tension
+    k [N/m] of a liquid's free surface (0: none; a scene with k > 0 runs the surface-tension step)."""
 
     name: str = "water"
     density: float = 1000.0
@@ -122,6 +124,12 @@ class MaterialConfig:
     kind: str = "liquid"
     mu: float = 0.0
     viscosity: float = 0.0
+    surface_tension: float = 0.0
+
+
+def surface_tension(scene: "Scene") -> float:
+    """The scene's surface tension coefficient k [N/m] (0: the scene has none)."""
+    return max((m.surface_tension for m in scene.material), default=0.0)
 
 
 @dataclass(frozen=True)
@@ -389,6 +397,16 @@ def validate(scene: Scene, file: str) -> Scene:
             raise SceneError(f"{file}: material[{i}] ('{m.name}'): density and bulk must be positive")
         if m.kind not in ("liquid", "solid"):
             raise SceneError(f"{file}: material[{i}].kind must be 'liquid' or 'solid', got {m.kind!r}")
+        if not (math.isfinite(m.surface_tension) and m.surface_tension >= 0):
+            raise SceneError(f"{file}: material[{i}] ('{m.name}'): surface_tension must be >= 0 N/m, got "
+                             f"{m.surface_tension}")
+        if m.surface_tension > 0 and m.kind != "liquid":
+            raise SceneError(f"{file}: material[{i}] ('{m.name}'): surface_tension is for liquids; "
+                             f"this material is a {m.kind}")
+    ks = sorted({m.surface_tension for m in scene.material if m.surface_tension > 0})
+    if len(ks) > 1:
+        raise SceneError(f"{file}: the liquids have different surface_tension values {ks} N/m; one "
+                         "coefficient per scene is supported for now (set them equal)")
     emitters = tuple(_check_shape(e, f"emitter[{i}]", file, names, emitter=True) for i, e in enumerate(scene.emitter))
     colliders = tuple(_check_shape(c, f"collider[{i}]", file, names, emitter=False)
                       for i, c in enumerate(scene.collider))

@@ -63,16 +63,18 @@ def _versions() -> dict:
             "usd": ".".join(map(str, Usd.GetVersion())), "solver": solver.__version__}
 
 
-def _solver_modules(integrator: str):
-    """The solver modules the scene's integrator runs: its module and everything it imports from the
-    ``solver`` package, transitively (so unrelated solver work does not invalidate bakes)."""
+def _solver_modules(integrator: str, surface_tension: bool = False):
+    """The solver modules the scene's integrator runs: its module (:mod:`solver.surface_advance` for a
+    scene with surface tension) and everything it imports from the ``solver`` package, transitively
+    (so unrelated solver work does not invalidate bakes)."""
     import importlib
     import inspect
 
     import solver
 
     try:
-        top = importlib.import_module(simulate.INTEGRATOR_MODULES[integrator])
+        top = importlib.import_module("solver.surface_advance" if surface_tension
+                                      else simulate.INTEGRATOR_MODULES[integrator])
     except ImportError:
         return [solver]
     seen = {solver.__name__: solver, top.__name__: top}
@@ -87,7 +89,7 @@ def _solver_modules(integrator: str):
     return [seen[k] for k in sorted(seen)]
 
 
-def _code_modules(stage: str, integrator: str = "explicit"):
+def _code_modules(stage: str, integrator: str = "explicit", surface_tension: bool = False):
     """Source files whose content goes into a stage's key. The simulate stage's logic lives entirely
     in :mod:`pipeline.simulate` (plus the solver), so edits to this orchestration module do not
     invalidate simulations; the other stages' run functions live here, so it is part of their keys."""
@@ -98,7 +100,7 @@ def _code_modules(stage: str, integrator: str = "explicit"):
         "import": [me, assets, geometry, usd_import, obj_import],
         "voxelize": [me, voxelize, vdbio, geometry],
         "emit": [me, emit, geometry],
-        "simulate": [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(integrator),
+        "simulate": [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(integrator, surface_tension),
         "surface": [me, surface, vdbio],
         "export": [me, usd_export],
     }[stage]
@@ -159,7 +161,8 @@ def stage_keys(scene: Scene) -> dict:
     inputs = {p: sha256_file(p) for p in files if os.path.isfile(p)}
     keys = {}
     for st in STAGES:
-        code = cache.code_version(_code_modules(st, scene.scene.integrator), versions)
+        code = cache.code_version(_code_modules(st, scene.scene.integrator, scenemod.surface_tension(scene) > 0),
+                                  versions)
         ups = {u: keys[u][0] for u in UPSTREAM[st]}
         keys[st] = cache.stage_key(st, configs[st], inputs if st == "import" else {}, ups, code)
     return keys

@@ -1,0 +1,149 @@
+"""Surface tension from the scene file: ``[[material]] surface_tension`` routes the simulate stage
+through :func:`solver.surface_advance.advance` with the scene's integrator.
+
+A cube of liquid in zero gravity (no walls) rounds toward a ball; the same scene without surface
+tension keeps its corners. Re-simulating frames from a checkpoint reproduces the uninterrupted bake
+bit for bit; bad values are named.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from pipeline import cli
+from pipeline.cache import sha256_file
+from pipeline.errors import SceneError
+from pipeline.scene import load_scene
+from pipeline.simulate import checkpoint_name, particles_from
+from pipeline.stages import BakeOptions, bake
+
+DROP = """
+[scene]
+name = "drop"
+frames = "1001-1003"
+fps = 6.0
+integrator = "{integrator}"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.5, 0.5, 0.5]
+dx = 0.03125
+gravity = [0, 0, 0]
+walls = "none"
+
+[solver]
+dt_max = 0.0417
+
+[[material]]
+name = "mercury_like"
+density = 1000.0
+bulk = 1.0e4
+viscosity = 0.5
+surface_tension = {k}
+
+[[emitter]]
+name = "cube"
+box = [0.156, 0.156, 0.156, 0.344, 0.344, 0.344]
+
+[emit]
+particles_per_cell = 8
+jitter = 0.0
+
+[surface]
+enabled = false
+"""
+
+
+def drop_scene(folder, k=5.0, integrator="implicit"):
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "drop.toml")
+    with open(path, "w") as f:
+        f.write(DROP.format(k=k, integrator=integrator))
+    return path
+
+
+def final_state(cache, frame=1003):
+    """The simulate stage's checkpoint of ``frame`` (Particles)."""
+    import json
+    doc = json.load(open(os.path.join(cache, "bake.json")))
+    path = os.path.join(cache, "simulate", doc["keys"]["simulate"][:12], checkpoint_name(frame))
+    with np.load(path) as a:
+        return particles_from(dict(a))[0]
+
+
+def corner_excess(p):
+    """max |x − c| / mean |x − c| over the particles (c the centre of mass): ≈ 1.8 for a filled cube
+    (corners at √3 a, mean distance ≈ 0.96 a), 4/3 for a filled ball."""
+    c = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    r = np.linalg.norm(p.x - c, axis=1)
+    return float(r.max() / r.mean())
+
+
+@pytest.fixture(scope="module")
+def baked_drop(tmp_path_factory):
+    d = tmp_path_factory.mktemp("drop")
+    scene = drop_scene(str(d))
+    cache = str(d / "cache")
+    bake(load_scene(scene), BakeOptions(cache=cache, threads=1))
+    return scene, cache
+
+
+def test_surface_tension_rounds_the_cube_and_conserves_momentum(baked_drop, tmp_path):
+    scene, cache = baked_drop
+    p = final_state(cache)
+    plain = drop_scene(str(tmp_path / "plain"), k=0.0)
+    bake(load_scene(plain), BakeOptions(cache=str(tmp_path / "plain" / "cache"), threads=1))
+    q = final_state(str(tmp_path / "plain" / "cache"))
+    assert p.n == q.n and np.isfinite(p.x).all()
+    # the surface pulled the corners in (measured 1.658 → 1.372 → 1.327 over the frames; a ball is
+    # 4/3); without surface tension the block stays a block (1.658)
+    assert corner_excess(p) < 1.40 < 1.60 < corner_excess(q), (corner_excess(p), corner_excess(q))
+    assert np.abs(q.v).max() < 1e-9
+    # zero gravity, no walls: the surface force is internal, so the momentum stays zero
+    P = (p.mass[:, None] * p.v).sum(0)
+    assert np.abs(P).max() < 1e-9 * p.mass.sum()
+
+
+def test_resim_of_a_surface_tension_scene_is_bit_identical(baked_drop, tmp_path):
+    import shutil
+    scene, cache = baked_drop
+    ref = {}
+    for root, _, names in os.walk(os.path.join(cache, "simulate")):
+        for n in names:
+            if n.endswith(".npz"):
+                ref[n] = sha256_file(os.path.join(root, n))
+    copy = str(tmp_path / "cache")
+    shutil.copytree(cache, copy)
+    assert cli.main(["bake", scene, "--cache", copy, "--frames", "1002-1003", "--resim", "-q", "--threads", "1"]) == 0
+    got = {}
+    for root, _, names in os.walk(os.path.join(copy, "simulate")):
+        for n in names:
+            if n.endswith(".npz"):
+                got[n] = sha256_file(os.path.join(root, n))
+    assert got == ref and len(ref) >= 3
+
+
+def test_explicit_surface_tension_scene_bakes(tmp_path):
+    scene = drop_scene(str(tmp_path), integrator="explicit")
+    bake(load_scene(scene), BakeOptions(cache=str(tmp_path / "cache"), threads=1))
+    p = final_state(str(tmp_path / "cache"))
+    # measured 1.658 → 1.417 → 1.302 (symplectic Euler at half the capillary limit overshoots a little)
+    assert np.isfinite(p.v).all() and corner_excess(p) < 1.40
+
+
+@pytest.mark.parametrize("k,msg", [(-1.0, r"surface_tension must be >= 0 N/m, got -1.0"),
+                                   ("nan", r"surface_tension must be >= 0")])
+def test_bad_surface_tension_is_named(tmp_path, k, msg):
+    path = drop_scene(str(tmp_path), k=k)
+    with pytest.raises(SceneError, match=msg):
+        load_scene(path)
+
+
+def test_different_surface_tensions_per_liquid_are_refused(tmp_path):
+    path = drop_scene(str(tmp_path))
+    text = open(path).read() + '\n[[material]]\nname = "oil"\nsurface_tension = 0.03\n'
+    open(path, "w").write(text)
+    with pytest.raises(SceneError, match=r"different surface_tension values \[0.03, 5.0\] N/m"):
+        load_scene(path)
