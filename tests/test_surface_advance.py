@@ -1,0 +1,70 @@
+"""solver.surface_advance: frame stepping with surface tension (landing, retries, bad input)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from conftest import lattice
+from solver import GridSpec, InputError, Material, Model, Particles
+from solver import surface_advance
+from solver.surface_step import capillary_dt
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    import numba
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
+def _square(dt_max=0.05):
+    dx = 1.0 / 32
+    grid = GridSpec((0.0, 0.0), dx, (24, 24))
+    c = np.full(2, 12 * dx)
+    L = 8 * dx
+    p = Particles.create(lattice(c - L / 2, c + L / 2, dx / 2), 1000.0, vol0=(dx / 2) ** 2)
+    model = Model(grid, materials=(Material(bulk=1e4, viscosity=0.5),), gravity=(0.0, 0.0), walls=None,
+                  dt_max=dt_max)
+    return model, p, dx
+
+
+@pytest.mark.parametrize("integrator", ["explicit", "implicit"])
+def test_advance_lands_on_the_frame_with_equal_steps_and_conserves_momentum(integrator):
+    model, p, dx = _square()
+    k = 50.0    # capillary limit 9.9 ms at dx = 1/32 m
+    st = surface_advance.advance(model, p, 0.0, 1 / 24, k=k, integrator=integrator)
+    steps = [e for e in st.events if e["event"] == "surface_step"]
+    assert len(steps) == st.steps and steps[0]["surface_particles"] > 0
+    assert sum(e["dt"] for e in steps) == pytest.approx(1 / 24, rel=1e-12)
+    assert max(e["dt"] for e in steps) == pytest.approx(min(e["dt"] for e in steps), rel=1e-12)
+    if integrator == "explicit":   # bounded by half the capillary limit
+        assert st.dt_max_used <= 0.5 * capillary_dt(1000.0, dx, k) * (1 + 1e-12)
+    else:                          # only by the advection CFL and dt_max: far beyond it
+        assert st.dt_max_used > 4 * capillary_dt(1000.0, dx, k)
+        assert all("newton" in e for e in steps)
+    P = (p.mass[:, None] * p.v).sum(0)
+    assert np.abs(P).max() < 1e-9 * p.mass.sum() and np.abs(p.v).max() > 1e-4
+
+
+def test_failed_implicit_solve_is_retried_with_half_the_step_and_logged():
+    model, p, dx = _square(dt_max=0.05)
+    model = dataclasses.replace(model, newton_max_iter=2, newton_tol=1e-9, newton_rtol=1e-6)
+    st = surface_advance.advance(model, p, 0.0, 0.05, k=1.0, integrator="implicit")
+    retries = [e for e in st.events if e["event"] == "retry"]
+    assert st.retries == len(retries) >= 1 and "Newton did not converge" in retries[0]["reason"]
+    assert st.dt_max_used <= 0.5 * retries[0]["dt"] * (1 + 1e-12)
+
+
+def test_bad_input_is_named():
+    model, p, _ = _square()
+    with pytest.raises(InputError, match=r"surface tension k must be positive and finite \[N/m\], got 0.0"):
+        surface_advance.advance(model, p, 0.0, 0.01, k=0.0)
+    with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, got 'rk4'"):
+        surface_advance.advance(model, p, 0.0, 0.01, k=1.0, integrator="rk4")
+    with pytest.raises(InputError, match=r"t1 > t0"):
+        surface_advance.advance(model, p, 0.01, 0.01, k=1.0)
+    empty = Particles.create(np.zeros((0, 2)), 1000.0, vol0=1e-4)
+    with pytest.raises(InputError, match=r"particle set is empty"):
+        surface_advance.advance(model, empty, 0.0, 0.01, k=1.0)
