@@ -153,12 +153,13 @@ def cmd_info(args) -> int:
     doc = read_bake(root)
     current = None
     note = ""
-    if os.path.exists(doc.get("scene", "")) or doc.get("scene") == "<default>":
+    builtin = {"<default>": "default", "<drop>": "drop"}
+    if os.path.exists(doc.get("scene", "")) or doc.get("scene") in builtin:
         from .scene import load_scene
         from .stages import stage_keys
 
         try:
-            scene = load_scene("default" if doc["scene"] == "<default>" else doc["scene"])
+            scene = load_scene(builtin.get(doc["scene"], doc["scene"]))
             current = {st: k for st, (k, _) in stage_keys(scene).items()}
         except PipelineError as exc:
             note = f" (cannot re-read it: {exc})"

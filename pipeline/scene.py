@@ -9,7 +9,8 @@ The schema is documented in ``docs/scene-format.md``. Parsing rules:
 * relative asset paths are resolved against the scene file's folder;
 * :func:`load_scene` also accepts a USD stage (``.usd``, ``.usda``, ``.usdc``) directly: the stage is the
   only asset, frame range and fps come from its metadata when authored, everything else is default;
-* ``"default"`` (or :func:`default_scene`) is the built-in 3D dam break, no file needed.
+* ``"default"`` (or :func:`default_scene`) is the built-in 3D dam break, no file needed;
+  ``"drop"`` (:func:`drop_scene`) the built-in surface-tension example (a liquid-metal cube rounding).
 
 Units: metres, seconds, kilograms, kelvin; Z up (gravity along -z) inside the pipeline.
 """
@@ -105,12 +106,15 @@ class DomainConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """[solver]: time stepping (see ``solver.state.Model``)."""
+    """[solver]: time stepping (see ``solver.state.Model``); ``newton_tol`` [cells of position error
+    per step] and ``newton_rtol`` (residual reduction) stop the implicit integrator's Newton solve."""
 
     cfl: float = 0.5
     sound_cfl: float = 0.6
     dt_max: float = 1.0e-2
     dt_min: float = 1.0e-9
+    newton_tol: float = 1.0e-5
+    newton_rtol: float = 1.0e-3
 
 
 @dataclass(frozen=True)
@@ -434,9 +438,11 @@ def validate(scene: Scene, file: str) -> Scene:
     v = scene.voxelize
     if v.oversample < 1 or v.half_width < 1:
         raise SceneError(f"{file}: voxelize.oversample must be >= 1 and voxelize.half_width >= 1")
-    for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):
+    for k in ("cfl", "sound_cfl", "dt_max", "dt_min", "newton_tol"):
         if not getattr(scene.solver, k) > 0:
             raise SceneError(f"{file}: solver.{k} must be positive")
+    if not 0 < scene.solver.newton_rtol < 1:
+        raise SceneError(f"{file}: solver.newton_rtol must be in (0, 1), got {scene.solver.newton_rtol}")
     return dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders)
 
 
@@ -483,6 +489,8 @@ def load_scene(path: str) -> Scene:
     """Load a scene TOML file, a USD stage (``.usd``/``.usda``/``.usdc``) or ``"default"``."""
     if path == "default":
         return default_scene()
+    if path == "drop":
+        return drop_scene()
     if not os.path.exists(path):
         raise SceneError(f"{path}: scene file not found (give a .toml scene, a USD stage, or 'default')")
     base = os.path.dirname(os.path.abspath(path))
@@ -524,3 +532,22 @@ def default_scene() -> Scene:
         domain=DomainConfig(lo=(0.0, 0.0, 0.0), hi=(1.0, 0.5, 1.0), dx=1.0 / 24, walls="separate"),
         emitter=(ShapeConfig(name="water_block", box=(0.09, 0.09, 0.09, 0.42, 0.41, 0.62), material="water"),),
         source="<default>"), "<default>")
+
+
+def drop_scene() -> Scene:
+    """Built-in surface-tension example: a 2 cm cube of a liquid metal (ρ = 6100 kg/m³, k = 0.7 N/m,
+    gallium-like, viscosity 0.01 Pa s) in zero gravity pulls itself into a ball; dx = 2.5 mm
+    (20³ nodes, 4096 particles), frames 1001-1024 at 24 fps, implicit integrator (backward Euler
+    with the surface energy in the solve, up to a frame per step: 9 × the explicit capillary limit),
+    Newton to 0.01 cells per step. About a minute on 2 cores."""
+    return validate(Scene(
+        scene=SceneInfo(name="drop", frames="1001-1024", fps=24.0, integrator="implicit"),
+        solver=SolverConfig(dt_max=1.0 / 24, newton_tol=1e-2, newton_rtol=0.1),
+        domain=DomainConfig(lo=(0.0, 0.0, 0.0), hi=(0.05, 0.05, 0.05), dx=0.0025, walls="none",
+                            gravity=(0.0, 0.0, 0.0)),
+        material=(MaterialConfig(name="liquid_metal", density=6100.0, bulk=2.0e5, viscosity=0.01,
+                                 surface_tension=0.7),),
+        emitter=(ShapeConfig(name="cube", box=(0.015, 0.015, 0.015, 0.035, 0.035, 0.035),
+                             material="liquid_metal"),),
+        emit=EmitConfig(jitter=0.0),
+        source="<drop>"), "<drop>")

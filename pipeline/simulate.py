@@ -139,7 +139,8 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
     try:
         return Model(grid=grid_spec(desc), materials=materials(scene), gravity=tuple(d.gravity),
                      walls=None if d.walls == "none" else d.walls, wall_friction=d.wall_friction,
-                     colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min)
+                     colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
+                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol)
     except InputError as exc:
         raise SceneError(f"{scene.source}: {exc}") from None
 

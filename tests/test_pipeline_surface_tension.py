@@ -147,3 +147,19 @@ def test_different_surface_tensions_per_liquid_are_refused(tmp_path):
     open(path, "w").write(text)
     with pytest.raises(SceneError, match=r"different surface_tension values \[0.03, 5.0\] N/m"):
         load_scene(path)
+
+
+def test_builtin_drop_scene_bakes_from_the_cli_and_rounds(tmp_path, capsys):
+    from pipeline.scene import surface_tension
+    scene = load_scene("drop")
+    assert surface_tension(scene) == 0.7 and scene.scene.integrator == "implicit"
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", "drop", "--cache", cache, "--frames", "1001-1004", "-q", "--threads", "1"]) == 0
+    assert os.path.isfile(os.path.join(cache, "drop.usda"))
+    excess = [corner_excess(final_state(cache, f)) for f in (1001, 1004)]
+    assert excess[1] < excess[0] - 0.2, excess      # the cube's corners are pulled in within 3 frames
+    capsys.readouterr()
+    assert cli.main(["info", cache, "--verify"]) == 0
+    out = capsys.readouterr().out
+    # the built-in scene is re-read for the key check: every stage is current, every checksum matches
+    assert "scene  <drop>" in out and out.count("  current") == 6 and "all files match their checksums" in out
