@@ -11,14 +11,7 @@ from solver import GridSpec, Material, Model, Particles
 from solver.implicit import ImplicitWorkspace, Problem
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny scenes on a shared 2-core machine run ~10x faster on one thread (no OpenMP wake-ups)."""
-    import numba
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 ENERGIES = {
     "liquid": (Material(bulk=2e4),),

@@ -15,13 +15,7 @@ from solver import implicit_constraints as ic
 from solver.implicit import STICKY, SLIP, ImplicitWorkspace, Problem, _pcg
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    import numba
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _liquid_problem(dim, seed=0, n=200, walls="sticky"):

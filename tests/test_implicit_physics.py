@@ -8,14 +8,7 @@ from solver import GridSpec, Material, Model, implicit
 from solver.materials import solid_material
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny scenes on a shared 2-core machine run ~10x faster on one thread (no OpenMP wake-ups)."""
-    import numba
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_fixed_corotated_block_dropped_on_the_floor_bounces_and_recovers_its_shape():

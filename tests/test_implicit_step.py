@@ -12,14 +12,7 @@ from solver.materials import solid_material
 from test_solver_transfer import angular_momentum_particles
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny scenes on a shared 2-core machine run ~10x faster on one thread (no OpenMP wake-ups)."""
-    import numba
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _ball(dim, centre, radius, spacing):

@@ -10,13 +10,7 @@ from solver import surface_advance
 from solver.surface_step import capillary_dt
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    import numba
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _square(dt_max=0.05):
