@@ -10,12 +10,14 @@ Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al.
    or (default, measured smoother: see :func:`sample_surface`) Zhu & Bridson 2005's smoothed particle
    level set φ(y) = |y − x̄(y)| − r with x̄ a kernel-weighted mean of nearby particles. Nodes far
    from every particle keep the background value +band (outside).
-2. **Zero isocontour**: marching squares in 2D (saddle cells resolved by the cell-centre average), and
-   marching tetrahedra in 3D (each cube split into the 6 Freudenthal tetrahedra sharing the main
-   diagonal; the triangulation is conforming, φ is linear per tetrahedron, so every facet is a plane
-   piece with the exact normal of the interpolant). Written here as Numba kernels because the solver
-   imports NumPy/Numba only; ``tests/test_surface_particles.py`` compares them with scikit-image's
-   ``find_contours`` / ``marching_cubes`` on the same φ.
+2. **Zero isocontour**: marching squares in 2D (saddle cells resolved by the cell-centre average); in
+   3D scikit-image's marching cubes (Lewiner et al. 2003; :func:`marching_cubes_facets`, the default:
+   measured 4× faster than our own kernel, ``tools/bench_isocontour.py``), or marching tetrahedra
+   (:func:`marching_tetrahedra`: each cube split into the 6 Freudenthal tetrahedra sharing the main
+   diagonal; conforming, φ linear per tetrahedron, so every facet is a plane piece with the exact
+   normal of the interpolant), kept as the dependency-free option and the cross-check.
+   ``tests/test_surface_particles.py`` compares them with each other, with the sphere and with
+   scikit-image's ``find_contours`` in 2D.
 3. **One surface particle per facet** (segment in 2D, triangle in 3D): position s_r = facet centroid,
    dA_r = facet length [m] (2D) or area [m²] (3D), n_r the unit outward normal (towards φ > 0).
 4. For each surface particle the **nearest interior particle** p(r) (cell-list search), used by the
@@ -628,19 +630,56 @@ def particle_level_set(x: np.ndarray, radius: float, h: float, band: float | Non
     return phi, origin
 
 
-def isocontour(phi: np.ndarray, origin: np.ndarray, h: float):
-    """Zero isocontour of φ as facets: (s (R, d), n (R, d), dA (R,)). See :func:`marching_squares`,
-    :func:`marching_tetrahedra`."""
+ISOSURFACE_METHODS = ("auto", "marching_cubes", "marching_tetrahedra")
+
+
+def marching_cubes_facets(phi: np.ndarray, origin: np.ndarray, h: float):
+    """Zero isosurface of φ (nx, ny, nz) by scikit-image's marching cubes (Lewiner et al. 2003,
+    topologically consistent), as facets: (s (R, 3) centroids [m], n (R, 3) unit outward normals,
+    dA (R,) areas [m²]). Degenerate triangles are dropped (``allow_degenerate=False``); the winding
+    (b − a) × (c − a) points towards φ > 0 (checked on a sphere in the tests). About 4× faster than
+    :func:`marching_tetrahedra` on level sets of 10⁵–5·10⁵ nodes (``tools/bench_isocontour.py``)."""
+    from skimage import measure
+
+    if phi.min() >= 0.0 or phi.max() <= 0.0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    v, f, _, _ = measure.marching_cubes(phi, 0.0, spacing=(h, h, h), allow_degenerate=False)
+    v = v + np.asarray(origin, np.float64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cr = np.cross(b - a, c - a)
+    ln = np.linalg.norm(cr, axis=1)
+    keep = ln > 2e-14 * h * h
+    return (np.ascontiguousarray((a + b + c)[keep] / 3.0), np.ascontiguousarray(cr[keep] / ln[keep, None]),
+            np.ascontiguousarray(0.5 * ln[keep]))
+
+
+def isocontour(phi: np.ndarray, origin: np.ndarray, h: float, method: str = "auto"):
+    """Zero isocontour of φ as facets: (s (R, d), n (R, d), dA (R,)).
+
+    2D: :func:`marching_squares`. 3D: ``method`` "marching_cubes" (scikit-image,
+    :func:`marching_cubes_facets`), "marching_tetrahedra" (the compiled :func:`marching_tetrahedra`,
+    no dependency), or "auto": marching cubes when scikit-image is installed (the setup installs it).
+    """
     origin = np.asarray(origin, np.float64)
+    if method not in ISOSURFACE_METHODS:
+        raise InputError(f"isosurface method must be one of {ISOSURFACE_METHODS}, got {method!r}")
     if phi.ndim == 2:
         return marching_squares(np.ascontiguousarray(phi, np.float64), origin, float(h))
+    if method == "auto":
+        try:
+            import skimage.measure  # noqa: F401
+            method = "marching_cubes"
+        except ImportError:
+            method = "marching_tetrahedra"
+    if method == "marching_cubes":
+        return marching_cubes_facets(np.ascontiguousarray(phi, np.float64), origin, float(h))
     s, n, dA, _ = marching_tetrahedra(np.ascontiguousarray(phi, np.float64), origin, float(h))
     return s, n, dA
 
 
 def merge_facets_per_cell(s, n, dA, origin, h):
     """One surface particle per level-set cell instead of one per facet (fewer quadrature points:
-    marching tetrahedra makes ~4 triangles per cut cube). Per cell: dA = Σ dA_f, n = Σ n_f dA_f
+    marching cubes makes ~2, marching tetrahedra ~6 triangles per cut cube). Per cell: dA = Σ dA_f, n = Σ n_f dA_f
     normalised, s = Σ s_f dA_f / dA (the facets' centroids lie in their cell). Exact total area at
     F̂ = I; the cell's facets are treated as one plane piece under deformation.
     Returns (s, n, dA) ordered by cell index."""

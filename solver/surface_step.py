@@ -38,8 +38,8 @@ class SurfaceOptions:
 
     method : "smooth" or "union" level set; radius, h, support : in dx (support None = 4 radius);
     per_cell : one surface particle per level-set cell rather than per facet; None = automatic, on in
-    3D (marching tetrahedra makes ~6x more triangles than cut cells; same area to 0.03 % on a ball of
-    R = 10 dx, ``tests/test_surface_particles.py``), off in 2D (segments ≈ cells);
+    3D (marching cubes makes ~2x, marching tetrahedra ~6x more triangles than cut cells; same area to
+    0.03 % on a ball of R = 10 dx, ``tests/test_surface_particles.py``), off in 2D (segments ≈ cells);
     resampling : "conservative" (Chen et al. 2021) or "massless" (Hyde et al. 2020).
     """
 

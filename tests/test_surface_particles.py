@@ -72,6 +72,27 @@ def test_marching_tetrahedra_area_against_the_sphere_and_skimage(h_over_dx):
     assert (counts == 2).all()
 
 
+@pytest.mark.parametrize("h_over_dx", [1.0, 0.5])
+def test_marching_cubes_facets_give_the_sphere_with_outward_normals(h_over_dx):
+    """The default 3D isosurface (scikit-image marching cubes, ``isocontour(method="auto")``): area
+    within 0.4 % of 4πR² at R = 10 dx (measured −0.32 % / −0.08 %), the same surface as marching
+    tetrahedra to 0.3 %, every normal outward, centroids within 0.1 h of the sphere."""
+    dx = 0.01
+    R = 10 * dx
+    h = h_over_dx * dx
+    phi, origin = _sdf_grid(3, R, h, 0.12)
+    s, n, dA = sp.isocontour(phi, origin, h)
+    assert dA.sum() == pytest.approx(4 * np.pi * R * R, rel=4e-3)
+    assert dA.sum() == pytest.approx(sp.marching_tetrahedra(phi, origin, h)[2].sum(), rel=3e-3)
+    r = np.linalg.norm(s, axis=1)
+    assert (np.sum(n * s, axis=1) / r > 0.99).all() and (dA > 0).all()
+    assert np.abs(r - R).max() < 0.1 * h
+    t = sp.isocontour(phi, origin, h, method="marching_tetrahedra")
+    assert t[0].shape[0] > 2 * s.shape[0]
+    with pytest.raises(InputError, match="isosurface method must be one of"):
+        sp.isocontour(phi, origin, h, method="dual")
+
+
 def _filled_ball(dim, R, dx, shift=0.1234):
     c = np.full(dim, 0.5) + shift * dx
     pts = lattice(c - R - dx - shift * dx, c + R + dx - shift * dx, dx / 2)
@@ -126,12 +147,13 @@ def test_k_from_a_callable_of_position_and_time():
 
 def test_one_surface_particle_per_cell_keeps_the_area():
     """Ball of R = 10 dx, h = dx/2: merging the facets of each cut cube into one surface particle
-    cuts the count ~6x (measured 44676 -> 7418) with the same total area and outward normals."""
+    cuts the count 2x against marching cubes (measured 14828 -> 7418) and 6x against marching
+    tetrahedra (44676 -> 7418) with the same total area and outward normals."""
     dx = 0.01
     x, c = _filled_ball(3, 10 * dx, dx)
     S1 = sp.sample_surface(x, dx)
     S2 = sp.sample_surface(x, dx, per_cell=True)
-    assert S2.n_surface * 4 < S1.n_surface
+    assert S2.n_surface * 1.8 < S1.n_surface
     assert S2.total_area() == pytest.approx(S1.total_area(), rel=1e-12)
     assert np.allclose(np.linalg.norm(S2.n, axis=1), 1.0)
     r = np.linalg.norm(S2.s - c, axis=1)

@@ -8,9 +8,9 @@ inviscid, λ = 2000 Pa (ω₀R/c = 0.2), started with the l = 2 potential flow; 
 fitted by a damped sinusoid over 1.5 periods; Newton stopped at 2e-4 × the initial velocity amplitude.
 
 Measured 13 Dec 2026 at R = 10 cells, ω₀dt = 0.125 (dt = 3.5 × the capillary limit, 33.5k particles):
-−1.57 % against atan(ω₀dt)/dt (−2.08 % against ω₀), decay rate +0.183 /s (backward Euler 0.175),
-11.0 Newton iterations per step, 418–497 s as a pytest run on the
-shared 2-core machine (one Numba thread). The same run measured −3.07 % before two fixes:
+−1.55 % against atan(ω₀dt)/dt (−2.05 % against ω₀), decay rate +0.190 /s (backward Euler 0.175),
+10.7 Newton iterations per step, 432 s as a pytest run on the 2-core machine (one Numba thread), with
+the marching-cubes isosurface (−1.57 %, decay 0.183 /s with marching tetrahedra). The same run measured −3.07 % before two fixes:
 
 * the step's incremental potential lacked the liquid pressure's second-order volume term (the
   integrator linearises Ĵ = J (1 + dt tr ∇v̂)); it cancels the surface energy's own second-order area
@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 NC = 10            # drop radius in cells
 OMEGA_DT = 0.125   # ω₀ dt
-BOUND = 0.02       # the 2 % (measured −1.57 %)
+BOUND = 0.02       # the 2 % (measured −1.55 %)
 
 
 @pytest.mark.slow
