@@ -539,7 +539,7 @@ def drop_scene() -> Scene:
     gallium-like, viscosity 0.01 Pa s) in zero gravity pulls itself into a ball; dx = 2.5 mm
     (20³ nodes, 4096 particles), frames 1001-1024 at 24 fps, implicit integrator (backward Euler
     with the surface energy in the solve, up to a frame per step: 9 × the explicit capillary limit),
-    Newton to 0.01 cells per step. About a minute on 2 cores."""
+    Newton to 0.01 cells per step. About 15 s on 2 cores."""
     return validate(Scene(
         scene=SceneInfo(name="drop", frames="1001-1024", fps=24.0, integrator="implicit"),
         solver=SolverConfig(dt_max=1.0 / 24, newton_tol=1e-2, newton_rtol=0.1),
