@@ -18,6 +18,7 @@ see :func:`capillary_dt`. The implicit integrator replaces step 4 by adding
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -29,7 +30,7 @@ from .errors import StepFailure
 from .explicit import Workspace, project_out_of_colliders, sample_colliders
 from .resample import CONSERVATIVE, merge, split
 from .state import Model, Particles
-from .surface_particles import sample_surface
+from .surface_particles import SurfaceParticles, sample_surface
 
 
 @dataclass(frozen=True)
@@ -59,13 +60,49 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
 
 
 def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
-    """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t)."""
+    """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t),
+    without those on liquid–solid contact (:func:`drop_contact`)."""
     g = model.grid
     dx = g.dx
-    return sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
+    surf = sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
                           support=None if opts.support is None else opts.support * dx,
                           anchor=np.asarray(g.origin),
                           per_cell=(g.dim == 3) if opts.per_cell is None else bool(opts.per_cell))
+    return drop_contact(model, p, surf, t)
+
+
+def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -> SurfaceParticles:
+    """Remove the surface particles that lie on a wall or inside a collider at time t (or whose
+    balance particle 2 x_p − s_r, :func:`solver.resample.split`, would lie beyond a wall).
+
+    The particle level set closes the liquid everywhere, also where it rests on a box wall (its
+    contour lies up to ~½ dx beyond the wall plane, where the particles are held) or touches a
+    collider. Those facets are liquid–solid interface, not free surface: dropping them gives the
+    interface no surface energy, i.e. a neutral 90° contact angle (Young: γ_SL − γ_SV = −k cos θ = 0),
+    and keeps every surface and balance particle inside the grid. Other contact angles are not built.
+    """
+    if surf.n_surface == 0 or (model.walls is None and not model.colliders):
+        return surf
+    keep = np.ones(surf.n_surface, bool)
+    if model.walls is not None:
+        lo, hi = model.grid.walls_bounds()
+        b = 2.0 * p.x[surf.parent] - surf.s
+        keep &= ((surf.s >= lo) & (surf.s <= hi) & (b >= lo) & (b <= hi)).all(axis=1)
+    if model.colliders:
+        pts = np.concatenate([surf.s, 2.0 * p.x[surf.parent] - surf.s]).astype(np.float64)
+        xs = pts.copy()
+        vs = np.zeros_like(xs)
+        kern = boundary.project_particles_3d if model.dim == 3 else boundary.project_particles_2d
+        for c in model.colliders:
+            vel = np.zeros(model.dim) if c.velocity is None else np.asarray(c.velocity, np.float64)
+            kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, xs, vs)
+        inside = (xs != pts).any(axis=1)         # a point the projection moved was inside a collider
+        keep &= ~(inside[:surf.n_surface] | inside[surf.n_surface:])
+    if keep.all():
+        return surf
+    return dataclasses.replace(surf, s=np.ascontiguousarray(surf.s[keep]), n=np.ascontiguousarray(surf.n[keep]),
+                               dA=np.ascontiguousarray(surf.dA[keep]), parent=np.ascontiguousarray(surf.parent[keep]),
+                               k=np.ascontiguousarray(surf.k[keep]))
 
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | None = None,

@@ -163,3 +163,51 @@ def test_builtin_drop_scene_bakes_from_the_cli_and_rounds(tmp_path, capsys):
     out = capsys.readouterr().out
     # the built-in scene is re-read for the key check: every stage is current, every checksum matches
     assert "scene  <drop>" in out and out.count("  current") == 6 and "all files match their checksums" in out
+
+
+BLOB = """
+[scene]
+name = "blob"
+frames = "1001-1004"
+integrator = "implicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.06, 0.06, 0.05]
+dx = 0.0025
+walls = "separate"
+
+[solver]
+dt_max = 0.0417
+newton_tol = 0.01
+newton_rtol = 0.1
+
+[[material]]
+name = "gallium"
+density = 6100.0
+bulk = 2.0e5
+viscosity = 0.01
+surface_tension = 0.7
+
+[[emitter]]
+name = "cube"
+box = [0.02, 0.02, 0.01, 0.04, 0.04, 0.03]
+
+[surface]
+enabled = false
+"""
+
+
+def test_blob_falling_on_the_floor_bakes_with_surface_tension(tmp_path):
+    """Gravity and box walls: a 2 cm liquid-metal cube lands on the floor. The level set closes the
+    liquid below the floor plane too; those contact facets are dropped (90° contact), so no surface or
+    balance particle leaves the grid (before: 'left the simulation domain' at frame 1003), and every
+    particle stays on or above the floor plane."""
+    path = tmp_path / "blob.toml"
+    path.write_text(BLOB)
+    cache = str(tmp_path / "cache")
+    bake(load_scene(str(path)), BakeOptions(cache=cache, threads=1))
+    p = final_state(cache, 1004)
+    floor = 2 * 0.0025
+    assert np.isfinite(p.x).all() and p.x[:, 2].min() >= floor - 1e-12
+    assert p.x[:, 2].min() < floor + 1e-9           # it reached the floor

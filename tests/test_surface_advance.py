@@ -62,3 +62,47 @@ def test_bad_input_is_named():
     empty = Particles.create(np.zeros((0, 2)), 1000.0, vol0=1e-4)
     with pytest.raises(InputError, match=r"particle set is empty"):
         surface_advance.advance(model, empty, 0.0, 0.01, k=1.0)
+
+
+def _resting_ball(walls, collider=False):
+    """3D ball of R = 5 dx resting on the floor wall (or on a collider plane 4 dx above it), its lowest
+    particle layer on the support plane (where the wall / collider projection puts particles)."""
+    from solver import Collider
+    dx = 1.0 / 32
+    grid = GridSpec.box((0.0,) * 3, (0.6, 0.6, 0.6), dx)
+    R = 5 * dx
+    floor = grid.walls_bounds()[0][2] + (4 * dx if collider else 0.0)
+    c = np.array([0.3, 0.3, floor + R])
+    x = lattice(c - R, c + R, dx / 2)
+    x = x[np.linalg.norm(x - c, axis=1) < R]
+    x[:, 2] += floor - x[:, 2].min()
+    cols = ()
+    if collider:
+        h = dx / 2
+        ax = np.arange(0.0, 0.6 + h / 2, h)
+        X = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1)
+        cols = (Collider(X[..., 2] - floor, (0.0,) * 3, h, boundary="separate", name="table"),)
+    model = Model(grid, materials=(Material(bulk=1e4),), walls=walls, colliders=cols)
+    return model, Particles.create(x, 1000.0, vol0=(dx / 2) ** 3), floor
+
+
+@pytest.mark.parametrize("walls,collider", [("separate", False), (None, True)])
+def test_contact_facets_are_dropped_and_every_split_particle_stays_inside(walls, collider):
+    """A ball resting on the floor (or on a collider plane): the level set closes it below the
+    support plane too; those facets are liquid–solid contact, dropped (neutral 90° contact), and every
+    remaining surface and balance particle lies above the support and inside the wall planes."""
+    from solver.surface_step import SurfaceOptions, make_surface
+    from solver.surface_particles import sample_surface
+    model, p, floor = _resting_ball(walls, collider)
+    dx = model.grid.dx
+    raw = sample_surface(p.x, dx, per_cell=True, anchor=np.asarray(model.grid.origin))
+    surf = make_surface(model, p, 1.0, 0.0, SurfaceOptions())
+    dropped = raw.n_surface - surf.n_surface
+    assert dropped > 0 and (raw.s[:, 2] < floor).sum() <= dropped
+    b = 2.0 * p.x[surf.parent] - surf.s
+    assert surf.s[:, 2].min() >= floor - 1e-12 and b[:, 2].min() >= floor - 1e-12
+    # only the bottom went: the top half keeps its free surface
+    assert surf.s[:, 2].max() == raw.s[:, 2].max() and surf.dA.sum() > 0.7 * raw.dA.sum()
+    # the same ball in free space keeps every facet
+    free = Model(model.grid, materials=model.materials, walls=None)
+    assert make_surface(free, p, 1.0, 0.0, SurfaceOptions()).n_surface == raw.n_surface
