@@ -271,12 +271,14 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
 
 @njit(parallel=True, cache=True)
 def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts, blocks,
-                color_ptr, out):
+                color_ptr, geo, out):
     """out[i] += Σ_p (∂²e_p/∂L²: δL_p) ∇w_ip with δL_p = Σ_i dv_i ∇w_ipᵀ, in one coloured pass.
 
     The Hessian-vector product of the elastic energy (liquid and solid, as :func:`elastic_hvp`) plus
     the Newtonian viscosity of :mod:`solver.energy_viscous` (δS = dt η V⁰ J (δL + δLᵀ); the formula is
-    repeated here so the fused kernel stays self-contained), without the (N, d, d) intermediate
+    repeated here so the fused kernel stays self-contained), plus, when ``geo`` (N,) [J s²] is given
+    (shape (0,): none), a deviatoric term δS = geo_p dev sym δL (the PSD Hessian of the pressure's
+    second-order volume term of :mod:`solver.implicit_surface`), without the (N, d, d) intermediate
     arrays. Gathering is race-free because ``dv`` is only read; the scatter writes nodes of blocks of
     one colour only. out : (n_act, d) accumulated into.
     """
@@ -290,7 +292,8 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
             for j in range(starts[kb], starts[kb + 1]):
                 p = order[j]
                 mat = material[p]
-                if table[mat, 3] < 0.5 and table[mat, 4] == 0.0:
+                gp = geo[p] if geo.shape[0] > 0 else 0.0
+                if table[mat, 3] < 0.5 and table[mat, 4] == 0.0 and gp == 0.0:
                     # inviscid liquid: δS = c (div δv) I, so only the divergence is needed
                     div = 0.0
                     for s in range(ns):
@@ -345,6 +348,14 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                     for a in range(d):
                         for b in range(d):
                             dS[a, b] += kv * (dL[a, b] + dL[b, a])
+                if gp != 0.0:
+                    tr = 0.0
+                    for a in range(d):
+                        tr += dL[a, a]
+                    for a in range(d):
+                        for b in range(d):
+                            dS[a, b] += gp * 0.5 * (dL[a, b] + dL[b, a])
+                        dS[a, a] -= gp * tr / d
                 for s in range(ns):
                     i = idx[p, s]
                     if i < 0:
@@ -406,7 +417,7 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
             liquid_hvp(p, xp, origin, dx, idx32, c, order, starts, blocks, color_ptr, Ap)
         else:
             hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-                        blocks, color_ptr, Ap)
+                        blocks, color_ptr, np.zeros(0), Ap)
         for q in range(cnode.shape[0]):
             i = cnode[q]
             for a in range(d):

@@ -134,6 +134,7 @@ class Problem:
         # the CG product of a liquid reads the stencil as int32 and recomputes ∇w (memory traffic)
         self.idx32 = self.idx.astype(np.int32) if self.liquid_only else np.zeros((0, S), np.int32)
         self._diag = None
+        self.geo = np.zeros(0)     # per-particle deviatoric Hessian coefficient (hessp_fused), none here
         self.F = p.F if (self.has_solid and p.F is not None) else np.zeros((0, d, d))
         ns = p.n if self.has_solid else 0
         self.U = np.zeros((ns, d, d))
@@ -264,7 +265,7 @@ class Problem:
         p = self.p
         out = self.m[:, None] * dv
         _el.hessp_fused(dv, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
-                        self.U, self.V, self.Hs, self.pair, self.c, *self.sort, out)
+                        self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.geo, out)
         return out
 
     def hessp_unfused(self, dv: np.ndarray) -> np.ndarray:

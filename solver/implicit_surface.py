@@ -94,6 +94,9 @@ class SurfaceProblem(Problem):
         self.w_geo = (np.where(liquid, p.vol0 * p.J * (-self.table[p.material, 1] * (p.J - 1.0)), 0.0)
                       if pressure_geometric else None)
         self._Lp = np.empty((p.n, d, d)) if pressure_geometric else None
+        if pressure_geometric:
+            # the PSD Hessian of Ψ_p, V p⁺ dt² dev sym δL, applied inside the fused product (one pass)
+            self.geo = np.ascontiguousarray(np.maximum(self.w_geo, 0.0) * dt * dt)
 
     def _pressure_geometric(self, v, want):
         """Ψ_p(v) [J] (module docstring) and, when ``want``, its stress ∂Ψ_p/∂L̂ (N, d, d) [J s]
@@ -140,7 +143,8 @@ class SurfaceProblem(Problem):
         return e, np.ascontiguousarray(w[:, None, None] * sym)
 
     def _pressure_geometric_hvp(self, dv):
-        """PSD part of the Hessian of Ψ_p applied to dv, as a stress (N, d, d): V p dt² dev sym dL."""
+        """PSD part of the Hessian of Ψ_p applied to dv, as a stress (N, d, d): V p dt² dev sym dL
+        (reference for the tests; :meth:`hessp` applies it inside the fused product via ``self.geo``)."""
         _ig.gather_grad(dv, self.idx, self.gw, self._Lp)
         d = self.d
         sym = 0.5 * (self._Lp + self._Lp.transpose(0, 2, 1))
@@ -176,9 +180,7 @@ class SurfaceProblem(Problem):
         out = super().hessp(dv)
         surface_gather(dv, self.s_idx, self.s_gw, self._Ls)
         surface_scatter(self.term.hvp(self._Ls), self.s_idx, self.s_gw, out)
-        if self.w_geo is not None:
-            _ig.scatter_stress(self._pressure_geometric_hvp(dv), self.idx, self.gw, *self.sort, out)
-        return out
+        return out       # Ψ_p's PSD Hessian is inside super().hessp (``self.geo``, hessp_fused)
 
     def block_diag(self) -> np.ndarray:
         D = super().block_diag()

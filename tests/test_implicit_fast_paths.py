@@ -156,7 +156,32 @@ def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_
     p = prob.p
     a = np.zeros_like(dv)
     hessp_fused(dv, prob.idx, prob.gw, prob.F, p.vol0, p.J, p.material, prob.table, prob.dt, prob.U, prob.V,
-                prob.Hs, prob.pair, prob.c, *prob.sort, a)
+                prob.Hs, prob.pair, prob.c, *prob.sort, np.zeros(0), a)
     b = np.zeros_like(dv)
     liquid_hvp(dv, p.x, prob.ws.origin, prob.model.grid.dx, prob.idx32, prob.c, *prob.sort, b)
     np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13 * np.abs(a).max())
+
+
+def test_fused_product_adds_the_deviatoric_term_of_geo(dim):
+    """hessp_fused with per-particle ``geo``: + Σ_p geo_p (dev sym δL_p) ∇w_ip, the PSD Hessian of the
+    surface step's pressure term (solver.implicit_surface), equal to gather / dev sym / scatter."""
+    from solver.implicit_grid import gather_grad, scatter_stress
+    for viscous in (False, True):
+        rng = np.random.default_rng(6)
+        prob, v, rng = _liquid_problem(dim, seed=6)
+        if viscous:
+            prob.table[:, 4] = 0.7
+        prob.gradient(v, hessian=True)
+        dv = rng.normal(size=v.shape)
+        base = prob.hessp(dv)
+        prob.geo = rng.uniform(0.0, 2.0, prob.p.n) * np.abs(base).max() / np.abs(dv).max()
+        prob.geo[::3] = 0.0                     # particles without the term keep the fast path
+        L = np.empty((prob.p.n, dim, dim))
+        gather_grad(dv, prob.idx, prob.gw, L)
+        sym = 0.5 * (L + L.transpose(0, 2, 1))
+        sym -= np.trace(sym, axis1=1, axis2=2)[:, None, None] / dim * np.eye(dim)
+        ref = base.copy()
+        scatter_stress(np.ascontiguousarray(prob.geo[:, None, None] * sym), prob.idx, prob.gw, *prob.sort, ref)
+        got = prob.hessp(dv)
+        assert np.abs(got - base).max() > 1e-3 * np.abs(base).max()
+        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())
