@@ -9,7 +9,7 @@ fitted by a damped sinusoid over 1.5 periods; Newton stopped at 2e-4 × the init
 
 Measured 13 Dec 2026 at R = 10 cells, ω₀dt = 0.125 (dt = 3.5 × the capillary limit, 33.5k particles):
 −1.55 % against atan(ω₀dt)/dt (−2.05 % against ω₀), decay rate +0.190 /s (backward Euler 0.175),
-10.7 Newton iterations per step, 432 s as a pytest run on the 2-core machine (one Numba thread), with
+10.7 Newton iterations per step, 308 s as a pytest run on the 2-core machine (one Numba thread), with
 the marching-cubes isosurface (−1.57 %, decay 0.183 /s with marching tetrahedra). The same run measured −3.07 % before two fixes:
 
 * the step's incremental potential lacked the liquid pressure's second-order volume term (the

@@ -532,7 +532,7 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       "`tests/test_validation_surface_3d.py` runs the implicit drop at R = 10 cells, ω₀dt = 0.125 "
       "(33.5k particles) and asserts the issue's 2 %; measured 13 Dec 2026 with the marching-cubes "
       "isosurface: −1.55 % against atan(ω₀dt)/dt (−2.05 % against ω₀), decay rate +0.190 /s (backward Euler "
-      "0.175), 10.7 Newton iterations per step, 432 s (with marching tetrahedra: −1.57 %, 0.183 /s).")
+      "0.175), 10.7 Newton iterations per step, 308 s (with marching tetrahedra: −1.57 %, 0.183 /s).")
     w("")
     w("What the implicit error was, and what is left (measured 13 Dec 2026, one Numba thread):")
     w("")
