@@ -283,7 +283,7 @@ class Problem:
 
     def block_diag(self) -> np.ndarray:
         """Node-diagonal d×d blocks of the Hessian (n_act, d, d) at the cached point."""
-        if getattr(self, "_diag", None) is not None:
+        if self._diag is not None:
             return self._diag.copy()
         p, d = self.p, self.d
         D = np.zeros((self.m.size, d, d))

@@ -12,7 +12,7 @@ Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al.
    from every particle keep the background value +band (outside).
 2. **Zero isocontour**: marching squares in 2D (saddle cells resolved by the cell-centre average); in
    3D scikit-image's marching cubes (Lewiner et al. 2003; :func:`marching_cubes_facets`, the default:
-   measured 4× faster than our own kernel, ``tools/bench_isocontour.py``), or marching tetrahedra
+   measured 3–4× faster than our own kernel, ``tools/bench_isocontour.py``), or marching tetrahedra
    (:func:`marching_tetrahedra`: each cube split into the 6 Freudenthal tetrahedra sharing the main
    diagonal; conforming, φ linear per tetrahedron, so every facet is a plane piece with the exact
    normal of the interpolant), kept as the dependency-free option and the cross-check.
@@ -637,7 +637,7 @@ def marching_cubes_facets(phi: np.ndarray, origin: np.ndarray, h: float):
     """Zero isosurface of φ (nx, ny, nz) by scikit-image's marching cubes (Lewiner et al. 2003,
     topologically consistent), as facets: (s (R, 3) centroids [m], n (R, 3) unit outward normals,
     dA (R,) areas [m²]). Degenerate triangles are dropped (``allow_degenerate=False``); the winding
-    (b − a) × (c − a) points towards φ > 0 (checked on a sphere in the tests). About 4× faster than
+    (b − a) × (c − a) points towards φ > 0 (checked on a sphere in the tests). About 3× faster than
     :func:`marching_tetrahedra` on level sets of 10⁵–5·10⁵ nodes (``tools/bench_isocontour.py``)."""
     from skimage import measure
 

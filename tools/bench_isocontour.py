@@ -7,7 +7,8 @@ bottleneck. This measures, on the smoothed particle level set of a filled ball (
 from φ to surface particles (centroids s, unit normals n, areas dA):
 
 * ours: :func:`solver.surface_particles.marching_tetrahedra` (one compiled pass);
-* scikit-image: ``skimage.measure.marching_cubes`` (Lewiner) + NumPy centroids / cross products;
+* scikit-image: :func:`solver.surface_particles.marching_cubes_facets` (``skimage.measure.marching_cubes``,
+  Lewiner, + NumPy centroids / cross products);
 
 and, for scale, the level set itself (:func:`solver.surface_particles.particle_level_set`). Best of 5,
 one thread, compiled beforehand. Prints a markdown table; the total areas are printed to show both
@@ -26,18 +27,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from solver.surface_particles import marching_tetrahedra, particle_level_set  # noqa: E402
-
-
-def skimage_particles(phi, origin, h):
-    from skimage import measure
-    v, f, _, _ = measure.marching_cubes(phi, 0.0, spacing=(h, h, h))
-    v = v + origin
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    cr = np.cross(b - a, c - a)
-    ln = np.linalg.norm(cr, axis=1)
-    keep = ln > 2e-14 * h * h
-    return (a + b + c)[keep] / 3.0, cr[keep] / ln[keep, None], 0.5 * ln[keep]
+from solver.surface_particles import marching_cubes_facets, marching_tetrahedra, particle_level_set  # noqa: E402
 
 
 def best(f, n=5):
@@ -65,9 +55,9 @@ def main() -> int:
         phi, origin = particle_level_set(x, 0.5 * dx, 0.5 * dx)
         t_ls = best(lambda: particle_level_set(x, 0.5 * dx, 0.5 * dx), 3)
         t_ours = best(lambda: marching_tetrahedra(phi, origin, 0.5 * dx))
-        t_sk = best(lambda: skimage_particles(phi, origin, 0.5 * dx))
+        t_sk = best(lambda: marching_cubes_facets(phi, origin, 0.5 * dx))
         a_ours = marching_tetrahedra(phi, origin, 0.5 * dx)[2].sum()
-        a_sk = skimage_particles(phi, origin, 0.5 * dx)[2].sum()
+        a_sk = marching_cubes_facets(phi, origin, 0.5 * dx)[2].sum()
         print(f"| {nc} | {len(x)} | {phi.size} | {1e3 * t_ls:.1f} | {1e3 * t_ours:.2f} | {1e3 * t_sk:.2f} | "
               f"{t_sk / t_ours:.2f} | {a_ours / a_sk:.4f} |", flush=True)
     return 0
