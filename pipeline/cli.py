@@ -6,9 +6,12 @@
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
     marangoni clean [CACHE] [--dry-run]
 
-Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure, 4 corrupted cache
-file, 5 cache busy (another bake holds it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM from a
-farm scheduler), 1 unexpected error. Completed frames are always kept: the next bake resumes.
+Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure (a step failed after
+its retries; the frames before it are surfaced and exported), 4 corrupted cache file, 5 cache busy
+(another bake holds it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM from a farm scheduler),
+1 internal error (a bug: one message names the stage, the frame and the crash log with the full
+traceback, ``CACHE/logs/crash-*.log``; ``-v`` also prints it). Completed frames are always kept: the
+next bake resumes.
 """
 from __future__ import annotations
 
@@ -20,31 +23,15 @@ import os
 import sys
 import time
 
-from .errors import PipelineError
+from .errors import InternalError, PipelineError, Terminated, caused_by_terminated
 
 log = logging.getLogger("marangoni")
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT, EXIT_TERM = 0, 2, 3, 4, 5, 130, 143
 
 
-class Terminated(Exception):
-    """Raised from the SIGTERM handler so that the bake unwinds through its ``finally`` blocks."""
-
-
 def _on_sigterm(signum, frame):
     raise Terminated()
-
-
-def _caused_by_terminated(exc: BaseException) -> bool:
-    """True when ``exc`` wraps a :class:`Terminated` (a SIGTERM that arrived while Numba was loading a
-    cached kernel surfaces as a ``SystemError`` whose cause is the handler's exception)."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, Terminated):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 def add_frames_args(p: argparse.ArgumentParser, help_text: str) -> None:
@@ -273,16 +260,28 @@ def main(argv=None) -> int:
         log.error("terminated (SIGTERM); completed frames are kept, the next bake resumes after them")
         return EXIT_TERM
     except PipelineError as exc:
+        if isinstance(exc, InternalError) and args.verbose and exc.__cause__ is not None:
+            log.error("traceback:", exc_info=exc.__cause__)
         log.error("%s", exc)
         return exc.exit_code
     except KeyboardInterrupt:
         log.error("interrupted; completed frames are kept, the next bake resumes after them")
         return EXIT_INTERRUPT
     except Exception as exc:
-        if not _caused_by_terminated(exc):
-            raise
-        log.error("terminated (SIGTERM); completed frames are kept, the next bake resumes after them")
-        return EXIT_TERM
+        if caused_by_terminated(exc):
+            log.error("terminated (SIGTERM); completed frames are kept, the next bake resumes after them")
+            return EXIT_TERM
+        # a bug outside the bake stages (argument handling, info, preview): one line and a crash log
+        from .crashlog import write_crash_log
+
+        folder = getattr(args, "cache", None) if args.command == "bake" else None
+        err = InternalError(f"'marangoni {args.command}'")
+        err.__cause__ = exc
+        err.log_path = write_crash_log(folder, exc, f"marangoni {args.command}")
+        if args.verbose:
+            log.error("traceback:", exc_info=exc)
+        log.error("%s", err)
+        return err.exit_code
     finally:
         signal.signal(signal.SIGTERM, previous)
 

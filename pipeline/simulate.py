@@ -25,7 +25,7 @@ from solver.state import Collider, GridSpec, Material, Model, Particles, StepSta
 from . import emit as emitlib
 from . import vdb as vdbio
 from .cache import load_npz_verified, npz_bytes, sha256_bytes
-from .errors import CacheError, SceneError, SimulationError
+from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
 from .geometry import SceneDesc
 from .scene import Scene, surface_tension
 from .voxelize import collider_velocity, crop_box, dense_sdf
@@ -240,24 +240,43 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         return computed
     p, f0, t, next_id = load_checkpoint(sd, done)
     for f in range(done + 1, last + 1):
-        t0, t1 = (f - 1 - first) / fps, (f - first) / fps
-        model = build_model(scene, desc, colliders.at(f - 1))
-        wall = time.perf_counter()
         try:
-            # nothing to step before an emitter's first particles (both integrators reject an empty set)
-            st = advance(model, p, t0, t1, threads) if p.n else StepStats()
-        except StepFailure as exc:
-            raise SimulationError(f"simulate frame {f} ({t0:.4g}-{t1:.4g} s): {exc}") from None
-        except InputError as exc:
-            raise SimulationError(f"simulate frame {f}: the solver rejected its input: {exc}") from None
-        p, next_id = inflow.add(p, f, next_id)
-        _save(sd, p, f, t1, next_id)
+            p, next_id = _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps,
+                                frame_level)
+        except Exception as exc:
+            if is_bug(exc):
+                raise InternalError("simulate", f) from exc
+            raise
         computed.append(f)
-        log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
-                 f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
         if progress:
             progress.update(1)
     return computed
+
+
+def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps, frame_level):
+    """Simulate frame ``f`` from the state of frame f − 1 and checkpoint it; returns (p, next_id)."""
+    t0, t1 = (f - 1 - first) / fps, (f - first) / fps
+    model = build_model(scene, desc, colliders.at(f - 1))
+    wall = time.perf_counter()
+    try:
+        # nothing to step before an emitter's first particles (both integrators reject an empty set)
+        st = advance(model, p, t0, t1, threads) if p.n else StepStats()
+    except StepFailure as exc:
+        raise SimulationError(f"simulate frame {f} ({t0:.4g}-{t1:.4g} s): {exc}. Frames up to {f - 1} are "
+                              "kept and exported. To get past it, change the scene and bake again: a smaller "
+                              "[solver] dt_max, a larger or finer [domain], or check its units and "
+                              "velocities") from None
+    except InputError as exc:
+        raise SimulationError(f"simulate frame {f}: the solver rejected its input: {exc}") from None
+    if st.retries:
+        ev = next(e for e in st.events if e["event"] == "retry")
+        log.warning("simulate frame %d: %d step(s) failed and were retried with half the step (first at "
+                    "t = %.6g s, dt = %.3g s: %s)", f, st.retries, ev["t"], ev["dt"], ev["reason"])
+    p, next_id = inflow.add(p, f, next_id)
+    _save(sd, p, f, t1, next_id)
+    log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
+            f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
+    return p, next_id
 
 
 def _save(sd, p: Particles, frame: int, t: float, next_id: int) -> None:

@@ -21,7 +21,7 @@ import numpy as np
 from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
 from . import usd_import, vdb as vdbio, voxelize
 from .cache import StageDir, sha256_file
-from .errors import SceneError, SimulationError
+from .errors import InternalError, SceneError, SimulationError, is_bug
 from .scene import FrameRange, Scene
 
 log = logging.getLogger(__name__)
@@ -339,6 +339,7 @@ def run_frame_jobs(sd: StageDir, jobs: list, n_jobs: int, progress: bool, level:
         log.log(level, "%s frame %d: %s", jobs[0].kind, frame, info)
         bar.update()
 
+    current = None
     try:
         if n_jobs > 1 and len(jobs) > 1:
             import concurrent.futures as cf
@@ -346,12 +347,18 @@ def run_frame_jobs(sd: StageDir, jobs: list, n_jobs: int, progress: bool, level:
 
             ctx = multiprocessing.get_context("spawn")  # no fork after Numba/OpenMP threads started
             with cf.ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
-                futures = [pool.submit(run_frame_job, j) for j in jobs]
+                futures = {pool.submit(run_frame_job, j): j.frame for j in jobs}
                 for fut in cf.as_completed(futures):
+                    current = futures[fut]
                     done(fut.result())
         else:
             for j in jobs:
+                current = j.frame
                 done(run_frame_job(j))
+    except Exception as exc:
+        if is_bug(exc):   # a bug in surfacing or export: name the stage and frame (finished frames are kept)
+            raise InternalError(jobs[0].kind, current) from exc
+        raise
     finally:
         bar.close()
 
@@ -392,7 +399,15 @@ def bake(scene: Scene, opts: BakeOptions) -> dict:
     frames = requested_frames(scene, opts)
     root = os.path.abspath(opts.cache)
     with cache.CacheLock(root):
-        return _bake(scene, opts, frames, root)
+        try:
+            return _bake(scene, opts, frames, root)
+        except InternalError as exc:
+            from .crashlog import write_crash_log
+
+            where = f"bake of {scene.source}, stage {exc.stage}" + (
+                f", frame {exc.frame}" if exc.frame is not None else "")
+            exc.log_path = write_crash_log(root, exc.__cause__ or exc, where)
+            raise
 
 
 def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dict:
@@ -407,6 +422,12 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     for st in force:
         dirs[st].reset()
     summary = {st: {"key": keys[st][0][:12], "ran": False, "frames": []} for st in STAGES}
+    # written before any stage runs, so a bake that fails or crashes leaves a cache `info` can read
+    bake_doc = {"scene": os.path.abspath(scene.source) if os.path.exists(scene.source) else scene.source,
+                "name": scene.name, "keys": {st: keys[st][0] for st in STAGES}}
+    os.makedirs(root, exist_ok=True)
+    cache.write_if_changed(os.path.join(root, "bake.json"),
+                           (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
 
     def once(st, fn, *args):
         sd = dirs[st]
@@ -416,7 +437,12 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
                 return
             log.warning("%s: an output in %s failed its checksum; recomputing the stage", st, sd.path)
         t = time.perf_counter()
-        fn(sd, *args)
+        try:
+            fn(sd, *args)
+        except Exception as exc:
+            if is_bug(exc):
+                raise InternalError(st) from exc
+            raise
         summary[st]["ran"] = True
         log.debug("%s: %.2f s", st, time.perf_counter() - t)
 
@@ -434,8 +460,13 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     try:
         done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, frames.end, resim_from,
                             opts.threads, bar, flvl)
-    except SimulationError as exc:  # surface and export what was simulated, then report the failure
+    except (SimulationError, InternalError) as exc:  # surface and export what was simulated, then report
         failure, done = exc, []
+    except Exception as exc:
+        if not is_bug(exc):
+            raise
+        failure, done = InternalError("simulate"), []
+        failure.__cause__ = exc
     finally:
         bar.close()
     summary["simulate"].update(ran=bool(done), frames=done)
@@ -478,10 +509,6 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     summary["export"].update(ran=bool(todo) or top, frames=todo)
     if not todo and not top:
         log.info("export: up to date (%s)", edir.key[:12])
-    bake_doc = {"scene": os.path.abspath(scene.source) if os.path.exists(scene.source) else scene.source,
-                "name": scene.name, "keys": {st: keys[st][0] for st in STAGES}}
-    cache.write_if_changed(os.path.join(root, "bake.json"),
-                           (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
     if failure is not None:
         raise failure
     return summary

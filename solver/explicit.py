@@ -23,6 +23,7 @@ import numpy as np
 from . import boundary, materials, transfer
 from .errors import InputError, StepFailure
 from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+from .stepping import substeps
 
 
 class Workspace:
@@ -174,8 +175,10 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     Particles are reordered once by block at the start (ids stay attached), which keeps the
     transfers cache-friendly; the result is a deterministic function of the input state, and the same
-    on any thread count. Raises :class:`StepFailure` when the CFL bound would need a step below
-    ``model.dt_min`` or the state becomes non-finite.
+    on any thread count. A step that fails (non-finite state, a particle leaving the domain) is
+    retried with half the step (:func:`solver.stepping.substeps`). Raises :class:`StepFailure` when
+    the CFL bound would need a step below ``model.dt_min`` or ``model.max_retries`` retries in a row
+    failed.
     """
     if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
         raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
@@ -189,22 +192,13 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     ws = Workspace(model, p.n, p.x.dtype)
     order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
     p.permute(order)
-    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max()))
-    t = t0
-    while t < t1:
-        dt = stable_dt(model, vmax)
-        remaining = t1 - t
-        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
-        dt = remaining / nsub
-        if dt < model.dt_min:
-            i = int(np.argmax((p.v * p.v).sum(axis=1)))
-            raise StepFailure(f"the CFL bound needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at "
-                              f"t = {t:.6g} s: particle id {int(p.ids[i])} moves at {vmax:.4g} m/s "
-                              f"(dx = {model.grid.dx:.4g} m); the scene is blowing up or dt_min is too large")
-        vmax = step(model, p, dt, t, ws)
-        stats.steps += 1
-        stats.dt_min_used = min(stats.dt_min_used, dt)
-        stats.dt_max_used = max(stats.dt_max_used, dt)
-        stats.max_speed = max(stats.max_speed, vmax)
-        t = t1 if nsub == 1 else t + dt
-    return stats
+
+    def too_small(dt, t, vmax):
+        i = int(np.argmax((p.v * p.v).sum(axis=1)))
+        return (f"the CFL bound needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s: "
+                f"particle id {int(p.ids[i])} moves at {vmax:.4g} m/s (dx = {model.grid.dx:.4g} m); the "
+                "scene is blowing up or dt_min is too large")
+
+    return substeps(model, p, t0, t1, stats, lambda vmax: stable_dt(model, vmax),
+                    lambda q, dt, t: (step(model, q, dt, t, ws), None), ws.origin, ws.shape, "explicit",
+                    too_small)

@@ -40,10 +40,11 @@ convergence any such node whose wall reaction g_i·n is tensile (the wall would 
 Newton continues. Coulomb friction: after the solve the wall's normal impulse j_n = |(I − P_i) ∇E_i|
 [kg m/s] limits the tangential relative velocity, |v_t| ← max(0, |v_t| − μ j_n / m_i).
 
-Robustness: a step whose solve fails (non-finite values, no descent in the line search, Newton
-iteration cap) changes nothing; :func:`advance` retries it from the same state with half the step and
-records the event in ``StepStats.events``. Every step also appends a report
-``{"event": "implicit_step", "t", "dt", "newton", "cg", "residual", "tol"}``.
+Robustness: a step whose solve fails (non-finite values, a singular preconditioner block, no descent
+in the line search, Newton iteration cap) changes nothing; :func:`advance` retries it from the same
+state with half the step and records the event in ``StepStats.events`` (:mod:`solver.stepping`).
+Every step also appends a report ``{"event": "implicit_step", "t", "dt", "newton", "cg", "residual",
+"tol"}``.
 """
 from __future__ import annotations
 
@@ -61,6 +62,7 @@ from . import transfer
 from .errors import InputError, StepFailure
 from .explicit import Workspace, project_out_of_colliders, sample_colliders
 from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+from .stepping import substeps
 
 log = logging.getLogger(__name__)
 
@@ -326,8 +328,14 @@ class Problem:
 
     def preconditioner(self):
         """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)
-        (:func:`solver.implicit_constraints.block_jacobi_inverse`)."""
-        return _ic.block_jacobi_inverse(self.block_diag(), self.cnode, self.cP)
+        (:func:`solver.implicit_constraints.block_jacobi_inverse`). Raises :class:`SolveFailure`
+        when a block is singular or not finite (the step is then retried with a smaller step)."""
+        Minv, n_bad, first = _ic.block_jacobi_inverse(self.block_diag(), self.cnode, self.cP)
+        if n_bad:
+            node = np.unravel_index(int(self.act[first]), self.model.grid.shape)
+            raise SolveFailure(f"{n_bad} singular or non-finite block(s) of the Hessian diagonal, first at "
+                               f"grid node {tuple(int(a) for a in node)} (mass {self.m[first]:.3g} kg)")
+        return Minv
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
@@ -538,10 +546,12 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] with backward-Euler substeps.
 
     Same signature and semantics as :func:`solver.explicit.advance` (so a scene picks either), but the
-    step is bounded only by the advection CFL. A step whose solve fails is retried from the same state
-    with half the step (an ``{"event": "retry"}`` entry in ``stats.events``, ``stats.retries``); the
-    halved bound then holds until ``t1``. Raises :class:`StepFailure` when dt would drop below
-    ``model.dt_min``, :class:`InputError` for an empty particle set or bad times.
+    step is bounded only by the advection CFL. A step that fails (the solve, a singular block, a
+    non-finite value, a particle leaving the domain) is retried from the same state with half the step
+    (:func:`solver.stepping.substeps`: an ``{"event": "retry"}`` entry in ``stats.events``,
+    ``stats.retries``); the halved bound then holds until ``t1``. Raises :class:`StepFailure` when dt
+    would drop below ``model.dt_min`` or ``model.max_retries`` retries in a row failed,
+    :class:`InputError` for an empty particle set or bad times.
     """
     if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
         raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
@@ -555,34 +565,18 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     ws = ImplicitWorkspace(model, p.n, p.x.dtype)
     order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
     p.permute(order)
-    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max()))
-    t = t0
-    cap = math.inf
-    while t < t1:
-        dt = min(stable_dt(model, vmax), cap)
-        remaining = t1 - t
-        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
-        dt = remaining / nsub
-        if dt < model.dt_min:
-            raise StepFailure(f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at "
-                              f"t = {t:.6g} s (max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m, "
-                              f"{stats.retries} retries so far)")
+
+    def one(q, dt, t):
         rep: dict = {}
-        try:
-            vmax = step(model, p, dt, t, ws, rep)
-        except SolveFailure as exc:
-            stats.retries += 1
-            stats.events.append({"event": "retry", "t": t, "dt": dt, "reason": str(exc)})
-            log.warning("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", t, dt, exc)
-            cap = 0.5 * dt
-            continue
-        stats.steps += 1
-        stats.dt_min_used = min(stats.dt_min_used, dt)
-        stats.dt_max_used = max(stats.dt_max_used, dt)
-        stats.max_speed = max(stats.max_speed, vmax)
-        stats.events.append({"event": "implicit_step", "t": t, "dt": dt, "newton": rep["newton"],
-                             "cg": rep["cg"], "residual": rep["residual"], "tol": rep["tol"]})
+        vmax = step(model, q, dt, t, ws, rep)
         log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
                   rep["newton"], rep["cg"], rep["residual"], rep["tol"])
-        t = t1 if nsub == 1 else t + dt
-    return stats
+        return vmax, {"event": "implicit_step", "t": t, "dt": dt, "newton": rep["newton"], "cg": rep["cg"],
+                      "residual": rep["residual"], "tol": rep["tol"]}
+
+    def too_small(dt, t, vmax):
+        return (f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
+                f"(max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m)")
+
+    return substeps(model, p, t0, t1, stats, lambda vmax: stable_dt(model, vmax), one, ws.origin, ws.shape,
+                    "implicit", too_small)

@@ -175,9 +175,17 @@ def feasible_rows(cnode, P, cfix, v):
 def block_jacobi_inverse(D, cnode, P):
     """Projected block-Jacobi preconditioner (n_act, d, d) from the Hessian's node blocks D (in place).
 
-    Constrained nodes: D ← P D P + (I − P) before inverting (SPD), the inverse then projected,
-    P D⁻¹ P, so the preconditioned residual stays in the free directions. Blocks inverted by
-    cofactors (d = 2 or 3).
+    Constrained nodes: D ← P D P + s (I − P) before inverting, s = tr(D_i)/d [kg] (the block's own
+    scale), the inverse then projected, P D⁻¹ P = (P D P)⁺: the pseudo-inverse on the free directions,
+    the same for every s > 0, so the preconditioned residual stays in the free directions. The scale
+    matters in floating point: with s = 1 (a unit mismatch, D is in kg) a node of tiny mass next to a
+    tilted collider (a particle at the edge of its B-spline support: m_i ~ 1e-22 kg, found where a
+    surface-tension drop lands on a mesh) had P D P lost below the round-off of the O(1) entries of
+    n nᵀ, and the block was singular (det = 0). Blocks inverted by cofactors (d = 2 or 3).
+
+    Returns (Minv (n_act, d, d), n_bad, first_bad): blocks whose determinant is zero or not finite are
+    counted (n_bad, and the first such node index, −1 if none) and left as zeros; the caller treats
+    n_bad > 0 as a failed step.
     """
     n = D.shape[0]
     d = D.shape[1]
@@ -185,21 +193,35 @@ def block_jacobi_inverse(D, cnode, P):
     B = np.empty((d, d))
     for c in range(cnode.shape[0]):
         i = cnode[c]
+        s = 0.0
+        for a in range(d):
+            s += D[i, a, a]
+        s /= d
+        if not s > 0.0:
+            s = 1.0
         for a in range(d):
             for b in range(d):
                 acc = 0.0
                 for k in range(d):
                     for l in range(d):
                         acc += P[c, a, k] * D[i, k, l] * P[c, l, b]
-                A[a, b] = acc + ((1.0 if a == b else 0.0) - P[c, a, b])
+                A[a, b] = acc + s * ((1.0 if a == b else 0.0) - P[c, a, b])
         for a in range(d):
             for b in range(d):
                 D[i, a, b] = A[a, b]
-    out = np.empty_like(D)
+    out = np.zeros_like(D)
+    n_bad = 0
+    first_bad = -1
     for i in range(n):
         if d == 2:
             a00, a01, a10, a11 = D[i, 0, 0], D[i, 0, 1], D[i, 1, 0], D[i, 1, 1]
-            inv = 1.0 / (a00 * a11 - a01 * a10)
+            det = a00 * a11 - a01 * a10
+            if det == 0.0 or not np.isfinite(det):
+                n_bad += 1
+                if first_bad < 0:
+                    first_bad = i
+                continue
+            inv = 1.0 / det
             out[i, 0, 0] = a11 * inv
             out[i, 0, 1] = -a01 * inv
             out[i, 1, 0] = -a10 * inv
@@ -212,6 +234,11 @@ def block_jacobi_inverse(D, cnode, P):
                     c0, c1 = (a + 1) % 3, (a + 2) % 3
                     B[a, b] = D[i, r0, c0] * D[i, r1, c1] - D[i, r0, c1] * D[i, r1, c0]
             det = D[i, 0, 0] * B[0, 0] + D[i, 0, 1] * B[1, 0] + D[i, 0, 2] * B[2, 0]
+            if det == 0.0 or not np.isfinite(det):
+                n_bad += 1
+                if first_bad < 0:
+                    first_bad = i
+                continue
             for a in range(3):
                 for b in range(3):
                     out[i, a, b] = B[a, b] / det
@@ -227,4 +254,4 @@ def block_jacobi_inverse(D, cnode, P):
         for a in range(d):
             for b in range(d):
                 out[i, a, b] = B[a, b]
-    return out
+    return out, n_bad, first_bad

@@ -335,6 +335,8 @@ class Model:
     warm_start : implicit only: start each Newton solve from v* plus the previous step's velocity
         correction carried by the particles (within one ``advance`` call, so runs stay reproducible
         from frame checkpoints)
+    max_retries : a failed step (:mod:`solver.stepping`) is retried with half the step at most this
+        many times in a row before the advance stops with :class:`StepFailure`
     """
 
     grid: GridSpec
@@ -353,6 +355,7 @@ class Model:
     cg_max_iter: int = 1000
     cg_forcing: float = 0.5
     warm_start: bool = True
+    max_retries: int = 8
 
     def __post_init__(self):
         d = self.grid.dim
@@ -377,6 +380,8 @@ class Model:
             raise InputError(f"model.newton_tol must be positive and finite, got {self.newton_tol}")
         if not (0.0 < self.newton_rtol < 1.0):
             raise InputError(f"model.newton_rtol must lie in (0, 1), got {self.newton_rtol}")
+        if int(self.max_retries) < 0:
+            raise InputError(f"model.max_retries must be >= 0, got {self.max_retries}")
         for k in ("newton_max_iter", "cg_max_iter"):
             if int(getattr(self, k)) < 1:
                 raise InputError(f"model.{k} must be at least 1, got {getattr(self, k)}")

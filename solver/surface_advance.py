@@ -11,9 +11,11 @@ integrator:
   validation report found stable);
 * ``"implicit"`` — :func:`solver.implicit_surface.step` (backward Euler with Ψ_σ inside the Newton
   solve); dt bounded by the advection CFL only, the 3D surface Hessian treatment chosen by
-  ``surface_fix`` ("auto": :func:`solver.implicit_surface.auto_surface_fix`); a step whose solve fails
-  is retried from the same state with half the step and logged in ``stats.events``, as in
-  :func:`solver.implicit.advance`.
+  ``surface_fix`` ("auto": :func:`solver.implicit_surface.auto_surface_fix`).
+
+Under both, a step that fails (a failed solve, a singular block, a non-finite value, a particle or
+surface particle leaving the domain) is retried from the same state with half the step and logged in
+``stats.events`` (:func:`solver.stepping.substeps`).
 
 Each substep samples the surface afresh (level set, surface particles, conservative split and merge:
 :mod:`solver.surface_particles`, :mod:`solver.resample`); the merged particles keep their rows, ids and
@@ -27,25 +29,16 @@ import logging
 import math
 
 import numba
-import numpy as np
 
 from . import explicit, implicit, implicit_surface, surface_step
-from .errors import InputError, StepFailure
-from .implicit import SolveFailure
+from .errors import InputError
 from .state import Model, Particles, StepStats
+from .stepping import copy_into, substeps
 from .surface_step import SurfaceOptions, capillary_dt
 
 log = logging.getLogger(__name__)
 
 INTEGRATORS = ("explicit", "implicit")
-
-
-def _copy_into(dst: Particles, src: Particles) -> None:
-    """Overwrite the arrays of ``dst`` by those of ``src`` (same particle count and order)."""
-    for name in Particles.ARRAYS:
-        a = getattr(src, name)
-        if a is not None:
-            getattr(dst, name)[...] = a
 
 
 def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
@@ -57,7 +50,8 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     k: a positive number (the coefficient of every liquid surface in the scene). integrator:
     "explicit" or "implicit" (module docstring). Raises :class:`InputError` on bad times, an empty
     particle set, k ≤ 0 or an unknown integrator; :class:`StepFailure` when the step would drop below
-    ``model.dt_min`` (explicit: the capillary limit is below it; implicit: repeated failed solves).
+    ``model.dt_min`` (explicit: the capillary limit is below it) or ``model.max_retries`` retries in a
+    row failed.
     """
     if integrator not in INTEGRATORS:
         raise InputError(f"surface tension integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
@@ -81,48 +75,32 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     rho_min = min(m.density for m in model.materials)
     cap = capillary_cfl * capillary_dt(rho_min, dx, k)
     ws = implicit.ImplicitWorkspace(model, p.n, p.x.dtype)
-    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max()))
-    t = t0
-    halved = math.inf
-    while t < t1:
+
+    def bound(vmax):
         if integrator == "explicit":
-            dt = min(explicit.stable_dt(model, vmax), cap)
-        else:
-            dt = min(implicit.stable_dt(model, vmax), halved)
-        remaining = t1 - t
-        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
-        dt = remaining / nsub
-        if dt < model.dt_min:
-            raise StepFailure(f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s "
-                              f"at t = {t:.6g} s (k = {k:g} N/m, dx = {dx:.4g} m, capillary limit "
-                              f"{capillary_dt(rho_min, dx, k):.3g} s, {stats.retries} retries); use the "
-                              "implicit integrator or lower dt_min")
+            return min(explicit.stable_dt(model, vmax), cap)
+        return implicit.stable_dt(model, vmax)
+
+    def one(q, dt, t):
         if integrator == "explicit":
-            q, info = surface_step.step(model, p, dt, t, k, ws, opts)
+            r, info = surface_step.step(model, q, dt, t, k, ws, opts)
             rep = None
         else:
             rep = {}
             fix = (implicit_surface.auto_surface_fix(model.grid.dim, dt, dx, k, rho_min)
                    if surface_fix == "auto" else surface_fix)
-            try:
-                q, info = implicit_surface.step(model, p, dt, t, k, ws, opts, rep, surface_fix=fix)
-            except SolveFailure as exc:
-                stats.retries += 1
-                stats.events.append({"event": "retry", "t": t, "dt": dt, "reason": str(exc)})
-                log.warning("surface-tension step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2",
-                            t, dt, exc)
-                halved = 0.5 * dt
-                continue
-        _copy_into(p, q)
-        vmax = info["max_speed"]
-        stats.steps += 1
-        stats.dt_min_used = min(stats.dt_min_used, dt)
-        stats.dt_max_used = max(stats.dt_max_used, dt)
-        stats.max_speed = max(stats.max_speed, vmax)
+            r, info = implicit_surface.step(model, q, dt, t, k, ws, opts, rep, surface_fix=fix)
+        copy_into(q, r)
         surf = info["surface"]
         ev = {"event": "surface_step", "t": t, "dt": dt, "surface_particles": 0 if surf is None else surf.n_surface}
         if rep:
             ev.update(newton=rep["newton"], cg=rep["cg"], residual=rep["residual"], tol=rep["tol"])
-        stats.events.append(ev)
-        t = t1 if nsub == 1 else t + dt
-    return stats
+        return info["max_speed"], ev
+
+    def too_small(dt, t, vmax):
+        return (f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
+                f"(k = {k:g} N/m, dx = {dx:.4g} m, capillary limit {capillary_dt(rho_min, dx, k):.3g} s); use "
+                "the implicit integrator or lower dt_min")
+
+    return substeps(model, p, t0, t1, stats, bound, one, ws.origin, ws.shape, f"{integrator} surface-tension",
+                    too_small)

@@ -139,13 +139,48 @@ def test_block_jacobi_inverse_inverts_the_projected_blocks(dim):
     nrm /= np.linalg.norm(nrm)
     cnode = np.array([2, 5], np.int64)
     P = np.broadcast_to(np.eye(dim) - np.outer(nrm, nrm), (2, dim, dim)).copy()
-    Minv = ic.block_jacobi_inverse(D.copy(), cnode, P)
+    Minv, n_bad, first = ic.block_jacobi_inverse(D.copy(), cnode, P)
+    assert n_bad == 0 and first == -1
     free = [i for i in range(n) if i not in cnode]
     np.testing.assert_allclose(Minv[free], np.linalg.inv(D[free]), rtol=1e-12)
     for q, i in enumerate(cnode):
         ref = P[q] @ np.linalg.inv(P[q] @ D[i] @ P[q] + np.eye(dim) - P[q]) @ P[q]
         np.testing.assert_allclose(Minv[i], ref, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(Minv[i] @ nrm, 0.0, atol=1e-14)
+
+
+def test_block_jacobi_inverse_of_a_tiny_mass_node_at_a_tilted_collider(dim):
+    """The cause of the crash of a surface-tension drop landing on a mesh collider: a node of mass
+    ~1e-22 kg (a particle at the edge of its B-spline support) constrained by a tilted slip normal.
+    With the old (I − P) fill of unit scale its P D P was lost in the round-off of n nᵀ (det = 0,
+    ZeroDivisionError); with the block's own scale the result is the pseudo-inverse (P D P)⁺."""
+    rng = np.random.default_rng(9)
+    nrm = np.array([0.0159, 0.627, 0.779])[:dim]
+    nrm /= np.linalg.norm(nrm)
+    P = (np.eye(dim) - np.outer(nrm, nrm))[None].copy()
+    A = rng.normal(size=(dim, dim))
+    for m in (1e-22, 4e-7, 1.0):
+        D = (m * (np.eye(dim) + 0.01 * A @ A.T))[None].copy()
+        # the old fill, for the record: its determinant is round-off for the tiny mass (exactly 0 in
+        # the crash), while the free block's true determinant is m^(d-1) × O(1)
+        old = P[0] @ D[0] @ P[0] + np.eye(dim) - P[0]
+        lam = np.linalg.eigvalsh(P[0] @ (D[0] / m) @ P[0])[1:] * m
+        if m == 1e-22:
+            assert abs(np.linalg.det(old) / lam.prod() - 1.0) > 0.5
+        else:
+            assert abs(np.linalg.det(old) / lam.prod() - 1.0) < 1e-6
+        Minv, n_bad, _ = ic.block_jacobi_inverse(D.copy(), np.array([0], np.int64), P)
+        assert n_bad == 0
+        PDP = P[0] @ D[0] @ P[0]
+        np.testing.assert_allclose(Minv[0] @ PDP, P[0], atol=1e-9)
+        np.testing.assert_allclose(Minv[0], np.linalg.pinv(PDP, rcond=1e-10), rtol=1e-8)
+
+
+def test_block_jacobi_inverse_reports_singular_blocks(dim):
+    D = np.stack([np.eye(dim), np.zeros((dim, dim)), np.full((dim, dim), np.nan)])
+    Minv, n_bad, first = ic.block_jacobi_inverse(D, np.zeros(0, np.int64), np.zeros((0, dim, dim)))
+    assert n_bad == 2 and first == 1
+    np.testing.assert_array_equal(Minv[0], np.eye(dim))
 
 
 def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_bit(dim):

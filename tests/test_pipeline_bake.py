@@ -178,7 +178,7 @@ def test_sigkill_mid_bake_resumes_from_last_complete_frame(tmp_path):
     for d, _, names in os.walk(cache):
         for n in names:
             p = os.path.join(d, n)
-            if is_tmp(n) or n in ("manifest.json", ".lock"):
+            if is_tmp(n) or n in ("manifest.json", ".lock", "bake.json"):  # bake.json: written at the start
                 continue
             man = json.load(open(os.path.join(d, "manifest.json")))
             listed = dict(man.get("files", {}))

@@ -1,0 +1,116 @@
+"""Substeps from t0 to exactly t1 with failure handling: the loop every integrator's ``advance`` shares.
+
+:func:`substeps` takes the integrator's step bound and its step, and does the rest the same way for the
+explicit, implicit and surface-tension integrators:
+
+* equal substeps landing exactly on t1: dt = (t1 − t) / ceil((t1 − t) / bound);
+* every numerical failure inside a step is a *step failure*: a :class:`StepFailure` raised by the step
+  (a singular preconditioner block, Newton not converging, a non-finite value), a ``ZeroDivisionError``,
+  ``FloatingPointError`` or ``LinAlgError`` from a kernel, a non-finite particle velocity or position,
+  or a particle that left the grid's interior during the step. The particle state is restored to its
+  value before the step, the step is retried with half the step size (the halved bound then holds
+  until t1), and an ``{"event": "retry", "t", "dt", "reason"}`` entry goes to ``stats.events``;
+* after ``model.max_retries`` consecutive failures, or when dt would fall below ``model.dt_min``, the
+  advance stops with a :class:`StepFailure` whose message names the time, the step size, the number of
+  retries and what failed (the pipeline adds the frame).
+
+Deterministic: the same input state gives the same substeps and the same bits, failures included.
+"""
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from . import transfer
+from .errors import StepFailure
+from .state import Model, Particles, StepStats
+
+log = logging.getLogger(__name__)
+
+# what a step may raise that counts as a numerical failure of that step (retried at dt/2)
+NUMERICAL_FAILURES = (StepFailure, ZeroDivisionError, FloatingPointError, np.linalg.LinAlgError)
+
+
+def copy_into(dst: Particles, src: Particles) -> None:
+    """Overwrite the arrays of ``dst`` in place by those of ``src`` (same particle count and order)."""
+    for name in Particles.ARRAYS:
+        a = getattr(src, name)
+        if a is not None:
+            getattr(dst, name)[...] = a
+
+
+def check_after_step(model: Model, p: Particles, origin: np.ndarray, shape: np.ndarray, t: float,
+                     dt: float) -> None:
+    """Raise :class:`StepFailure` when a particle position or velocity is not finite or a particle left
+    the grid's interior (the stencil margin) during the step [t, t + dt]."""
+    g = model.grid
+    if not (np.isfinite(p.x).all() and np.isfinite(p.v).all()):
+        bad = np.flatnonzero(~(np.isfinite(p.x).all(axis=1) & np.isfinite(p.v).all(axis=1)))
+        raise StepFailure(f"non-finite position or velocity of {bad.size} particle(s), first id "
+                          f"{int(p.ids[bad[0]])}")
+    if transfer.first_outside(p.x, origin, 1.0 / g.dx, shape) >= 0:
+        out = g.outside(p.x)
+        i = int(out[0]) if out.size else int(transfer.first_outside(p.x, origin, 1.0 / g.dx, shape))
+        lo, hi = g.interior_bounds()
+        raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t + dt:.6g} s, first id "
+                          f"{int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. {hi.tolist()}); "
+                          "enable walls or enlarge the domain")
+
+
+def substeps(model: Model, p: Particles, t0: float, t1: float, stats: StepStats, bound, step,
+             origin: np.ndarray, shape: np.ndarray, name: str, too_small=None) -> StepStats:
+    """Advance ``p`` in place from t0 to exactly t1 [s] (module docstring).
+
+    bound(vmax) -> the integrator's largest stable step [s] at max particle speed vmax [m/s];
+    step(p, dt, t) -> (new max speed [m/s], event dict or None): one step, in place on ``p``; it may
+    raise any of :data:`NUMERICAL_FAILURES` (the state is restored here, whatever the step left in it).
+    origin (d,), shape (d,) int64: the grid's node origin [m] and node counts (domain check).
+    name: the integrator's name for messages; too_small(dt, t, vmax) -> str: the message when the
+    bound falls below ``model.dt_min`` (the last failure, if any, is appended).
+    """
+    vmax = float(np.sqrt((p.v * p.v).sum(axis=1).max())) if p.n else 0.0
+    t = t0
+    cap = math.inf
+    fails = 0
+    last_reason = ""
+    while t < t1:
+        dt = min(bound(vmax), cap)
+        remaining = t1 - t
+        nsub = max(1, math.ceil(remaining / dt * (1.0 - 1e-12)))
+        dt = remaining / nsub
+        if dt < model.dt_min:
+            msg = (too_small(dt, t, vmax) if too_small is not None else
+                   f"the {name} step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s")
+            after = f"; {stats.retries} retried step(s), the last failure: {last_reason}" if last_reason else ""
+            raise StepFailure(msg + after)
+        saved = p.copy()
+        try:
+            vnew, ev = step(p, dt, t)
+            check_after_step(model, p, origin, shape, t, dt)
+            if not math.isfinite(vnew):
+                raise StepFailure("non-finite particle speed after the step")
+        except NUMERICAL_FAILURES as exc:
+            copy_into(p, saved)
+            fails += 1
+            stats.retries += 1
+            last_reason = str(exc) or type(exc).__name__
+            stats.events.append({"event": "retry", "t": t, "dt": dt, "reason": last_reason})
+            if fails > model.max_retries:
+                raise StepFailure(f"the {name} step at t = {t:.6g} s failed {fails} times in a row, the "
+                                  f"last at dt = {dt:.3g} s: {last_reason}") from None
+            log.warning("%s step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", name, t, dt,
+                        last_reason)
+            cap = 0.5 * dt
+            continue
+        fails = 0
+        vmax = vnew
+        stats.steps += 1
+        stats.dt_min_used = min(stats.dt_min_used, dt)
+        stats.dt_max_used = max(stats.dt_max_used, dt)
+        stats.max_speed = max(stats.max_speed, vmax)
+        if ev is not None:
+            stats.events.append(ev)
+        t = t1 if nsub == 1 else t + dt
+    return stats
