@@ -1,7 +1,7 @@
 """Elastic potential of the backward-Euler incremental potential: J-based liquid and fixed-corotated solid.
 
 Per particle p, with the grid velocity gradient L_p = ∇v̂_p = Σ_i v̂_i ∇w_ipᵀ (N, d, d) [1/s] and the
-step dt [s] (DESIGN.md §3, "Backward Euler as a minimisation"; Hyde et al. 2020 §4):
+step dt [s] (docs/architecture.md §2, "Backward Euler as a minimisation"; Hyde et al. 2020 §4):
 
 * liquid (kind 0): Ĵ = J_p (1 + dt tr L_p) — the volume ratio linearised in v̂, exactly the update
   G2P applies afterwards — and e_p = V_p⁰ λ/2 (Ĵ − 1)². e_p is quadratic and convex in v̂, so its

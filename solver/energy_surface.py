@@ -1,7 +1,7 @@
 """Surface energy Ψ_σ of the implicit solve and its explicit force (Chen et al. 2021, Eqs. 5–9;
 Hyde et al. 2020, Sec. 4).
 
-Unknowns are the grid node velocities v̂_i (the backward-Euler minimisation of DESIGN.md section 3):
+Unknowns are the grid node velocities v̂_i (the backward-Euler minimisation of docs/architecture.md §2):
 x̂_i = x_i + dt v̂_i and, at a surface particle s_r,
 
     F̂_r = I + dt Σ_i v̂_i ∇N_i(s_r)ᵀ               (d × d, quadratic B-splines, sum over the 3^d stencil)
@@ -25,7 +25,7 @@ Hessian, per surface particle in the variables a (2) or (a1, a2) (6), chained th
     3D: H_r = k dA [Mᵀ (I − ŵŵᵀ) M / |w| + X],  M = [−[a2]×, [a1]×],  X = [[0, −[ŵ]×], [[ŵ]×, 0]]
 
 X is indefinite, so in 3D the 6 × 6 block is projected onto the PSD cone (eigenvalues clamped at zero,
-the per-element definiteness fix of DESIGN.md section 3) unless ``project=False``; the projected
+the per-element definiteness fix of docs/architecture.md §2) unless ``project=False``; the projected
 Hessian-vector product is then the one of an SPD Newton system. ``project`` may also name another
 fix: "clamp" (= True), "abs" (negative eigenvalues flipped), "gauss-newton" (X dropped), "none", or
 "convex", which replaces the energy itself (below).

@@ -1,6 +1,6 @@
 """Implicit (backward-Euler) APIC MPM: Newton–Krylov minimisation of the incremental potential.
 
-One step (DESIGN.md §3; Gast et al. 2015, Hyde et al. 2020, Chen et al. 2021 eq. 8 with q̂ = v̂):
+One step (docs/architecture.md §2; Gast et al. 2015, Hyde et al. 2020, Chen et al. 2021 eq. 8 with q̂ = v̂):
 
 1. sort particles by coloured block; P2G of mass and APIC momentum (no force);
 2. the active nodes (m_i > 0) get a compact index; the unknowns are their new velocities v̂ (n_act, d);
@@ -8,7 +8,7 @@ One step (DESIGN.md §3; Gast et al. 2015, Hyde et al. 2020, Chen et al. 2021 eq
 
        E(v̂) = Σ_i m_i/2 |v̂_i − v_i*|² + Σ_p e_p^elastic(∇v̂_p) + Σ_p dt η V_p |sym ∇v̂_p|²,
 
-   v_i* = v_i + dt g (this equals the E of DESIGN.md up to a constant); elastic energies are the
+   v_i* = v_i + dt g (this equals the E of docs/architecture.md §2 up to a constant); elastic energies are the
    J-based liquid with linearised J and the fixed-corotated solid (:mod:`solver.energy_elastic`),
    viscosity in :mod:`solver.energy_viscous`;
 4. G2P of v̂ (v, C, J ← J (1 + dt tr ∇v̂), F ← (I + dt ∇v̂) F, x ← x + dt v), and the same particle

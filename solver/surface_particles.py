@@ -3,7 +3,7 @@
 Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al. 2020 Sec. 5), each step:
 
 1. **Particle level set** on a narrow-band node grid of spacing h ≤ dx, either the union of spheres
-   (DESIGN.md section 3)
+   (docs/architecture.md §2)
 
        φ(y) = min_p |y − x_p| − r,       evaluated only within r + band of a particle,
 
