@@ -16,6 +16,29 @@ if "NUMBA_THREADING_LAYER" not in _os.environ and "NUMBA_THREADING_LAYER_PRIORIT
 # 10-18 ms passive on a loaded 2-core machine, and 0-9 % slower (7-9 % less CPU) on free cores.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+
+def _source_keyed_cache_dir() -> str:
+    """Numba's on-disk cache folder for this package, keyed by a hash of every ``solver/*.py``.
+
+    Numba invalidates a cached kernel only when its own file changes, so a kernel that calls an edited
+    function of another module would load stale machine code. Keying the whole cache by the package's
+    sources makes any edit recompile everything once (the first import after an edit; about a minute
+    on two cores) and never run stale code. ``NUMBA_CACHE_DIR``, when set, is the base folder."""
+    import hashlib
+
+    here = _os.path.dirname(_os.path.abspath(__file__))
+    h = hashlib.sha256()
+    for name in sorted(_os.listdir(here)):
+        if name.endswith(".py"):
+            h.update(name.encode())
+            with open(_os.path.join(here, name), "rb") as f:
+                h.update(f.read())
+    base = _os.environ.get("NUMBA_CACHE_DIR") or _os.path.join(here, "__pycache__")
+    return _os.path.join(base, "numba-" + h.hexdigest()[:12])
+
+
+_numba.config.CACHE_DIR = _source_keyed_cache_dir()
+
 from .errors import InputError, SolverError, StepFailure
 from .state import Collider, GridSpec, Material, Model, Particles, StepStats
 

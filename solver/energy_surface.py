@@ -78,7 +78,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .errors import InputError
 
@@ -468,7 +468,7 @@ def project_mode(project) -> int:
 # per-point form for solver.implicit.Problem: functions of L_r = ∇v̂(s_r), F̂_r = I + dt L_r
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def surface_eval(L, n, wk, dt, want, project, psi, S, H):
     """Per surface particle: psi[r] = wk_r |cof(I + dt L_r) n_r| [J]; want ≥ 1: S[r] += ∂psi_r/∂L_r
     [J s] (= dt ∂psi/∂F̂: 2D dt wk â tᵀ; 3D dt wk [(a2 × ŵ) t1ᵀ + (ŵ × a1) t2ᵀ]); want ≥ 2: H[r] the
@@ -478,7 +478,7 @@ def surface_eval(L, n, wk, dt, want, project, psi, S, H):
     grid with the surface particles' stencil table); n : (R, d); wk : (R,) k_r dA_r [N].
     """
     R, d = n.shape
-    for r in range(R):
+    for r in prange(R):     # independent per point: same bits on any thread count
         if d == 2:
             t0 = -n[r, 1]
             t1 = n[r, 0]
@@ -657,12 +657,44 @@ def surface_stencil(s, origin, dx, shape, node_idx, idx, gw):
                         q += 1
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def surface_gather(v, idx, gw, L):
-    """L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d)."""
+    """L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d).
+    Independent per point (parallel, same bits on any thread count); the 3D sums written out."""
     R, S = idx.shape
     d = v.shape[1]
-    for r in range(R):
+    for r in prange(R):
+        if d == 3:
+            l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
+            for q in range(S):
+                i = idx[r, q]
+                if i < 0:
+                    continue
+                g0 = gw[r, q, 0]
+                g1 = gw[r, q, 1]
+                g2 = gw[r, q, 2]
+                v0 = v[i, 0]
+                v1 = v[i, 1]
+                v2 = v[i, 2]
+                l00 += v0 * g0
+                l01 += v0 * g1
+                l02 += v0 * g2
+                l10 += v1 * g0
+                l11 += v1 * g1
+                l12 += v1 * g2
+                l20 += v2 * g0
+                l21 += v2 * g1
+                l22 += v2 * g2
+            L[r, 0, 0] = l00
+            L[r, 0, 1] = l01
+            L[r, 0, 2] = l02
+            L[r, 1, 0] = l10
+            L[r, 1, 1] = l11
+            L[r, 1, 2] = l12
+            L[r, 2, 0] = l20
+            L[r, 2, 1] = l21
+            L[r, 2, 2] = l22
+            continue
         for a in range(d):
             for b in range(d):
                 L[r, a, b] = 0.0
@@ -677,10 +709,26 @@ def surface_gather(v, idx, gw, L):
 
 @njit(cache=True)
 def surface_scatter(S, idx, gw, out):
-    """out[i] += Σ_r S_r ∇N_i(s_r) over the compact nodes (serial, fixed order: deterministic)."""
+    """out[i] += Σ_r S_r ∇N_i(s_r) over the compact nodes (serial, fixed order: deterministic; the 3D
+    sums written out)."""
     R, ns = idx.shape
     d = out.shape[1]
     for r in range(R):
+        if d == 3:
+            s00, s01, s02 = S[r, 0, 0], S[r, 0, 1], S[r, 0, 2]
+            s10, s11, s12 = S[r, 1, 0], S[r, 1, 1], S[r, 1, 2]
+            s20, s21, s22 = S[r, 2, 0], S[r, 2, 1], S[r, 2, 2]
+            for q in range(ns):
+                i = idx[r, q]
+                if i < 0:
+                    continue
+                g0 = gw[r, q, 0]
+                g1 = gw[r, q, 1]
+                g2 = gw[r, q, 2]
+                out[i, 0] += s00 * g0 + s01 * g1 + s02 * g2
+                out[i, 1] += s10 * g0 + s11 * g1 + s12 * g2
+                out[i, 2] += s20 * g0 + s21 * g1 + s22 * g2
+            continue
         for q in range(ns):
             i = idx[r, q]
             if i < 0:

@@ -98,6 +98,37 @@ def gather_grad(v, idx, gw, L):
     n, S = idx.shape
     d = v.shape[1]
     for p in prange(n):
+        if d == 3:     # the sums written out (same order, same bits)
+            l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
+            for s in range(S):
+                i = idx[p, s]
+                if i < 0:
+                    continue
+                g0 = gw[p, s, 0]
+                g1 = gw[p, s, 1]
+                g2 = gw[p, s, 2]
+                v0 = v[i, 0]
+                v1 = v[i, 1]
+                v2 = v[i, 2]
+                l00 += v0 * g0
+                l01 += v0 * g1
+                l02 += v0 * g2
+                l10 += v1 * g0
+                l11 += v1 * g1
+                l12 += v1 * g2
+                l20 += v2 * g0
+                l21 += v2 * g1
+                l22 += v2 * g2
+            L[p, 0, 0] = l00
+            L[p, 0, 1] = l01
+            L[p, 0, 2] = l02
+            L[p, 1, 0] = l10
+            L[p, 1, 1] = l11
+            L[p, 1, 2] = l12
+            L[p, 2, 0] = l20
+            L[p, 2, 1] = l21
+            L[p, 2, 2] = l22
+            continue
         for a in range(d):
             for b in range(d):
                 L[p, a, b] = 0.0

@@ -7,8 +7,9 @@ extends :class:`solver.implicit.Problem` by the per-point :class:`solver.energy_
     E(v̂) = E_implicit(v̂) + Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r|,
 
 with the surface particles' own stencil table over the Problem's compact active nodes (gather /
-scatter kernels of :mod:`solver.energy_surface`), the PSD-projected 3D blocks in the Hessian-vector product, and
-their node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
+scatter kernels of :mod:`solver.energy_surface`), the PSD-projected 3D blocks in the Hessian-vector
+product (also inside the integrator's compiled CG, :meth:`SurfaceProblem.surface_cg_arrays`), and their
+node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
 so Newton iterates with the integrator's line search and forcing terms.
 
 The liquid's pressure geometric term (:meth:`SurfaceProblem._pressure_geometric`). The integrator
@@ -38,6 +39,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from . import transfer
 from . import implicit_grid as _ig
@@ -64,6 +66,58 @@ def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: floa
     return "convex" if dim == 3 and k_max * dt * dt > rho_min * dx ** 3 else "clamp"
 
 
+@njit(cache=True)
+def pressure_geometric_eval(L, w, dt, want, S):
+    """Ψ_p = −Σ_p w_p [det(I + dt L_p) − 1 − dt tr L_p] [J] (module docstring; w_p = V_p p_p [J]) and,
+    when ``want``, its stress S_p = ∂Ψ_p/∂L_p = −w_p dt (cof(I + dt L_p) − I) [J s] into S (N, d, d).
+    L (N, d, d) [1/s]; d = 2 or 3 (cofactors written out)."""
+    n, d = L.shape[0], L.shape[1]
+    e = 0.0
+    for p in range(n):
+        if d == 2:
+            f00 = 1.0 + dt * L[p, 0, 0]
+            f01 = dt * L[p, 0, 1]
+            f10 = dt * L[p, 1, 0]
+            f11 = 1.0 + dt * L[p, 1, 1]
+            det = f00 * f11 - f01 * f10
+            q = det - 1.0 - dt * (L[p, 0, 0] + L[p, 1, 1])
+            e -= w[p] * q
+            if want:
+                c = -w[p] * dt
+                S[p, 0, 0] = c * (f11 - 1.0)
+                S[p, 0, 1] = c * (-f10)
+                S[p, 1, 0] = c * (-f01)
+                S[p, 1, 1] = c * (f00 - 1.0)
+        else:
+            f00 = 1.0 + dt * L[p, 0, 0]
+            f01 = dt * L[p, 0, 1]
+            f02 = dt * L[p, 0, 2]
+            f10 = dt * L[p, 1, 0]
+            f11 = 1.0 + dt * L[p, 1, 1]
+            f12 = dt * L[p, 1, 2]
+            f20 = dt * L[p, 2, 0]
+            f21 = dt * L[p, 2, 1]
+            f22 = 1.0 + dt * L[p, 2, 2]
+            c00 = f11 * f22 - f12 * f21
+            c01 = f12 * f20 - f10 * f22
+            c02 = f10 * f21 - f11 * f20
+            det = f00 * c00 + f01 * c01 + f02 * c02
+            q = det - 1.0 - dt * (L[p, 0, 0] + L[p, 1, 1] + L[p, 2, 2])
+            e -= w[p] * q
+            if want:
+                c = -w[p] * dt
+                S[p, 0, 0] = c * (c00 - 1.0)
+                S[p, 0, 1] = c * c01
+                S[p, 0, 2] = c * c02
+                S[p, 1, 0] = c * (f02 * f21 - f01 * f22)
+                S[p, 1, 1] = c * (f00 * f22 - f02 * f20 - 1.0)
+                S[p, 1, 2] = c * (f01 * f20 - f00 * f21)
+                S[p, 2, 0] = c * (f01 * f12 - f02 * f11)
+                S[p, 2, 1] = c * (f02 * f10 - f00 * f12)
+                S[p, 2, 2] = c * (f00 * f11 - f01 * f10 - 1.0)
+    return e
+
+
 class SurfaceProblem(Problem):
     """:class:`solver.implicit.Problem` plus Ψ_σ of the surface particles ``surf``."""
 
@@ -88,12 +142,14 @@ class SurfaceProblem(Problem):
         surface_stencil(surf.s, ws.origin, g.dx, ws.shape, ws.node_idx, self.s_idx, self.s_gw)
         ws.node_idx[self.act] = -1
         self._Ls = np.empty((R, d, d))
+        self._dSs = np.empty((R, d, d))
         self.quadratic = False
         # V_p p_p [J] of the liquid particles for the pressure geometric term (module docstring)
         liquid = self.table[p.material, 3] < 0.5
         self.w_geo = (np.where(liquid, p.vol0 * p.J * (-self.table[p.material, 1] * (p.J - 1.0)), 0.0)
                       if pressure_geometric else None)
         self._Lp = np.empty((p.n, d, d)) if pressure_geometric else None
+        self._Sp = np.empty((p.n, d, d)) if pressure_geometric else None
         if pressure_geometric:
             # the PSD Hessian of Ψ_p, V p⁺ dt² dev sym δL, applied inside the fused product (one pass)
             self.geo = np.ascontiguousarray(np.maximum(self.w_geo, 0.0) * dt * dt)
@@ -105,21 +161,9 @@ class SurfaceProblem(Problem):
         if self.surface_fix == "convex":
             return self._pressure_geometric_convex(v, want)
         _ig.gather_grad(v, self.idx, self.gw, self._Lp)
-        d, dt = self.d, self.dt
-        F = np.eye(d)[None] + dt * self._Lp
-        q = np.linalg.det(F) - 1.0 - dt * np.trace(self._Lp, axis1=1, axis2=2)
-        e = -float((self.w_geo * q).sum())
-        if not want:
-            return e, None
-        if d == 2:
-            cof = np.stack([np.stack([F[:, 1, 1], -F[:, 1, 0]], -1), np.stack([-F[:, 0, 1], F[:, 0, 0]], -1)], 1)
-        else:
-            cof = np.empty_like(F)
-            cof[:, :, 0] = np.cross(F[:, :, 1], F[:, :, 2])
-            cof[:, :, 1] = np.cross(F[:, :, 2], F[:, :, 0])
-            cof[:, :, 2] = np.cross(F[:, :, 0], F[:, :, 1])
-        cof -= np.eye(d)[None]
-        return e, np.ascontiguousarray(-(self.w_geo * dt)[:, None, None] * cof)
+        S = self._Sp if want else np.zeros((0, self.d, self.d))
+        e = pressure_geometric_eval(self._Lp, self.w_geo, self.dt, bool(want), S)
+        return e, (S if want else None)
 
     def _pressure_geometric_convex(self, v, want):
         """The convex form of Ψ_p used with the convex surface surrogate:
@@ -187,9 +231,14 @@ class SurfaceProblem(Problem):
         self.term.diag(self.s_idx, self.s_gw, D)
         return D
 
-    def pcg(self, g, Minv, tol, maxit):
-        """(P H P) x = −g by block-Jacobi PCG through :meth:`hessp` (the integrator's compiled PCG
-        knows only its own energies). Returns (x, iterations, final velocity-error estimate [m/s])."""
+    def surface_cg_arrays(self) -> tuple:
+        """The surface points for the compiled CG (:meth:`solver.implicit.Problem.pcg`): stencil,
+        normals, the Hessian blocks cached by the last ``gradient(v, hessian=True)``, work arrays."""
+        return self.s_idx, self.s_gw, self.term.n, self.term.H, self._Ls, self._dSs
+
+    def pcg_reference(self, g, Minv, tol, maxit):
+        """(P H P) x = −g by a NumPy PCG loop through :meth:`hessp` (cross-check of the compiled
+        :meth:`pcg` in tests). Returns (x, iterations, final velocity-error estimate [m/s])."""
         x = np.zeros_like(g)
         r = -g
         z = np.einsum("nij,nj->ni", Minv, r)
@@ -239,7 +288,7 @@ def solve_surface(prob: SurfaceProblem, trace: list | None = None) -> tuple:
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
          opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp",
-         pressure_geometric: bool = True):
+         pressure_geometric: bool = True, energy: bool = False):
     """One backward-Euler step with surface tension; returns (new Particles, info dict).
 
     k : [N/m] number or callable k(s (R, d), t). ``report`` receives the Newton/CG report.
@@ -252,7 +301,9 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     pressure_geometric : add the liquid pressure's second-order volume term Ψ_p (module docstring;
     False only to measure what it changes).
     info: ``surface`` (:class:`SurfaceParticles`), ``max_speed`` [m/s], ``energy`` (the parts of E at
-    the solution [J]); a constant k == 0 runs :func:`solver.implicit.step` with no surface work. Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
+    the solution [J] when ``energy=True``, else None: one more evaluation of every term). With a
+    workspace ``ws`` kept across steps and ``model.warm_start``, Newton starts from v* plus the previous
+    step's correction carried by the particles (:mod:`solver.implicit`); a constant k == 0 runs :func:`solver.implicit.step` with no surface work. Raises :class:`solver.implicit.SolveFailure` (input state untouched) when the
     solve fails.
     """
     dt = _check_dt(dt)
@@ -266,7 +317,14 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     g = model.grid
     d = g.dim
     surf = make_surface(model, p, k, t, opts)
-    q, smap = split(p, surf.s, surf.parent, g.dx, opts.resampling)
+    # warm start: the previous step's correction v̂ − v* at the (merged) particles, copied to the
+    # children of the split like every intensive field
+    warm = ws.warm_dv if (ws is not None and model.warm_start and ws.warm_dv is not None
+                          and ws.warm_dv.shape == (p.n, d)) else None
+    if warm is not None:
+        q, smap, ex = split(p, surf.s, surf.parent, g.dx, opts.resampling, extra={"warm": warm})
+    else:
+        q, smap = split(p, surf.s, surf.parent, g.dx, opts.resampling)
     out = g.outside(q.x)
     if out.size:
         raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
@@ -274,18 +332,27 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     if ws is None:
         ws = ImplicitWorkspace(model, q.n, q.x.dtype)
     ws.resize(q.n)
-    prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix,
-                          pressure_geometric=pressure_geometric)
-    v, rep = solve_surface(prob)
+    ws.warm_dv = ex["warm"] if warm is not None else None
+    try:
+        prob = SurfaceProblem(model, q, dt, t, ws, surf, surface_fix=surface_fix,
+                              pressure_geometric=pressure_geometric)
+        v, rep = solve_surface(prob)
+    finally:
+        ws.warm_dv = warm          # a failed step leaves the warm start as it was
     if report is not None:
         report.update(rep)
-    parts = prob.energy_parts(v)
+    parts = prob.energy_parts(v) if energy else None
     Gf = ws.G.reshape(-1, d + 1)
     Gf[prob.act, 1:] = v
+    corr = prob.correction_to_particles(v) if model.warm_start else None
     F = q.F if q.F is not None else np.zeros((0, d, d), q.x.dtype)
     g2p = transfer.g2p_3d if d == 3 else transfer.g2p_2d
     g2p(ws.G, q.x, q.v, q.C, q.J, F, ws.origin, g.dx, dt, ws.speed2)
-    r = merge(q, smap)
+    if corr is not None:
+        r, ex = merge(q, smap, extra={"warm": corr})
+        ws.warm_dv, ws.warm_dt = ex["warm"], dt
+    else:
+        r = merge(q, smap)
     if model.colliders:
         project_out_of_colliders(model, r, t + dt)
     if ws.wall_kind >= 0:

@@ -38,6 +38,7 @@ import numba  # noqa: E402
 from solver import GridSpec, Material, Model, Particles  # noqa: E402
 from solver import implicit_surface, resample, surface_particles, surface_step  # noqa: E402
 from solver.errors import StepFailure  # noqa: E402
+from solver.implicit import ImplicitWorkspace  # noqa: E402
 from solver.surface_step import capillary_dt  # noqa: E402
 
 # ------------------------------------------------------------------------------------------------
@@ -145,7 +146,8 @@ def fit_frequency(ts, qs, om_guess):
 # 3D l = 2 drop
 
 def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=None,
-           vfrac: float = NEWTON_VFRAC, newton_tol: float | None = None, newton_rtol: float = 0.5):
+           vfrac: float = NEWTON_VFRAC, newton_tol: float | None = None, newton_rtol: float = 0.5,
+           warm: bool = True):
     """One run: R = nc cells; returns a dict of results (ω measured / analytic / BE, errors, timings)."""
     dx = R_DROP / nc
     n = 2 * nc + 8
@@ -178,11 +180,13 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     ts, qs = [0.0], [0.0]
     t = 0.0
     t0 = time.perf_counter()
+    # one workspace for the run, as solver.surface_advance keeps within a frame (warm starts)
+    ws = ImplicitWorkspace(model, p.n) if (integrator == "implicit" and warm) else None
     with timers.active():
         for i in range(steps):
             if integrator == "implicit":
                 rep = {}
-                p, info = stepf(model, p, dt, t, K, report=rep)
+                p, info = stepf(model, p, dt, t, K, ws=ws, report=rep)
                 newton.append(rep.get("newton", 0))
             else:
                 p, info = stepf(model, p, dt, t, K)
