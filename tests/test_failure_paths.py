@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pxr import Usd
 
-from pipeline import cli, simulate, stages, surface
+from pipeline import cli, simulate, stages
 from solver import explicit, implicit
 from solver.state import GridSpec, Material, Model, Particles
 
