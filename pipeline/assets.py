@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import AssetError
-from .geometry import SceneDesc, check_mesh
+from .geometry import SHELL_CELLS, SceneDesc, prepare_mesh
 from .obj_import import box_mesh, import_obj
 from .scene import Scene
 from .usd_import import import_usd
@@ -17,7 +17,10 @@ from .usd_import import import_usd
 
 def _entry_attrs(e, role: str, scene: Scene) -> dict:
     if role == "collider":
-        return {"boundary": e.boundary, "friction": e.friction, "contact_angle": e.contact_angle}
+        a = {"boundary": e.boundary, "friction": e.friction, "contact_angle": e.contact_angle}
+        if e.thickness:
+            a["thickness"] = e.thickness
+        return a
     return {"material": e.material, "velocity": list(e.velocity), "temperature": e.temperature,
             "mode": e.mode, "start_frame": e.start_frame, "end_frame": e.end_frame}
 
@@ -25,22 +28,25 @@ def _entry_attrs(e, role: str, scene: Scene) -> dict:
 def import_scene(scene: Scene) -> SceneDesc:
     """All meshes of ``scene`` in metres, Z up, validated; raises :class:`AssetError` on bad input."""
     frames = list(scene.frames)
-    meshes = []
+    meshes, strict = [], {}
     for u in scene.usd:
-        meshes += import_usd(u.path, frames, roots=u.prims, fps=scene.scene.fps)
+        found = import_usd(u.path, frames, roots=u.prims, fps=scene.scene.fps)
+        strict.update({id(m): u.strict for m in found})
+        meshes += found
     for role, entries in (("collider", scene.collider), ("emitter", scene.emitter)):
         for e in entries:
             attrs = _entry_attrs(e, role, scene)
             if e.box:
-                meshes.append(box_mesh(e.name, scene.source, role, e.box, attrs))
+                found = [box_mesh(e.name, scene.source, role, e.box, attrs)]
             elif e.obj:
-                meshes.append(import_obj(e.obj, e.name, role, attrs, e.up_axis, e.meters_per_unit, e.translate))
+                found = [import_obj(e.obj, e.name, role, attrs, e.up_axis, e.meters_per_unit, e.translate)]
             else:
                 found = import_usd(e.usd, frames, roots=(e.prim,), role=role, overrides=attrs, fps=scene.scene.fps)
                 if not found:
                     raise AssetError(f"{e.usd}: prim '{e.prim}' has no UsdGeom.Mesh below it to use as {role} "
                                      f"'{e.name}'")
-                meshes += found
+            strict.update({id(m): e.strict for m in found})
+            meshes += found
     sources = ", ".join(sorted({u.path for u in scene.usd})) or scene.source
     if not meshes:
         raise AssetError(f"{sources}: the scene is empty: no colliders or emitters found. Tag meshes with "
@@ -49,7 +55,7 @@ def import_scene(scene: Scene) -> SceneDesc:
     mats = {m.name for m in scene.material}
     default_mat = scene.material[0].name
     for m in meshes:
-        check_mesh(m)
+        prepare_mesh(m, strict=strict.get(id(m), False))
         if m.role == "emitter":
             m.attrs["material"] = m.attrs.get("material") or default_mat
             if m.attrs["material"] not in mats:
@@ -63,6 +69,10 @@ def import_scene(scene: Scene) -> SceneDesc:
     if dup:
         raise AssetError(f"{scene.source}: mesh names must be unique, got duplicates {dup}; give entries a 'name'")
     lo, hi, dx = _domain(scene, meshes)
+    for m in meshes:
+        m.attrs["dx"] = dx
+        if m.attrs.get("topology") == "shell" and not m.attrs.get("thickness"):
+            m.attrs["thickness"] = SHELL_CELLS * dx
     return SceneDesc(meshes=meshes, lo=lo, hi=hi, dx=dx)
 
 

@@ -4,7 +4,9 @@ Lattice spacing ``s = dx / particles_per_cell**(1/3)``; sample k sits at ``lo + 
 global lattice anchored at the domain's node origin (so neighbouring emitters line up), displaced by
 a uniform jitter in ``[-jitter/2, jitter/2] * s`` per axis from ``numpy.random.default_rng([seed, i])``
 for emitter i (deterministic, independent of the other emitters). Samples outside the mesh, inside a
-collider, or outside the box walls are dropped. Inside/outside comes from the mesh's OpenVDB level set
+collider, or outside the box walls are dropped. An emitter that is not closed (holes, cracks, doubled
+faces) is filled where its generalized winding number exceeds 1/2
+(:func:`pipeline.geometry.winding_number`), which bridges small holes. Inside/outside of a closed one comes from the mesh's OpenVDB level set
 (``createLevelSetFromPolygons`` at voxel ``s / 2``, trilinear lookup): memory and time scale with the
 emitter's volume, unlike ray-casting ``trimesh.Trimesh.contains``, which ran out of memory on a
 200k-point, 5k-triangle test here. Each particle
@@ -22,7 +24,7 @@ from scipy.spatial import cKDTree
 from solver.state import Particles
 
 from . import vdb as vdbio
-from .geometry import MeshDesc
+from .geometry import MeshDesc, winding_number
 
 
 def lattice_spacing(dx: float, ppc: int) -> float:
@@ -40,7 +42,11 @@ def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, fra
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     rng = np.random.default_rng(seed)
     grid = grid + (rng.random(grid.shape) - 0.5) * (jitter * spacing)
-    return np.ascontiguousarray(grid[inside_mesh(pts, mesh.triangles, grid, anchor, spacing / 2)])
+    if mesh.attrs.get("topology", "closed") != "closed":  # open or non-manifold: holes bridged
+        inside = winding_number(pts, mesh.triangles, grid) > 0.5
+    else:
+        inside = inside_mesh(pts, mesh.triangles, grid, anchor, spacing / 2)
+    return np.ascontiguousarray(grid[inside])
 
 
 def inside_mesh(vertices: np.ndarray, triangles: np.ndarray, x: np.ndarray, anchor, voxel: float) -> np.ndarray:

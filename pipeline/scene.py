@@ -144,7 +144,9 @@ class ShapeConfig:
     OBJ files carry no units: ``up_axis`` ("Y" default, as DCC exporters write) and ``meters_per_unit``
     (1.0) say how to read them. Emitter keys: material, velocity [m/s], temperature [K], mode
     ("fill" | "inflow"), start_frame/end_frame (inflow, 0 = scene range). Collider keys: boundary,
-    friction, contact_angle [deg].
+    friction, contact_angle [deg], thickness [m] (a single-sided mesh's slab, 0 = 2 grid cells; set on
+    an open mesh it forces the shell reading). ``strict`` refuses a mesh that is not closed instead of
+    repairing it (``bake --strict`` sets it on every entry).
     """
 
     name: str = ""
@@ -164,6 +166,8 @@ class ShapeConfig:
     boundary: str = "separate"
     friction: float = 0.0
     contact_angle: float = 90.0
+    thickness: float = 0.0
+    strict: bool = False
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,7 @@ class UsdAssetConfig:
 
     path: str = ""
     prims: tuple = ()
+    strict: bool = False
 
 
 @dataclass(frozen=True)
@@ -478,6 +483,11 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
         raise SceneError(f"{file}: {where}.boundary must be one of {', '.join(BOUNDARIES)}, got {s.boundary!r}")
     if emitter and s.material and s.material not in materials:
         raise SceneError(f"{file}: {where}.material {s.material!r} is not a [[material]] (have {list(materials)})")
+    if not (math.isfinite(s.thickness) and s.thickness >= 0):
+        raise SceneError(f"{file}: {where}.thickness must be >= 0 m (0 = the default, 2 grid cells, for a "
+                         f"single-sided mesh), got {s.thickness}")
+    if emitter and s.thickness:
+        raise SceneError(f"{file}: {where}.thickness is for colliders (an emitter fills what it encloses)")
     if not 0 <= s.contact_angle <= 180:
         raise SceneError(f"{file}: {where}.contact_angle must be in [0, 180] degrees, got {s.contact_angle}")
     name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else
@@ -485,8 +495,25 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
     return dataclasses.replace(s, box=box, velocity=vel, translate=tr, name=name)
 
 
-def load_scene(path: str) -> Scene:
-    """Load a scene TOML file, a USD stage (``.usd``/``.usda``/``.usdc``) or ``"default"``."""
+def load_scene(path: str, strict: bool = False) -> Scene:
+    """Load a scene TOML file, a USD stage (``.usd``/``.usda``/``.usdc``) or ``"default"``.
+
+    ``strict`` (``bake --strict``): every collider, emitter and USD asset refuses meshes that are not
+    closed, as before open meshes were repaired (it is part of the import key through the entries).
+    """
+    scene = _load_scene(path)
+    return with_strict(scene) if strict else scene
+
+
+def with_strict(scene: Scene) -> Scene:
+    """``scene`` with ``strict = true`` on every asset entry."""
+    def on(entries):
+        return tuple(dataclasses.replace(e, strict=True) for e in entries)
+
+    return dataclasses.replace(scene, emitter=on(scene.emitter), collider=on(scene.collider), usd=on(scene.usd))
+
+
+def _load_scene(path: str) -> Scene:
     if path == "default":
         return default_scene()
     if path == "drop":

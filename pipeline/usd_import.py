@@ -128,6 +128,12 @@ def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> 
         attrs = {"boundary": str(_get(prim, "boundary", "separate")),
                  "friction": float(_get(prim, "friction", 0.0)),
                  "contact_angle": float(_get(prim, "contactAngle", 90.0))}
+        th = _get(prim, "thickness", None)
+        if th is not None:
+            attrs["thickness"] = float(th) * mpu
+            if not np.isfinite(attrs["thickness"]) or attrs["thickness"] < 0:
+                raise AssetError(f"{where}: marangoni:thickness must be >= 0 (stage units; 0 = 2 grid cells), "
+                                 f"got {th}; fix the attribute")
         if attrs["boundary"] not in ("slip", "sticky", "separate"):
             raise AssetError(f"{where}: marangoni:boundary must be slip, sticky or separate, got "
                              f"{attrs['boundary']!r}")

@@ -26,7 +26,7 @@ import numpy as np
 from scipy import ndimage
 
 from . import vdb as vdbio
-from .geometry import MeshDesc
+from .geometry import SAFE_CELLS, MeshDesc, winding_number
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +45,93 @@ def index_space(lo, hi, dx: float, oversample: int):
 
 
 def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half_width: float):
-    """Level-set ``FloatGrid`` (name ``surface``) of ``mesh`` at ``frame``'s pose."""
-    return vdbio.level_set_from_mesh(mesh.world_points(frame), mesh.triangles, origin, voxel, half_width)
+    """Level-set ``FloatGrid`` (name ``surface``) of ``mesh`` at ``frame``'s pose.
+
+    By ``mesh.attrs["topology"]`` (see :func:`pipeline.geometry.prepare_mesh`): ``closed`` meshes go
+    through OpenVDB (``createLevelSetFromPolygons``); ``bridged`` ones get the sign of the generalized
+    winding number (w > 1/2) and the distance min(distance to the mesh, distance to the w = 1/2
+    interface, which bridges holes); ``shell`` ones are the slab ``thickness`` behind their faces
+    (side from the winding number's sign, w > 0 behind). Any of them thinner than ``SAFE_CELLS`` grid
+    cells (thickness estimate ``max(2 * deepest inside distance, 2 V / A)``) is thickened to that
+    (``phi <- min(phi, d - delta)``, d the distance to the mesh), see :func:`check_resolved`. The
+    grid's metadata records ``marangoni_thickness`` and ``marangoni_thickened`` [m].
+    """
+    pts = mesh.world_points(frame)
+    tris = np.asarray(mesh.triangles, np.int64)
+    topo = mesh.attrs.get("topology", "closed")
+    dx = float(mesh.attrs.get("dx", 0.0) or 0.0)
+    safe = SAFE_CELLS * dx
+    bg = float(half_width) * voxel
+    area = _area(pts, tris)
+    if topo == "closed":
+        g = vdbio.level_set_from_mesh(pts, tris, origin, voxel, half_width)
+        lo_v, hi_v = g.evalMinMax() if g.activeVoxelCount() else (bg, bg)
+        depth = bg if lo_v <= -bg * (1 - 1e-6) else max(-float(lo_v), 0.0)
+        vol = abs(_volume(pts, tris))
+        t_est = max(2.0 * depth, 2.0 * vol / area if area > 0 else 0.0)
+        if not safe or t_est >= safe:
+            return _tag(g, t_est, 0.0)
+    delta_max = max(safe, float(mesh.attrs.get("thickness", 0.0) or 0.0))
+    hw = float(half_width) + delta_max / voxel + 2.0
+    g0 = vdbio.level_set_from_mesh(pts, tris, origin, voxel, hw)
+    org = np.asarray(origin, float)
+    ilo = np.floor((pts.min(axis=0) - org) / voxel).astype(int) - int(np.ceil(hw)) - 1
+    ihi = np.ceil((pts.max(axis=0) - org) / voxel).astype(int) + int(np.ceil(hw)) + 1
+    shape = tuple(int(c) for c in ihi - ilo + 1)
+    raw = vdbio.to_dense(g0, ilo, shape).astype(np.float64)
+    d = np.abs(raw)
+    near = d < hw * voxel * (1 - 1e-6)
+    d = np.where(near, d, np.inf)
+    centres = org + (np.indices(shape).reshape(3, -1).T + ilo) * voxel
+    if topo == "closed":
+        phi = np.where(near, raw, np.where(raw < 0, -np.inf, np.inf))
+    elif topo == "shell":
+        t = float(mesh.attrs.get("thickness", 0.0) or 0.0) or safe
+        w = np.zeros(d.size)
+        idx = np.flatnonzero(near.reshape(-1))
+        w[idx] = winding_number(pts, tris, centres[idx])
+        sd = np.where(w.reshape(shape) > 0.0, -d, d)
+        phi = np.abs(sd + 0.5 * t) - 0.5 * t
+        phi = np.where(near, phi, np.inf)
+        vol = 0.5 * t * area  # so that 2 V / A = t for a one-sided sheet
+    else:  # bridged
+        w = winding_number(pts, tris, centres).reshape(shape)
+        inside = w > 0.5
+        d_in = ndimage.distance_transform_edt(inside) * voxel
+        d_out = ndimage.distance_transform_edt(~inside) * voxel
+        iface = np.where(inside, d_in, d_out) - 0.5 * voxel
+        phi = np.where(inside, -1.0, 1.0) * np.minimum(d, np.maximum(iface, 0.0))
+        vol = float(inside.sum()) * voxel ** 3
+    if topo != "closed":
+        inner = phi[phi < 0]
+        depth = float(-inner.min()) if inner.size else 0.0
+        t_est = max(2.0 * depth, 2.0 * vol / area if area > 0 else 0.0)
+    delta = 0.0
+    if safe and t_est < safe:
+        delta = 0.5 * (safe - t_est)
+        phi = np.minimum(phi, d - delta)
+    phi = np.clip(phi, -bg, bg)
+    g = vdbio.vdb.FloatGrid(background=bg)
+    g.copyFromArray(np.ascontiguousarray(phi, np.float32), ijk=tuple(int(c) for c in ilo), tolerance=0.0)
+    g.prune()
+    g.transform = vdbio.linear_transform(origin, voxel)
+    g.gridClass = vdbio.vdb.GridClass.LEVEL_SET
+    g.name = "surface"
+    return _tag(g, t_est, delta)
+
+
+def _tag(g, t_est: float, delta: float):
+    g["marangoni_thickness"] = float(t_est)
+    g["marangoni_thickened"] = float(delta)
+    return g
+
+
+def _area(p, t) -> float:
+    return float(0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1).sum())
+
+
+def _volume(p, t) -> float:
+    return float(np.einsum("ij,ij->i", p[t[:, 0]], np.cross(p[t[:, 1]], p[t[:, 2]])).sum() / 6.0)
 
 
 def crop_box(grids, shape, pad: int) -> tuple:
@@ -93,20 +178,19 @@ def collider_velocity(mesh: MeshDesc, frame: int, fps: float) -> tuple:
 
 
 def check_resolved(grid, mesh: MeshDesc, shape) -> int:
-    """Warn when a collider is too thin for the voxel lattice; returns its inside-voxel count.
+    """Warn when ``mesh`` had to be thickened (it was thinner than ``SAFE_CELLS`` grid cells, so liquid
+    could have passed through it); returns the number of voxels inside the level set.
 
-    A slab thinner than about one voxel may have no sample inside it, so the solver would see only
-    positive distances and particles could pass through. Compares the inside voxel count with the
-    mesh volume / voxel volume.
+    The thickness is a property of the mesh, not of how much of it lies inside the domain (a large
+    board half outside the box is not thin).
     """
-    import trimesh
-
-    h = vdbio.voxel_size(grid)
-    inside = int((vdbio.to_dense(grid, (0, 0, 0), shape) < 0).sum())
-    vol = abs(float(trimesh.Trimesh(mesh.world_points(), mesh.triangles, process=True).volume))
-    expect = vol / h ** 3
-    if expect >= 1 and inside < 0.5 * expect:
-        log.warning("voxelize: collider '%s' (%s) is thin for the %.3g m voxels (%d of ~%d voxels inside): "
-                    "liquid may leak through it; raise [voxelize] oversample or make it at least 2 grid "
-                    "cells thick", mesh.name, mesh.source, h, inside, int(expect))
-    return inside
+    dx = float(mesh.attrs.get("dx", 0.0) or 0.0) or vdbio.voxel_size(grid)
+    t = float(grid["marangoni_thickness"]) if "marangoni_thickness" in grid else None
+    delta = float(grid["marangoni_thickened"]) if "marangoni_thickened" in grid else 0.0
+    if delta > 0 and t is not None:
+        log.warning("voxelize: collider '%s' (%s) is %.2g grid cells thick (%.3g m, dx %.3g m): liquid could pass "
+                    "through it, so it is thickened to %g cells (its surface moves out by %.2g cells); make it at "
+                    "least %g cells thick or lower domain.dx to keep its exact shape", mesh.name, mesh.source,
+                    t / dx, t, dx, SAFE_CELLS, delta / dx, SAFE_CELLS)
+    lo, hi = vdbio.active_bbox(grid) or ((0, 0, 0), (0, 0, 0))
+    return int((vdbio.to_dense(grid, lo, np.asarray(hi) - lo + 1) < 0).sum())

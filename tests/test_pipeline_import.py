@@ -11,7 +11,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, Vt
 from pipeline.assets import import_scene
 from pipeline.errors import AssetError
 from pipeline.geometry import Y_UP_TO_Z_UP, fan_triangulate
-from pipeline.scene import Scene, SceneInfo, ShapeConfig, UsdAssetConfig, load_scene, validate
+from pipeline.scene import Scene, SceneInfo, ShapeConfig, UsdAssetConfig, load_scene, validate, with_strict
 from pipeline.usd_import import import_usd
 
 CUBE_PTS = [(-1, -1, -1), (1, -1, -1), (1, 1, -1), (-1, 1, -1), (-1, -1, 1), (1, -1, 1), (1, 1, 1), (-1, 1, 1)]
@@ -189,8 +189,11 @@ def test_bad_usd_inputs(tmp_path):
     e.GetFaceVertexIndicesAttr().Set(CUBE_QUADS[:20])
     emitter(e.GetPrim())
     stage.GetRootLayer().Save()
-    with pytest.raises(AssetError, match=r"emitter '/World/leaky': mesh is not watertight"):
-        import_scene(_scene_with(tmp_path, tmp_path / "bad.usda"))
+    with pytest.raises(AssetError, match=r"emitter '/World/leaky': mesh is not watertight .*4 open edge\(s\) in 1 "
+                                         r"boundary loop.*--strict refuses it"):
+        import_scene(with_strict(_scene_with(tmp_path, tmp_path / "bad.usda")))
+    (leaky,) = import_scene(_scene_with(tmp_path, tmp_path / "bad.usda")).emitters  # repaired: holes bridged
+    assert leaky.attrs["topology"] == "bridged"
     # flat (degenerate) emitter: all z equal, closed topology
     e.GetFaceVertexCountsAttr().Set([4] * 6)
     e.GetFaceVertexIndicesAttr().Set(CUBE_QUADS)
@@ -239,7 +242,9 @@ def test_bad_obj_inputs(tmp_path):
                         domain=dataclasses.replace(Scene().domain, lo=(0, 0, 0), hi=(1, 1, 1))), "t.toml")
     with pytest.raises(AssetError, match=r"sheet.obj: collider 'sheet': mesh is not watertight .* give thin "
                                          r"geometry a thickness"):
-        import_scene(sc)
+        import_scene(with_strict(sc))
+    sheet_c = import_scene(sc).colliders[0]  # without --strict: a single-sided shell, 2 cells thick
+    assert sheet_c.attrs["topology"] == "shell" and sheet_c.attrs["thickness"] == pytest.approx(2 * (1 / 32))
 
 
 def test_scene_fps_maps_to_stage_time_codes(tmp_path):
