@@ -83,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes for per-frame surfacing and export (default 1)")
     b.add_argument("--force", action="append", default=[], choices=STAGES, metavar="STAGE",
                    help=f"recompute STAGE and everything after it ({', '.join(STAGES)}); repeatable")
+    b.add_argument("--strict", action="store_true", help="refuse meshes that are not closed instead of repairing them")
     add_logging_args(b)
     i = sub.add_parser("info", help="stages, keys, frames present and what is stale in a cache")
     add_cache_arg(i, positional=True)
@@ -120,7 +121,7 @@ def cmd_bake(args) -> int:
         if not 1 <= args.threads <= numba.config.NUMBA_NUM_THREADS:
             raise SceneError(f"--threads must be between 1 and {numba.config.NUMBA_NUM_THREADS} (the Numba "
                              f"thread pool; set NUMBA_NUM_THREADS to raise it), got {args.threads}")
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, strict=args.strict)
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     progress = sys.stderr.isatty() and not args.quiet
     if args.jobs < 1:
