@@ -34,7 +34,7 @@ def lattice_spacing(dx: float, ppc: int) -> float:
 
 def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, frame: int | None = None) -> np.ndarray:
     """(N, 3) jittered lattice points [m] inside ``mesh`` (its pose at ``frame``)."""
-    pts = mesh.world_points(frame)
+    pts, tris = mesh.world_mesh(frame)
     anchor = np.asarray(anchor, float)
     k0 = np.floor((pts.min(axis=0) - anchor) / spacing).astype(int) - 1
     k1 = np.ceil((pts.max(axis=0) - anchor) / spacing).astype(int) + 1
@@ -43,9 +43,9 @@ def sample_mesh(mesh: MeshDesc, anchor, spacing: float, jitter: float, seed, fra
     rng = np.random.default_rng(seed)
     grid = grid + (rng.random(grid.shape) - 0.5) * (jitter * spacing)
     if mesh.attrs.get("topology", "closed") != "closed":  # open or non-manifold: holes bridged
-        inside = winding_number(pts, mesh.triangles, grid) > 0.5
+        inside = winding_number(pts, tris, grid) > 0.5
     else:
-        inside = inside_mesh(pts, mesh.triangles, grid, anchor, spacing / 2)
+        inside = inside_mesh(pts, tris, grid, anchor, spacing / 2)
     return np.ascontiguousarray(grid[inside])
 
 

@@ -68,9 +68,24 @@ class MeshDesc:
         return min(max(k, 0), len(self.frames) - 1)
 
     def world_points(self, frame: int | None = None) -> np.ndarray:
-        """(V, 3) world-space points [m] at ``frame`` (first pose when None)."""
+        """(V, 3) world-space points [m] at ``frame`` (first pose when None). A PointInstancer prototype
+        (``attrs["instances"]``, static) gives every instance's points, instance after instance."""
+        if self.attrs.get("instances"):
+            return np.concatenate([self.points @ m[:3, :3] + m[3, :3] for m in self.instance_matrices()])
         m = self.matrices[0 if frame is None else self.pose_index(frame)]
         return self.points @ m[:3, :3] + m[3, :3]
+
+    def instance_matrices(self) -> np.ndarray:
+        """(K, 4, 4) row-vector local-to-world matrices of the instances (one: ``matrices[0]``)."""
+        inst = self.attrs.get("instances")
+        return np.asarray(inst, np.float64).reshape(-1, 4, 4) if inst else self.matrices[:1]
+
+    def world_mesh(self, frame: int | None = None) -> tuple:
+        """(points, triangles) in world space at ``frame``, all instances concatenated."""
+        pts = self.world_points(frame)
+        k = len(pts) // max(len(self.points), 1)
+        tris = np.concatenate([self.triangles + i * len(self.points) for i in range(k)]) if k > 1 else self.triangles
+        return pts, tris
 
     def rigid_motion_is_translation(self) -> bool:
         """True when every pose has the same linear part (the mesh only translates)."""
@@ -165,7 +180,7 @@ def check_mesh(mesh: MeshDesc) -> None:
                          "closed volume")
     if mesh.triangles.min() < 0 or mesh.triangles.max() >= mesh.points.shape[0]:
         raise AssetError(f"{where}: face vertex indices reference points that do not exist")
-    tm = trimesh.Trimesh(mesh.world_points(), mesh.triangles, process=True)
+    tm = trimesh.Trimesh(*mesh.world_mesh(), process=True)
     if not tm.is_watertight:
         raise AssetError(f"{where}: mesh is not watertight (it has open edges or holes); {a_role(mesh.role)} must "
                          "be a closed surface: close the holes or give thin geometry a thickness")

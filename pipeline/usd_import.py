@@ -85,7 +85,12 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
             top = ", ".join(p.GetPath().pathString for p in stage.GetPseudoRoot().GetChildren()) or "none"
             raise AssetError(f"{path}: prim '{root}' not found on the stage (top-level prims: {top}); check "
                              "the prim path in the scene file")
-        for p in Usd.PrimRange(prim, Usd.TraverseInstanceProxies()):
+        it = iter(Usd.PrimRange(prim, Usd.TraverseInstanceProxies()))
+        for p in it:
+            if p.IsA(UsdGeom.PointInstancer):
+                it.PruneChildren()  # its prototypes exist only through its instances
+                meshes += _instancer(p, path, role, frames, codes, conv, up, mpu, overrides or {})
+                continue
             if not p.IsA(UsdGeom.Mesh):
                 continue
             is_col = p.HasAPI(UsdPhysics.CollisionAPI)
@@ -98,6 +103,114 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
                 continue
             meshes.append(_mesh(p, path, r, frames, codes, caches, conv, up, mpu, overrides or {}))
     return meshes
+
+
+def _tagged_role(p):
+    from pxr import UsdPhysics
+
+    is_col = p.HasAPI(UsdPhysics.CollisionAPI)
+    if is_col:
+        en = UsdPhysics.CollisionAPI(p).GetCollisionEnabledAttr().Get()
+        is_col = en is None or bool(en)
+    return "emitter" if bool(_get(p, "emitter", False)) else "collider" if is_col else None
+
+
+def _instancer(prim, path, role, frames, codes, conv, up, mpu, overrides) -> list:
+    """Meshes of a ``UsdGeom.PointInstancer``: one :class:`MeshDesc` per prototype mesh holding every
+    visible instance of it (``attrs["instances"]``: per-instance row-vector prototype-to-world
+    matrices at the first frame; ``points`` are the prototype's, ``matrices`` the first instance's),
+    so that the voxelize stage builds one level set per prototype and places it per instance. An
+    instancer whose transforms vary over the frames gives one animated mesh per instance instead.
+
+    The role comes from the instancer's own tags, else from each prototype mesh's; attributes
+    (``marangoni:*``) likewise, the instancer's winning."""
+    from pxr import Usd, UsdGeom
+
+    name = prim.GetPath().pathString
+    where = f"{path}: PointInstancer '{name}'"
+    pi = UsdGeom.PointInstancer(prim)
+    protos = list(pi.GetPrototypesRel().GetForwardedTargets())
+    stage = prim.GetStage()
+    t0 = Usd.TimeCode(codes[0]) if codes else Usd.TimeCode.Default()
+    idx = pi.GetProtoIndicesAttr().Get(t0)
+    idx = np.asarray(idx if idx is not None else [], np.int64)
+    n = len(idx)
+    for attr, label in ((pi.GetPositionsAttr(), "positions"), (pi.GetOrientationsAttr(), "orientations"),
+                        (pi.GetScalesAttr(), "scales")):
+        v = attr.Get(t0)
+        if label == "orientations" and (v is None or len(v) == 0):
+            v = pi.GetOrientationsfAttr().Get(t0)
+        if label == "positions" and (v is None or len(v) != n):
+            raise AssetError(f"{where}: positions has {0 if v is None else len(v)} entries but protoIndices has "
+                             f"{n}; author one position per instance (same length arrays)")
+        if v is not None and len(v) not in (0, n):
+            raise AssetError(f"{where}: {label} has {len(v)} entries but protoIndices has {n}; author one per "
+                             f"instance or none (fix or delete {label})")
+    if n and (idx.min() < 0 or idx.max() >= len(protos)):
+        raise AssetError(f"{where}: protoIndices reference prototype {int(idx.max())} but the prototypes "
+                         f"relationship has {len(protos)} target(s); fix protoIndices or add the prototype")
+    if n == 0:
+        log.warning("%s: no instances (protoIndices is empty); skipped", where)
+        return []
+    inst_role = role or _tagged_role(prim)
+
+    def transforms(code):
+        tc = Usd.TimeCode(code)
+        m = pi.ComputeInstanceTransformsAtTime(tc, tc, UsdGeom.PointInstancer.IncludeProtoXform,
+                                               UsdGeom.PointInstancer.IgnoreMask)
+        if len(m) != n:
+            raise AssetError(f"{where}: cannot compute the instance transforms at time {code} (array lengths "
+                             "differ over time); author positions/orientations/scales/protoIndices with one "
+                             "entry per instance at every time sample")
+        w = np.array(pi.ComputeLocalToWorldTransform(tc), dtype=np.float64).reshape(4, 4)
+        return np.stack([np.array(x, dtype=np.float64).reshape(4, 4) for x in m]) @ w @ conv
+
+    cs = codes or [Usd.TimeCode.Default().GetValue()]
+    per_frame = np.stack([transforms(c) for c in cs])  # (T, n, 4, 4)
+    mask = pi.ComputeMaskAtTime(t0)
+    visible = np.ones(n, bool) if mask is None or len(mask) == 0 else np.asarray(list(mask), bool)
+    animated = len(per_frame) > 1 and not np.allclose(per_frame, per_frame[:1], rtol=0, atol=1e-12)
+    fr = np.asarray(frames if frames else [0], np.int64)
+    out = []
+    for k, proto in enumerate(protos):
+        root = stage.GetPrimAtPath(proto)
+        if not root:
+            raise AssetError(f"{where}: prototype '{proto}' does not exist on the stage; fix the prototypes "
+                             "relationship")
+        sel = np.flatnonzero((idx == k) & visible)
+        if not len(sel):
+            continue
+        root_w = np.array(UsdGeom.XformCache(t0).GetLocalToWorldTransform(root), dtype=np.float64).reshape(4, 4)
+        for p in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
+            if not p.IsA(UsdGeom.Mesh):
+                continue
+            r = inst_role or _tagged_role(p)
+            if r is None:
+                continue
+            md = _mesh(p, path, r, [], [], [], np.eye(4), up, mpu, overrides)
+            for key, val in _attrs(prim, r, where, up, mpu).items():
+                if prim.HasAttribute(ATTR_PREFIX + _USD_NAMES.get(key, key)):
+                    md.attrs[key] = val
+            md.attrs.update(overrides)
+            mesh_w = np.array(UsdGeom.XformCache(t0).GetLocalToWorldTransform(p), dtype=np.float64).reshape(4, 4)
+            rel = mesh_w @ np.linalg.inv(root_w)  # mesh -> prototype root (its own xform is in the instances')
+            label = f"{name}/{p.GetPath().pathString[len(root.GetPath().pathString):].strip('/') or root.GetName()}"
+            if animated:
+                for i in sel:
+                    out.append(MeshDesc(name=f"{label}[{int(i)}]", source=path, role=r, points=md.points,
+                                        triangles=md.triangles, frames=fr, matrices=rel @ per_frame[:, i],
+                                        attrs=dict(md.attrs)))
+            else:
+                mats = rel @ per_frame[0, sel]
+                attrs = dict(md.attrs, instances=mats.tolist(), instance_ids=[int(i) for i in sel])
+                out.append(MeshDesc(name=label, source=path, role=r, points=md.points, triangles=md.triangles,
+                                    frames=fr[:1], matrices=mats[:1], attrs=attrs))
+            log.info("%s: prototype '%s': %d instance(s)%s", where, p.GetPath(), len(sel),
+                     ", animated" if animated else "")
+    return out
+
+
+_USD_NAMES = {"contact_angle": "contactAngle", "start_frame": "startFrame", "end_frame": "endFrame"}
 
 
 def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> MeshDesc:
@@ -124,6 +237,13 @@ def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> 
     fr = np.asarray(frames if frames else [0], np.int64)
     if len(mats) > 1 and np.allclose(mats, mats[0], rtol=0, atol=1e-12):
         mats, fr = mats[:1], fr[:1]
+    attrs = _attrs(prim, role, where, up, mpu)
+    attrs.update(overrides)
+    return MeshDesc(name=name, source=path, role=role, points=points, triangles=tris, frames=fr,
+                    matrices=mats, attrs=attrs)
+
+
+def _attrs(prim, role, where, up, mpu) -> dict:
     if role == "collider":
         attrs = {"boundary": str(_get(prim, "boundary", "separate")),
                  "friction": float(_get(prim, "friction", 0.0)),
@@ -147,6 +267,4 @@ def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> 
                  "end_frame": int(_get(prim, "endFrame", 0) or 0)}
         if attrs["mode"] not in ("fill", "inflow"):
             raise AssetError(f"{where}: marangoni:mode must be fill or inflow, got {attrs['mode']!r}")
-    attrs.update(overrides)
-    return MeshDesc(name=name, source=path, role=role, points=points, triangles=tris, frames=fr,
-                    matrices=mats, attrs=attrs)
+    return attrs

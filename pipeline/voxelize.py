@@ -56,6 +56,8 @@ def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half
     (``phi <- min(phi, d - delta)``, d the distance to the mesh), see :func:`check_resolved`. The
     grid's metadata records ``marangoni_thickness`` and ``marangoni_thickened`` [m].
     """
+    if mesh.attrs.get("instances"):
+        return _instanced_level_set(mesh, origin, voxel, half_width)
     pts = mesh.world_points(frame)
     tris = np.asarray(mesh.triangles, np.int64)
     topo = mesh.attrs.get("topology", "closed")
@@ -118,6 +120,58 @@ def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half
     g.gridClass = vdbio.vdb.GridClass.LEVEL_SET
     g.name = "surface"
     return _tag(g, t_est, delta)
+
+
+def _instanced_level_set(mesh: MeshDesc, origin, voxel: float, half_width: float):
+    """PointInstancer prototype: its level set is built once in its own space (voxel = ``voxel`` / the
+    largest instance scale) and resampled (trilinear) into the world lattice at every instance
+    (distances times the instance's smallest scale); the union is the pointwise minimum."""
+    from .emit import sample_trilinear
+
+    mats = mesh.instance_matrices()
+    sv = np.array([np.linalg.svd(m[:3, :3], compute_uv=False) for m in mats])
+    pvox = voxel / float(sv.max())
+    attrs = {k: v for k, v in mesh.attrs.items() if k not in ("instances", "instance_ids")}
+    if attrs.get("dx"):
+        attrs["dx"] = attrs["dx"] / float(sv.max())
+    if attrs.get("thickness"):
+        attrs["thickness"] = attrs["thickness"] / float(sv.min())
+    proto = MeshDesc(mesh.name, mesh.source, mesh.role, mesh.points, mesh.triangles, mesh.frames[:1],
+                     np.eye(4)[None], attrs)
+    porg = mesh.points.min(axis=0) - (half_width + 4) * pvox
+    gp = mesh_level_set(proto, None, porg, pvox, half_width)
+    box = vdbio.active_bbox(gp)
+    pad = int(np.ceil(half_width)) + 2
+    p0 = np.asarray(box[0]) - pad
+    pshape = tuple(int(c) for c in np.asarray(box[1]) - box[0] + 1 + 2 * pad)
+    psdf = dense_sdf(gp, pshape, p0)
+    porigin = porg + p0 * pvox
+    bg = float(half_width) * voxel
+    org = np.asarray(origin, float)
+    wpts = mesh.world_points()
+    ilo = np.floor((wpts.min(axis=0) - org) / voxel).astype(int) - pad
+    ihi = np.ceil((wpts.max(axis=0) - org) / voxel).astype(int) + pad
+    phi = np.full(tuple(int(c) for c in ihi - ilo + 1), bg)
+    nv = len(mesh.points)
+    for i, m in enumerate(mats):
+        pi = wpts[i * nv:(i + 1) * nv]
+        a = np.floor((pi.min(axis=0) - org) / voxel).astype(int) - pad - ilo
+        b = np.ceil((pi.max(axis=0) - org) / voxel).astype(int) + pad - ilo
+        idx = np.indices(tuple(b - a + 1)).reshape(3, -1).T + a
+        centres = org + (idx + ilo) * voxel
+        local = (centres - m[3, :3]) @ np.linalg.inv(m[:3, :3])
+        v = np.minimum(sample_trilinear(psdf, porigin, pvox, local) * sv[i].min(), bg)
+        sl = tuple(slice(a[k], b[k] + 1) for k in range(3))
+        phi[sl] = np.minimum(phi[sl], v.reshape(tuple(b - a + 1)))
+    g = vdbio.vdb.FloatGrid(background=bg)
+    g.copyFromArray(np.ascontiguousarray(np.clip(phi, -bg, bg), np.float32), ijk=tuple(int(c) for c in ilo),
+                    tolerance=0.0)
+    g.prune()
+    g.transform = vdbio.linear_transform(origin, voxel)
+    g.gridClass = vdbio.vdb.GridClass.LEVEL_SET
+    g.name = "surface"
+    s = float(sv.min())
+    return _tag(g, float(gp["marangoni_thickness"]) * s, float(gp["marangoni_thickened"]) * s)
 
 
 def _tag(g, t_est: float, delta: float):
