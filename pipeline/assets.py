@@ -6,13 +6,17 @@ the simulation box (``domain.lo/hi/dx`` or fitted to the geometry).
 """
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from .errors import AssetError
 from .geometry import SHELL_CELLS, SceneDesc, prepare_mesh
 from .obj_import import box_mesh, import_obj
 from .scene import Scene
-from .usd_import import import_usd
+from .usd_import import domain_bounds, domain_prims, import_usd, open_stage
+
+log = logging.getLogger(__name__)
 
 
 def _entry_attrs(e, role: str, scene: Scene) -> dict:
@@ -76,14 +80,85 @@ def import_scene(scene: Scene) -> SceneDesc:
     return SceneDesc(meshes=meshes, lo=lo, hi=hi, dx=dx)
 
 
+def _usd_paths(scene: Scene) -> list:
+    out = [u.path for u in scene.usd] + [e.usd for e in scene.emitter + scene.collider if e.usd]
+    return list(dict.fromkeys(out))
+
+
 def _domain(scene: Scene, meshes) -> tuple:
+    """(lo, hi, dx) of the simulation box, logged with where it came from:
+
+    1. ``[domain] lo/hi``;
+    2. ``[domain] from = "/prim"`` (a box or mesh on the scene's USD stage), or the one prim tagged
+       ``bool marangoni:domain = true``: its world bounds are the node box;
+    3. otherwise fitted: the emitters' bounds, extended by how far their liquid can travel over the
+       frame range (ballistic: velocity x T + g T^2 / 2 along each axis, and sideways by the
+       emitters' size for spreading), clipped to the bounds of all the geometry (so never larger than
+       the whole set), plus ``margin`` and 3 cells for the walls.
+    """
     d = scene.domain
+    frames = scene.frames
     if d.lo:
         lo, hi = np.asarray(d.lo), np.asarray(d.hi)
         dx = d.dx or float(np.max(hi - lo)) / d.resolution
         return tuple(lo.tolist()), tuple(hi.tolist()), float(dx)
-    pts = np.concatenate([np.concatenate([m.world_points(int(f)) for f in m.frames]) for m in meshes])
-    lo, hi = pts.min(axis=0) - d.margin, pts.max(axis=0) + d.margin
+    usd = _usd_paths(scene)
+    src = None
+    if d.from_prim:
+        if not usd:
+            raise AssetError(f"{scene.source}: domain.from = {d.from_prim!r} names a USD prim but the scene has no "
+                             "USD asset; add a [[usd]] stage or give domain.lo/hi")
+        found = [p for p in usd if _has_prim(p, d.from_prim)]
+        if not found:
+            raise AssetError(f"{scene.source}: domain.from: prim '{d.from_prim}' is not on the scene's USD stage(s) "
+                             f"{usd}; check the prim path")
+        src = (found[0], d.from_prim, f"{scene.source}: domain.from")
+    else:
+        tagged = [(p, q) for p in usd for q in domain_prims(p)]
+        if len(tagged) > 1:
+            raise AssetError(f"{tagged[0][0]}: more than one prim has marangoni:domain = true "
+                             f"({[q for _, q in tagged]}); keep one, or choose with [domain] from = \"/path\"")
+        if tagged:
+            src = (tagged[0][0], tagged[0][1], "marangoni:domain")
+    if src is not None:
+        lo, hi = domain_bounds(src[0], src[1], frames.start, src[2])
+        dx = d.dx or float(np.max(hi - lo)) / d.resolution
+        log.info("import: domain from %s prim '%s' (%s): %s..%s m, dx %.4g m", src[0], src[1], src[2], _v(lo),
+                 _v(hi), dx)
+        return tuple(lo.tolist()), tuple(hi.tolist()), float(dx)
+    allp = np.concatenate([np.concatenate([m.world_points(int(f)) for f in m.frames]) for m in meshes])
+    a_lo, a_hi = allp.min(axis=0), allp.max(axis=0)
+    em = [m for m in meshes if m.role == "emitter"]
+    ep = np.concatenate([m.world_points(int(f)) for m in em for f in m.frames])
+    e_lo, e_hi = ep.min(axis=0), ep.max(axis=0)
+    T = (len(frames) - 1) / scene.scene.fps
+    g = np.asarray(d.gravity, float)
+    lo, hi = e_lo.copy(), e_hi.copy()
+    for m in em:
+        v = np.asarray(m.attrs.get("velocity", (0.0, 0.0, 0.0)), float)
+        disp = v * T + 0.5 * g * T * T
+        lo, hi = np.minimum(lo, e_lo + np.minimum(disp, 0)), np.maximum(hi, e_hi + np.maximum(disp, 0))
+    spread = float(np.max(e_hi - e_lo))
+    down = np.abs(g) > 0
+    side = ~down if down.any() else np.ones(3, bool)
+    lo = np.where(side, lo - spread, lo)
+    hi = np.where(side, hi + spread, hi)
+    lo, hi = np.maximum(lo, np.minimum(a_lo, e_lo)), np.minimum(hi, np.maximum(a_hi, e_hi))
+    lo, hi = lo - d.margin, hi + d.margin
     dx = d.dx or float(np.max(hi - lo)) / d.resolution
     pad = 3.0 * dx  # wall cells (2) plus the stencil margin, so the geometry lies inside the walls
+    clipped = bool(np.any(lo > a_lo + 1e-9) or np.any(hi < a_hi - 1e-9))
+    log.info("import: domain fitted to the %d emitter(s) and how far their liquid can travel in %.3g s (gravity, "
+             "velocity, spreading by %.3g m)%s: %s..%s m + %.3g m walls, dx %.4g m; set [domain] lo/hi, "
+             "[domain] from = \"/prim\" or tag a box 'marangoni:domain = true' to choose", len(em), T, spread,
+             f", smaller than all the geometry {_v(a_lo)}..{_v(a_hi)} m" if clipped else "", _v(lo), _v(hi), pad, dx)
     return tuple((lo - pad).tolist()), tuple((hi + pad).tolist()), float(dx)
+
+
+def _has_prim(path: str, prim: str) -> bool:
+    stage = open_stage(path)  # keep the stage alive while its prim is tested
+    return bool(stage.GetPrimAtPath(prim))
+
+
+def _v(a) -> str:
+    return "(" + ", ".join(f"{c:.3g}" for c in a) + ")"

@@ -91,8 +91,10 @@ class SceneInfo:
 
 @dataclass(frozen=True)
 class DomainConfig:
-    """[domain]: the simulation box. ``lo``/``hi`` [m]; empty = bounds of the imported geometry plus
-    ``margin`` [m]. ``dx`` [m] grid spacing, 0 = longest side / ``resolution`` cells."""
+    """[domain]: the simulation box. ``lo``/``hi`` [m]; or ``from`` (TOML key; field ``from_prim``): a box or
+    mesh prim on the scene's USD stage whose bounds are the box; empty = fitted to the emitters and their
+    reach (see :func:`pipeline.assets.import_scene`) plus ``margin`` [m]. ``dx`` [m] grid spacing,
+    0 = longest side / ``resolution`` cells."""
 
     lo: tuple = ()
     hi: tuple = ()
@@ -102,6 +104,7 @@ class DomainConfig:
     walls: str = "separate"
     wall_friction: float = 0.0
     gravity: tuple = (0.0, 0.0, -9.81)
+    from_prim: str = ""
 
 
 @dataclass(frozen=True)
@@ -314,8 +317,14 @@ def _build(cls, table, where: str, file: str):
     kw = {}
     for key, value in table.items():
         dotted = f"{where}.{key}" if where else key
-        if key not in fields or key == "source":
-            known = ", ".join(sorted(k for k in fields if k != "source"))
+        if key == "from" and "from_prim" in fields:  # TOML key 'from' (a Python keyword)
+            key = "from_prim"
+            kw[key] = _convert(value, "", f"{file}: {dotted}")
+            continue
+        if key not in fields or key in ("source", "from_prim"):
+            known = ", ".join(sorted(k for k in fields if k not in ("source", "from_prim")))
+            if "from_prim" in fields:
+                known += "; from (a USD box or mesh prim)"
             raise SceneError(f"{file}: unknown key '{dotted}' (known keys in [{where}]: {known})")
         f = fields[key]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
@@ -349,8 +358,70 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene
         else:
             cls = typing.get_type_hints(Scene)[key]
             kw[key] = _build(cls, value, key, file)
-    scene = Scene(source=file, **kw)
-    return validate(_resolve_paths(scene, base_dir), file)
+    scene = _resolve_paths(Scene(source=file, **kw), base_dir)
+    stages = list(dict.fromkeys([u.path for u in scene.usd] + [e.usd for e in scene.emitter + scene.collider
+                                                                if e.usd]))
+    found = [m for p in stages if os.path.isfile(p) for m in stage_materials(p)]
+    if found:
+        own = list(scene.material) if "material" in data else []
+        names = {m.name for m in own}
+        scene = dataclasses.replace(scene, material=tuple(own + [m for m in found if m.name not in names]))
+    info = data.get("scene", {}) if isinstance(data.get("scene", {}), dict) else {}
+    if len(scene.usd) == 1 and os.path.isfile(scene.usd[0].path) and not ("frames" in info and "fps" in info):
+        st = _stage_info(scene.usd[0].path)  # a TOML scene over one USD shot: its frame range and rate
+        keep = {k: v for k, v in st.items() if k not in info}
+        scene = dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, **keep))
+    return validate(scene, file)
+
+
+MATERIAL_ATTRS = {"density": "density", "bulk": "bulk", "kind": "kind", "mu": "mu", "viscosity": "viscosity",
+                  "surfaceTension": "surface_tension"}
+
+
+def stage_materials(path: str) -> list:
+    """Materials defined on the USD stage at ``path``: every prim with an authored ``marangoni:density``
+    is a ``[[material]]`` named after the prim (``marangoni:materialName`` overrides), with optional
+    ``marangoni:bulk``, ``marangoni:kind`` (token liquid/solid), ``marangoni:mu``,
+    ``marangoni:viscosity``, ``marangoni:surfaceTension`` (SI units)."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(os.path.abspath(path))
+    out = []
+    for p in stage.Traverse():
+        a = p.GetAttribute("marangoni:density")
+        if not a or not a.HasAuthoredValue():
+            continue
+        kw = {}
+        for usd_name, key in MATERIAL_ATTRS.items():
+            at = p.GetAttribute("marangoni:" + usd_name)
+            if at and at.HasAuthoredValue():
+                v = at.Get()
+                kw[key] = str(v) if key == "kind" else float(v)
+        nm = p.GetAttribute("marangoni:materialName")
+        name = str(nm.Get()) if nm and nm.HasAuthoredValue() else p.GetName()
+        out.append(MaterialConfig(name=name, **kw))
+    return out
+
+
+def _stage_info(path: str) -> dict:
+    """frames/fps of a USD stage when authored."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(os.path.abspath(path))
+    out = {}
+    if stage.HasAuthoredTimeCodeRange():
+        a, b = int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode())
+        if b > a:
+            out["frames"] = f"{a}-{b}"
+    if stage.HasAuthoredMetadata("framesPerSecond"):
+        out["fps"] = float(stage.GetFramesPerSecond())
+    return out
+
+
+def safe_identifier(text: str, fallback: str = "fluid") -> str:
+    """A scene/output name from a file name: ``08 no-units.usda`` -> ``_08_no_units``."""
+    name = re.sub(r"\W+", "_", text).strip("_") or fallback
+    return name if re.match(r"^[A-Za-z_]", name) else "_" + name
 
 
 def _abspath(p: str, base_dir: str) -> str:
@@ -382,6 +453,9 @@ def validate(scene: Scene, file: str) -> Scene:
     d = scene.domain
     lo = _vec(d.lo, 3, "domain.lo", file)
     hi = _vec(d.hi, 3, "domain.hi", file)
+    if d.from_prim and (lo or not d.from_prim.startswith("/")):
+        raise SceneError(f"{file}: domain.from must be an absolute prim path like '/World/sim_box' and not be "
+                         f"combined with domain.lo/hi, got {d.from_prim!r}")
     if bool(lo) != bool(hi):
         raise SceneError(f"{file}: domain.lo and domain.hi must be given together (or neither, to fit "
                          "the domain to the geometry)")
@@ -538,15 +612,11 @@ def scene_from_usd(path: str) -> Scene:
     stage = Usd.Stage.Open(os.path.abspath(path))
     if stage is None:  # pragma: no cover - Open raises on unreadable files
         raise SceneError(f"{path}: cannot open USD stage")
-    info = SceneInfo(name=re.sub(r"\W", "_", os.path.splitext(os.path.basename(path))[0]) or "fluid")
-    if stage.HasAuthoredTimeCodeRange():
-        a, b = int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode())
-        if b > a:
-            info = dataclasses.replace(info, frames=f"{a}-{b}")
-    if stage.HasAuthoredMetadata("framesPerSecond"):
-        info = dataclasses.replace(info, fps=float(stage.GetFramesPerSecond()))
+    info = SceneInfo(name=safe_identifier(os.path.splitext(os.path.basename(path))[0]))
+    info = dataclasses.replace(info, **_stage_info(path))
+    mats = tuple(stage_materials(path)) or (MaterialConfig(),)
     scene = Scene(scene=info, usd=(UsdAssetConfig(path=os.path.abspath(path)),), source=path,
-                  domain=DomainConfig(margin=0.0))
+                  domain=DomainConfig(margin=0.0), material=mats)
     return validate(scene, path)
 
 

@@ -268,3 +268,37 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         if attrs["mode"] not in ("fill", "inflow"):
             raise AssetError(f"{where}: marangoni:mode must be fill or inflow, got {attrs['mode']!r}")
     return attrs
+
+
+def domain_prims(path: str) -> list:
+    """Paths of the prims tagged ``bool marangoni:domain = true`` on the stage at ``path``."""
+    from pxr import Usd
+
+    stage = open_stage(path)
+    return [p.GetPath().pathString for p in stage.Traverse(Usd.TraverseInstanceProxies())
+            if bool(_get(p, "domain", False))]
+
+
+def domain_bounds(path: str, prim_path: str, frame=None, key: str = "marangoni:domain") -> tuple:
+    """World bounds ((3,), (3,)) [m, Z up] of the box (``UsdGeom.Cube``) or mesh at ``prim_path``:
+    the simulation domain a shot asks for (``key`` names where it was asked, for messages)."""
+    from pxr import Usd, UsdGeom
+
+    stage = open_stage(path)
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim or not prim.IsValid():
+        raise AssetError(f"{path}: {key}: prim '{prim_path}' not found on the stage; give the path of a box "
+                         "(UsdGeom.Cube) or mesh whose bounds are the simulation domain")
+    if not (prim.IsA(UsdGeom.Cube) or prim.IsA(UsdGeom.Mesh)):
+        raise AssetError(f"{path}: {key}: prim '{prim_path}' is a {prim.GetTypeName() or 'typeless prim'}, not a "
+                         "box (UsdGeom.Cube) or mesh; point it at a Cube or Mesh whose bounds are the domain")
+    t = Usd.TimeCode(frame) if frame is not None else Usd.TimeCode.Default()
+    box = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render, UsdGeom.Tokens.proxy],
+                            useExtentsHint=False).ComputeWorldBound(prim).ComputeAlignedRange()
+    if box.IsEmpty():
+        raise AssetError(f"{path}: {key}: prim '{prim_path}' has empty bounds (no points or size 0); give it a "
+                         "size or points")
+    lo, hi = np.array(box.GetMin(), float), np.array(box.GetMax(), float)
+    conv = conversion_matrix(str(UsdGeom.GetStageUpAxis(stage)), float(UsdGeom.GetStageMetersPerUnit(stage)))
+    c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) @ conv[:3, :3]
+    return c.min(axis=0), c.max(axis=0)
