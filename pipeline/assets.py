@@ -32,13 +32,14 @@ def _entry_attrs(e, role: str, scene: Scene) -> dict:
 def import_scene(scene: Scene) -> SceneDesc:
     """All meshes of ``scene`` in metres, Z up, validated; raises :class:`AssetError` on bad input."""
     frames = list(scene.frames)
-    meshes, strict = [], {}
+    meshes, strict, fix = [], {}, {}
     for u in scene.usd:
         found = import_usd(u.path, frames, roots=u.prims, fps=scene.scene.fps)
         strict.update({id(m): u.strict for m in found})
+        fix.update({id(m): f"the stage's metersPerUnit ({u.path})" for m in found})
         meshes += found
     for role, entries in (("collider", scene.collider), ("emitter", scene.emitter)):
-        for e in entries:
+        for i, e in enumerate(entries):
             attrs = _entry_attrs(e, role, scene)
             if e.box:
                 found = [box_mesh(e.name, scene.source, role, e.box, attrs)]
@@ -50,6 +51,9 @@ def import_scene(scene: Scene) -> SceneDesc:
                     raise AssetError(f"{e.usd}: prim '{e.prim}' has no UsdGeom.Mesh below it to use as {role} "
                                      f"'{e.name}'")
             strict.update({id(m): e.strict for m in found})
+            key = (f"{scene.source}: {role}[{i}].meters_per_unit" if e.obj else f"{scene.source}: {role}[{i}].box"
+                   if e.box else f"the stage's metersPerUnit ({e.usd})")
+            fix.update({id(m): key for m in found})
             meshes += found
     sources = ", ".join(sorted({u.path for u in scene.usd})) or scene.source
     if not meshes:
@@ -73,6 +77,8 @@ def import_scene(scene: Scene) -> SceneDesc:
     if dup:
         raise AssetError(f"{scene.source}: mesh names must be unique, got duplicates {dup}; give entries a 'name'")
     lo, hi, dx = _domain(scene, meshes)
+    _unit_sanity(scene, meshes, dx, fix)
+    _overlaps(meshes, dx)
     for m in meshes:
         m.attrs["dx"] = dx
         if m.attrs.get("topology") == "shell" and not m.attrs.get("thickness"):
@@ -153,6 +159,62 @@ def _domain(scene: Scene, meshes) -> tuple:
              "[domain] from = \"/prim\" or tag a box 'marangoni:domain = true' to choose", len(em), T, spread,
              f", smaller than all the geometry {_v(a_lo)}..{_v(a_hi)} m" if clipped else "", _v(lo), _v(hi), pad, dx)
     return tuple((lo - pad).tolist()), tuple((hi + pad).tolist()), float(dx)
+
+
+BIG, SMALL, MAX_STEPS = 50.0, 1.0e-3, 1000
+"""Unit sanity: an asset over ``BIG`` m or under ``SMALL`` m across, or a grid that needs more than
+``MAX_STEPS`` explicit steps a frame, is reported with the key that fixes it."""
+
+
+def _unit_sanity(scene: Scene, meshes, dx: float, fix: dict) -> None:
+    for m in meshes:
+        p = m.world_points()
+        size = float(np.ptp(p, axis=0).max())
+        if size > BIG or size < SMALL:
+            k = fix.get(id(m), "the asset's units")
+            guess = ("if it is in centimetres (0.01) or millimetres (0.001), set that factor in" if size > BIG else
+                     "if it is meant to be larger (metres read as millimetres?), fix")
+            log.warning("import: %s '%s' (%s) is %.4g m across (%s than plausible for a liquid shot): its units "
+                        "are probably wrong; %s %s", m.role, m.name, m.source, size,
+                        "larger" if size > BIG else "smaller", guess, k)
+    c = max(float(np.sqrt((mt.bulk + 2.0 * mt.mu) / mt.density)) for mt in scene.material)
+    dt = min(scene.solver.sound_cfl * dx / (c * np.sqrt(3.0)), scene.solver.dt_max)
+    steps = int(np.ceil((1.0 / scene.scene.fps) / dt))
+    if steps > MAX_STEPS:
+        log.warning("import: dx = %.3g m needs about %d explicit steps a frame (sound speed %.3g m/s; more than %d): "
+                    "check the assets' units, or set %s: domain.dx (or domain.resolution) to a coarser grid",
+                    dx, steps, c, MAX_STEPS, scene.source)
+
+
+def _overlaps(meshes, dx: float) -> None:
+    """Report the part of each emitter that lies inside a collider (it is not emitted)."""
+    from .emit import inside_mesh, sample_mesh
+    from .geometry import winding_number
+
+    emitters = [m for m in meshes if m.role == "emitter"]
+    colliders = [m for m in meshes if m.role == "collider" and m.attrs.get("topology") != "shell"]
+    for e in emitters:
+        pts = e.world_points()
+        ext = np.ptp(pts, axis=0)
+        s = max(dx / 2, float(np.prod(ext)) ** (1 / 3) / 60)  # at most ~60^3 samples
+        x = sample_mesh(e, pts.min(axis=0), s, 0.0, [0, 0])
+        if not len(x):
+            continue
+        for c in colliders:
+            cp, ct = c.world_mesh()
+            lo, hi = cp.min(axis=0), cp.max(axis=0)
+            near = ((x >= lo) & (x <= hi)).all(axis=1)
+            if not near.any():
+                continue
+            if c.attrs.get("topology") == "bridged":
+                inside = winding_number(cp, ct, x[near]) > 0.5
+            else:
+                inside = inside_mesh(cp, ct, x[near], lo, s / 2)
+            n = int(inside.sum())
+            if n:
+                log.warning("import: emitter '%s' overlaps collider '%s': %.3g m^3 (%.0f%% of its %.3g m^3) lies "
+                            "inside it and is not emitted; move or shrink the emitter if that liquid is meant to "
+                            "be there", e.name, c.name, n * s ** 3, 100.0 * n / len(x), len(x) * s ** 3)
 
 
 def _has_prim(path: str, prim: str) -> bool:

@@ -70,6 +70,10 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
 
     stage = open_stage(path)
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not stage.HasAuthoredMetadata(UsdGeom.Tokens.metersPerUnit):
+        log.warning("%s: metersPerUnit is not authored, so USD's fallback %g (centimetres) is used: a 20-unit box "
+                    "is %g m; if the stage is in metres, author metersPerUnit = 1 in its layer metadata "
+                    "(UsdGeom.SetStageMetersPerUnit)", path, mpu, 20 * mpu)
     up = str(UsdGeom.GetStageUpAxis(stage)).upper()
     conv = conversion_matrix(up, mpu)
     frames = [int(f) for f in frames]
