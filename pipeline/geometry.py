@@ -130,6 +130,9 @@ class SceneDesc:
 
     @classmethod
     def load(cls, folder: str) -> "SceneDesc":
+        from .usd_import import flush_usd_diagnostics
+
+        flush_usd_diagnostics()  # what opening the scene's stages said, once the import stage has run
         with open(os.path.join(folder, "scene_desc.json")) as f:
             doc = json.load(f)
         with np.load(os.path.join(folder, "meshes.npz")) as z:

@@ -575,6 +575,10 @@ def load_scene(path: str, strict: bool = False) -> Scene:
     ``strict`` (``bake --strict``): every collider, emitter and USD asset refuses meshes that are not
     closed, as before open meshes were repaired (it is part of the import key through the entries).
     """
+    if str(path).lower().endswith(USD_SUFFIXES + (".toml",)):
+        from .usd_import import collect_usd_diagnostics
+
+        collect_usd_diagnostics()  # usd-core's material-asset noise becomes one log line (pipeline.usd_import)
     scene = _load_scene(path)
     return with_strict(scene) if strict else scene
 

@@ -116,6 +116,7 @@ def write_top_level(path: str, name: str, fps: float, frames: list, points_dir: 
         manifest_rel = rel + "points.manifest.usda"
         clip_layers = [Sdf.Layer.FindOrOpen(os.path.join(folder, rel, f"points.{f:04d}.usdc")) for f in frames]
         manifest = Usd.ClipsAPI.GenerateClipManifestFromLayers([lyr for lyr in clip_layers if lyr], POINTS)
+        _layer_metadata(manifest)  # a valid layer on its own (UsdValidation): defaultPrim, metersPerUnit, upAxis
         _declare_clip_attributes(prim, manifest.GetPrimAtPath(POINTS))
         manifest_written = write_if_changed(os.path.join(folder, rel, "points.manifest.usda"),
                                             manifest.ExportToString().encode())
@@ -138,7 +139,20 @@ def write_top_level(path: str, name: str, fps: float, frames: list, points_dir: 
             else:
                 asset.CreateFieldDataTypeAttr("float")
             vol.CreateFieldRelationship(g, asset.GetPath())
+    from .usd_import import flush_usd_diagnostics
+
+    flush_usd_diagnostics()
     return layer.ExportToString().encode(), manifest_written
+
+
+def _layer_metadata(layer) -> None:
+    """Author ``defaultPrim`` (``fluid``), ``metersPerUnit`` (1) and ``upAxis`` (Z) on a data layer."""
+    from pxr import UsdGeom
+
+    if layer.GetPrimAtPath(ROOT):
+        layer.defaultPrim = ROOT.strip("/")
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.z)
 
 
 def _declare_clip_attributes(prim, spec) -> None:

@@ -18,7 +18,10 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
 """
 from __future__ import annotations
 
+import atexit
 import logging
+import os
+import re
 
 import numpy as np
 
@@ -27,6 +30,53 @@ from .geometry import MeshDesc, conversion_matrix, convert_vector, fan_triangula
 
 ATTR_PREFIX = "marangoni:"
 log = logging.getLogger(__name__)
+diag_log = logging.getLogger("marangoni.usd")
+
+# ------------------------------------------------------------------------------- USD's own diagnostics
+
+_DELEGATE = None
+_SEEN: set = set()
+_UNRELATED = re.compile(r"@[^@]*\.(mtlx|mdl|osl|oso|glslfx|png|jpe?g|exr|tx|tiff?|hdr|tga|bmp|ptex)@"
+                        r"|@[^@]*#+[^@]*@", re.I)  # material/texture assets; value-clip templates (points.####)
+
+
+def collect_usd_diagnostics() -> None:
+    """From now on, collect usd-core's warnings and status messages (a
+    ``UsdUtils.CoalescingDiagnosticDelegate``) instead of letting them print; :func:`flush_usd_diagnostics`
+    logs them. Installed by :func:`pipeline.scene.load_scene` for scenes with USD assets."""
+    global _DELEGATE
+    if _DELEGATE is None:
+        from pxr import UsdUtils
+
+        _DELEGATE = UsdUtils.CoalescingDiagnosticDelegate()
+        atexit.register(flush_usd_diagnostics)
+
+
+def flush_usd_diagnostics() -> int:
+    """Log what :func:`collect_usd_diagnostics` collected, each message once per process: diagnostics
+    about material and texture assets (MaterialX, MDL, OSL, images: they do not concern the simulation)
+    as one summary line (INFO), each of them at DEBUG (``-v``); anything else as a WARNING of its own.
+    Returns the number of new messages."""
+    if _DELEGATE is None:
+        return 0
+    new = []
+    for d in _DELEGATE.TakeUncoalescedDiagnostics():
+        text = re.sub(r"\s*<0x[0-9a-fA-F]+>", "", str(d.commentary)).strip()
+        if text not in _SEEN:
+            _SEEN.add(text)
+            new.append(text)
+    unrelated = [t for t in new if _UNRELATED.search(t)]
+    for t in new:
+        if t in unrelated:
+            diag_log.debug("USD: %s", t)
+        else:
+            diag_log.warning("USD: %s", t)
+    if unrelated:
+        names = sorted({os.path.basename(m.group(0).strip("@")) for t in unrelated for m in _UNRELATED.finditer(t)})
+        diag_log.info("USD: %d diagnostic(s) about material/texture assets that do not concern the simulation "
+                      "(%s%s); -v shows them", len(unrelated), ", ".join(names[:5]),
+                      f", ... {len(names) - 5} more" if len(names) > 5 else "")
+    return len(new)
 
 
 def open_stage(path: str):
@@ -66,6 +116,14 @@ def import_usd(path: str, frames, roots=(), role: str | None = None, overrides: 
     overrides : attribute values that replace what the prims author (scene-file entries)
     fps : the scene's frame rate; None = time code equals frame number
     """
+    collect_usd_diagnostics()
+    try:
+        return _import_usd(path, frames, roots, role, overrides, fps)
+    finally:
+        flush_usd_diagnostics()
+
+
+def _import_usd(path, frames, roots, role, overrides, fps) -> list:
     from pxr import Usd, UsdGeom, UsdPhysics
 
     stage = open_stage(path)
