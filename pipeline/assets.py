@@ -98,9 +98,10 @@ def _domain(scene: Scene, meshes) -> tuple:
     2. ``[domain] from = "/prim"`` (a box or mesh on the scene's USD stage), or the one prim tagged
        ``bool marangoni:domain = true``: its world bounds are the node box;
     3. otherwise fitted: the emitters' bounds, extended by how far their liquid can travel over the
-       frame range (ballistic: velocity x T + g T^2 / 2 along each axis, and sideways by the
-       emitters' size for spreading), clipped to the bounds of all the geometry (so never larger than
-       the whole set), plus ``margin`` and 3 cells for the walls.
+       frame range (ballistic: velocity x T + g T^2 / 2 along each axis, clipped to the bounds of all
+       the geometry), then sideways (across gravity) by the larger of the emitters' size and that travel
+       distance (splashes and spreading pools), clipped again (so never larger than the whole set),
+       plus ``margin`` and 3 cells for the walls.
     """
     d = scene.domain
     frames = scene.frames
@@ -144,12 +145,15 @@ def _domain(scene: Scene, meshes) -> tuple:
         v = np.asarray(m.attrs.get("velocity", (0.0, 0.0, 0.0)), float)
         disp = v * T + 0.5 * g * T * T
         lo, hi = np.minimum(lo, e_lo + np.minimum(disp, 0)), np.maximum(hi, e_hi + np.maximum(disp, 0))
-    spread = float(np.max(e_hi - e_lo))
+    set_lo, set_hi = np.minimum(a_lo, e_lo), np.maximum(a_hi, e_hi)
+    lo, hi = np.maximum(lo, set_lo), np.minimum(hi, set_hi)
+    fall = float(max(np.max(e_lo - lo), np.max(hi - e_hi)))  # how far it travels inside the set
+    spread = max(float(np.max(e_hi - e_lo)), fall)  # a splash or a spreading pool reaches about that far
     down = np.abs(g) > 0
     side = ~down if down.any() else np.ones(3, bool)
     lo = np.where(side, lo - spread, lo)
     hi = np.where(side, hi + spread, hi)
-    lo, hi = np.maximum(lo, np.minimum(a_lo, e_lo)), np.minimum(hi, np.maximum(a_hi, e_hi))
+    lo, hi = np.maximum(lo, set_lo), np.minimum(hi, set_hi)
     lo, hi = lo - d.margin, hi + d.margin
     dx = d.dx or float(np.max(hi - lo)) / d.resolution
     pad = 3.0 * dx  # wall cells (2) plus the stencil margin, so the geometry lies inside the walls

@@ -78,15 +78,15 @@ def test_domain_from_key_and_bad_domain_prims(tmp_path):
 
 def test_fitted_domain_follows_the_emitters_reach_not_the_whole_set(tmp_path, caplog):
     """A 10 cm block 30 cm above a 2 m board, 1 s: the fitted box is the block plus its fall (clipped
-    at the set's bottom) and spreading, not the 2 m board (dx was 2 m / 32 = 6 cm)."""
+    at the set's bottom, 0.3 m) and as much sideways, not the 2 m board (dx was 2 m / 32 = 6 cm)."""
     shot(tmp_path / "shot.usda")
     with caplog.at_level(logging.INFO, logger="pipeline"):
         desc = import_scene(load_scene(str(tmp_path / "shot.usda")))
     pad = 3 * desc.dx
     lo, hi = np.asarray(desc.lo) + pad, np.asarray(desc.hi) - pad
-    np.testing.assert_allclose(lo, [-0.15, -0.15, 0.0], atol=1e-6)  # spreading by its size; the fall stops at the set
-    np.testing.assert_allclose(hi, [0.15, 0.15, 0.4], atol=1e-6)
-    assert desc.dx == pytest.approx(0.4 / 32)
+    np.testing.assert_allclose(lo, [-0.35, -0.35, 0.0], atol=1e-6)  # the fall stops at the set's bottom
+    np.testing.assert_allclose(hi, [0.35, 0.35, 0.4], atol=1e-6)
+    assert desc.dx == pytest.approx(0.7 / 32)
     assert "domain fitted to the 1 emitter(s) and how far their liquid can travel in 0.958 s" in caplog.text
     assert "smaller than all the geometry" in caplog.text
 
