@@ -68,7 +68,8 @@ def import_scene(scene: Scene) -> SceneDesc:
             m.attrs["material"] = m.attrs.get("material") or default_mat
             if m.attrs["material"] not in mats:
                 raise AssetError(f"{m.source}: emitter '{m.name}': material {m.attrs['material']!r} is not "
-                                 f"defined; add a [[material]] named so (have {sorted(mats)})")
+                                 f"defined; add a [[material]] named so to the scene file, or define it on the "
+                                 f"stage (a prim named so with 'float marangoni:density'; have {sorted(mats)})")
     if not any(m.role == "emitter" for m in meshes):
         raise AssetError(f"{sources}: the scene has no emitter, so there is no liquid to simulate. Mark a "
                          "closed mesh with 'bool marangoni:emitter = true' or add an [[emitter]] entry")

@@ -71,6 +71,10 @@ def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half
         depth = bg if lo_v <= -bg * (1 - 1e-6) else max(-float(lo_v), 0.0)
         vol = abs(_volume(pts, tris))
         t_est = max(2.0 * depth, 2.0 * vol / area if area > 0 else 0.0)
+        if safe and t_est < safe and area / (voxel / 4) ** 2 * 8 < 2e7:  # sub-voxel check of the depth
+            gf = vdbio.level_set_from_mesh(pts, tris, origin, voxel / 4, half_width)
+            if gf.activeVoxelCount():
+                t_est = max(t_est, 2.0 * max(-float(gf.evalMinMax()[0]), 0.0))
         if not safe or t_est >= safe:
             return _tag(g, t_est, 0.0)
     delta_max = max(safe, float(mesh.attrs.get("thickness", 0.0) or 0.0))
