@@ -57,7 +57,7 @@ def test_material_noise_is_one_line_and_every_written_layer_validates(tmp_path, 
     with caplog.at_level(logging.DEBUG, logger="marangoni.usd"):
         bake(load_scene(str(tmp_path / "s.toml")), BakeOptions(cache=cache))
     err = capfd.readouterr().err
-    assert "Could not open asset" not in err and "mtlx" not in err  # usd-core printed nothing
+    assert not [ln for ln in err.splitlines() if ln.startswith("Warning: in")]  # usd-core printed nothing itself
     summary = [r.getMessage() for r in caplog.records if r.name == "marangoni.usd" and r.levelno == logging.INFO]
     assert len(summary) == 1
     assert "about material/texture assets that do not concern the simulation (metal.mtlx, wood.mtlx); -v shows" \
