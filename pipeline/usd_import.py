@@ -49,7 +49,16 @@ def collect_usd_diagnostics() -> None:
         from pxr import UsdUtils
 
         _DELEGATE = UsdUtils.CoalescingDiagnosticDelegate()
-        atexit.register(flush_usd_diagnostics)
+        atexit.register(_flush_at_exit)
+
+
+def _flush_at_exit() -> None:
+    raise_before = logging.raiseExceptions
+    logging.raiseExceptions = False  # handlers may hold streams closed by now (test captures)
+    try:
+        flush_usd_diagnostics()
+    finally:
+        logging.raiseExceptions = raise_before
 
 
 def flush_usd_diagnostics() -> int:

@@ -11,6 +11,7 @@ from pxr import Usd
 
 from pipeline.scene import load_scene
 from pipeline.stages import BakeOptions, bake
+from pipeline.usd_import import flush_usd_diagnostics
 
 UsdValidation = pytest.importorskip("pxr.UsdValidation")
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -70,3 +71,4 @@ def test_material_noise_is_one_line_and_every_written_layer_validates(tmp_path, 
     assert {"shot.usda", "points.manifest.usda", "points.1001.usdc", "points.1003.usdc"} <= names
     for p in layers:
         assert validation_errors(p) == [], p
+    flush_usd_diagnostics()  # what the validators' own dependency walk said (points.#### templates)
