@@ -407,6 +407,13 @@ def ambiguity(points, triangles, n: int = 28) -> float:
     return float((w[sel] < 0.75).mean()) if sel.any() else 1.0
 
 
+def _outward(mesh: MeshDesc, world_points) -> None:
+    """Turn every face of ``mesh`` when its signed volume (about its centroid, so that small holes
+    matter little) is negative: solids wind counter-clockwise seen from outside."""
+    if _signed_volume(world_points - world_points.mean(axis=0), mesh.triangles) < 0:
+        mesh.triangles = np.ascontiguousarray(mesh.triangles[:, ::-1])
+
+
 def _issues(rep: dict, mesh: MeshDesc) -> list:
     m = np.asarray(mesh.matrices[0])
     out = []
@@ -480,11 +487,6 @@ def prepare_mesh(mesh: MeshDesc, strict: bool = False) -> MeshDesc:
     closed = rep["open"] == 0 and rep["nonmanifold"] == 0
     world = MeshDesc(mesh.name, mesh.source, mesh.role, v, f, mesh.frames[:1], mesh.matrices[:1])
     wp = world.world_points()
-    if closed or rep["hole_area"] < HOLE_FRACTION * rep["area"] or mesh.role == "emitter":
-        vol = _signed_volume(wp, f)
-        if vol < 0:
-            f = f[:, ::-1].copy()
-            vol = -vol
     mesh.points, mesh.triangles = v, np.ascontiguousarray(f)
     fixes = []
     if n_degen:
@@ -502,6 +504,7 @@ def prepare_mesh(mesh: MeshDesc, strict: bool = False) -> MeshDesc:
                              "bridges it)") from None
     if closed:
         mesh.attrs["topology"] = "closed"
+        _outward(mesh, wp)
         check_mesh(mesh)  # degenerate volume etc.
         if fixes:
             log.info("%s: %s; the mesh is closed", where, ", ".join(fixes))
@@ -525,6 +528,7 @@ def prepare_mesh(mesh: MeshDesc, strict: bool = False) -> MeshDesc:
             f" behind its faces ({why}; set 'thickness' / marangoni:thickness)"
     else:
         mesh.attrs["topology"] = "bridged"
+        _outward(mesh, wp)  # a solid read inside-out would have w = -1 inside
         how = f"a solid: inside where the winding number > 1/2, holes bridged ({why})"
     msg = f"{where}: not watertight: {'; '.join(issues + fixes)}. Treated as {how}"
     log.warning("%s; --strict refuses such meshes", msg)

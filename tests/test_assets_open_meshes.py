@@ -247,3 +247,11 @@ def test_liquid_poured_on_messy_colliders_stays_outside(tmp_path):
             assert not deep.any(), (f, lo)
     x = np.asarray(pts.Get(1010), float)
     assert x[:, 2].max() < 0.3  # it has fallen onto them
+
+
+def test_inside_out_open_solid_is_turned_outward():
+    """A box with a hole whose every face is reversed: still a solid (winding number +1 inside)."""
+    tm = holed_box((0, 0, 0), (0.2, 0.2, 0.2))
+    m = prepare_mesh(mesh_desc(trimesh.Trimesh(tm.vertices, tm.faces[:, ::-1], process=False), "collider"))
+    assert m.attrs["topology"] == "bridged"
+    assert winding_number(m.points, m.triangles, [[0.1, 0.1, 0.1]])[0] == pytest.approx(1.0, abs=0.05)
