@@ -26,7 +26,7 @@ import numpy as np
 from scipy import ndimage
 
 from . import vdb as vdbio
-from .geometry import MeshDesc
+from .geometry import SAFE_CELLS, MeshDesc, winding_number
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +45,151 @@ def index_space(lo, hi, dx: float, oversample: int):
 
 
 def mesh_level_set(mesh: MeshDesc, frame: int | None, origin, voxel: float, half_width: float):
-    """Level-set ``FloatGrid`` (name ``surface``) of ``mesh`` at ``frame``'s pose."""
-    return vdbio.level_set_from_mesh(mesh.world_points(frame), mesh.triangles, origin, voxel, half_width)
+    """Level-set ``FloatGrid`` (name ``surface``) of ``mesh`` at ``frame``'s pose.
+
+    By ``mesh.attrs["topology"]`` (see :func:`pipeline.geometry.prepare_mesh`): ``closed`` meshes go
+    through OpenVDB (``createLevelSetFromPolygons``); ``bridged`` ones get the sign of the generalized
+    winding number (w > 1/2) and the distance min(distance to the mesh, distance to the w = 1/2
+    interface, which bridges holes); ``shell`` ones are the slab ``thickness`` behind their faces
+    (side from the winding number's sign, w > 0 behind). Any of them thinner than ``SAFE_CELLS`` grid
+    cells (thickness estimate ``max(2 * deepest inside distance, 2 V / A)``) is thickened to that
+    (``phi <- min(phi, d - delta)``, d the distance to the mesh), see :func:`check_resolved`. The
+    grid's metadata records ``marangoni_thickness`` and ``marangoni_thickened`` [m].
+    """
+    if mesh.attrs.get("instances"):
+        return _instanced_level_set(mesh, origin, voxel, half_width)
+    pts = mesh.world_points(frame)
+    tris = np.asarray(mesh.triangles, np.int64)
+    topo = mesh.attrs.get("topology", "closed")
+    dx = float(mesh.attrs.get("dx", 0.0) or 0.0)
+    safe = SAFE_CELLS * dx
+    bg = float(half_width) * voxel
+    area = _area(pts, tris)
+    if topo == "closed":
+        g = vdbio.level_set_from_mesh(pts, tris, origin, voxel, half_width)
+        lo_v, hi_v = g.evalMinMax() if g.activeVoxelCount() else (bg, bg)
+        depth = bg if lo_v <= -bg * (1 - 1e-6) else max(-float(lo_v), 0.0)
+        vol = abs(_volume(pts, tris))
+        t_est = max(2.0 * depth, 2.0 * vol / area if area > 0 else 0.0)
+        if safe and t_est < safe and area / (voxel / 4) ** 2 * 8 < 2e7:  # sub-voxel check of the depth
+            gf = vdbio.level_set_from_mesh(pts, tris, origin, voxel / 4, half_width)
+            if gf.activeVoxelCount():
+                t_est = max(t_est, 2.0 * max(-float(gf.evalMinMax()[0]), 0.0))
+        if not safe or t_est >= safe:
+            return _tag(g, t_est, 0.0)
+    delta_max = max(safe, float(mesh.attrs.get("thickness", 0.0) or 0.0))
+    hw = float(half_width) + delta_max / voxel + 2.0
+    g0 = vdbio.level_set_from_mesh(pts, tris, origin, voxel, hw)
+    org = np.asarray(origin, float)
+    ilo = np.floor((pts.min(axis=0) - org) / voxel).astype(int) - int(np.ceil(hw)) - 1
+    ihi = np.ceil((pts.max(axis=0) - org) / voxel).astype(int) + int(np.ceil(hw)) + 1
+    shape = tuple(int(c) for c in ihi - ilo + 1)
+    raw = vdbio.to_dense(g0, ilo, shape).astype(np.float64)
+    d = np.abs(raw)
+    near = d < hw * voxel * (1 - 1e-6)
+    d = np.where(near, d, np.inf)
+    centres = org + (np.indices(shape).reshape(3, -1).T + ilo) * voxel
+    if topo == "closed":
+        phi = np.where(near, raw, np.where(raw < 0, -np.inf, np.inf))
+    elif topo == "shell":
+        t = float(mesh.attrs.get("thickness", 0.0) or 0.0) or safe
+        w = np.zeros(d.size)
+        idx = np.flatnonzero(near.reshape(-1))
+        w[idx] = winding_number(pts, tris, centres[idx])
+        sd = np.where(w.reshape(shape) > 0.0, -d, d)
+        phi = np.abs(sd + 0.5 * t) - 0.5 * t
+        phi = np.where(near, phi, np.inf)
+        vol = 0.5 * t * area  # so that 2 V / A = t for a one-sided sheet
+    else:  # bridged
+        w = winding_number(pts, tris, centres).reshape(shape)
+        inside = w > 0.5
+        d_in = ndimage.distance_transform_edt(inside) * voxel
+        d_out = ndimage.distance_transform_edt(~inside) * voxel
+        iface = np.where(inside, d_in, d_out) - 0.5 * voxel
+        phi = np.where(inside, -1.0, 1.0) * np.minimum(d, np.maximum(iface, 0.0))
+        vol = float(inside.sum()) * voxel ** 3
+    if topo != "closed":
+        inner = phi[phi < 0]
+        depth = float(-inner.min()) if inner.size else 0.0
+        t_est = max(2.0 * depth, 2.0 * vol / area if area > 0 else 0.0)
+    delta = 0.0
+    if safe and t_est < safe:
+        delta = 0.5 * (safe - t_est)
+        phi = np.minimum(phi, d - delta)
+    phi = np.clip(phi, -bg, bg)
+    g = vdbio.vdb.FloatGrid(background=bg)
+    g.copyFromArray(np.ascontiguousarray(phi, np.float32), ijk=tuple(int(c) for c in ilo), tolerance=0.0)
+    g.prune()
+    g.transform = vdbio.linear_transform(origin, voxel)
+    g.gridClass = vdbio.vdb.GridClass.LEVEL_SET
+    g.name = "surface"
+    return _tag(g, t_est, delta)
+
+
+def _instanced_level_set(mesh: MeshDesc, origin, voxel: float, half_width: float):
+    """PointInstancer prototype: its level set is built once in its own space (voxel = ``voxel`` / the
+    largest instance scale) and resampled (trilinear) into the world lattice at every instance
+    (distances times the instance's smallest scale); the union is the pointwise minimum."""
+    from .emit import sample_trilinear
+
+    mats = mesh.instance_matrices()
+    sv = np.array([np.linalg.svd(m[:3, :3], compute_uv=False) for m in mats])
+    pvox = voxel / float(sv.max())
+    attrs = {k: v for k, v in mesh.attrs.items() if k not in ("instances", "instance_ids")}
+    if attrs.get("dx"):
+        attrs["dx"] = attrs["dx"] / float(sv.max())
+    if attrs.get("thickness"):
+        attrs["thickness"] = attrs["thickness"] / float(sv.min())
+    proto = MeshDesc(mesh.name, mesh.source, mesh.role, mesh.points, mesh.triangles, mesh.frames[:1],
+                     np.eye(4)[None], attrs)
+    porg = mesh.points.min(axis=0) - (half_width + 4) * pvox
+    gp = mesh_level_set(proto, None, porg, pvox, half_width)
+    box = vdbio.active_bbox(gp)
+    pad = int(np.ceil(half_width)) + 2
+    p0 = np.asarray(box[0]) - pad
+    pshape = tuple(int(c) for c in np.asarray(box[1]) - box[0] + 1 + 2 * pad)
+    psdf = dense_sdf(gp, pshape, p0)
+    porigin = porg + p0 * pvox
+    bg = float(half_width) * voxel
+    org = np.asarray(origin, float)
+    wpts = mesh.world_points()
+    ilo = np.floor((wpts.min(axis=0) - org) / voxel).astype(int) - pad
+    ihi = np.ceil((wpts.max(axis=0) - org) / voxel).astype(int) + pad
+    phi = np.full(tuple(int(c) for c in ihi - ilo + 1), bg)
+    nv = len(mesh.points)
+    for i, m in enumerate(mats):
+        pi = wpts[i * nv:(i + 1) * nv]
+        a = np.floor((pi.min(axis=0) - org) / voxel).astype(int) - pad - ilo
+        b = np.ceil((pi.max(axis=0) - org) / voxel).astype(int) + pad - ilo
+        idx = np.indices(tuple(b - a + 1)).reshape(3, -1).T + a
+        centres = org + (idx + ilo) * voxel
+        local = (centres - m[3, :3]) @ np.linalg.inv(m[:3, :3])
+        v = np.minimum(sample_trilinear(psdf, porigin, pvox, local) * sv[i].min(), bg)
+        sl = tuple(slice(a[k], b[k] + 1) for k in range(3))
+        phi[sl] = np.minimum(phi[sl], v.reshape(tuple(b - a + 1)))
+    g = vdbio.vdb.FloatGrid(background=bg)
+    g.copyFromArray(np.ascontiguousarray(np.clip(phi, -bg, bg), np.float32), ijk=tuple(int(c) for c in ilo),
+                    tolerance=0.0)
+    g.prune()
+    g.transform = vdbio.linear_transform(origin, voxel)
+    g.gridClass = vdbio.vdb.GridClass.LEVEL_SET
+    g.name = "surface"
+    s = float(sv.min())
+    return _tag(g, float(gp["marangoni_thickness"]) * s, float(gp["marangoni_thickened"]) * s)
+
+
+def _tag(g, t_est: float, delta: float):
+    g["marangoni_thickness"] = float(t_est)
+    g["marangoni_thickened"] = float(delta)
+    return g
+
+
+def _area(p, t) -> float:
+    return float(0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1).sum())
+
+
+def _volume(p, t) -> float:
+    return float(np.einsum("ij,ij->i", p[t[:, 0]], np.cross(p[t[:, 1]], p[t[:, 2]])).sum() / 6.0)
 
 
 def crop_box(grids, shape, pad: int) -> tuple:
@@ -93,20 +236,19 @@ def collider_velocity(mesh: MeshDesc, frame: int, fps: float) -> tuple:
 
 
 def check_resolved(grid, mesh: MeshDesc, shape) -> int:
-    """Warn when a collider is too thin for the voxel lattice; returns its inside-voxel count.
+    """Warn when ``mesh`` had to be thickened (it was thinner than ``SAFE_CELLS`` grid cells, so liquid
+    could have passed through it); returns the number of voxels inside the level set.
 
-    A slab thinner than about one voxel may have no sample inside it, so the solver would see only
-    positive distances and particles could pass through. Compares the inside voxel count with the
-    mesh volume / voxel volume.
+    The thickness is a property of the mesh, not of how much of it lies inside the domain (a large
+    board half outside the box is not thin).
     """
-    import trimesh
-
-    h = vdbio.voxel_size(grid)
-    inside = int((vdbio.to_dense(grid, (0, 0, 0), shape) < 0).sum())
-    vol = abs(float(trimesh.Trimesh(mesh.world_points(), mesh.triangles, process=True).volume))
-    expect = vol / h ** 3
-    if expect >= 1 and inside < 0.5 * expect:
-        log.warning("voxelize: collider '%s' (%s) is thin for the %.3g m voxels (%d of ~%d voxels inside): "
-                    "liquid may leak through it; raise [voxelize] oversample or make it at least 2 grid "
-                    "cells thick", mesh.name, mesh.source, h, inside, int(expect))
-    return inside
+    dx = float(mesh.attrs.get("dx", 0.0) or 0.0) or vdbio.voxel_size(grid)
+    t = float(grid["marangoni_thickness"]) if "marangoni_thickness" in grid else None
+    delta = float(grid["marangoni_thickened"]) if "marangoni_thickened" in grid else 0.0
+    if delta > 0 and t is not None:
+        log.warning("voxelize: collider '%s' (%s) is %.2g grid cells thick (%.3g m, dx %.3g m): liquid could pass "
+                    "through it, so it is thickened to %g cells (its surface moves out by %.2g cells); make it at "
+                    "least %g cells thick or lower domain.dx to keep its exact shape", mesh.name, mesh.source,
+                    t / dx, t, dx, SAFE_CELLS, delta / dx, SAFE_CELLS)
+    lo, hi = vdbio.active_bbox(grid) or ((0, 0, 0), (0, 0, 0))
+    return int((vdbio.to_dense(grid, lo, np.asarray(hi) - lo + 1) < 0).sum())
