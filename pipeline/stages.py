@@ -422,12 +422,20 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     for st in force:
         dirs[st].reset()
     summary = {st: {"key": keys[st][0][:12], "ran": False, "frames": []} for st in STAGES}
-    # written before any stage runs, so a bake that fails or crashes leaves a cache `info` can read
+    # bake.json names the latest bake's scene and keys. A new cache gets it before any stage runs, so a
+    # bake that fails or crashes still leaves a cache `info` can read; an existing one is repointed
+    # once the inputs have been read (import, voxelize, emit), so a bake refused for bad input leaves
+    # the previous bake's pointer (and `clean` keeps its outputs)
     bake_doc = {"scene": os.path.abspath(scene.source) if os.path.exists(scene.source) else scene.source,
                 "name": scene.name, "keys": {st: keys[st][0] for st in STAGES}}
+    bake_json = os.path.join(root, "bake.json")
+
+    def point_bake_json():
+        cache.write_if_changed(bake_json, (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
+
     os.makedirs(root, exist_ok=True)
-    cache.write_if_changed(os.path.join(root, "bake.json"),
-                           (json.dumps(bake_doc, indent=1, sort_keys=True) + "\n").encode())
+    if not os.path.exists(bake_json):
+        point_bake_json()
 
     def once(st, fn, *args):
         sd = dirs[st]
@@ -450,6 +458,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     desc = geometry.SceneDesc.load(dirs["import"].path)
     once("voxelize", run_voxelize, scene, desc, keys["voxelize"][0])
     once("emit", run_emit, scene, desc, dirs["voxelize"].path)
+    point_bake_json()
 
     sim = dirs["simulate"]
     resim_from = frames.start if opts.resim else None

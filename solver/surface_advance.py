@@ -102,5 +102,6 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
                 f"(k = {k:g} N/m, dx = {dx:.4g} m, capillary limit {capillary_dt(rho_min, dx, k):.3g} s); use "
                 "the implicit integrator or lower dt_min")
 
+    # the merged state replaces every array (masses by their children's sums)
     return substeps(model, p, t0, t1, stats, bound, one, ws.origin, ws.shape, f"{integrator} surface-tension",
-                    too_small)
+                    too_small, changes=Particles.ARRAYS)
