@@ -37,7 +37,29 @@ def _source_keyed_cache_dir() -> str:
     return _os.path.join(base, "numba-" + h.hexdigest()[:12])
 
 
+def _prune_old_cache_dirs(current: str, age_s: float = 3600.0) -> None:
+    """Delete the cache folders of earlier source versions (``numba-*`` beside ``current``) untouched
+    for ``age_s`` seconds, so edits do not pile up compiled code (best effort, errors ignored)."""
+    import shutil
+    import time
+
+    base = _os.path.dirname(current)
+    try:
+        names = _os.listdir(base)
+    except OSError:
+        return
+    for name in names:
+        path = _os.path.join(base, name)
+        try:
+            if (name.startswith("numba-") and path != current and _os.path.isdir(path)
+                    and time.time() - _os.path.getmtime(path) > age_s):
+                shutil.rmtree(path, ignore_errors=True)
+        except OSError:
+            pass
+
+
 _numba.config.CACHE_DIR = _source_keyed_cache_dir()
+_prune_old_cache_dirs(_numba.config.CACHE_DIR)
 
 from .errors import InputError, SolverError, StepFailure
 from .state import Collider, GridSpec, Material, Model, Particles, StepStats
