@@ -123,7 +123,10 @@ class SolverConfig:
 @dataclass(frozen=True)
 class MaterialConfig:
     """[[material]]: density [kg/m^3], bulk λ [Pa], shear mu [Pa], viscosity [Pa s], surface_tension
-    k [N/m] of a liquid's free surface (0: none; a scene with k > 0 runs the surface-tension step)."""
+    k [N/m] of a liquid's free surface (0: none; a scene with k > 0 runs the surface-tension step),
+    varying as k + surface_tension_gradient · x + surface_tension_rate · t (x [m] world position,
+    t [s] since the first frame; gradient [N/m²], 3 numbers or empty; rate [N/(m s)]): a linear law
+    for Marangoni flow and look development."""
 
     name: str = "water"
     density: float = 1000.0
@@ -132,11 +135,29 @@ class MaterialConfig:
     mu: float = 0.0
     viscosity: float = 0.0
     surface_tension: float = 0.0
+    surface_tension_gradient: tuple = ()
+    surface_tension_rate: float = 0.0
 
 
 def surface_tension(scene: "Scene") -> float:
-    """The scene's surface tension coefficient k [N/m] (0: the scene has none)."""
+    """The scene's largest base surface tension coefficient k [N/m] (0: the scene has none)."""
     return max((m.surface_tension for m in scene.material), default=0.0)
+
+
+def surface_tension_law(scene: "Scene"):
+    """What the solver gets as k: the number when every material has the same constant coefficient
+    (the same arithmetic as before per-material laws), else a :class:`solver.surface_law.
+    SurfaceTensionLaw` (per material index, linear in position and time)."""
+    mats = scene.material
+    varying = any(m.surface_tension_gradient or m.surface_tension_rate for m in mats)
+    if not varying and len({m.surface_tension for m in mats}) == 1:
+        return mats[0].surface_tension
+    from solver.surface_law import SurfaceTensionLaw
+
+    return SurfaceTensionLaw(
+        k=tuple(m.surface_tension for m in mats),
+        gradient=tuple(tuple(m.surface_tension_gradient) or (0.0, 0.0, 0.0) for m in mats) if varying else None,
+        rate=tuple(m.surface_tension_rate for m in mats) if varying else None)
 
 
 @dataclass(frozen=True)
@@ -475,6 +496,7 @@ def validate(scene: Scene, file: str) -> Scene:
         raise SceneError(f"{file}: at least one [[material]] is needed")
     if len(set(names)) != len(names):
         raise SceneError(f"{file}: material names must be unique, got {names}")
+    mats = []
     for i, m in enumerate(scene.material):
         if not (m.density > 0 and m.bulk > 0):
             raise SceneError(f"{file}: material[{i}] ('{m.name}'): density and bulk must be positive")
@@ -486,10 +508,20 @@ def validate(scene: Scene, file: str) -> Scene:
         if m.surface_tension > 0 and m.kind != "liquid":
             raise SceneError(f"{file}: material[{i}] ('{m.name}'): surface_tension is for liquids; "
                              f"this material is a {m.kind}")
-    ks = sorted({m.surface_tension for m in scene.material if m.surface_tension > 0})
-    if len(ks) > 1:
-        raise SceneError(f"{file}: the liquids have different surface_tension values {ks} N/m; one "
-                         "coefficient per scene is supported for now (set them equal)")
+        where = f"{file}: material[{i}] ('{m.name}')"
+        grad = _vec(m.surface_tension_gradient, 3, "surface_tension_gradient", where)
+        if not math.isfinite(m.surface_tension_rate):
+            raise SceneError(f"{where}: surface_tension_rate must be finite N/(m s), got {m.surface_tension_rate}")
+        if (grad or m.surface_tension_rate) and m.surface_tension <= 0:
+            raise SceneError(f"{where}: surface_tension_gradient / surface_tension_rate vary the surface "
+                             "tension around its value: set surface_tension > 0 N/m (the value at x = 0, t = 0)")
+        if grad and lo:   # a linear law is smallest at a corner of the domain
+            lo_k = m.surface_tension + sum(min(g * a, g * b) for g, a, b in zip(grad, lo, hi))
+            if lo_k < 0:
+                raise SceneError(f"{where}: surface_tension {m.surface_tension} N/m with gradient {list(grad)} "
+                                 f"N/m² falls to {lo_k:.4g} N/m inside the domain {list(lo)}..{list(hi)}; "
+                                 "reduce the gradient or raise surface_tension")
+        mats.append(dataclasses.replace(m, surface_tension_gradient=grad))
     emitters = tuple(_check_shape(e, f"emitter[{i}]", file, names, emitter=True) for i, e in enumerate(scene.emitter))
     colliders = tuple(_check_shape(c, f"collider[{i}]", file, names, emitter=False)
                       for i, c in enumerate(scene.collider))
@@ -522,7 +554,7 @@ def validate(scene: Scene, file: str) -> Scene:
             raise SceneError(f"{file}: solver.{k} must be positive")
     if not 0 < scene.solver.newton_rtol < 1:
         raise SceneError(f"{file}: solver.newton_rtol must be in (0, 1), got {scene.solver.newton_rtol}")
-    return dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders)
+    return dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders, material=tuple(mats))
 
 
 def _check_file(path: str, key: str, file: str) -> None:

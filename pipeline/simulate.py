@@ -27,7 +27,7 @@ from . import vdb as vdbio
 from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
 from .geometry import SceneDesc
-from .scene import Scene, surface_tension
+from .scene import Scene, surface_tension, surface_tension_law
 from .voxelize import collider_velocity, crop_box, dense_sdf
 
 log = logging.getLogger(__name__)
@@ -39,10 +39,11 @@ def checkpoint_name(frame: int) -> str:
     return f"state.{frame:04d}.npz"
 
 
-def get_advance(name: str, k: float = 0.0):
+def get_advance(name: str, k=0.0):
     """``advance(model, particles, t0, t1, nthreads)`` of the scene's integrator; with a surface
-    tension k > 0 [N/m], :func:`solver.surface_advance.advance` with that integrator."""
-    if k > 0:
+    tension k > 0 [N/m] (or a :class:`solver.surface_law.SurfaceTensionLaw`),
+    :func:`solver.surface_advance.advance` with that integrator."""
+    if not isinstance(k, (int, float)) or k > 0:
         import functools
         from solver import surface_advance
         return functools.partial(surface_advance.advance, k=k, integrator=name)
@@ -218,7 +219,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
                     "manifest); it is not loaded and is recomputed from frame %d", done + 1, done)
     if done == last:
         return []
-    advance = get_advance(scene.scene.integrator, surface_tension(scene))
+    advance = get_advance(scene.scene.integrator, surface_tension_law(scene) if surface_tension(scene) > 0 else 0.0)
     colliders = ColliderSet(vox_dir, desc, fps, first)
     inflow = Inflow(emit_dir, scene)
     if done < first:

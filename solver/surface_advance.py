@@ -34,6 +34,7 @@ from . import explicit, implicit, implicit_surface, surface_step
 from .errors import InputError
 from .state import Model, Particles, StepStats
 from .stepping import copy_into, substeps
+from .surface_law import SurfaceTensionLaw
 from .surface_step import SurfaceOptions, capillary_dt
 
 log = logging.getLogger(__name__)
@@ -47,7 +48,9 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             surface_fix: str = "auto") -> StepStats:
     """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] with surface tension k [N/m].
 
-    k: a positive number (the coefficient of every liquid surface in the scene). integrator:
+    k: a positive number (the coefficient of every liquid surface in the scene) or a
+    :class:`solver.surface_law.SurfaceTensionLaw` (per material, linear in position and time; the
+    capillary bound uses its largest value in the domain over [t0, t1]). integrator:
     "explicit" or "implicit" (module docstring). Raises :class:`InputError` on bad times, an empty
     particle set, k ≤ 0 or an unknown integrator; :class:`StepFailure` when the step would drop below
     ``model.dt_min`` (explicit: the capillary limit is below it) or ``model.max_retries`` retries in a
@@ -55,13 +58,15 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     """
     if integrator not in INTEGRATORS:
         raise InputError(f"surface tension integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
-    try:
-        k = float(k)
-    except (TypeError, ValueError):
-        raise InputError(f"surface tension k must be a number [N/m], got {k!r}") from None
-    if not (math.isfinite(k) and k > 0.0):
-        raise InputError(f"surface tension k must be positive and finite [N/m], got {k!r} "
-                         "(use the plain integrators for a scene without surface tension)")
+    law = k if isinstance(k, SurfaceTensionLaw) else None
+    if law is None:
+        try:
+            k = float(k)
+        except (TypeError, ValueError):
+            raise InputError(f"surface tension k must be a number [N/m] or a SurfaceTensionLaw, got {k!r}") from None
+        if not (math.isfinite(k) and k > 0.0):
+            raise InputError(f"surface tension k must be positive and finite [N/m], got {k!r} "
+                             "(use the plain integrators for a scene without surface tension)")
     if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
         raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
     if particles.n == 0:
@@ -73,7 +78,11 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     p = particles
     dx = model.grid.dx
     rho_min = min(m.density for m in model.materials)
-    cap = capillary_cfl * capillary_dt(rho_min, dx, k)
+    k_max = k if law is None else law.k_max(*model.grid.interior_bounds(), t0, t1)
+    if not k_max > 0.0:
+        raise InputError("the surface tension law is zero everywhere in the domain over this frame; use the "
+                         "plain integrators for a scene without surface tension")
+    cap = capillary_cfl * capillary_dt(rho_min, dx, k_max)
     ws = implicit.ImplicitWorkspace(model, p.n, p.x.dtype)
 
     def bound(vmax):
@@ -87,7 +96,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             rep = None
         else:
             rep = {}
-            fix = (implicit_surface.auto_surface_fix(model.grid.dim, dt, dx, k, rho_min)
+            fix = (implicit_surface.auto_surface_fix(model.grid.dim, dt, dx, k_max, rho_min)
                    if surface_fix == "auto" else surface_fix)
             r, info = implicit_surface.step(model, q, dt, t, k, ws, opts, rep, surface_fix=fix)
         copy_into(q, r)
@@ -99,7 +108,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     def too_small(dt, t, vmax):
         return (f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
-                f"(k = {k:g} N/m, dx = {dx:.4g} m, capillary limit {capillary_dt(rho_min, dx, k):.3g} s); use "
+                f"(k = {k_max:g} N/m, dx = {dx:.4g} m, capillary limit {capillary_dt(rho_min, dx, k_max):.3g} s); use "
                 "the implicit integrator or lower dt_min")
 
     # the merged state replaces every array (masses by their children's sums)

@@ -30,6 +30,7 @@ from .errors import StepFailure
 from .explicit import Workspace, project_out_of_colliders, sample_colliders
 from .resample import CONSERVATIVE, merge, split
 from .state import Model, Particles
+from .surface_law import SurfaceTensionLaw
 from .surface_particles import SurfaceParticles, sample_surface
 
 
@@ -60,14 +61,18 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
 
 
 def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
-    """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t),
-    without those on liquid–solid contact (:func:`drop_contact`)."""
+    """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t: a
+    number, a callable k(s, t), or a :class:`solver.surface_law.SurfaceTensionLaw` per parent
+    material), without those on liquid–solid contact (:func:`drop_contact`)."""
     g = model.grid
     dx = g.dx
-    surf = sample_surface(p.x, dx, k=k, t=t, radius=opts.radius * dx, h=opts.h * dx, method=opts.method,
-                          support=None if opts.support is None else opts.support * dx,
+    law = isinstance(k, SurfaceTensionLaw)
+    surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=opts.radius * dx, h=opts.h * dx,
+                          method=opts.method, support=None if opts.support is None else opts.support * dx,
                           anchor=np.asarray(g.origin),
                           per_cell=(g.dim == 3) if opts.per_cell is None else bool(opts.per_cell))
+    if law:   # per material (the surface particle's parent), linear in position and time
+        surf.k = k(surf.s, t, p.material[surf.parent])
     return drop_contact(model, p, surf, t)
 
 

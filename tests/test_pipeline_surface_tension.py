@@ -141,12 +141,120 @@ def test_bad_surface_tension_is_named(tmp_path, k, msg):
         load_scene(path)
 
 
-def test_different_surface_tensions_per_liquid_are_refused(tmp_path):
-    path = drop_scene(str(tmp_path))
-    text = open(path).read() + '\n[[material]]\nname = "oil"\nsurface_tension = 0.03\n'
-    open(path, "w").write(text)
-    with pytest.raises(SceneError, match=r"different surface_tension values \[0.03, 5.0\] N/m"):
-        load_scene(path)
+TWO = """
+[scene]
+name = "two"
+frames = "1001-1003"
+fps = 6.0
+integrator = "implicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.75, 0.5, 0.5]
+dx = 0.03125
+gravity = [0, 0, 0]
+walls = "none"
+
+[solver]
+dt_max = 0.0417
+
+[[material]]
+name = "strong"
+density = 1000.0
+bulk = 1.0e4
+viscosity = 0.5
+surface_tension = 5.0
+
+[[material]]
+name = "weak"
+density = 1000.0
+bulk = 1.0e4
+viscosity = 0.5
+surface_tension = 0.2
+
+[[emitter]]
+name = "a"
+material = "strong"
+box = [0.156, 0.156, 0.156, 0.344, 0.344, 0.344]
+
+[[emitter]]
+name = "b"
+material = "weak"
+box = [0.438, 0.156, 0.156, 0.625, 0.344, 0.344]
+
+[emit]
+particles_per_cell = 8
+jitter = 0.0
+
+[surface]
+enabled = false
+"""
+
+
+def test_two_liquids_with_different_surface_tensions_in_one_bake(tmp_path):
+    """Two cubes, k = 5 and 0.2 N/m, side by side in zero gravity: each surface particle takes its
+    parent's material's k, so the strong one rounds (corner excess 1.658 → below 1.40, as the one-liquid
+    drop) while the weak one barely moves; the total momentum stays zero."""
+    path = tmp_path / "two.toml"
+    path.write_text(TWO)
+    cache = str(tmp_path / "cache")
+    bake(load_scene(str(path)), BakeOptions(cache=cache, threads=1))
+    p = final_state(cache)
+    strong, weak = p.material == 0, p.material == 1
+    from solver.state import Particles
+
+    def part(mask):
+        return Particles(**{k: getattr(p, k)[mask] for k in Particles.ARRAYS if getattr(p, k) is not None})
+
+    e_strong, e_weak = corner_excess(part(strong)), corner_excess(part(weak))
+    assert e_strong < 1.40 and e_weak > 1.55, (e_strong, e_weak)
+    P = (p.mass[:, None] * p.v).sum(0)
+    assert np.abs(P).max() < 1e-9 * p.mass.sum()
+
+
+MARANGONI = DROP.replace("surface_tension = {k}", "surface_tension = {k}\nsurface_tension_gradient = [{g}, 0.0, 0.0]")
+
+
+def test_scene_file_marangoni_drop_keeps_its_centroid_and_flows_toward_higher_k(tmp_path):
+    """k = 2 + 8 x N/m (x [m]; 2.0 to 5.0 N/m across the cube, centre at x = 0.25 m): the surface
+    energy's gradient carries the surface toward +x (higher k) while the net force is zero, so the
+    centre of mass stays put and the momentum stays zero to round-off (the solver's 2D test, from a
+    scene file and a bake)."""
+    os.makedirs(tmp_path, exist_ok=True)
+    path = tmp_path / "mar.toml"
+    path.write_text(MARANGONI.format(k=2.0, g=8.0, integrator="implicit"))
+    cache = str(tmp_path / "cache")
+    bake(load_scene(str(path)), BakeOptions(cache=cache, threads=1))
+    p0, p = final_state(cache, 1001), final_state(cache, 1003)
+    com0 = (p0.mass[:, None] * p0.x).sum(0) / p0.mass.sum()
+    com = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+    dx = 0.03125
+    assert np.abs(com - com0).max() < 1e-9 * dx
+    assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-9 * p.mass.sum()
+    rel = p.x - com
+    r = np.linalg.norm(rel[:, 1:], axis=1)              # distance from the x axis
+    outer, inner = r > 0.7 * r.max(), r < 0.35 * r.max()
+    vmax = np.abs(p.v).max()
+    # the skin (away from the axis) moves toward +x, the core returns toward −x
+    assert p.v[outer, 0].mean() > 0.05 * vmax and p.v[inner, 0].mean() < -0.02 * vmax, (
+        p.v[outer, 0].mean(), p.v[inner, 0].mean(), vmax)
+
+
+@pytest.mark.parametrize("extra,msg", [
+    ("surface_tension_gradient = [0.0, 1.0]", r"surface_tension_gradient: expected 3 numbers"),
+    ("surface_tension_gradient = [-40.0, 0.0, 0.0]", r"falls to -15 N/m inside the domain"),
+    ("surface_tension_rate = nan", r"surface_tension_rate must be finite"),
+])
+def test_bad_surface_tension_laws_are_named(tmp_path, extra, msg):
+    path = tmp_path / "bad.toml"
+    path.write_text(DROP.format(k=5.0, integrator="implicit").replace("surface_tension = 5.0",
+                                                                      "surface_tension = 5.0\n" + extra))
+    with pytest.raises(SceneError, match=msg):
+        load_scene(str(path))
+    path.write_text(DROP.format(k=0.0, integrator="implicit").replace(
+        "surface_tension = 0.0", "surface_tension = 0.0\nsurface_tension_gradient = [1.0, 0.0, 0.0]"))
+    with pytest.raises(SceneError, match=r"set surface_tension > 0 N/m"):
+        load_scene(str(path))
 
 
 def test_builtin_drop_scene_bakes_from_the_cli_and_rounds(tmp_path, capsys):
