@@ -21,6 +21,7 @@ import sys
 import time
 
 from .errors import PipelineError
+from .farm import add_farm_parser, run_farm
 
 log = logging.getLogger("marangoni")
 
@@ -99,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_arg(c, positional=True)
     c.add_argument("--dry-run", "-n", action="store_true", help="only list what would be deleted")
     add_logging_args(c)
+    add_farm_parser(sub)
     return ap
 
 
@@ -263,7 +265,8 @@ def cmd_clean(args) -> int:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args)
-    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview, "clean": cmd_clean}[args.command]
+    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview, "clean": cmd_clean,
+           "farm": run_farm}[args.command]
     import signal
 
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
