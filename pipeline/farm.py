@@ -361,6 +361,11 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]+", "_", str(text)).strip("_") or "x"
 
 
+def _unbracket(key: str) -> str:
+    """``emitter[0].velocity`` -> ``emitter0.velocity`` (folder names without shell glob characters)."""
+    return re.sub(r"\[(\d+)\]", r"\1", key)
+
+
 def _stem(arg: str) -> str:
     if arg in ("default", "drop"):
         return arg
@@ -391,7 +396,7 @@ def plan(scene_args: list, wedge_args: list, cache: str) -> list:
             _, name, default = resolve_key(copy.deepcopy(data), w.key, where)
             typed.append([(w.key, convert_value(v, default, w.key, where), v) for v in w.values])
         for combo in itertools.product(*typed) if typed else [()]:
-            vname = _stem(arg) + "".join(f"__{k}-{_safe(raw)}" for k, _, raw in combo)
+            vname = _stem(arg) + "".join(f"__{_safe(_unbracket(k))}-{_safe(raw)}" for k, _, raw in combo)
             n, i = vname, 2
             while n in names:
                 n, i = f"{vname}-{i}", i + 1
