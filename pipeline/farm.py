@@ -62,6 +62,12 @@ class FarmError(PipelineError, ValueError):
     exit_code = EXIT_INPUT
 
 
+class FarmLost(PipelineError, RuntimeError):
+    """The farm client lost its scheduler mid-run (exit 1); completed frames are kept."""
+
+    exit_code = 1
+
+
 class FarmBusy(CacheLocked):
     """Another farm run holds the farm folder (exit 5)."""
 
@@ -529,6 +535,48 @@ def _task_started(kind: str, variant: str, frame=None, resume=None):
     return w
 
 
+def farm_alive(lock_path: str) -> bool:
+    """True while a farm client holds ``DIR/.farm.lock`` (seen from this host): a task that can take
+    the lock itself knows its farm is gone, or that this filesystem does not share locks between hosts."""
+    try:
+        fd = os.open(lock_path, os.O_RDONLY)  # workers may run as another user than the client
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # (NFS emulates flock with fcntl locks: shared needs read only)
+    except BlockingIOError:
+        return True
+    except OSError:  # no lock support at all on this filesystem
+        return False
+    finally:
+        os.close(fd)  # (closing also drops a lock taken just now)
+    return False
+
+
+class FarmGone(PipelineError, RuntimeError):
+    """The farm that submitted a simulation no longer holds its lock: the task stops (exit 5)."""
+
+    exit_code = EXIT_BUSY
+
+
+class _FrameWatch:
+    """``progress`` for :func:`pipeline.simulate.run`: after every frame, stop when the farm is gone."""
+
+    def __init__(self, lock_path: str):
+        self.lock_path = lock_path
+
+    def update(self, n=1):
+        if not farm_alive(self.lock_path):
+            raise FarmGone(_gone_message(self.lock_path))
+
+
+def _gone_message(lock_path: str) -> str:
+    return (f"{lock_path} is not held as seen from worker host {socket.gethostname()}: the farm client that "
+            "submitted this simulation has exited, or the shared filesystem does not pass flock locks between "
+            "hosts (NFS mounted with local_lock or nolock, CephFS/Lustre without their flock option; see "
+            "docs/farm.md); the simulation stopped after its last checkpoint")
+
+
 def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant: str, level: int) -> dict:
     """Worker task: import, voxelize, emit (when not cached) and simulate frames up to ``last``, from
     the last checkpoint. Returns ``{"status": "done"|"failed", "exit_code", "message", "computed"}``;
@@ -544,6 +592,9 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
     handler = None
     old_level = plog.level
     try:
+        lock_path = os.path.join(os.path.dirname(root), LOCK_NAME)
+        if not farm_alive(lock_path):  # before touching anything
+            raise FarmGone(_gone_message(lock_path))
         mine = stage_keys(scene)
         bad = [st for st in STAGE_DIRS if mine[st][0] != keys[st]]
         dirs = {st: StageDir(root, st, mine[st][0], mine[st][1]) for st in STAGE_DIRS[:4]}
@@ -576,7 +627,7 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
         once("emit", run_emit, scene, desc, dirs["voxelize"].path)
         try:
             done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, last, None, threads,
-                                None, logging.DEBUG)
+                                _FrameWatch(lock_path), logging.DEBUG)
         except SimulationError as exc:
             return {"status": "failed", "exit_code": exc.exit_code, "message": str(exc), "computed": []}
         return {"status": "done", "exit_code": 0, "message": "", "computed": done}
@@ -649,7 +700,7 @@ def connect(opts: FarmOptions):
     env = {"NUMBA_NUM_THREADS": str(opts.threads), "OMP_NUM_THREADS": str(opts.threads)}
     log.info("farm: starting a LocalCluster of %d worker process(es), %d solver thread(s) each", n, opts.threads)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
-                           dashboard_address=":0" if _bokeh() else None, silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster, set_as_default=False), cluster
 
 
@@ -786,7 +837,10 @@ class Farm:
             if man is None:
                 return
             sim_frames = man.get("frames", {})
-            v.done["simulate"] = {int(f) for f in sim_frames if int(f) in st["frames"]}
+            now_done = {int(f) for f in sim_frames if int(f) in st["frames"]}
+            if now_done != v.done["simulate"]:
+                v.done["simulate"] = now_done
+                self.dirty = True
             if not self.opts.overlap and st["sim_done"] is None:
                 return
             for f in st["frames"]:
@@ -993,7 +1047,11 @@ def farm(scene_args: list, wedge_args: list, opts: FarmOptions) -> tuple:
     import contextlib
 
     with FarmLock(root), contextlib.ExitStack() as locks:
-        load_variants(variants)
+        try:
+            load_variants(variants)
+        except OSError as exc:
+            raise FarmError(f"--cache {opts.cache}: cannot write a variant's scene file ({exc}); fix the folder's "
+                            "permissions or choose another --cache") from None
         for v in variants:
             if v.status == "failed":
                 continue
@@ -1001,6 +1059,9 @@ def farm(scene_args: list, wedge_args: list, opts: FarmOptions) -> tuple:
                 locks.enter_context(CacheLock(v.cache))
             except CacheLocked as exc:
                 v.status, v.exit_code, v.message = "failed", exc.exit_code, str(exc)
+            except OSError as exc:
+                v.status, v.exit_code = "failed", EXIT_INPUT
+                v.message = f"{v.cache}: cannot lock the variant's cache folder ({exc}); fix its permissions"
         for v in variants:
             if v.status == "failed":
                 log.error("farm: %s: %s", v.name, v.message)
@@ -1013,19 +1074,30 @@ def farm(scene_args: list, wedge_args: list, opts: FarmOptions) -> tuple:
                                        f"{client.scheduler.address}")
             workers = client.scheduler_info().get("workers", {})
             log.info("farm: %d variant(s) on %s (%d worker(s) now)", len(variants), where, len(workers))
-            dash = client.dashboard_link if (cluster is None or _bokeh()) else None
-            if dash:
-                log.info("farm: dashboard %s", dash)
-            else:
-                log.info("farm: no dashboard (install 'bokeh>=3.1' in this environment to get one)")
+            if client.scheduler_info().get("services", {}).get("dashboard"):
+                log.info("farm: dashboard %s%s", client.dashboard_link, "" if cluster is None or _bokeh() else
+                         " (its status pages need 'pip install bokeh>=3.1' in this environment)")
             if not workers:
                 log.warning("farm: the scheduler has no workers yet; tasks wait until workers join")
             f = Farm(client, variants, opts, root, where)
             try:
                 f.run()
+            except KeyboardInterrupt:
+                f.stop("farm interrupted (Ctrl-C)", 130)
+                raise
+            except PipelineError as exc:
+                f.stop(f"farm stopped: {exc}", exc.exit_code)
+                raise
+            except Exception as exc:
+                if type(exc).__name__ == "Terminated":  # pipeline.cli's SIGTERM
+                    f.stop("farm terminated (SIGTERM)", 143)
+                    raise
+                f.stop(f"farm stopped: {type(exc).__name__}: {exc}", 1)
+                log.debug("farm client error", exc_info=True)
+                raise FarmLost(f"farm: lost the Dask scheduler or a task could not be submitted ({type(exc).__name__}: "
+                               f"{exc}); completed frames are kept, rerun the same command to resume") from None
             except BaseException as exc:
-                f.stop("farm interrupted" if isinstance(exc, KeyboardInterrupt) else
-                       f"farm stopped ({type(exc).__name__})", 130 if isinstance(exc, KeyboardInterrupt) else 143)
+                f.stop(f"farm terminated ({type(exc).__name__})", 143)
                 raise
         finally:
             with contextlib.suppress(Exception):

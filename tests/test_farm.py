@@ -198,10 +198,16 @@ def test_a_failing_variant_is_reported_and_the_others_finish(cluster, tmp_path, 
     addr, _ = cluster
     scene = tiny_scene(str(tmp_path), frames="1001-1004")
     root = str(tmp_path / "farm")
-    rc = cli.main(["farm", scene, "--cache", root, "--wedge", "solver.dt_min=1e-9,0.005,-1", "--scheduler", addr])
+    from pipeline.cache import CacheLock
+
+    with CacheLock(os.path.join(root, "tiny__solver.dt_min-1e-8")):  # a bake is using that variant's folder
+        rc = cli.main(["farm", scene, "--cache", root, "--wedge", "solver.dt_min=1e-9,0.005,-1,1e-8",
+                       "--scheduler", addr])
     assert rc == farm.EXIT_FAILED
     out, err = capsys.readouterr()
-    ok, sim_fail, bad = farm_json(root)["variants"]
+    ok, sim_fail, bad, busy = farm_json(root)["variants"]
+    assert busy["status"] == "failed" and busy["exit_code"] == 5
+    assert "another bake is using this cache folder" in busy["message"]
     assert ok["status"] == "done" and ok["frames_completed"] == 4
     assert sim_fail["status"] == "failed" and sim_fail["exit_code"] == 3
     assert "simulate frame 1002" in sim_fail["message"] and "dt_min" in sim_fail["message"]
@@ -209,7 +215,7 @@ def test_a_failing_variant_is_reported_and_the_others_finish(cluster, tmp_path, 
     assert os.path.exists(os.path.join(sim_fail["cache"], "tiny.usda"))
     assert bad["status"] == "failed" and bad["exit_code"] == 2
     assert "solver.dt_min must be positive" in bad["message"] and "solver.dt_min=-1.0" in bad["message"]
-    assert "2 of 3 variant(s) failed" in err and "Traceback" not in err
+    assert "3 of 4 variant(s) failed" in err and "Traceback" not in err
     assert "exit 3: simulate frame 1002" in out
 
 
@@ -264,3 +270,21 @@ def test_farm_starts_its_own_local_cluster(tmp_path, capsys):
     doc = farm_json(root)
     assert [v["name"] for v in doc["variants"]] == ["tiny", "default"]
     assert all(v["status"] == "done" and v["frames_completed"] == 2 for v in doc["variants"])
+
+
+def test_a_simulation_whose_farm_is_gone_stops(tmp_path):
+    """A task left running by a dead farm client (or on a filesystem without shared locks) stops."""
+    from pipeline.stages import stage_keys
+
+    scene = load_scene(tiny_scene(str(tmp_path)))
+    root = tmp_path / "farm"
+    (root / "v").mkdir(parents=True)
+    (root / ".farm.lock").write_text("")
+    keys = {k: v[0] for k, v in stage_keys(scene).items()}
+    res = farm.simulate_task(scene, str(root / "v"), 1008, 1, keys, "v", 20)
+    assert res["status"] == "failed" and res["exit_code"] == 5
+    assert ".farm.lock is not held as seen from worker host" in res["message"]
+    assert "flock" in res["message"] and os.listdir(root / "v") == []  # nothing touched
+    with farm.FarmLock(str(root)):
+        assert farm.farm_alive(str(root / ".farm.lock"))
+    assert not farm.farm_alive(str(root / ".farm.lock"))
