@@ -100,6 +100,7 @@ def add_farm_parser(subparsers) -> argparse.ArgumentParser:
                    help="solver threads of each simulation (each worker runs one task at a time; default 1)")
     f.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for --scheduler before giving up with exit code 2 (default 10)")
+    f.add_argument("--no-overlap", action="store_true", help=argparse.SUPPRESS)  # benchmarks: post after sim
     add_logging_args(f)
     return f
 
@@ -1120,7 +1121,8 @@ def run_farm(args) -> int:
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     opts = FarmOptions(cache=args.cache, frames=frames, scheduler=args.scheduler, workers=args.workers,
-                       threads=args.threads_per_worker, connect_timeout=args.connect_timeout, log_level=level)
+                       threads=args.threads_per_worker, connect_timeout=args.connect_timeout, log_level=level,
+                       overlap=not getattr(args, "no_overlap", False))
     if not opts.connect_timeout > 0:
         raise FarmError(f"--connect-timeout must be > 0 seconds, got {args.connect_timeout}")
     if level > logging.DEBUG:  # Dask's own INFO lines (scheduler, nannies) are noise on a farm terminal
