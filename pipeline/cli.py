@@ -5,6 +5,7 @@
     marangoni info [CACHE] [--verify]
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
     marangoni clean [CACHE] [--dry-run]
+    marangoni farm SCENE [SCENE ...] --cache DIR [--wedge KEY=V1,V2,...] [--scheduler ADDR | --workers N]
 
 Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure, 4 corrupted cache
 file, 5 cache busy (another bake holds it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM from a

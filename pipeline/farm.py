@@ -44,7 +44,7 @@ import typing
 from collections import deque
 from dataclasses import dataclass, field
 
-from .errors import CacheLocked, PipelineError, SceneError
+from .errors import CacheLocked, PipelineError
 
 log = logging.getLogger(__name__)
 
@@ -326,6 +326,7 @@ class Variant:
     wall_s: float = 0.0
     started: float | None = None
     retries: int = 0
+    submitted: float | None = None
 
     def completed(self) -> set:
         """Frames with every output written (checkpoint, surface VDB and USD points as enabled)."""
@@ -717,6 +718,7 @@ class Farm:
         self.last_json = 0.0
         self.last_progress = time.perf_counter()
         self.dirty = True
+        self.run_id = f"{socket.gethostname()}:{os.getpid()}:{time.time_ns()}"
 
     # -------------------------------------------------------------------------------- farm.json
     def write_json(self, force: bool = False):
@@ -746,6 +748,10 @@ class Farm:
     def drain_events(self, by_name: dict):
         while self.events:
             kind, msg = self.events.popleft()
+            tag, _, name = str(msg.get("variant", "")).partition("/")
+            if tag != self.run_id:  # another farm on the same scheduler, or an earlier run
+                continue
+            msg = dict(msg, variant=name)
             if kind == "log":
                 log.log(msg["level"], "[%s] %s", msg["variant"], msg["msg"])
                 continue
@@ -753,10 +759,12 @@ class Farm:
             name = f"{msg['kind']}[{msg['variant']}" + (f" frame {msg['frame']}]" if msg["frame"] else "]")
             prev = self.started_keys.get(tid)
             self.started_keys[tid] = msg
+            v = by_name.get(msg["variant"])
+            if prev is None and v is not None and msg["kind"] == "simulate" and v.status == "pending":
+                v.status, v.started, self.dirty = "running", time.perf_counter(), True
             if prev is None:
                 log.debug("task %s started on worker %s (pid %s on %s)", name, msg["worker"], msg["pid"], msg["host"])
                 continue
-            v = by_name.get(msg["variant"])
             if v is not None:
                 v.retries += 1
                 self.dirty = True
@@ -780,8 +788,9 @@ class Farm:
                 n = v.frames_total
                 parts.append(f"{v.name}: simulate {len(v.done['simulate'])}, surface {len(v.done['surface'])}, "
                              f"export {len(v.done['export'])} of {n}")
-        log.info("farm: %d/%d variant(s) done, %d failed, %d running, %.0f s%s", done, len(self.variants), failed,
-                 sum(v.status == "running" for v in self.variants), now - self.t0,
+        log.info("farm: %d/%d variant(s) done, %d failed, %d running, %d waiting, %.0f s%s", done,
+                 len(self.variants), failed, sum(v.status == "running" for v in self.variants),
+                 sum(v.status == "pending" for v in self.variants), now - self.t0,
                  ("; " + "; ".join(parts)) if parts else "")
 
     # -------------------------------------------------------------------------------- run
@@ -815,9 +824,10 @@ class Farm:
             st["edir"] = StageDir(v.cache, "export", keys["export"][0], keys["export"][1])
             state[v.name] = st
             v.frames_total = len(frames)
-            v.status, v.started = "running", time.perf_counter()
+            v.status, v.submitted = "pending", time.perf_counter()  # "running" once its task starts
             fut = self.client.submit(simulate_task, v.scene, v.cache, frames.end, self.opts.threads,
-                                     {k: val[0] for k, val in keys.items()}, v.name, self.opts.log_level,
+                                     {k: val[0] for k, val in keys.items()}, f"{self.run_id}/{v.name}",
+                                     self.opts.log_level,
                                      key=f"simulate-{v.name}-{os.getpid()}-{time.time_ns()}", pure=False,
                                      priority=10)
             futures[fut.key] = ("simulate", v, None)
@@ -825,8 +835,17 @@ class Farm:
         self.dirty = True
         self.write_json(force=True)
 
-        def follow(v, st):
-            """Submit the frame tasks of every new checkpoint in the requested range."""
+        def follow(v, st, force=False):
+            """Submit the frame tasks of every new checkpoint in the requested range (the manifest is
+            re-read only when it was replaced since the last look)."""
+            try:
+                sig = os.stat(os.path.join(st["sim_path"], "manifest.json"))
+                sig = (sig.st_ino, sig.st_mtime_ns, sig.st_size)
+            except OSError:
+                sig = None
+            if not force and st["desc"] is not None and sig == st.get("sig"):
+                return
+            st["sig"] = sig
             if st["desc"] is None:
                 man = _read_json(os.path.join(st["import_path"], "manifest.json"))
                 if not man or not man.get("complete"):
@@ -864,11 +883,11 @@ class Farm:
                     if sd.frame_done(f, src=src):
                         v.done[kind].add(f)
                         continue
-                    job = FrameJob(kind=kind, frame=f, checkpoint=os.path.join(st["sim_path"], name), checkpoint_sha=src,
-                                   out=sd.file(out), scene=v.scene, lo=tuple(st["desc"].lo), dx=st["desc"].dx,
-                                   key=sd.key)
-                    fut = self.client.submit(frame_task, job, v.name, key=f"{kind}-{v.name}-{f}-{time.time_ns()}",
-                                             pure=False, priority=0)
+                    job = FrameJob(kind=kind, frame=f, checkpoint=os.path.join(st["sim_path"], name),
+                                   checkpoint_sha=src, out=sd.file(out), scene=v.scene, lo=tuple(st["desc"].lo),
+                                   dx=st["desc"].dx, key=sd.key)
+                    fut = self.client.submit(frame_task, job, f"{self.run_id}/{v.name}", pure=False, priority=0,
+                                             key=f"{kind}-{v.name}-{f}-{time.time_ns()}")
                     futures[fut.key] = (kind, v, f)
                     st["pending"] += 1
                     ac.add(fut)
@@ -885,7 +904,7 @@ class Farm:
                 res = st["frame_error"]
             v.status = "done" if res["status"] == "done" else "failed"
             v.exit_code, v.message = res.get("exit_code", 0), res.get("message", "")
-            v.wall_s = time.perf_counter() - v.started
+            v.wall_s = time.perf_counter() - (v.started or v.submitted)
             if v.status == "done":
                 log.info("farm: %s done in %.1f s (%d frames)", v.name, v.wall_s, v.frames_total)
             else:
@@ -893,29 +912,31 @@ class Farm:
             self.dirty = True
             self.progress(force=True)
 
-        while any(v.status == "running" for v in self.variants):
-            for v in self.variants:
-                if v.status == "running":
-                    follow(v, state[v.name])
+        def active():
+            return [v for v in self.variants if v.name in state and v.status in ("pending", "running")]
+
+        while active():
+            self.drain_events(by_name)
+            for v in active():
+                follow(v, state[v.name])
             for fut in ac.next_batch(block=False) if not ac.is_empty() else []:
                 kind, v, f = futures.pop(fut.key)
                 st = state[v.name]
-                err = fut.exception() if fut.status != "finished" else None
-                if err is None:
+                if fut.status == "finished":
                     res = fut.result()
                 elif fut.status == "cancelled":
-                    res = None
+                    res = {"status": "failed", "exit_code": 1, "message": f"{kind} task cancelled by the scheduler"}
                 else:
-                    res = _task_error(kind, v, f, err)
+                    res = _task_error(kind, v, f, fut.exception())
                 fut.release()
                 if kind == "simulate":
-                    st["sim_done"] = res or {"status": "failed", "exit_code": 1, "message": "cancelled"}
-                    follow(v, st)  # the last checkpoints (or all of them without overlap)
+                    st["sim_done"] = res
+                    follow(v, st, force=True)  # the last checkpoints (or all of them without overlap)
                     if res and res["status"] == "failed":
                         log.warning("farm: %s: simulation failed: %s", v.name, res["message"])
                 else:
                     st["pending"] -= 1
-                    if isinstance(res, dict):  # a frame task raised
+                    if isinstance(res, dict):  # a frame task failed
                         st["frame_error"] = res
                     elif res is not None:
                         frame, name, digest, info = res
@@ -924,17 +945,15 @@ class Farm:
                         v.done[kind].add(frame)
                         log.debug("[%s] %s frame %d: %s", v.name, kind, frame, info)
                 self.dirty = True
-            for v in self.variants:
-                if v.status == "running":
-                    st = state[v.name]
-                    if st["sim_done"] is not None and st["pending"] == 0:
-                        follow(v, st)
-                        if st["pending"] == 0:
-                            finish(v, st)
-            self.drain_events(by_name)
+            for v in active():
+                st = state[v.name]
+                if st["sim_done"] is not None and st["pending"] == 0:
+                    follow(v, st, force=True)
+                    if st["pending"] == 0:
+                        finish(v, st)
             self.write_json()
             self.progress()
-            if any(v.status == "running" for v in self.variants):
+            if active():
                 time.sleep(0.1)
         self.drain_events(by_name)
         self.write_json(force=True)
@@ -968,7 +987,7 @@ class Farm:
                 v.status, v.exit_code = "failed", code
                 v.message = f"{why}; completed frames are kept and rerunning the farm resumes after them"
                 if v.started is not None:
-                    v.wall_s = time.perf_counter() - v.started
+                    v.wall_s = time.perf_counter() - (v.started or v.submitted)
         self.dirty = True
         self.write_json(force=True)
 

@@ -189,6 +189,8 @@ def test_wedge_of_three_variants_is_bit_identical_to_serial_bakes(cluster, tmp_p
     # a second farm run recomputes and rewrites nothing
     before = snapshot(root)
     assert cli.main(["farm", scene, "--cache", root, "--wedge", "emit.seed=0,1,2", "--scheduler", addr, "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "retried" not in err and "WARNING" not in err  # the first run's task events are not this run's
     after = snapshot(root)
     assert {p: s for p, s in after.items() if not p.endswith((".json", ".lock"))} == \
            {p: s for p, s in before.items() if not p.endswith((".json", ".lock"))}
