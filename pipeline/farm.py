@@ -599,6 +599,12 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
             raise FarmGone(_gone_message(lock_path))
         mine = stage_keys(scene)
         bad = [st for st in STAGE_DIRS if mine[st][0] != keys[st]]
+        if bad:  # before creating any folder under keys the client does not know
+            _task_started("simulate", variant)
+            return {"status": "failed", "exit_code": 1, "computed": [],
+                    "message": f"worker {socket.gethostname()} computes other stage keys than the farm client for "
+                               f"{', '.join(bad)} (different Marangoni, solver or library versions); install the "
+                               "same version on every worker and on the machine running 'marangoni farm'"}
         dirs = {st: StageDir(root, st, mine[st][0], mine[st][1]) for st in STAGE_DIRS[:4]}
         sim = dirs["simulate"]
         resume = scene.frames.start - 1
@@ -610,11 +616,6 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
             plog.addHandler(handler)
             if plog.getEffectiveLevel() > level:
                 plog.setLevel(level)
-        if bad:
-            return {"status": "failed", "exit_code": 1, "computed": [],
-                    "message": f"worker {socket.gethostname()} computes other stage keys than the farm client for "
-                               f"{', '.join(bad)} (different Marangoni, solver or library versions); install the "
-                               "same version on every worker and on the machine running 'marangoni farm'"}
         threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
 
         def once(st, fn, *args):
@@ -701,8 +702,13 @@ def connect(opts: FarmOptions):
     n = opts.workers or max(1, (os.cpu_count() or 1) // opts.threads)
     env = {"NUMBA_NUM_THREADS": str(opts.threads), "OMP_NUM_THREADS": str(opts.threads)}
     log.info("farm: starting a LocalCluster of %d worker process(es), %d solver thread(s) each", n, opts.threads)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+    except (OSError, RuntimeError, TimeoutError) as exc:
+        raise FarmError(f"--workers {n}: could not start a Dask LocalCluster ({type(exc).__name__}: {exc}); check "
+                        "free memory and that the temporary folder is writable (set DASK_TEMPORARY_DIRECTORY), "
+                        "or give --scheduler") from None
     return Client(cluster, set_as_default=False), cluster
 
 

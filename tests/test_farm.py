@@ -290,3 +290,18 @@ def test_a_simulation_whose_farm_is_gone_stops(tmp_path):
     with farm.FarmLock(str(root)):
         assert farm.farm_alive(str(root / ".farm.lock"))
     assert not farm.farm_alive(str(root / ".farm.lock"))
+
+
+def test_a_worker_with_other_code_versions_refuses_to_bake(tmp_path):
+    """Stage keys hash the code: a worker that computes other keys than the client bakes nothing."""
+    from pipeline.stages import stage_keys
+
+    scene = load_scene(tiny_scene(str(tmp_path)))
+    root = tmp_path / "farm"
+    (root / "v").mkdir(parents=True)
+    keys = {k: v[0] for k, v in stage_keys(scene).items()}
+    keys["simulate"] = "0" * 64
+    with farm.FarmLock(str(root)):
+        res = farm.simulate_task(scene, str(root / "v"), 1008, 1, keys, "v", 20)
+    assert res["status"] == "failed" and "computes other stage keys than the farm client for simulate" in res["message"]
+    assert os.listdir(root / "v") == []

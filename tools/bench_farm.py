@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -70,15 +71,26 @@ def load() -> str:
         return " ".join(f.read().split()[:3])
 
 
+CPU = {}
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)  # every reaped descendant (workers, nannies too)
+    return r.ru_utime + r.ru_stime
+
+
 def run(cmd, label) -> float:
+    """Wall time of ``cmd``; its CPU time (all processes it started, user + sys) goes to CPU[label]."""
     print(f"  [{label}] load {load()}: {' '.join(os.path.relpath(c) if c.startswith('/') else c for c in cmd[2:])}",
           flush=True)
+    c0 = _children_cpu()
     t = time.perf_counter()
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     dt = time.perf_counter() - t
     if r.returncode != 0:
         sys.exit(f"{label} failed (exit {r.returncode}):\n{r.stderr[-4000:]}")
-    print(f"  [{label}] {dt:.1f} s", flush=True)
+    CPU[label] = _children_cpu() - c0
+    print(f"  [{label}] {dt:.1f} s wall, {CPU[label]:.1f} s CPU", flush=True)
     return dt
 
 
@@ -126,8 +138,9 @@ def main():
                               "-q", "--wedge", "emit.seed=" + ",".join(map(str, range(args.variants)))], "farm")
     ident = all(same(os.path.join(tmp, f"serial{s}", "cache"), os.path.join(fdir, f"shot__emit.seed-{s}"))
                 for s in range(args.variants))
-    print(f"wedge: serial {serial:.1f} s, farm {t_farm:.1f} s, serial/farm {serial / t_farm:.2f}, "
-          f"farm files bit-identical to serial: {ident}")
+    cpu_serial = sum(CPU[f"serial bake {s}"] for s in range(args.variants))
+    print(f"wedge: serial {serial:.1f} s ({cpu_serial:.1f} s CPU), farm {t_farm:.1f} s ({CPU['farm']:.1f} s CPU), "
+          f"serial/farm wall {serial / t_farm:.2f}, farm files bit-identical to serial: {ident}")
 
     # ---------------------------------------------------------------- part 2: long shot
     print(f"\npart 2: one shot of {args.long_frames} frames")
@@ -146,8 +159,8 @@ def main():
     ident = same(os.path.join(tmp, "long", "c1"), os.path.join(tmp, "long", "fo", "shot")) and \
         same(os.path.join(tmp, "long", "c1"), os.path.join(tmp, "long", "fn", "shot"))
     ref = res["bake --jobs 1"]
-    for k, v in res.items():
-        print(f"long shot: {k:40s} {v:6.1f} s  ({ref / v:.2f}x the serial bake)")
+    for (k, v), label in zip(res.items(), ("bake --jobs 1", f"bake --jobs {w}", "farm --no-overlap", "farm")):
+        print(f"long shot: {k:40s} {v:6.1f} s wall ({ref / v:.2f}x the serial bake), {CPU[label]:6.1f} s CPU")
     print(f"long shot: farm files bit-identical to the serial bake: {ident}")
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
