@@ -109,6 +109,24 @@ def same(a, b) -> bool:
     return bool(fa) and fa == fb
 
 
+def overlap_stats(cache):
+    """(frames whose surface VDB and USD points were written before the simulation's last checkpoint,
+    frames, seconds from the last checkpoint to the last output): the fan-out measured by file times,
+    which the machine's load does not distort the way it does wall-clock ratios."""
+    sim, post = {}, {}
+    for d, _, names in os.walk(cache):
+        for n in names:
+            parts = n.split(".")
+            if len(parts) == 3 and parts[0] in ("state", "surface", "points") and parts[1].isdigit():
+                t = os.stat(os.path.join(d, n)).st_mtime
+                if parts[0] == "state":
+                    sim[int(parts[1])] = t
+                else:
+                    post[int(parts[1])] = max(post.get(int(parts[1]), 0.0), t)
+    end = max(sim.values())
+    return sum(t <= end for t in post.values()), len(post), max(post.values()) - end
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--variants", type=int, default=4)
@@ -117,6 +135,7 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="2 variants of 3 frames, a 6-frame long shot")
     ap.add_argument("--keep", default=None, help="keep the caches in this folder")
+    ap.add_argument("--parts", default="1,2", help="which parts to run (1: wedge, 2: long shot)")
     args = ap.parse_args()
     if args.quick:
         args.variants, args.frames, args.long_frames = 2, 3, 6
@@ -125,7 +144,16 @@ def main():
     w = args.workers
     print(f"machine: {os.cpu_count()} CPU(s), {sys.version.split()[0]}; workers {w} x 1 thread; temp {tmp}")
 
-    # ---------------------------------------------------------------- part 1: wedge
+    parts = {int(p) for p in args.parts.split(",")}
+    if 1 in parts:
+        wedge(args, tmp, w)
+    if 2 in parts:
+        long_shot(args, tmp, w)
+    if not args.keep:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def wedge(args, tmp, w):
     print(f"\npart 1: wedge of {args.variants} variants x {args.frames} frames")
     base = write_shot(os.path.join(tmp, "wedge"), args.frames)
     serial = 0.0
@@ -142,7 +170,9 @@ def main():
     print(f"wedge: serial {serial:.1f} s ({cpu_serial:.1f} s CPU), farm {t_farm:.1f} s ({CPU['farm']:.1f} s CPU), "
           f"serial/farm wall {serial / t_farm:.2f}, farm files bit-identical to serial: {ident}")
 
-    # ---------------------------------------------------------------- part 2: long shot
+
+
+def long_shot(args, tmp, w):
     print(f"\npart 2: one shot of {args.long_frames} frames")
     shot = write_shot(os.path.join(tmp, "long"), args.long_frames)
     res = {}
@@ -162,8 +192,11 @@ def main():
     for (k, v), label in zip(res.items(), ("bake --jobs 1", f"bake --jobs {w}", "farm --no-overlap", "farm")):
         print(f"long shot: {k:40s} {v:6.1f} s wall ({ref / v:.2f}x the serial bake), {CPU[label]:6.1f} s CPU")
     print(f"long shot: farm files bit-identical to the serial bake: {ident}")
-    if not args.keep:
-        shutil.rmtree(tmp, ignore_errors=True)
+    for label, sub in (("bake --jobs 1", "c1"), (f"bake --jobs {w}", "cj"), ("farm --no-overlap", "fn/shot"),
+                       ("farm", "fo/shot")):
+        n, total, tail = overlap_stats(os.path.join(tmp, "long", sub))
+        print(f"long shot: {label:20s} frames surfaced+exported before the simulation ended: {n}/{total}; "
+              f"last output {tail:.1f} s after the last checkpoint")
 
 
 if __name__ == "__main__":
