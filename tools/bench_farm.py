@@ -161,6 +161,21 @@ def wedge(args, tmp, w):
         p = write_shot(os.path.join(tmp, f"serial{s}"), args.frames, seed=s)
         serial += run(MARANGONI + ["bake", p, "--cache", os.path.join(tmp, f"serial{s}", "cache"), "-q",
                                    "--threads", "1"], f"serial bake {s}")
+    # control: the same bakes, W at a time as plain processes (what the farm's parallelism alone gives,
+    # and what running W processes at once costs in CPU on this machine)
+    print(f"  [serial bakes, {w} at a time] load {load()}", flush=True)
+    c0, t0 = _children_cpu(), time.perf_counter()
+    procs = []
+    for s in range(args.variants):
+        if len(procs) == w:
+            procs.pop(0).wait()
+        p = write_shot(os.path.join(tmp, f"par{s}"), args.frames, seed=s)
+        procs.append(subprocess.Popen(MARANGONI + ["bake", p, "--cache", os.path.join(tmp, f"par{s}", "cache"), "-q",
+                                                   "--threads", "1"], cwd=REPO))
+    for p in procs:
+        p.wait()
+    t_par, cpu_par = time.perf_counter() - t0, _children_cpu() - c0
+    print(f"  [serial bakes, {w} at a time] {t_par:.1f} s wall, {cpu_par:.1f} s CPU", flush=True)
     fdir = os.path.join(tmp, "farm")
     t_farm = run(MARANGONI + ["farm", base, "--cache", fdir, "--workers", str(w), "--threads-per-worker", "1",
                               "-q", "--wedge", "emit.seed=" + ",".join(map(str, range(args.variants)))], "farm")
@@ -169,6 +184,8 @@ def wedge(args, tmp, w):
     cpu_serial = sum(CPU[f"serial bake {s}"] for s in range(args.variants))
     print(f"wedge: serial {serial:.1f} s ({cpu_serial:.1f} s CPU), farm {t_farm:.1f} s ({CPU['farm']:.1f} s CPU), "
           f"serial/farm wall {serial / t_farm:.2f}, farm files bit-identical to serial: {ident}")
+    print(f"wedge: control, {w} plain bakes at a time: {t_par:.1f} s ({cpu_par:.1f} s CPU), serial/control wall "
+          f"{serial / t_par:.2f}")
 
 
 
