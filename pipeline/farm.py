@@ -702,9 +702,14 @@ def connect(opts: FarmOptions):
     n = opts.workers or max(1, (os.cpu_count() or 1) // opts.threads)
     env = {"NUMBA_NUM_THREADS": str(opts.threads), "OMP_NUM_THREADS": str(opts.threads)}
     log.info("farm: starting a LocalCluster of %d worker process(es), %d solver thread(s) each", n, opts.threads)
+    import dask
+
     try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+        # Dask's statistical profiler samples every worker thread every 10 ms; on long Numba-heavy
+        # tasks it cost ~15 % CPU in tools/bench_farm.py: off (the task stream still shows on the dashboard)
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
+                                   dashboard_address=":0", silence_logs=logging.ERROR)
     except (OSError, RuntimeError, TimeoutError) as exc:
         raise FarmError(f"--workers {n}: could not start a Dask LocalCluster ({type(exc).__name__}: {exc}); check "
                         "free memory and that the temporary folder is writable (set DASK_TEMPORARY_DIRECTORY), "
