@@ -705,8 +705,8 @@ def connect(opts: FarmOptions):
     import dask
 
     try:
-        # Dask's statistical profiler samples every worker thread every 10 ms; on long Numba-heavy
-        # tasks it cost ~15 % CPU in tools/bench_farm.py: off (the task stream still shows on the dashboard)
+        # Dask's statistical profiler samples every worker thread every 10 ms (66 -> 56 s CPU on a 2 x 24-frame
+        # wedge with it off, docs/benchmarks.md section 9); the dashboard's task stream does not need it
         with dask.config.set({"distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
                                    dashboard_address=":0", silence_logs=logging.ERROR)
