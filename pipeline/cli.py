@@ -22,9 +22,9 @@ import sys
 import time
 
 from .errors import PipelineError
-from .farm import add_farm_parser, run_farm
 
 log = logging.getLogger("marangoni")
+from .farm import add_farm_parser, run_farm  # noqa: E402  (own line: merges with edits of the imports)
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT, EXIT_TERM = 0, 2, 3, 4, 5, 130, 143
 
