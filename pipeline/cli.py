@@ -5,6 +5,7 @@
     marangoni info [CACHE] [--verify]
     marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
     marangoni clean [CACHE] [--dry-run]
+    marangoni farm SCENE [SCENE ...] --cache DIR [--wedge KEY=V1,V2,...] [--scheduler ADDR | --workers N]
 
 Exit codes: 0 ok, 2 bad input (scene, assets, arguments), 3 simulation failure (a step failed after
 its retries; the frames before it are surfaced and exported), 4 corrupted cache file, 5 cache busy
@@ -26,6 +27,7 @@ import time
 from .errors import InternalError, PipelineError, Terminated, caused_by_terminated
 
 log = logging.getLogger("marangoni")
+from .farm import add_farm_parser, run_farm  # noqa: E402  (own line: merges with edits of the imports)
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT, EXIT_TERM = 0, 2, 3, 4, 5, 130, 143
 
@@ -87,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_arg(c, positional=True)
     c.add_argument("--dry-run", "-n", action="store_true", help="only list what would be deleted")
     add_logging_args(c)
+    add_farm_parser(sub)
     return ap
 
 
@@ -251,7 +254,8 @@ def cmd_clean(args) -> int:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args)
-    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview, "clean": cmd_clean}[args.command]
+    cmd = {"bake": cmd_bake, "info": cmd_info, "preview": cmd_preview, "clean": cmd_clean,
+           "farm": run_farm}[args.command]
     import signal
 
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
