@@ -272,6 +272,11 @@ def scene_data(scene) -> dict:
 
     d = to_dict(scene)
     d.pop("source", None)
+    dom = d.get("domain")
+    if isinstance(dom, dict) and "from_prim" in dom:   # the TOML key is 'from' (a Python keyword)
+        prim = dom.pop("from_prim")
+        if prim:
+            dom["from"] = prim
     return d
 
 

@@ -27,8 +27,6 @@ when the scene has no solid).
 import numpy as np
 from numba import njit, prange
 
-from .energy_surface import surface_gather, surface_hvp, surface_scatter
-
 
 @njit(cache=True)
 def _svd_signed(A):
@@ -432,8 +430,7 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
 
 @njit(cache=True)
 def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
-              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo,
-              s_idx, s_gw, s_n, s_H, s_L, s_dS):
+              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo):
     """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
 
     g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses; Minv : (n_act, d, d) the
@@ -446,13 +443,12 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
     final residual r = −P g − P H P x (n_act, d) [kg m/s]).
 
     ``geo`` (N,) [J s²] (shape (0,): none): the pressure geometric term's PSD Hessian inside the bulk
-    product (:func:`hessp_fused`; a recomputed-weight variant like :func:`liquid_hvp` measured slower
-    here, 22.7 against 12.5 ms CPU per product at 27k particles: the full gradient is compute-bound,
-    unlike the divergence). Surface points
-    (R = ``s_idx.shape[0]``, 0 for none): their Hessian product is added to every H v,
-    ``surface_scatter(surface_hvp(surface_gather(v)))`` with the stencil ``s_idx`` (R, 3^d) / ``s_gw``
-    (R, 3^d, d), normals ``s_n`` (R, d) and the blocks ``s_H`` cached by ``surface_eval`` (want = 2);
-    ``s_L`` / ``s_dS`` (R, d, d) are work arrays. So the implicit surface step runs its CG compiled too.
+    product (:func:`hessp_fused`). The implicit surface step keeps its own NumPy CG loop
+    (:meth:`solver.implicit_surface.SurfaceProblem.pcg`): a compiled one with the surface product
+    inside took the same iterates on short solves, but its sequential dot products (NumPy sums
+    pairwise) drifted over the 436-iteration solves of a ball at 100 × the capillary limit, and Newton
+    then stalled at its cap (tests/test_surface_implicit_3d.py); the loop's overhead is small next to
+    the products.
     """
     n, d = g.shape
     x = np.zeros((n, d))
@@ -491,11 +487,6 @@ def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J
         else:
             hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
                         blocks, color_ptr, geo, Ap)
-        if s_idx.shape[0] > 0:
-            surface_gather(p, s_idx, s_gw, s_L)
-            s_dS[:] = 0.0
-            surface_hvp(s_L, s_n, dt, s_H, s_dS)
-            surface_scatter(s_dS, s_idx, s_gw, Ap)
         for q in range(cnode.shape[0]):
             i = cnode[q]
             for a in range(d):

@@ -302,8 +302,8 @@ class Problem:
 
     def pcg(self, g, Minv, tol, maxit):
         """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.energy_elastic.pcg_fused`
-        (every term's product inside: the pressure geometric coefficients ``self.geo`` and the surface
-        points of :meth:`surface_cg_arrays`).
+        (with the pressure geometric coefficients ``self.geo`` in the product, so a subclass that sets
+        them cannot lose that Hessian).
 
         Returns (x, iterations, final velocity-error estimate [m/s]); the final residual
         r = −g − P H P x is kept as ``self.cg_residual`` (for a quadratic E, −r is the new gradient
@@ -313,17 +313,8 @@ class Problem:
             np.ascontiguousarray(g), self.m, Minv, self.cnode, self.cP, float(tol), int(maxit),
             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
             self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only, p.x, self.ws.origin,
-            float(self.model.grid.dx), self.idx32, self.geo, *self.surface_cg_arrays())
+            float(self.model.grid.dx), self.idx32, self.geo)
         return x, it, err
-
-    def surface_cg_arrays(self) -> tuple:
-        """(s_idx, s_gw, s_n, s_H, s_L, s_dS) of surface points whose Hessian product the compiled CG
-        adds (:func:`solver.energy_elastic.pcg_fused`); none here (:class:`solver.implicit_surface.
-        SurfaceProblem` has them)."""
-        d = self.d
-        S = 3 ** d
-        return (np.zeros((0, S), np.int64), np.zeros((0, S, d)), np.zeros((0, d)), np.zeros((0, 1, 1)),
-                np.zeros((0, d, d)), np.zeros((0, d, d)))
 
     def velocity_norm(self, z: np.ndarray) -> float:
         """Mass-weighted RMS of a velocity field z (n_act, d): sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]."""

@@ -8,8 +8,7 @@ extends :class:`solver.implicit.Problem` by the per-point :class:`solver.energy_
 
 with the surface particles' own stencil table over the Problem's compact active nodes (gather /
 scatter kernels of :mod:`solver.energy_surface`), the PSD-projected 3D blocks in the Hessian-vector
-product (also inside the integrator's compiled CG, :meth:`SurfaceProblem.surface_cg_arrays`), and their
-node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
+product, and their node-diagonal blocks in the block-Jacobi preconditioner. The problem is no longer quadratic,
 so Newton iterates with the integrator's line search and forcing terms.
 
 The liquid's pressure geometric term (:meth:`SurfaceProblem._pressure_geometric`). The integrator
@@ -142,7 +141,6 @@ class SurfaceProblem(Problem):
         surface_stencil(surf.s, ws.origin, g.dx, ws.shape, ws.node_idx, self.s_idx, self.s_gw)
         ws.node_idx[self.act] = -1
         self._Ls = np.empty((R, d, d))
-        self._dSs = np.empty((R, d, d))
         self.quadratic = False
         # V_p p_p [J] of the liquid particles for the pressure geometric term (module docstring)
         liquid = self.table[p.material, 3] < 0.5
@@ -231,14 +229,10 @@ class SurfaceProblem(Problem):
         self.term.diag(self.s_idx, self.s_gw, D)
         return D
 
-    def surface_cg_arrays(self) -> tuple:
-        """The surface points for the compiled CG (:meth:`solver.implicit.Problem.pcg`): stencil,
-        normals, the Hessian blocks cached by the last ``gradient(v, hessian=True)``, work arrays."""
-        return self.s_idx, self.s_gw, self.term.n, self.term.H, self._Ls, self._dSs
-
-    def pcg_reference(self, g, Minv, tol, maxit):
-        """(P H P) x = −g by a NumPy PCG loop through :meth:`hessp` (cross-check of the compiled
-        :meth:`pcg` in tests). Returns (x, iterations, final velocity-error estimate [m/s])."""
+    def pcg(self, g, Minv, tol, maxit):
+        """(P H P) x = −g by block-Jacobi PCG through :meth:`hessp` (NumPy loop; every product is
+        compiled; why not the compiled CG: :func:`solver.energy_elastic.pcg_fused`). Returns (x,
+        iterations, final velocity-error estimate [m/s])."""
         x = np.zeros_like(g)
         r = -g
         z = np.einsum("nij,nj->ni", Minv, r)

@@ -353,8 +353,8 @@ def test_oscillating_drop_2d_frequency():
 
 
 def test_surface_problem_cg_uses_the_surface_hessian():
-    """Guard: the compiled CG of SurfaceProblem solves (P H P) x = −P g with H including the surface
-    term (its points ride into :func:`solver.energy_elastic.pcg_fused`)."""
+    """Guard for the plug-in: the CG of SurfaceProblem solves (P H P) x = −P g with H including the
+    surface term (the integrator's compiled PCG knows only the bulk terms)."""
     from solver import implicit_surface
     from solver.implicit import ImplicitWorkspace
     from solver.resample import split
@@ -377,37 +377,6 @@ def test_surface_problem_cg_uses_the_surface_hessian():
     # and the surface part matters: without it the same x does not solve the system
     res0 = prob.project(implicit_surface.Problem.hessp(prob, x)) + g
     assert np.linalg.norm(res0) > 1e-2 * np.linalg.norm(g)
-
-
-@pytest.mark.parametrize("viscosity", [0.0, 1.0])
-def test_compiled_surface_cg_equals_the_numpy_loop_3d(viscosity):
-    """3D ball with the pressure geometric term (inviscid and viscous): the compiled CG takes the same
-    iterates as the NumPy loop through :meth:`SurfaceProblem.hessp`."""
-    from solver import implicit_surface
-    from solver.implicit import ImplicitWorkspace
-    from solver.resample import split
-
-    dx = 1.0 / 32
-    grid = GridSpec((0.0,) * 3, dx, (16,) * 3)
-    c = np.full(3, 8 * dx)
-    x = lattice(c - 4 * dx, c + 4 * dx, dx / 2)
-    x = x[np.linalg.norm(x - c, axis=1) < 4 * dx]
-    p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 3)
-    p.J[:] = 1.0 - 0.01 * np.linalg.norm(x - c, axis=1) / dx     # pressure > 0: geo > 0
-    model = Model(grid, materials=(Material(bulk=1e4, viscosity=viscosity),), gravity=(0.0,) * 3, walls=None)
-    surf = sample_surface(p.x, dx, k=1.0, anchor=np.zeros(3))
-    q, _ = split(p, surf.s, surf.parent, dx)
-    ws = ImplicitWorkspace(model, q.n)
-    dt = 3 * capillary_dt(1000.0, dx, 1.0)
-    prob = implicit_surface.SurfaceProblem(model, q, dt, 0.0, ws, surf)
-    assert prob.liquid_only == (viscosity == 0.0) and (prob.geo > 0).any()
-    v = prob.vstar + 0.01 * np.random.default_rng(1).normal(size=prob.vstar.shape)
-    g = prob.project(prob.gradient(v, hessian=True))
-    Minv = prob.preconditioner()
-    x1, it1, e1 = prob.pcg(g, Minv, 1e-10, 40)
-    x2, it2, e2 = prob.pcg_reference(g, Minv, 1e-10, 40)
-    assert it1 == it2 > 5
-    np.testing.assert_allclose(x1, x2, rtol=1e-8, atol=1e-10 * np.abs(x2).max())
 
 
 @pytest.mark.slow
