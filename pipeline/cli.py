@@ -27,6 +27,7 @@ import time
 from .errors import InternalError, PipelineError, Terminated, caused_by_terminated
 
 log = logging.getLogger("marangoni")
+from .farm import _ranges as _frame_ranges  # noqa: E402
 from .farm import add_farm_parser, run_farm  # noqa: E402  (own line: merges with edits of the imports)
 
 EXIT_OK, EXIT_INPUT, EXIT_SIM, EXIT_CACHE, EXIT_BUSY, EXIT_INTERRUPT, EXIT_TERM = 0, 2, 3, 4, 5, 130, 143
@@ -200,15 +201,7 @@ def cmd_info(args) -> int:
 
 
 def _ranges(frames: list) -> str:
-    out, start, prev = [], frames[0], frames[0]
-    for f in frames[1:] + [None]:
-        if f is not None and f == prev + 1:
-            prev = f
-            continue
-        out.append(f"{start}-{prev}" if prev != start else f"{start}")
-        if f is not None:
-            start = prev = f
-    return "frames " + ",".join(out)
+    return "frames " + _frame_ranges(frames)
 
 
 def cmd_preview(args) -> int:

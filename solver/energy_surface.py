@@ -81,6 +81,7 @@ import numpy as np
 from numba import njit, prange
 
 from .errors import InputError
+from .implicit_grid import gather_grad
 
 
 @njit(cache=True, inline="always")
@@ -657,54 +658,9 @@ def surface_stencil(s, origin, dx, shape, node_idx, idx, gw):
                         q += 1
 
 
-@njit(parallel=True, cache=True)
-def surface_gather(v, idx, gw, L):
-    """L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d).
-    Independent per point (parallel, same bits on any thread count); the 3D sums written out."""
-    R, S = idx.shape
-    d = v.shape[1]
-    for r in prange(R):
-        if d == 3:
-            l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
-            for q in range(S):
-                i = idx[r, q]
-                if i < 0:
-                    continue
-                g0 = gw[r, q, 0]
-                g1 = gw[r, q, 1]
-                g2 = gw[r, q, 2]
-                v0 = v[i, 0]
-                v1 = v[i, 1]
-                v2 = v[i, 2]
-                l00 += v0 * g0
-                l01 += v0 * g1
-                l02 += v0 * g2
-                l10 += v1 * g0
-                l11 += v1 * g1
-                l12 += v1 * g2
-                l20 += v2 * g0
-                l21 += v2 * g1
-                l22 += v2 * g2
-            L[r, 0, 0] = l00
-            L[r, 0, 1] = l01
-            L[r, 0, 2] = l02
-            L[r, 1, 0] = l10
-            L[r, 1, 1] = l11
-            L[r, 1, 2] = l12
-            L[r, 2, 0] = l20
-            L[r, 2, 1] = l21
-            L[r, 2, 2] = l22
-            continue
-        for a in range(d):
-            for b in range(d):
-                L[r, a, b] = 0.0
-        for q in range(S):
-            i = idx[r, q]
-            if i < 0:
-                continue
-            for a in range(d):
-                for b in range(d):
-                    L[r, a, b] += v[i, a] * gw[r, q, b]
+# L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d): the
+# integrator's particle gather serves the surface points too (same table layout, parallel per point)
+surface_gather = gather_grad
 
 
 @njit(cache=True)
@@ -746,9 +702,9 @@ class SurfaceTerm:
     The integrator builds a stencil table (idx, gw) for the surface particle positions s_r over its
     compact active nodes (:func:`surface_stencil`), gathers L_r = ∇v̂(s_r) (:func:`surface_gather`),
     calls :meth:`eval` / :meth:`hvp` here, and scatters ``S`` / ``dS`` back to node forces
-    (:func:`surface_scatter`); :meth:`diag` adds the block-Jacobi diagonal. (The integrator's own
-    ``implicit_grid`` gather/scatter kernels compute the same thing; these keep this module
-    self-contained.)
+    (:func:`surface_scatter`); :meth:`diag` adds the block-Jacobi diagonal. The gather is
+    :func:`solver.implicit_grid.gather_grad`; the scatter stays here (serial, fixed order: the surface
+    points are not sorted into coloured blocks).
 
     n : (R, d) unit normals; dA : (R,) [m or m²]; k : (R,) or scalar [N/m]; dt [s].
     """
