@@ -27,6 +27,8 @@ when the scene has no solid).
 import numpy as np
 from numba import njit, prange
 
+from .transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
+
 
 @njit(cache=True)
 def _svd_signed(A):
@@ -428,116 +430,6 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                         out[i, a] += acc
 
 
-@njit(cache=True)
-def pcg_fused(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
-              U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo):
-    """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
-
-    g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses; Minv : (n_act, d, d) the
-    projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
-    projectors. H v = m v + :func:`hessp_fused` (v), or :func:`liquid_hvp` (v) when ``liquid_only``
-    (every particle an inviscid liquid; it recomputes ∇w from the positions xp (N, d) [m], grid
-    ``origin``/``dx``, with the int32 copy ``idx32`` of the stencil table). Stops when the mass-weighted RMS of the
-    preconditioned residual, sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or
-    on a non-positive curvature. Returns (x, iterations, final preconditioned residual norm [m/s],
-    final residual r = −P g − P H P x (n_act, d) [kg m/s]).
-
-    ``geo`` (N,) [J s²] (shape (0,): none): the pressure geometric term's PSD Hessian inside the bulk
-    product (:func:`hessp_fused`). The implicit surface step keeps its own NumPy CG loop
-    (:meth:`solver.implicit_surface.SurfaceProblem.pcg`): a compiled one with the surface product
-    inside took the same iterates on short solves, but its sequential dot products (NumPy sums
-    pairwise) drifted over the 436-iteration solves of a ball at 100 × the capillary limit, and Newton
-    then stalled at its cap (tests/test_surface_implicit_3d.py); the loop's overhead is small next to
-    the products.
-    """
-    n, d = g.shape
-    x = np.zeros((n, d))
-    r = -g
-    z = np.zeros((n, d))
-    for i in range(n):
-        for a in range(d):
-            acc = 0.0
-            for b in range(d):
-                acc += Minv[i, a, b] * r[i, b]
-            z[i, a] = acc
-    p = z.copy()
-    rz = 0.0
-    for i in range(n):
-        for a in range(d):
-            rz += r[i, a] * z[i, a]
-    Ap = np.zeros((n, d))
-    tmp = np.empty(d)
-    it = 0
-    znorm = 0.0
-    while True:
-        zn = 0.0
-        for i in range(n):
-            s = 0.0
-            for a in range(d):
-                s += z[i, a] * z[i, a]
-            zn += m[i] * s
-        znorm = np.sqrt(zn / mass_total)
-        if znorm <= tol or it >= maxit:
-            break
-        for i in range(n):
-            for a in range(d):
-                Ap[i, a] = m[i] * p[i, a]
-        if liquid_only and geo.shape[0] == 0:
-            liquid_hvp(p, xp, origin, dx, idx32, c, order, starts, blocks, color_ptr, Ap)
-        else:
-            hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-                        blocks, color_ptr, geo, Ap)
-        for q in range(cnode.shape[0]):
-            i = cnode[q]
-            for a in range(d):
-                acc = 0.0
-                for b in range(d):
-                    acc += cP[q, a, b] * Ap[i, b]
-                tmp[a] = acc
-            for a in range(d):
-                Ap[i, a] = tmp[a]
-        pAp = 0.0
-        for i in range(n):
-            for a in range(d):
-                pAp += p[i, a] * Ap[i, a]
-        if not (pAp > 0.0 and np.isfinite(pAp)):
-            break
-        alpha = rz / pAp
-        rz_new = 0.0
-        for i in range(n):
-            for a in range(d):
-                x[i, a] += alpha * p[i, a]
-                r[i, a] -= alpha * Ap[i, a]
-            for a in range(d):
-                acc = 0.0
-                for b in range(d):
-                    acc += Minv[i, a, b] * r[i, b]
-                z[i, a] = acc
-            for a in range(d):
-                rz_new += r[i, a] * z[i, a]
-        beta = rz_new / rz
-        for i in range(n):
-            for a in range(d):
-                p[i, a] = z[i, a] + beta * p[i, a]
-        rz = rz_new
-        it += 1
-    return x, it, znorm, r
-
-
-
-
-@njit(cache=True, inline="always")
-def _weights(xi):
-    """Quadratic B-spline stencil along one axis (copy of solver.implicit_grid._weights: Numba's
-    cache does not see changes in other modules). Returns (base, w0, w1, w2, g0, g1, g2), g = dw/dxi."""
-    base = int(np.floor(xi - 0.5))
-    fx = xi - base
-    t0 = 1.5 - fx
-    t1 = fx - 1.0
-    t2 = fx - 0.5
-    return base, 0.5 * t0 * t0, 0.75 - t1 * t1, 0.5 * t2 * t2, -t0, -2.0 * t1, t2
-
-
 @njit(parallel=True, cache=True)
 def liquid_hvp(dv, x, origin, dx, idx, c, order, starts, blocks, color_ptr, out):
     """out[i] += Σ_p c_p (Σ_j δv_j·∇w_jp) ∇w_ip: the Hessian-vector product of an inviscid liquid
@@ -557,8 +449,8 @@ def liquid_hvp(dv, x, origin, dx, idx, c, order, starts, blocks, color_ptr, out)
             kb = blocks[bb]
             for j in range(starts[kb], starts[kb + 1]):
                 p = order[j]
-                bx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((x[p, 0] - origin[0]) * inv_dx)
-                by, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((x[p, 1] - origin[1]) * inv_dx)
+                bx, _fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((x[p, 0] - origin[0]) * inv_dx)
+                by, _fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((x[p, 1] - origin[1]) * inv_dx)
                 wx = (wx0, wx1, wx2)
                 wy = (wy0, wy1, wy2)
                 gx = (gx0 * inv_dx, gx1 * inv_dx, gx2 * inv_dx)
@@ -582,7 +474,7 @@ def liquid_hvp(dv, x, origin, dx, idx, c, order, starts, blocks, color_ptr, out)
                                 out[i, 1] += cd * (wx[a] * gy[b])
                             s += 1
                 else:
-                    bz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((x[p, 2] - origin[2]) * inv_dx)
+                    bz, _fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((x[p, 2] - origin[2]) * inv_dx)
                     wz = (wz0, wz1, wz2)
                     gz = (gz0 * inv_dx, gz1 * inv_dx, gz2 * inv_dx)
                     s = 0

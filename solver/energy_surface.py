@@ -82,18 +82,7 @@ from numba import njit, prange
 
 from .errors import InputError
 from .implicit_grid import gather_grad
-
-
-@njit(cache=True, inline="always")
-def _weights(xi):
-    """Quadratic B-spline stencil along one axis (copy of :func:`solver.transfer._weights`, kept in
-    this module for the Numba cache): (base, fx, w0, w1, w2, dw0, dw1, dw2), dw = dw/dxi."""
-    base = int(np.floor(xi - 0.5))
-    fx = xi - base
-    t0 = 1.5 - fx
-    t1 = fx - 1.0
-    t2 = fx - 0.5
-    return base, fx, 0.5 * t0 * t0, 0.75 - t1 * t1, 0.5 * t2 * t2, -t0, -2.0 * t1, t2
+from .transfer import _weights
 
 
 @njit(cache=True, inline="always")

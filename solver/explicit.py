@@ -17,13 +17,11 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from . import boundary, materials, transfer
-from .errors import InputError, StepFailure
+from .errors import StepFailure
 from .state import BOUNDARY_KINDS, Model, Particles, StepStats
-from .stepping import substeps
 
 
 class Workspace:
@@ -117,6 +115,15 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
     """Advance ``p`` by one explicit step ``dt`` [s] in place; returns the new max particle speed."""
     if ws is None:
         ws = Workspace(model, p.n, p.x.dtype)
+    core(model, p, dt, t, ws)
+    return finish(model, p, dt, t, ws)
+
+
+def core(model: Model, p: Particles, dt: float, t: float, ws: Workspace, terms=()) -> None:
+    """Steps 1–5 of the module docstring on ``p`` in place (no particle projections): P2G with the
+    particle stresses, plus each term's explicit grid force −∂Ψ/∂x̂ (``term.explicit_force(model, ws,
+    dt)`` → (*grid.shape, d) [N] or None; e.g. the surface energy of a split state), grid update, G2P.
+    ``ws.speed2`` holds the particles' squared speeds after G2P."""
     ws.resize(p.n)
     g = model.grid
     d = g.dim
@@ -145,6 +152,14 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
         else:
             transfer.p2g_3d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
                             g.dx, dt, ws.G)
+    else:
+        transfer.p2g_2d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
+                        g.dx, dt, ws.G)
+    for term in terms:
+        f = term.explicit_force(model, ws, dt)
+        if f is not None:
+            ws.G[..., 1:] += dt * f
+    if d == 3:
         boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
         if p.F is None:
@@ -152,18 +167,26 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
         else:
             transfer.g2p_3d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
     else:
-        transfer.p2g_2d(p.x, p.v, p.C, p.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
-                        g.dx, dt, ws.G)
         boundary.grid_update_2d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
         transfer.g2p_2d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+
+
+def finish(model: Model, p: Particles, dt: float, t: float, ws: Workspace, speed_from_grid: bool = True) -> float:
+    """Step 6 (particles back out of colliders and onto the box wall planes at t + dt) and the max
+    particle speed [m/s]: from the G2P speeds ``ws.speed2`` (``speed_from_grid``) or from p.v (after a
+    merge, where the rows changed). Raises :class:`StepFailure` on a non-finite speed."""
     if model.colliders:
         project_out_of_colliders(model, p, t + dt)
     if ws.wall_kind >= 0:
         boundary.project_box(p.x, p.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
-    vmax2 = float(ws.speed2.max()) if p.n else 0.0
+    if speed_from_grid:
+        sp2 = ws.speed2[:p.n]
+    else:
+        sp2 = (p.v * p.v).sum(axis=1)
+    vmax2 = float(sp2.max()) if p.n else 0.0
     if not math.isfinite(vmax2):
-        bad = np.flatnonzero(~np.isfinite(ws.speed2))
+        bad = np.flatnonzero(~np.isfinite(sp2))
         raise StepFailure(f"non-finite velocity after the step at t = {t:.6g} s (dt = {dt:.3g} s) for "
                           f"{bad.size} particle(s), first id {int(p.ids[bad[0]])}")
     return math.sqrt(vmax2)
@@ -171,34 +194,8 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: Workspace | 
 
 def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
             stats: StepStats | None = None) -> StepStats:
-    """Step ``particles`` in place from time ``t0`` to exactly ``t1`` [s] with adaptive substeps.
+    """:func:`solver.driver.advance` with the explicit integrator (the scene's surface tension, if any,
+    included): ``particles`` in place from ``t0`` to exactly ``t1`` [s]."""
+    from .driver import advance as drive
 
-    Particles are reordered once by block at the start (ids stay attached), which keeps the
-    transfers cache-friendly; the result is a deterministic function of the input state, and the same
-    on any thread count. A step that fails (non-finite state, a particle leaving the domain) is
-    retried with half the step (:func:`solver.stepping.substeps`). Raises :class:`StepFailure` when
-    the CFL bound would need a step below ``model.dt_min`` or ``model.max_retries`` retries in a row
-    failed.
-    """
-    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
-        raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
-    model.check_particles(particles)
-    if nthreads is not None:
-        numba.set_num_threads(int(nthreads))
-    stats = stats if stats is not None else StepStats()
-    p = particles
-    if p.n == 0:
-        raise InputError("the particle set is empty: nothing to advance (emit particles first)")
-    ws = Workspace(model, p.n, p.x.dtype)
-    order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
-    p.permute(order)
-
-    def too_small(dt, t, vmax):
-        i = int(np.argmax((p.v * p.v).sum(axis=1)))
-        return (f"the CFL bound needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s: "
-                f"particle id {int(p.ids[i])} moves at {vmax:.4g} m/s (dx = {model.grid.dx:.4g} m); the "
-                "scene is blowing up or dt_min is too large")
-
-    return substeps(model, p, t0, t1, stats, lambda vmax: stable_dt(model, vmax),
-                    lambda q, dt, t: (step(model, q, dt, t, ws), None), ws.origin, ws.shape, "explicit",
-                    too_small)
+    return drive(model, particles, t0, t1, nthreads, stats, integrator="explicit")

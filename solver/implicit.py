@@ -51,18 +51,19 @@ from __future__ import annotations
 import logging
 import math
 
-import numba
 import numpy as np
 
 from . import energy_elastic as _el
-from . import energy_viscous as _vi
 from . import implicit_constraints as _ic
 from . import implicit_grid as _ig
+from . import krylov as _krylov
+from . import terms as _terms
 from . import transfer
+from .energy_surface import surface_stencil
 from .errors import InputError, StepFailure
-from .explicit import Workspace, project_out_of_colliders, sample_colliders
+from .explicit import Workspace, sample_colliders
+from .explicit import finish as _explicit_finish
 from .state import BOUNDARY_KINDS, Model, Particles, StepStats
-from .stepping import substeps
 
 log = logging.getLogger(__name__)
 
@@ -94,15 +95,18 @@ def _check_dt(dt) -> float:
 
 
 class Problem:
-    """The minimisation of one step: energy, gradient, Hessian-vector product over the active nodes.
+    """The minimisation of one step: E(v̂) = Σ_i ½ m_i |v̂_i − v*_i|² + Σ_terms Ψ(v̂) over the active nodes.
 
-    Built from the particle state at the start of the step (nothing is modified). Attributes: ``m``
-    (n_act,) node masses [kg], ``vstar`` (n_act, d) v_i + dt g [m/s], ``act`` flat node indices,
-    stencil table ``idx``/``gw``, constraint data ``cnode``/``cP``/``cfix``.
+    Built from the particle state at the start of the step (nothing is modified) and a list of
+    :class:`solver.terms.Term` (default :func:`solver.terms.material_terms`: the materials' elasticity
+    and viscosity). Attributes: ``m`` (n_act,) node masses [kg], ``vstar`` (n_act, d) v_i + dt g [m/s],
+    ``act`` flat node indices, stencil table ``idx``/``gw``, constraint data ``cnode``/``cP``/``cfix``,
+    ``terms``. The bulk terms must be the ones the materials need (their fused kernels read the material
+    table); other terms are free to add.
     """
 
     def __init__(self, model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
-                 project: bool = True):
+                 terms: list | None = None, project: bool = True):
         g = model.grid
         d = g.dim
         self.model, self.p, self.dt, self.t, self.ws, self.d = model, p, dt, t, ws, d
@@ -119,11 +123,11 @@ class Problem:
         self.m = Gf[self.act, 0].copy()
         self.v = Gf[self.act, 1:] / self.m[:, None]
         self.vstar = self.v + dt * ws.gravity[None, :]
-        ws.node_idx[self.act] = np.arange(na, dtype=np.int64)
         S = 3 ** d
         self.idx = np.empty((p.n, S), np.int64)
         self.gw = np.empty((p.n, S, d))
         self.w = np.empty((p.n, S))
+        ws.node_idx[self.act] = np.arange(na, dtype=np.int64)
         sten = _ig.stencil_3d if d == 3 else _ig.stencil_2d
         sten(p.x, ws.origin, g.dx, ws.shape, ws.node_idx, self.idx, self.gw, self.w)
         ws.node_idx[self.act] = -1                      # leave the map clean for the next step
@@ -131,12 +135,6 @@ class Problem:
         solid = self.table[p.material, 3] >= 0.5 if p.n else np.zeros(0, bool)
         self.has_solid = bool(solid.any())
         self.has_visc = bool((self.table[:, 4] > 0).any())
-        self.quadratic = not self.has_solid
-        self.liquid_only = self.quadratic and not self.has_visc   # every particle an inviscid liquid
-        # the CG product of a liquid reads the stencil as int32 and recomputes ∇w (memory traffic)
-        self.idx32 = self.idx.astype(np.int32) if self.liquid_only else np.zeros((0, S), np.int32)
-        self._diag = None
-        self.geo = np.zeros(0)     # per-particle deviatoric Hessian coefficient (hessp_fused), none here
         self.F = p.F if (self.has_solid and p.F is not None) else np.zeros((0, d, d))
         ns = p.n if self.has_solid else 0
         self.U = np.zeros((ns, d, d))
@@ -147,8 +145,21 @@ class Problem:
         self._L = np.empty((p.n, d, d))
         self._S = np.empty((p.n, d, d))
         self._psi_e = np.empty(p.n)
-        self._psi_v = np.empty(p.n)
+        self._psi_v = np.zeros(p.n)
+        self.geo = np.zeros(0)     # per-particle PSD coefficient of the pressure geometric term (hessp_fused)
+        self._diag = None
         self.mass_total = float(self.m.sum())
+        self.terms = _terms.material_terms(model) if terms is None else list(terms)
+        self._check_terms()
+        for term in self.terms:
+            term.prepare(self)
+        self.bulk = [term for term in self.terms if term.bulk]
+        self.point_terms = [term for term in self.terms if not term.bulk]
+        self.quadratic = all(term.quadratic for term in self.terms)
+        # every particle an inviscid liquid and nothing else: the fused gradient + diagonal kernel and
+        # the CG product that reads the stencil as int32 and recomputes ∇w (memory traffic)
+        self.liquid_only = (not self.has_solid) and [term.name for term in self.terms] == ["elastic"]
+        self.idx32 = self.idx.astype(np.int32) if self.liquid_only else np.zeros((0, S), np.int32)
         sample_colliders(model, ws, t)
         self._build_constraints()
         # warm start: the previous step's correction v̂ − v* carried by the particles, as momentum
@@ -157,6 +168,31 @@ class Problem:
             mc = np.zeros((na, d))
             _ig.scatter_weighted(p.mass, ws.warm_dv, self.idx, self.w, *self.sort, mc)
             self.corr = mc / self.m[:, None] * (dt / ws.warm_dt)   # an impulse: scales with the step
+
+    def _check_terms(self):
+        for term in self.terms:
+            if not isinstance(term, _terms.Term):
+                raise InputError(f"an energy term must be a solver.terms.Term, got {term!r}")
+        names = [term.name for term in self.terms if term.bulk]
+        if "elastic" not in names:
+            raise InputError("the term list needs the 'elastic' term (every material has an elastic energy)")
+        if self.has_visc != ("viscous" in names):
+            raise InputError("the term list must hold the 'viscous' term exactly when a material has a viscosity "
+                             "(use solver.terms.material_terms(model))")
+        if len(set(term.name for term in self.terms)) != len(self.terms):
+            raise InputError(f"an energy term appears twice in {[term.name for term in self.terms]}")
+
+    def stencil_at(self, s: np.ndarray) -> tuple:
+        """Stencil table (idx (R, 3^d) int64 compact node or −1, gw (R, 3^d, d) ∇N_i(s_r) [1/m]) of
+        quadrature points s (R, d) [m] over this problem's active nodes (for point terms)."""
+        g, ws = self.model.grid, self.ws
+        R = s.shape[0]
+        idx = np.empty((R, 3 ** self.d), np.int64)
+        gw = np.empty((R, 3 ** self.d, self.d))
+        ws.node_idx[self.act] = np.arange(self.act.size, dtype=np.int64)
+        surface_stencil(s, ws.origin, g.dx, ws.shape, ws.node_idx, idx, gw)
+        ws.node_idx[self.act] = -1
+        return idx, gw
 
     def correction_to_particles(self, v: np.ndarray) -> np.ndarray:
         """(N, d) particle interpolation of v − v* (the step's velocity correction), for the warm start."""
@@ -219,29 +255,26 @@ class Problem:
         return v
 
     # --- energy and derivatives ---------------------------------------------------------------
-    def _eval(self, v, want):
-        p, dt = self.p, self.dt
+    def _eval_bulk(self, v, want) -> dict:
+        """The bulk terms from one gather of L_p = ∇v̂(x_p): {name: energy [J]}; their stresses summed
+        into ``self._S`` when want ≥ 1 (want 2 also caches their Hessians)."""
         _ig.gather_grad(v, self.idx, self.gw, self._L)
         if want >= 1:
             self._S.fill(0.0)
-        _el.elastic_eval(self._L, p.J, self.F, p.vol0, p.material, self.table, dt, want,
-                         self.project_hessian, self._psi_e, self._S, self.U, self.V, self.Hs, self.pair,
-                         self.c)
-        if self.has_visc:
-            _vi.viscous_eval(self._L, p.J, p.vol0, p.material, self.table, dt, want, self._psi_v, self._S)
-        else:
-            self._psi_v.fill(0.0)
+        return {term.name: term.add_stress(self, self._L, want, self._S) for term in self.bulk}
 
     def energy_parts(self, v: np.ndarray) -> dict:
-        """{"inertia", "elastic", "viscous"} contributions to E(v) [J]."""
-        self._eval(v, 0)
+        """{"inertia", "elastic", "viscous", <each term's name>} contributions to E(v) [J]."""
         dv = v - self.vstar
-        return {"inertia": 0.5 * float((self.m * (dv * dv).sum(axis=1)).sum()),
-                "elastic": float(self._psi_e.sum()), "viscous": float(self._psi_v.sum())}
+        e = {"inertia": 0.5 * float((self.m * (dv * dv).sum(axis=1)).sum())}
+        e.update(self._eval_bulk(v, 0))
+        e.setdefault("viscous", 0.0)          # (the order of the sum in energy() is that of this dict)
+        for term in self.point_terms:
+            e[term.name] = term.value(self, v)
+        return e
 
     def energy(self, v: np.ndarray) -> float:
-        e = self.energy_parts(v)
-        return e["inertia"] + e["elastic"] + e["viscous"]
+        return float(sum(self.energy_parts(v).values()))
 
     def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
         """∂E/∂v̂ (n_act, d) [kg m/s], unprojected; with hessian=True also caches the Hessian at v
@@ -257,43 +290,45 @@ class Problem:
             D[:, np.arange(d), np.arange(d)] += self.m[:, None]
             self._diag = D
             return out
-        self._eval(v, 2 if hessian else 1)
+        self._eval_bulk(v, 2 if hessian else 1)
         _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+        for term in self.point_terms:
+            term.add_gradient(self, v, out, hessian)
         return out
 
     def hessp(self, dv: np.ndarray) -> np.ndarray:
-        """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``
-        (one fused gather–apply–scatter pass, :func:`solver.energy_elastic.hessp_fused`)."""
+        """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``: the
+        bulk terms in one fused gather–apply–scatter pass (:func:`solver.energy_elastic.hessp_fused`,
+        the pressure geometric term through ``self.geo``), then each point term."""
         p = self.p
         out = self.m[:, None] * dv
         _el.hessp_fused(dv, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
                         self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.geo, out)
+        for term in self.point_terms:
+            term.add_hessp(self, dv, out)
         return out
 
     def hessp_unfused(self, dv: np.ndarray) -> np.ndarray:
-        """As :meth:`hessp`, by separate gather, per-energy and scatter kernels (cross-check in tests)."""
-        p, dt = self.p, self.dt
+        """As :meth:`hessp`, by separate gather, per-term and scatter kernels (cross-check in tests)."""
         _ig.gather_grad(dv, self.idx, self.gw, self._L)
         self._S.fill(0.0)
-        _el.elastic_hvp(self._L, self.F, p.vol0, p.material, self.table, dt, self.U, self.V, self.Hs,
-                        self.pair, self.c, self._S)
-        if self.has_visc:
-            _vi.viscous_hvp(self._L, p.J, p.vol0, p.material, self.table, dt, self._S)
+        for term in self.bulk:
+            term.add_hessp_stress(self, self._L, self._S)
         out = self.m[:, None] * dv
         _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+        for term in self.point_terms:
+            term.add_hessp(self, dv, out)
         return out
 
     def block_diag(self) -> np.ndarray:
         """Node-diagonal d×d blocks of the Hessian (n_act, d, d) at the cached point."""
         if self._diag is not None:
             return self._diag.copy()
-        p, d = self.p, self.d
+        d = self.d
         D = np.zeros((self.m.size, d, d))
         D[:, np.arange(d), np.arange(d)] = self.m[:, None]
-        _el.elastic_diag(self.idx, self.gw, self.F, p.vol0, p.material, self.table, self.dt, self.U,
-                         self.V, self.Hs, self.pair, self.c, *self.sort, D)
-        if self.has_visc:
-            _vi.viscous_diag(self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt, *self.sort, D)
+        for term in self.terms:
+            term.add_diag(self, D)
         return D
 
     def residual_norm(self, r: np.ndarray) -> float:
@@ -301,19 +336,24 @@ class Problem:
         return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
 
     def pcg(self, g, Minv, tol, maxit):
-        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.energy_elastic.pcg_fused`
-        (with the pressure geometric coefficients ``self.geo`` in the product, so a subclass that sets
-        them cannot lose that Hessian).
+        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.krylov.pcg`, every term's
+        product inside it (the bulk terms fused, the surface-point terms by their stencils); a term
+        with neither fast path makes it the NumPy loop :func:`_pcg` through :meth:`hessp`.
 
         Returns (x, iterations, final velocity-error estimate [m/s]); the final residual
         r = −g − P H P x is kept as ``self.cg_residual`` (for a quadratic E, −r is the new gradient
         and E(v + x) − E(v) = ½ (g·x − r·x) exactly)."""
+        pts = [term.surface_product() for term in self.point_terms]
+        if any(q is None for q in pts):
+            x, it, err, self.cg_residual = _pcg(self, g, Minv, tol, maxit)
+            return x, it, err
         p = self.p
-        x, it, err, self.cg_residual = _el.pcg_fused(
+        s_idx, s_gw, s_n, s_H = _krylov.stack_surface_products(pts, self.d)
+        x, it, err, self.cg_residual = _krylov.pcg(
             np.ascontiguousarray(g), self.m, Minv, self.cnode, self.cP, float(tol), int(maxit),
             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
             self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only, p.x, self.ws.origin,
-            float(self.model.grid.dx), self.idx32, self.geo)
+            float(self.model.grid.dx), self.idx32, self.geo, s_idx, s_gw, s_n, s_H)
         return x, it, err
 
     def velocity_norm(self, z: np.ndarray) -> float:
@@ -341,15 +381,18 @@ class Problem:
 
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
-    """Reference NumPy PCG for P H P x = −P g (the solver uses the compiled :meth:`Problem.pcg`; tests
-    compare the two); stops when the velocity error estimate of the residual is ≤ tol [m/s]."""
+    """NumPy PCG for P H P x = −P g through :meth:`Problem.hessp` (the fallback for a term without a
+    compiled product, and the reference the tests compare :func:`solver.krylov.pcg` with); stops when
+    the velocity error estimate of the residual is ≤ tol [m/s]. Returns (x, iterations, final error
+    estimate [m/s], final residual)."""
     x = np.zeros_like(g)
     r = -g
     z = np.einsum("nij,nj->ni", Minv, r)
     d = z.copy()
     rz = float((r * z).sum())
     it = 0
-    while it < maxit and prob.velocity_norm(z) > tol:
+    err = prob.velocity_norm(z)
+    while it < maxit and err > tol:
         Ad = prob.project(prob.hessp(d))
         dAd = float((d * Ad).sum())
         if not (dAd > 0.0 and math.isfinite(dAd)):
@@ -362,7 +405,8 @@ def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int)
         d = z + (rz_new / rz) * d
         rz = rz_new
         it += 1
-    return x, it
+        err = prob.velocity_norm(z)
+    return x, it, err, r
 
 
 def solve(prob: Problem, trace: list | None = None) -> tuple:
@@ -487,8 +531,23 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         v[c] -= (1.0 - scale)[:, None] * vt
     if not np.isfinite(v).all():
         raise SolveFailure("non-finite grid velocity after the solve")
-    return v, {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases,
-               "momentum_residual": prob.residual_norm(g)}
+    rep = {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases,
+           "momentum_residual": prob.residual_norm(g)}
+    if any(term.exact_translation for term in prob.terms):
+        # Exact minimisation along the uniform translation v̂ → v̂ + c (no wall or collider constraints):
+        # only the inertia depends on it (the terms see ∇v̂ only and Σ_i ∇N_i = 0), so c = −Σ_i g_i / Σ_i m_i
+        # [m/s] makes Σ_i m_i (v̂_i − v*_i) = 0: linear momentum to round-off, and E can only fall. The
+        # stopping rule cannot see this error: it measures D⁻¹ g, and at large steps D_i/m_i ≫ 1 (median
+        # 1.2e5 at dt = 100 × the capillary limit, dx = 1/32, λ = 1e4 Pa), so the net force Σ g was
+        # 20 × tol Σ m at convergence. ``rep["translation"]`` is |c|.
+        c = np.zeros(prob.d)
+        if prob.cnode.size == 0:
+            c = -prob.gradient(v).sum(axis=0) / prob.mass_total
+            v = v + c[None, :]
+            if trace is not None:
+                trace.append(prob.energy(v))
+        rep["translation"] = float(np.linalg.norm(c))
+    return v, rep
 
 
 def stable_dt(model: Model, max_speed: float) -> float:
@@ -511,6 +570,16 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
         raise InputError("the particle set is empty: an implicit step needs at least one particle")
     if ws is None:
         ws = ImplicitWorkspace(model, p.n, p.x.dtype)
+    core(model, p, dt, t, ws, (), report)
+    return finish(model, p, dt, t, ws)
+
+
+def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace, terms=(),
+         report: dict | None = None) -> Problem:
+    """Steps 1–4 of the module docstring on ``p`` in place, without the particle projections: the
+    Problem of the materials' terms plus ``terms`` (e.g. the surface energy of a split state), its
+    solve, the warm-start correction (``ws.warm_dv``, (N, d), when ``model.warm_start``) and G2P.
+    Returns the Problem; raises :class:`SolveFailure` with ``p`` untouched when the solve fails."""
     ws.resize(p.n)
     g = model.grid
     d = g.dim
@@ -521,9 +590,11 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
         raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, "
                           f"first id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. "
                           f"{hi.tolist()}); enable walls or enlarge the domain")
-    prob = Problem(model, p, dt, t, ws)
+    prob = Problem(model, p, dt, t, ws, _terms.material_terms(model) + list(terms))
     v, rep = solve(prob)
     if report is not None:
+        if report.get("want_energy"):
+            rep["energy_parts"] = prob.energy_parts(v)     # one more evaluation of every term
         report.update(rep)
     ws.warm_dv = prob.correction_to_particles(v) if model.warm_start else None
     ws.warm_dt = dt
@@ -532,53 +603,20 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
     F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
     g2p = transfer.g2p_3d if d == 3 else transfer.g2p_2d
     g2p(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
-    if model.colliders:
-        project_out_of_colliders(model, p, t + dt)
-    if ws.wall_kind >= 0:
-        from . import boundary
-        boundary.project_box(p.x, p.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
-    vmax2 = float(ws.speed2.max())
-    if not math.isfinite(vmax2):
-        raise StepFailure(f"non-finite velocity after the implicit step at t = {t:.6g} s (dt = {dt:.3g} s)")
-    return math.sqrt(vmax2)
+    return prob
+
+
+def finish(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
+           speed_from_grid: bool = True) -> float:
+    """The particle projections at t + dt and the max speed [m/s] (:func:`solver.explicit.finish`)."""
+    return _explicit_finish(model, p, dt, t, ws, speed_from_grid)
 
 
 def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
             stats: StepStats | None = None) -> StepStats:
-    """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] with backward-Euler substeps.
+    """:func:`solver.driver.advance` with the implicit integrator (the scene's surface tension, if any,
+    included): ``particles`` in place from ``t0`` to exactly ``t1`` [s], each step bounded only by
+    the advection CFL (:func:`stable_dt`)."""
+    from .driver import advance as drive
 
-    Same signature and semantics as :func:`solver.explicit.advance` (so a scene picks either), but the
-    step is bounded only by the advection CFL. A step that fails (the solve, a singular block, a
-    non-finite value, a particle leaving the domain) is retried from the same state with half the step
-    (:func:`solver.stepping.substeps`: an ``{"event": "retry"}`` entry in ``stats.events``,
-    ``stats.retries``); the halved bound then holds until ``t1``. Raises :class:`StepFailure` when dt
-    would drop below ``model.dt_min`` or ``model.max_retries`` retries in a row failed,
-    :class:`InputError` for an empty particle set or bad times.
-    """
-    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
-        raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
-    if particles.n == 0:
-        raise InputError("the particle set is empty: nothing to advance (emit particles first)")
-    model.check_particles(particles)
-    if nthreads is not None:
-        numba.set_num_threads(int(nthreads))
-    stats = stats if stats is not None else StepStats()
-    p = particles
-    ws = ImplicitWorkspace(model, p.n, p.x.dtype)
-    order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
-    p.permute(order)
-
-    def one(q, dt, t):
-        rep: dict = {}
-        vmax = step(model, q, dt, t, ws, rep)
-        log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
-                  rep["newton"], rep["cg"], rep["residual"], rep["tol"])
-        return vmax, {"event": "implicit_step", "t": t, "dt": dt, "newton": rep["newton"], "cg": rep["cg"],
-                      "residual": rep["residual"], "tol": rep["tol"]}
-
-    def too_small(dt, t, vmax):
-        return (f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
-                f"(max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m)")
-
-    return substeps(model, p, t0, t1, stats, lambda vmax: stable_dt(model, vmax), one, ws.origin, ws.shape,
-                    "implicit", too_small)
+    return drive(model, particles, t0, t1, nthreads, stats, integrator="implicit")

@@ -19,19 +19,7 @@ in other modules).
 import numpy as np
 from numba import njit, prange
 
-
-@njit(cache=True, inline="always")
-def _weights(xi):
-    """Quadratic B-spline stencil along one axis (copy of solver.transfer._weights).
-
-    Returns (base, fx, w0, w1, w2, g0, g1, g2) with g = dw/dxi in cell units.
-    """
-    base = int(np.floor(xi - 0.5))
-    fx = xi - base
-    t0 = 1.5 - fx
-    t1 = fx - 1.0
-    t2 = fx - 0.5
-    return base, fx, 0.5 * t0 * t0, 0.75 - t1 * t1, 0.5 * t2 * t2, -t0, -2.0 * t1, t2
+from .transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
 
 
 @njit(parallel=True, cache=True)

@@ -77,3 +77,21 @@ class SurfaceTensionLaw:
         if self.gradient is None and self.rate is None and len(ks) == 1:
             return ks.pop()
         return None
+
+
+def from_materials(materials) -> "float | SurfaceTensionLaw | None":
+    """What the surface stage gets as k from the materials' own ``surface_tension`` [N/m],
+    ``surface_tension_gradient`` (d,) [N/m²] and ``surface_tension_rate`` [N/(m s)]: None when no
+    material has surface tension; the number when every material has the same constant coefficient
+    (the arithmetic of a single k); else a :class:`SurfaceTensionLaw` per material index."""
+    ks = [float(getattr(m, "surface_tension", 0.0)) for m in materials]
+    grads = [tuple(getattr(m, "surface_tension_gradient", ()) or ()) for m in materials]
+    rates = [float(getattr(m, "surface_tension_rate", 0.0)) for m in materials]
+    varying = any(any(g) for g in grads) or any(rates)
+    if not varying and max(ks, default=0.0) == 0.0:
+        return None
+    if not varying and len(set(ks)) == 1:
+        return ks[0]
+    d = max((len(g) for g in grads), default=3) or 3
+    return SurfaceTensionLaw(k=tuple(ks), gradient=tuple(g or (0.0,) * d for g in grads) if varying else None,
+                             rate=tuple(rates) if varying else None)

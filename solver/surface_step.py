@@ -1,20 +1,20 @@
-"""Explicit (symplectic Euler) APIC step with surface tension, for reference and cheap scenes.
+"""Surface tension as a stage of the step driver: surface particles and the conservative split before
+the integrator's solve, the merge after it (Chen et al. 2021, Alg. 1).
 
-One step (the explicit branch of Chen et al. 2021, Alg. 1, with the surface force of
-:mod:`solver.energy_surface` evaluated at the current configuration):
+:class:`SurfaceStage` around either integrator (:func:`solver.driver.step`):
 
 1. surface particles from the particle level set (:func:`solver.surface_particles.sample_surface`);
-   k_r = k(s_r, t);
+   k_r from the parent particle (its ``surface_tension`` field when it has one, else its material's
+   law, :mod:`solver.surface_law`), without the facets on a wall or collider (:func:`drop_contact`);
 2. conservative split (:func:`solver.resample.split`; or Hyde 2020's massless surface particles);
-3. P2G of the split state with the pressure/viscous stress fused in (:mod:`solver.transfer`);
-4. grid momentum += dt f_σ, f_σ,i = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r);
-5. grid update (gravity, walls, colliders), G2P and advection of the split state;
-6. merge the children back into their parents (:func:`solver.resample.merge`), then the usual
-   collider / wall projections.
+3. the integrator's step on the split state with the terms this stage hands it: explicit, the grid
+   force f_σ,i = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r) (:class:`solver.terms.SurfaceTension`);
+   implicit, Ψ_σ and the pressure geometric term Ψ_p in the incremental potential;
+4. merge the children back into their parents (:func:`solver.resample.merge`); the driver then does
+   the collider / wall projections.
 
-Stable steps also respect the capillary limit dt < sqrt(ρ dx³ / (2π k_max)) (Brackbill et al. 1992),
-see :func:`capillary_dt`. The implicit integrator replaces step 4 by adding
-:class:`solver.energy_surface.SurfaceEnergy` to its incremental potential.
+Explicit steps also respect the capillary limit dt < sqrt(ρ dx³ / (2π k_max)) (Brackbill et al. 1992),
+see :func:`capillary_dt` (the stage reports it as its step bound).
 """
 from __future__ import annotations
 
@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import boundary, materials, transfer
-from .energy_surface import SurfaceEnergy
-from .errors import StepFailure
-from .explicit import Workspace, project_out_of_colliders, sample_colliders
+from . import boundary
+from . import terms as _terms
+from .errors import InputError, StepFailure
+from .explicit import Workspace
 from .resample import CONSERVATIVE, merge, split
 from .state import Model, Particles
 from .surface_law import SurfaceTensionLaw
@@ -73,6 +73,18 @@ def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
                           per_cell=(g.dim == 3) if opts.per_cell is None else bool(opts.per_cell))
     if law:   # per material (the surface particle's parent), linear in position and time
         surf.k = k(surf.s, t, p.material[surf.parent])
+    own = getattr(p, "fields", {}).get("surface_tension")
+    if own is not None:
+        # a per-particle coefficient (e.g. an emitter's override) replaces the material's constant; a
+        # law's variation over position and time still applies on top of it
+        base = np.asarray(own, np.float64)[surf.parent]
+        if law:
+            base = base + (surf.k - np.asarray(k.k, np.float64)[p.material[surf.parent]])
+        if base.size and base.min() < 0.0:
+            i = int(np.argmin(base))
+            raise InputError(f"the per-particle surface tension gives k = {base[i]:.4g} N/m < 0 at "
+                             f"{surf.s[i].tolist()} m, t = {t:.4g} s; reduce the law's gradient or rate")
+        surf.k = np.ascontiguousarray(base)
     return drop_contact(model, p, surf, t)
 
 
@@ -110,61 +122,123 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -
                                k=np.ascontiguousarray(surf.k[keep]))
 
 
+def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: float) -> str:
+    """The 3D surface treatment for ``surface_fix="auto"``: "convex" (the convex surrogate energy of
+    :mod:`solver.energy_surface`) once k_max dt² > ρ_min dx³, i.e. dt > √(2π) ≈ 2.5 × the capillary
+    limit sqrt(ρ dx³/(2π k)), where the area's negative in-plane-shear curvature (≈ k dt² per node)
+    outgrows the node mass ρ dx³ and Newton with clamped eigenvalues slows down (measured on a cube of
+    8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); "clamp" (the exact area,
+    second-order accurate in time, what the l = 2 validations use) below. 2D is convex: "clamp"."""
+    if dim == 3 and k_max * dt * dt > rho_min * dx ** 3:
+        return "convex"
+    return "clamp"
+
+
+class SurfaceStage:
+    """Surface tension as a pre/post stage of :func:`solver.driver.step` (module docstring).
+
+    k : the coefficient [N/m] (a number, a callable k(s (R, d), t), or a
+    :class:`solver.surface_law.SurfaceTensionLaw` per parent material); opts : how surface particles
+    are made; surface_fix : definiteness fix of the implicit 3D surface Hessian ("clamp", "abs",
+    "gauss-newton", "convex", or "auto": :func:`auto_surface_fix`); pressure_geometric : add the liquid
+    pressure's second-order volume term Ψ_p to an implicit step (False only to measure what it
+    changes); capillary_cfl : the explicit step bound as a fraction of :func:`capillary_dt`.
+    """
+
+    name = "surface"
+
+    def __init__(self, k, opts: SurfaceOptions = SurfaceOptions(), surface_fix="auto",
+                 pressure_geometric: bool = True, capillary_cfl: float = 0.5):
+        if not (isinstance(k, SurfaceTensionLaw) or callable(k)):
+            try:
+                k = float(k)
+            except (TypeError, ValueError):
+                raise InputError(f"surface tension k must be a number [N/m] or a SurfaceTensionLaw, got {k!r}") from None
+            if not (math.isfinite(k) and k > 0.0):
+                raise InputError(f"surface tension k must be positive and finite [N/m], got {k!r} (a scene "
+                                 "without surface tension needs no surface stage)")
+        if surface_fix not in ("auto", "clamp", "abs", "gauss-newton", "convex", False, True, "none"):
+            raise InputError(f"surface_fix must be auto, clamp, abs, gauss-newton or convex, got {surface_fix!r}")
+        self.k, self.opts, self.surface_fix = k, opts, surface_fix
+        self.pressure_geometric, self.capillary_cfl = bool(pressure_geometric), float(capillary_cfl)
+        self.k_max = None       # set by :meth:`begin`
+
+    def begin(self, model: Model, p: Particles, t0: float, t1: float) -> None:
+        """Once per advance: the largest coefficient over the domain and [t0, t1] (step bounds)."""
+        k = self.k
+        if isinstance(k, SurfaceTensionLaw):
+            km = k.k_max(*model.grid.interior_bounds(), t0, t1)
+        elif callable(k):
+            km = math.inf
+        else:
+            km = float(k)
+        f = getattr(p, "fields", {}).get("surface_tension")
+        if f is not None and f.size:
+            km = max(km, float(f.max()))
+        if not km > 0.0:
+            raise InputError("the surface tension is zero everywhere in the domain over this frame; a scene "
+                             "without surface tension needs no surface stage")
+        self.k_max = km
+        self.rho_min = min(m.density for m in model.materials)
+
+    def bound(self, model: Model, integrator: str) -> float:
+        """The explicit capillary limit × ``capillary_cfl`` [s]; inf for the implicit integrator."""
+        if integrator != "explicit" or not math.isfinite(self.k_max):
+            return math.inf
+        return self.capillary_cfl * capillary_dt(self.rho_min, model.grid.dx, self.k_max)
+
+    def before(self, model: Model, p: Particles, dt: float, t: float, ws, integrator: str):
+        """(split state, terms for the integrator, context for :meth:`after`)."""
+        g = model.grid
+        surf = make_surface(model, p, self.k, t, self.opts)
+        # warm start: the previous step's correction at the (merged) particles, copied to the children
+        warm = getattr(ws, "warm_dv", None)
+        if warm is not None and model.warm_start and warm.shape == (p.n, g.dim):
+            q, smap, ex = split(p, surf.s, surf.parent, g.dx, self.opts.resampling, extra={"warm": warm})
+            ws.warm_dv = ex["warm"]
+        else:
+            q, smap = split(p, surf.s, surf.parent, g.dx, self.opts.resampling)
+            if warm is not None:
+                ws.warm_dv = None
+        out = g.outside(q.x)
+        if out.size:
+            raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
+                              f"t = {t:.6g} s; enlarge the domain")
+        if integrator == "explicit":
+            terms = [_terms.SurfaceTension(surf)]
+        else:
+            fix = self.surface_fix
+            if fix == "auto":
+                km = self.k_max if self.k_max is not None and math.isfinite(self.k_max) else float(
+                    np.max(surf.k, initial=0.0))
+                rho = self.rho_min if self.k_max is not None else min(m.density for m in model.materials)
+                fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
+            terms = ([_terms.PressureGeometric(convex=fix == "convex")] if self.pressure_geometric else []) + [
+                _terms.SurfaceTension(surf, fix)]
+        return q, terms, (smap, surf)
+
+    def after(self, model: Model, q: Particles, ctx, ws) -> Particles:
+        """The merged state (:func:`solver.resample.merge`), the warm start merged with it."""
+        smap, _ = ctx
+        warm = getattr(ws, "warm_dv", None)
+        if warm is not None and warm.shape[0] == q.n:
+            r, ex = merge(q, smap, extra={"warm": warm})
+            ws.warm_dv = ex["warm"]
+            return r
+        return merge(q, smap)
+
+
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | None = None,
          opts: SurfaceOptions = SurfaceOptions()):
-    """Advance ``p`` by one explicit step with surface tension; returns (new Particles, info dict).
+    """One explicit step with surface tension k (:class:`SurfaceStage`, :func:`solver.driver.step`);
+    returns (new Particles, info dict: ``surface`` (the :class:`SurfaceParticles`, None when k == 0),
+    ``max_speed`` [m/s]). ``p`` is left unchanged; the result's rows are those of ``p``. A constant
+    k == 0 runs the plain explicit step with no surface work."""
+    from .driver import step as drive_step
 
-    k : surface tension coefficient [N/m], a number or a callable k(s (R, d), t) -> (R,).
-    The particle order of the result is that of ``p`` (merged children sit on their parents' rows).
-    info: ``surface`` (the :class:`SurfaceParticles`, None when k == 0), ``max_speed`` [m/s].
-    A constant k == 0 runs the plain explicit step (:func:`solver.explicit.step`) with no surface work.
-    """
-    if not callable(k) and float(k) == 0.0:
-        # no surface tension in this scene: skip the level set and the resampling entirely
-        from .explicit import step as plain_step
-        q = p.copy()
-        vmax = plain_step(model, q, dt, t, ws)
-        return q, {"surface": None, "max_speed": vmax}
-    g = model.grid
-    d = g.dim
-    dx = g.dx
-    surf = make_surface(model, p, k, t, opts)
-    q, smap = split(p, surf.s, surf.parent, dx, opts.resampling)
+    q = p.copy()
+    stages = [] if (not callable(k) and float(k) == 0.0) else [SurfaceStage(k, opts)]
     if ws is None:
         ws = Workspace(model, q.n, q.x.dtype)
-    ws.resize(q.n)
-    out = g.outside(q.x)
-    if out.size:
-        raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
-                          f"t = {t:.6g} s; enlarge the domain")
-    order, starts, blocks, color_ptr = transfer.sort_particles(q.x, ws.origin, 1.0 / dx, ws.shape,
-                                                               transfer.BLOCK)
-    materials.liquid_stress(q.J, q.C, q.vol0, q.material, ws.table, ws.stress)
-    ws.G.fill(0.0)
-    sample_colliders(model, ws, t)
-    F = q.F if q.F is not None else np.zeros((0, d, d), q.x.dtype)
-    energy = SurfaceEnergy.from_surface(surf, g, dt)
-    if d == 3:
-        transfer.p2g_3d(q.x, q.v, q.C, q.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
-                        dx, dt, ws.G)
-    else:
-        transfer.p2g_2d(q.x, q.v, q.C, q.mass, ws.stress, order, starts, blocks, color_ptr, ws.origin,
-                        dx, dt, ws.G)
-    ws.G[..., 1:] += dt * energy.explicit_force()
-    if d == 3:
-        boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
-                                ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
-        transfer.g2p_3d(ws.G, q.x, q.v, q.C, q.J, F, ws.origin, dx, dt, ws.speed2)
-    else:
-        boundary.grid_update_2d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
-                                ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
-        transfer.g2p_2d(ws.G, q.x, q.v, q.C, q.J, F, ws.origin, dx, dt, ws.speed2)
-    r = merge(q, smap)
-    if model.colliders:
-        project_out_of_colliders(model, r, t + dt)
-    if ws.wall_kind >= 0:
-        boundary.project_box(r.x, r.v, ws.wall_lo, ws.wall_hi, ws.wall_kind)
-    vmax = float(np.sqrt((r.v * r.v).sum(axis=1).max())) if r.n else 0.0
-    if not math.isfinite(vmax):
-        raise StepFailure(f"non-finite velocity after the surface-tension step at t = {t:.6g} s (dt = {dt:.3g} s)")
-    return r, {"surface": surf, "max_speed": vmax}
+    q, info = drive_step(model, q, dt, t, ws, "explicit", stages)
+    return q, info

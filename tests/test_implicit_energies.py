@@ -107,7 +107,7 @@ def test_compiled_pcg_matches_the_reference_python_pcg(dim):
     prob, v, rng = _problem(dim, ENERGIES["mixed"], seed=7, project=True)
     g = prob.project(prob.gradient(v, hessian=True))
     Minv = prob.preconditioner()
-    x_ref, it_ref = _pcg(prob, g, Minv, 1e-8, 200)
+    x_ref, it_ref = _pcg(prob, g, Minv, 1e-8, 200)[:2]
     x, it, _ = prob.pcg(g, Minv, 1e-8, 200)
     assert abs(it - it_ref) <= 1
     np.testing.assert_allclose(x, x_ref, rtol=1e-6, atol=1e-8 * np.abs(x_ref).max())

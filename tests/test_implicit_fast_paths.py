@@ -53,7 +53,7 @@ def test_liquid_cg_equals_the_reference_pcg_through_the_general_hessian_product(
     g = prob.project(prob.gradient(v, hessian=True))
     Minv = prob.preconditioner()
     x, it, _ = prob.pcg(g, Minv, 1e-9, 300)        # liquid_hvp inside the compiled loop
-    x_ref, it_ref = _pcg(prob, g, Minv, 1e-9, 300)  # NumPy loop over the general hessp_fused
+    x_ref, it_ref = _pcg(prob, g, Minv, 1e-9, 300)[:2]  # NumPy loop over the general hessp_fused
     assert it > 3 and abs(it - it_ref) <= 1
     np.testing.assert_allclose(x, x_ref, rtol=1e-6, atol=1e-8 * np.abs(x_ref).max())
 

@@ -113,7 +113,7 @@ def test_perturbed_ball_at_a_hundred_times_the_capillary_limit_in_3d():
     """Ellipsoid of semi-axes (1.25, 1, 0.8) × 8 dx, dx = 1/32, k = 1 N/m (liquid-metal strength),
     λ = 1e4 Pa, η = 2 Pa s, zero gravity, dt = 100 × sqrt(ρ dx³/(2πk)) = 6.97 s, three steps: every
     Newton solve converges (cap 30), no NaN, the total energy (kinetic + surface + elastic) falls
-    every step, linear momentum stays zero to round-off (the translation step of solve_surface) and the
+    every step, linear momentum stays zero to round-off (the translation step of solver.implicit.solve) and the
     drop rounds without flinging particles. Measured: Newton 13 / 6 / 4, E 0.7978 → 0.7248 → 0.7166 →
     0.7146 J, aspect ratio 1.56 → 1.07, largest displacement 3.19 / 0.63 / 0.38 cells (step 1: the
     long-axis tips moving in coherently, median 1.7 cells). See the module docstring for the
@@ -160,10 +160,10 @@ def test_perturbed_ball_at_a_hundred_times_the_capillary_limit_in_3d():
 
 
 def _small_problem(factor, surface_fix, Rc=4.0):
-    """A SurfaceProblem for an off-centre ellipsoid of semi-axes (1.25, 1, 0.8) × Rc cells, dx = 1/32,
+    """The surface Problem (:func:`solver.implicit_surface.surface_problem`) of an off-centre ellipsoid of semi-axes (1.25, 1, 0.8) × Rc cells, dx = 1/32,
     k = 1 N/m, at dt = factor × the capillary limit."""
     from solver.implicit import ImplicitWorkspace
-    from solver.implicit_surface import SurfaceProblem
+    from solver.implicit_surface import surface_problem
     from solver.resample import split
     from solver.surface_step import SurfaceOptions, make_surface
 
@@ -179,8 +179,8 @@ def _small_problem(factor, surface_fix, Rc=4.0):
     surf = make_surface(model, p, 1.0, 0.0, SurfaceOptions())
     q, _ = split(p, surf.s, surf.parent, dx)
     ws = ImplicitWorkspace(model, q.n)
-    return SurfaceProblem(model, q, factor * capillary_dt(1000.0, dx, 1.0), 0.0, ws, surf,
-                          surface_fix=surface_fix)
+    return surface_problem(model, q, factor * capillary_dt(1000.0, dx, 1.0), 0.0, ws, surf,
+                           surface_fix=surface_fix)
 
 
 def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
@@ -188,24 +188,27 @@ def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
     ≈ 2.5 × the capillary limit), the convex surrogate beyond; 2D always keeps the area."""
     from solver.implicit_surface import auto_surface_fix
 
-    assert _small_problem(2.0, "auto", Rc=2.5).surface_fix == "clamp"
+    assert _small_problem(2.0, "auto", Rc=2.5).terms[-1].fix == "clamp"
     prob = _small_problem(3.0, "auto", Rc=2.5)
-    assert prob.surface_fix == "convex" and prob.term.project == 4
+    surface, pressure = prob.terms[-1], prob.terms[-2]
+    assert surface.name == "surface" and surface.fix == "convex" and surface.points.project == 4
+    assert pressure.name == "pressure_geometric" and pressure.convex
     dx = 1.0 / 32
     assert auto_surface_fix(2, 100.0, dx, 1.0, 1000.0) == "clamp"
     assert auto_surface_fix(3, 0.99 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "clamp"
     assert auto_surface_fix(3, 1.01 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "convex"
 
 
-def test_solve_surface_conserves_momentum_where_the_newton_rule_cannot_see_it():
+def test_the_solve_conserves_momentum_where_the_newton_rule_cannot_see_it():
     """dt = 100 × the capillary limit, asymmetric drop, no walls: after Newton the net force Σ g =
     Σ m (v̂ − v*) exceeds tol × Σ m (the stopping rule weighs g by the Hessian diagonal, D/m ~ 1e5);
-    the translation step of solve_surface, v̂ → v̂ − Σ g/Σ m, brings it to round-off and lowers E."""
-    from solver.implicit_surface import solve_surface
+    the translation step of the solve (for terms that see ∇v̂ only), v̂ → v̂ − Σ g/Σ m, brings it to
+    round-off and lowers E."""
+    from solver.implicit import solve
 
     prob = _small_problem(100.0, "convex", Rc=3.0)
     trace = []
-    v, rep = solve_surface(prob, trace)
+    v, rep = solve(prob, trace)
     M = prob.mass_total
     P0 = M * rep["translation"]           # |Σ g| before the translation step
     P = np.abs((prob.m[:, None] * (v - prob.vstar)).sum(0)).max()

@@ -353,10 +353,10 @@ def test_oscillating_drop_2d_frequency():
 
 
 def test_surface_problem_cg_uses_the_surface_hessian():
-    """Guard for the plug-in: the CG of SurfaceProblem solves (P H P) x = −P g with H including the
-    surface term (the integrator's compiled PCG knows only the bulk terms)."""
+    """The compiled CG (solver.krylov.pcg) solves (P H P) x = −P g with H including the surface term,
+    and takes the iterates of the NumPy reference loop through Problem.hessp."""
     from solver import implicit_surface
-    from solver.implicit import ImplicitWorkspace
+    from solver.implicit import ImplicitWorkspace, _pcg
     from solver.resample import split
 
     dx = 1.0 / 64
@@ -368,14 +368,24 @@ def test_surface_problem_cg_uses_the_surface_hessian():
     q, _ = split(p, surf.s, surf.parent, dx)
     ws = ImplicitWorkspace(model, q.n)
     dt = 10 * capillary_dt(1000.0, dx, 1.0)
-    prob = implicit_surface.SurfaceProblem(model, q, dt, 0.0, ws, surf)
+    prob = implicit_surface.surface_problem(model, q, dt, 0.0, ws, surf)
     v = prob.vstar.copy()
     g = prob.project(prob.gradient(v, hessian=True))
-    x, its, err = prob.pcg(g, prob.preconditioner(), 1e-14, 5000)
+    Minv = prob.preconditioner()
+    x, its, err = prob.pcg(g, Minv, 1e-14, 5000)
     res = prob.project(prob.hessp(x)) + g
     assert np.linalg.norm(res) < 1e-6 * np.linalg.norm(g)
+    assert np.allclose(prob.cg_residual, -res, rtol=0, atol=1e-6 * np.linalg.norm(g))
+    # the same iterates as the NumPy loop (to the CG's round-off, on a short solve)
+    x_ref, it_ref, _, _ = _pcg(prob, g, Minv, 1e-10, 5000)
+    x10, it10, _ = prob.pcg(g, Minv, 1e-10, 5000)
+    assert abs(it10 - it_ref) <= 1
+    np.testing.assert_allclose(x10, x_ref, rtol=1e-5, atol=1e-6 * np.abs(x_ref).max())
     # and the surface part matters: without it the same x does not solve the system
-    res0 = prob.project(implicit_surface.Problem.hessp(prob, x)) + g
+    surface = next(term for term in prob.terms if term.name == "surface")
+    part = np.zeros_like(x)
+    surface.add_hessp(prob, x, part)
+    res0 = prob.project(prob.hessp(x) - part) + g
     assert np.linalg.norm(res0) > 1e-2 * np.linalg.norm(g)
 
 
@@ -415,7 +425,7 @@ def test_static_drop_laplace_pressure_3d():
 
 
 def _pressurised_disc_problem(pressure_geometric, R_cells=10, lam=1e4, k=1.0):
-    """SurfaceProblem of a disc of R = R_cells dx at its Laplace compression J = 1 − k/(Rλ), at rest."""
+    """The surface Problem of a disc of R = R_cells dx at its Laplace compression J = 1 − k/(Rλ), at rest."""
     from solver import implicit_surface
     from solver.implicit import ImplicitWorkspace
     from solver.resample import split
@@ -433,7 +443,7 @@ def _pressurised_disc_problem(pressure_geometric, R_cells=10, lam=1e4, k=1.0):
     q, _ = split(p, surf.s, surf.parent, dx)
     ws = ImplicitWorkspace(model, q.n)
     dt = 4 * capillary_dt(1000.0, dx, k)
-    prob = implicit_surface.SurfaceProblem(model, q, dt, 0.0, ws, surf, pressure_geometric=pressure_geometric)
+    prob = implicit_surface.surface_problem(model, q, dt, 0.0, ws, surf, pressure_geometric=pressure_geometric)
     nodes = np.stack(np.unravel_index(prob.act, tuple(ws.shape)), 1) * dx + np.asarray(ws.origin)
     Rs = np.average(np.linalg.norm(surf.s - c, axis=1), weights=surf.dA)
     return prob, nodes - c, Rs, dt, k
@@ -475,7 +485,7 @@ def test_pressure_geometric_term_gives_the_mode_its_incremental_stiffness():
 @pytest.mark.parametrize("d", [2, 3])
 def test_pressure_geometric_kernel_equals_the_determinant_formula(d):
     """Ψ_p and its stress from the compiled kernel against NumPy's det and cofactor (adjugate)."""
-    from solver.implicit_surface import pressure_geometric_eval
+    from solver.terms import pressure_geometric_eval
     rng = np.random.default_rng(3)
     n, dt = 50, 0.01
     L = rng.normal(size=(n, d, d)) * 10.0

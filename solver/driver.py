@@ -1,0 +1,144 @@
+"""The one step driver: every advance, explicit or implicit, with or without surface tension.
+
+:func:`advance` steps a particle state from t0 to exactly t1 with one integrator ("explicit" or
+"implicit") and the step stages the scene needs (today :class:`solver.surface_step.SurfaceStage` when
+a material has surface tension; heat, concentration and phase change are the coming ones):
+
+    for each substep of [t0, t1] (equal substeps under the bound, :func:`solver.stepping.substeps`):
+        q, terms ← each stage's ``before`` (e.g. surface particles + conservative split)
+        the integrator's core on q with those extra energy terms (solve / forces, P2G, G2P)
+        q ← each stage's ``after``, in reverse order (e.g. merge)
+        particle projections onto colliders and box walls
+
+The bound of a substep is the integrator's (advection CFL; explicit: also the acoustic and viscous
+limits) and every stage's (explicit surface tension: the capillary limit). Failures are retried at
+dt/2 from the restored state (:mod:`solver.stepping`), empty particle sets and bad times are refused
+here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
+``before(model, p, dt, t, ws, integrator) -> (q, terms, ctx)`` and ``after(model, q, ctx, ws) -> p``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+
+import numba
+import numpy as np
+
+from . import explicit, implicit, transfer
+from .errors import InputError
+from .state import Model, Particles, StepStats
+from .stepping import copy_into, substeps
+
+log = logging.getLogger(__name__)
+
+INTEGRATORS = ("explicit", "implicit")
+
+
+def scene_stages(model: Model) -> list:
+    """The step stages the model's materials need: surface tension where a material has k > 0 (the
+    law of :func:`solver.surface_law.from_materials`)."""
+    from .surface_law import from_materials
+    from .surface_step import SurfaceStage
+
+    law = from_materials(model.materials)
+    return [] if law is None else [SurfaceStage(law)]
+
+
+def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, stages=(),
+         report: dict | None = None):
+    """One step of ``integrator`` with ``stages`` on ``p`` (module docstring). Returns (state after the
+    step, info {"max_speed" [m/s], "surface" (the stage's surface particles or None)}); the state is
+    ``p`` itself, changed in place, when there are no stages, else the stages' merged result (``p``
+    is then left as it was). ``report`` receives the implicit solver's report."""
+    q, terms, ctxs = p, [], []
+    warm0 = getattr(ws, "warm_dv", None)
+    try:
+        for st in stages:
+            q, extra, ctx = st.before(model, q, dt, t, ws, integrator)
+            terms += extra
+            ctxs.append(ctx)
+        if integrator == "implicit":
+            implicit.core(model, q, implicit._check_dt(dt), t, ws, terms, report)
+        else:
+            explicit.core(model, q, dt, t, ws, terms)
+        for st, ctx in zip(reversed(stages), reversed(ctxs)):
+            q = st.after(model, q, ctx, ws)
+    except BaseException:
+        if stages and hasattr(ws, "warm_dv"):
+            ws.warm_dv = warm0          # a failed step leaves the warm start as it was
+        raise
+    vmax = explicit.finish(model, q, dt, t, ws, speed_from_grid=not stages)
+    surf = next((c[1] for c in ctxs if isinstance(c, tuple) and len(c) == 2), None)
+    return q, {"max_speed": vmax, "surface": surf}
+
+
+def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
+            stats: StepStats | None = None, *, integrator: str = "explicit", stages=None) -> StepStats:
+    """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] (module docstring).
+
+    integrator : "explicit" or "implicit"; stages : the step stages (default :func:`scene_stages`,
+    what the model's materials need). Particles are reordered once by block at the start (ids stay
+    attached). Raises :class:`InputError` on bad times, an empty particle set or an unknown
+    integrator; :class:`StepFailure` when dt would drop below ``model.dt_min`` or ``model.max_retries``
+    retries in a row failed. Events: ``{"event": "explicit_step" | "implicit_step", "t", "dt", ...}``
+    with the Newton/CG counts (implicit) and the surface particle count (with surface tension).
+    """
+    if integrator not in INTEGRATORS:
+        raise InputError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    if not (math.isfinite(t0) and math.isfinite(t1)) or t1 <= t0:
+        raise InputError(f"advance needs finite times with t1 > t0, got t0={t0!r}, t1={t1!r}")
+    if particles.n == 0:
+        raise InputError("the particle set is empty: nothing to advance (emit particles first)")
+    model.check_particles(particles)
+    if nthreads is not None:
+        numba.set_num_threads(int(nthreads))
+    stats = stats if stats is not None else StepStats()
+    stages = scene_stages(model) if stages is None else list(stages)
+    p = particles
+    ws = (implicit.ImplicitWorkspace if integrator == "implicit" else explicit.Workspace)(model, p.n, p.x.dtype)
+    order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
+    p.permute(order)
+    for st in stages:
+        st.begin(model, p, t0, t1)
+    base = explicit.stable_dt if integrator == "explicit" else implicit.stable_dt
+    bounds = [st.bound(model, integrator) for st in stages]
+    cap = min(bounds, default=math.inf)
+
+    def bound(vmax):
+        return min(base(model, vmax), cap)
+
+    name = integrator + (" surface-tension" if stages else "")
+
+    def one(q, dt, t):
+        rep: dict = {}
+        r, info = step(model, q, dt, t, ws, integrator, stages, rep)
+        if r is not q:
+            copy_into(q, r)
+        ev = None
+        if stages:
+            surf = info["surface"]
+            ev = {"event": "surface_step", "t": t, "dt": dt, "surface_particles": 0 if surf is None else surf.n_surface}
+        if integrator == "implicit":
+            log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
+                      rep["newton"], rep["cg"], rep["residual"], rep["tol"])
+            ev = ev or {"event": "implicit_step", "t": t, "dt": dt}
+            ev.update(newton=rep["newton"], cg=rep["cg"], residual=rep["residual"], tol=rep["tol"])
+        return info["max_speed"], ev
+
+    def too_small(dt, t, vmax):
+        if stages and integrator == "explicit" and cap <= base(model, vmax):
+            return (f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = "
+                    f"{t:.6g} s (dx = {model.grid.dx:.4g} m, capillary bound {cap:.3g} s); use the implicit "
+                    "integrator or lower dt_min")
+        if integrator == "implicit":
+            return (f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
+                    f"(max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m)")
+        i = int(np.argmax((p.v * p.v).sum(axis=1)))
+        return (f"the CFL bound needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s: "
+                f"particle id {int(p.ids[i])} moves at {vmax:.4g} m/s (dx = {model.grid.dx:.4g} m); the "
+                "scene is blowing up or dt_min is too large")
+
+    # with stages the merged state replaces every array (masses by their children's sums)
+    changes = Particles.ARRAYS if stages else None
+    kw = {} if changes is None else {"changes": changes}
+    return substeps(model, p, t0, t1, stats, bound, one, ws.origin, ws.shape, name, too_small, **kw)

@@ -1,0 +1,316 @@
+"""Energy terms of the incremental potential: one interface, one list per step.
+
+A backward-Euler step minimises (docs/architecture.md §2)
+
+    E(v̂) = Σ_i ½ m_i |v̂_i − v*_i|² + Σ_terms Ψ(v̂)
+
+over the active nodes' velocities v̂ (n_act, d) [m/s]. :class:`solver.implicit.Problem` owns the
+inertia, the stencil table and the constraints; every other part of E is a :class:`Term` from the list
+the step was given. A term's interface (all arrays over the Problem's compact nodes, SI units):
+
+* ``prepare(prob)``: per-step data (its own stencil over ``prob``'s nodes, coefficients frozen for the
+  step); called once by the Problem;
+* ``value(prob, v)`` [J]; ``add_gradient(prob, v, out, hessian)``: out += ∂Ψ/∂v̂ (n_act, d) [kg m/s],
+  and with ``hessian`` the (definiteness-fixed) Hessian at v is cached for the next two calls;
+* ``add_hessp(prob, dv, out)``: out += H dv; ``add_diag(prob, D)``: D (n_act, d, d) += its
+  node-diagonal blocks (the block-Jacobi preconditioner);
+* ``quadratic``: Ψ is quadratic in v̂ (then one Newton step solves a problem of only such terms);
+* ``exact_translation``: Ψ sees only ∇v̂ and the solve may finish with the exact minimisation along a
+  uniform translation (:func:`solver.implicit.solve`; needed for momentum where the stopping rule is
+  blind to the net force, see :class:`SurfaceTension`).
+
+Two families share fast paths. *Bulk* terms (``bulk = True``: :class:`Elastic`, :class:`Viscous`,
+:class:`PressureGeometric`) are per-particle functions of L_p = ∇v̂(x_p): the Problem gathers L once
+and each adds its stress ∂Ψ/∂L_p (``add_stress``) before one scatter, and their Hessian products run
+in one fused gather–apply–scatter kernel (:func:`solver.energy_elastic.hessp_fused`, with the
+pressure geometric coefficient as its ``geo`` argument) inside the compiled CG. *Surface-point* terms
+(:class:`SurfaceTension`; the contact-angle term fills the same slot) live on surface particles with
+their own stencil; their products also run inside the compiled CG
+(:func:`solver.krylov.pcg`) through ``surface_product()``. A term that provides neither fast path
+still works: the Problem then runs its CG loop in NumPy through ``add_hessp``.
+
+Terms by name (:func:`make`): ``elastic``, ``viscous``, ``pressure_geometric``, ``surface``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import energy_elastic as _el
+from . import energy_viscous as _vi
+from . import implicit_grid as _ig
+from .energy_surface import SurfaceEnergy as _SurfaceGrid
+from .energy_surface import SurfaceTerm as _SurfacePoints
+from .energy_surface import surface_scatter, surface_stencil
+from .errors import InputError
+
+
+class Term:
+    """Base of the energy terms (module docstring): a term adds nothing unless it overrides."""
+
+    name = "term"
+    quadratic = True
+    bulk = False
+    exact_translation = False
+
+    def prepare(self, prob) -> None:
+        pass
+
+    def value(self, prob, v) -> float:
+        return 0.0
+
+    def add_gradient(self, prob, v, out, hessian=False) -> None:
+        pass
+
+    def add_hessp(self, prob, dv, out) -> None:
+        pass
+
+    def add_diag(self, prob, D) -> None:
+        pass
+
+    def explicit_force(self, model, ws, dt):
+        """The explicit integrator's grid force −∂Ψ/∂x̂, (*grid.shape, d) [N], or None (a bulk term's
+        force is the integrator's own stress)."""
+        return None
+
+    def surface_product(self):
+        """(idx, gw, n, dt, H) of a surface-point term for the compiled CG, or None."""
+        return None
+
+
+# ------------------------------------------------------------------------------------------------
+# bulk terms: per particle, functions of L_p = ∇v̂(x_p)
+
+
+class Elastic(Term):
+    """Σ_p V⁰_p ψ(F̂_p): the J-based liquid ψ = λ/2 (J − 1)² with Ĵ = J (1 + dt tr L̂) and the
+    fixed-corotated solid with F̂ = (I + dt L̂) F (:func:`solver.energy_elastic.elastic_eval`).
+    Quadratic for liquids only."""
+
+    name = "elastic"
+    bulk = True
+
+    def prepare(self, prob) -> None:
+        self.quadratic = not prob.has_solid
+
+    def add_stress(self, prob, L, want, S) -> float:
+        """Energy [J] (and, want ≥ 1, the stress added to S (N, d, d); want 2 caches the Hessian)."""
+        p = prob.p
+        _el.elastic_eval(L, p.J, prob.F, p.vol0, p.material, prob.table, prob.dt, want, prob.project_hessian,
+                         prob._psi_e, S, prob.U, prob.V, prob.Hs, prob.pair, prob.c)
+        return float(prob._psi_e.sum())
+
+    def add_diag(self, prob, D) -> None:
+        p = prob.p
+        _el.elastic_diag(prob.idx, prob.gw, prob.F, p.vol0, p.material, prob.table, prob.dt, prob.U, prob.V,
+                         prob.Hs, prob.pair, prob.c, *prob.sort, D)
+
+    def add_hessp_stress(self, prob, dL, dS) -> None:
+        p = prob.p
+        _el.elastic_hvp(dL, prob.F, p.vol0, p.material, prob.table, prob.dt, prob.U, prob.V, prob.Hs,
+                        prob.pair, prob.c, dS)
+
+
+class Viscous(Term):
+    """Σ_p dt η V_p |sym L̂_p|² (:mod:`solver.energy_viscous`); quadratic."""
+
+    name = "viscous"
+    bulk = True
+
+    def add_stress(self, prob, L, want, S) -> float:
+        p = prob.p
+        _vi.viscous_eval(L, p.J, p.vol0, p.material, prob.table, prob.dt, want, prob._psi_v, S)
+        return float(prob._psi_v.sum())
+
+    def add_diag(self, prob, D) -> None:
+        p = prob.p
+        _vi.viscous_diag(prob.idx, prob.gw, p.J, p.vol0, p.material, prob.table, prob.dt, *prob.sort, D)
+
+    def add_hessp_stress(self, prob, dL, dS) -> None:
+        p = prob.p
+        _vi.viscous_hvp(dL, p.J, p.vol0, p.material, prob.table, prob.dt, dS)
+
+
+@njit(cache=True)
+def pressure_geometric_eval(L, w, dt, want, S):
+    """Ψ_p = −Σ_p w_p [det(I + dt L_p) − 1 − dt tr L_p] [J] and, when ``want``, its stress
+    S_p = −w_p dt (cof(I + dt L_p) − I) (overwritten, (N, d, d) [J s]); w_p = V_p p_p [J]
+    (:class:`PressureGeometric`). Serial: the sum in particle order."""
+    n, d = L.shape[0], L.shape[1]
+    e = 0.0
+    for p in range(n):
+        if d == 3:
+            a00 = 1.0 + dt * L[p, 0, 0]
+            a01 = dt * L[p, 0, 1]
+            a02 = dt * L[p, 0, 2]
+            a10 = dt * L[p, 1, 0]
+            a11 = 1.0 + dt * L[p, 1, 1]
+            a12 = dt * L[p, 1, 2]
+            a20 = dt * L[p, 2, 0]
+            a21 = dt * L[p, 2, 1]
+            a22 = 1.0 + dt * L[p, 2, 2]
+            c00 = a11 * a22 - a12 * a21
+            c01 = a12 * a20 - a10 * a22
+            c02 = a10 * a21 - a11 * a20
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            tr = dt * (L[p, 0, 0] + L[p, 1, 1] + L[p, 2, 2])
+            e -= w[p] * (det - 1.0 - tr)
+            if want:
+                c = -w[p] * dt
+                S[p, 0, 0] = c * (c00 - 1.0)
+                S[p, 0, 1] = c * c01
+                S[p, 0, 2] = c * c02
+                S[p, 1, 0] = c * (a02 * a21 - a01 * a22)
+                S[p, 1, 1] = c * (a00 * a22 - a02 * a20 - 1.0)
+                S[p, 1, 2] = c * (a01 * a20 - a00 * a21)
+                S[p, 2, 0] = c * (a01 * a12 - a02 * a11)
+                S[p, 2, 1] = c * (a02 * a10 - a00 * a12)
+                S[p, 2, 2] = c * (a00 * a11 - a01 * a10 - 1.0)
+        else:
+            a00 = 1.0 + dt * L[p, 0, 0]
+            a01 = dt * L[p, 0, 1]
+            a10 = dt * L[p, 1, 0]
+            a11 = 1.0 + dt * L[p, 1, 1]
+            det = a00 * a11 - a01 * a10
+            tr = dt * (L[p, 0, 0] + L[p, 1, 1])
+            e -= w[p] * (det - 1.0 - tr)
+            if want:
+                c = -w[p] * dt
+                S[p, 0, 0] = c * (a11 - 1.0)
+                S[p, 0, 1] = c * (-a10)
+                S[p, 1, 0] = c * (-a01)
+                S[p, 1, 1] = c * (a00 - 1.0)
+    return e
+
+
+class PressureGeometric(Term):
+    """The liquid pressure's second-order volume term (needed with surface tension for the right
+    capillary stiffness; derivation in :mod:`solver.implicit_surface`):
+
+        Ψ_p(v̂) = −Σ_p V_p p_p [det(I + dt L̂_p) − 1 − dt tr L̂_p],  V_p = V⁰_p J_p, p_p = −λ (J_p − 1),
+
+    pressure frozen at the start of the step. Its Hessian product is the PSD part V p⁺ dt² dev sym dL,
+    applied inside the fused bulk product (``prob.geo``). ``convex``: the convex quadratic form
+    Ψ_p⁺ = ½ Σ_p V_p max(p_p, 0) dt² |dev sym L̂_p|², whose Hessian that product is exactly (used with
+    the convex surface surrogate at large steps: the full Ψ_p is cubic in dt L̂ and unbounded below)."""
+
+    name = "pressure_geometric"
+    bulk = True
+    quadratic = False
+
+    def __init__(self, convex: bool = False):
+        self.convex = bool(convex)
+        self.quadratic = self.convex
+
+    def prepare(self, prob) -> None:
+        p, tab = prob.p, prob.table
+        liquid = tab[p.material, 3] < 0.5
+        self.w = np.where(liquid, p.vol0 * p.J * (-tab[p.material, 1] * (p.J - 1.0)), 0.0)
+        self.wpos = np.ascontiguousarray(np.maximum(self.w, 0.0) * prob.dt * prob.dt)
+        prob.geo = self.wpos            # the fused bulk product (and the compiled CG) apply it
+        self._S = np.empty((p.n, prob.d, prob.d))
+
+    def _dev_sym(self, prob, L):
+        sym = 0.5 * (L + L.transpose(0, 2, 1))
+        tr = np.trace(sym, axis1=1, axis2=2) / prob.d
+        for a in range(prob.d):
+            sym[:, a, a] -= tr
+        return sym
+
+    def add_stress(self, prob, L, want, S) -> float:
+        if self.convex:
+            sym = self._dev_sym(prob, L)
+            e = 0.5 * float((self.wpos * (sym * sym).sum(axis=(1, 2))).sum())
+            if want:
+                S += self.wpos[:, None, None] * sym
+            return e
+        Sp = self._S if want else np.zeros((0, prob.d, prob.d))
+        e = pressure_geometric_eval(L, self.w, prob.dt, bool(want), Sp)
+        if want:
+            S += Sp
+        return e
+
+    def hessp_stress(self, prob, dL):
+        """V p⁺ dt² dev sym dL (N, d, d): the PSD Hessian as a stress (reference for the tests; the
+        solver applies it inside the fused product)."""
+        return np.ascontiguousarray(self.wpos[:, None, None] * self._dev_sym(prob, dL))
+
+    def add_hessp_stress(self, prob, dL, dS) -> None:
+        dS += self.hessp_stress(prob, dL)
+
+
+# ------------------------------------------------------------------------------------------------
+# surface-point terms
+
+
+class SurfaceTension(Term):
+    """Ψ_σ = Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r| over the surface particles ``surf``
+    (:class:`solver.surface_particles.SurfaceParticles`: s (R, d) [m], n (R, d), dA (R,) [m or m²],
+    k (R,) [N/m]; Chen et al. 2021 eq. 5). ``fix``: the definiteness fix of the 3D blocks ("clamp",
+    "abs", "gauss-newton", "convex" (the convex surrogate, exact PSD Hessian), False = exact) — see
+    :func:`solver.implicit_surface.auto_surface_fix` for the choice.
+
+    Only ∇v̂ enters, so a uniform translation leaves it unchanged (``exact_translation``)."""
+
+    name = "surface"
+    quadratic = False
+    exact_translation = True
+
+    def __init__(self, surf, fix="clamp"):
+        self.surf = surf
+        self.fix = fix
+
+    def prepare(self, prob) -> None:
+        surf, d = self.surf, prob.d
+        fix = self.fix if (prob.project_hessian or self.fix == "convex") else False
+        self.points = _SurfacePoints(surf.n, surf.dA, surf.k, prob.dt, fix)
+        self.idx, self.gw = prob.stencil_at(surf.s)
+        self._L = np.empty((surf.n_surface, d, d))
+
+    def _eval(self, v, want):
+        _ig.gather_grad(v, self.idx, self.gw, self._L)
+        return self.points.eval(self._L, want)
+
+    def value(self, prob, v) -> float:
+        return self._eval(v, 0)
+
+    def add_gradient(self, prob, v, out, hessian=False) -> None:
+        self._eval(v, 2 if hessian else 1)
+        surface_scatter(self.points.S, self.idx, self.gw, out)
+
+    def add_hessp(self, prob, dv, out) -> None:
+        _ig.gather_grad(dv, self.idx, self.gw, self._L)
+        surface_scatter(self.points.hvp(self._L), self.idx, self.gw, out)
+
+    def add_diag(self, prob, D) -> None:
+        self.points.diag(self.idx, self.gw, D)
+
+    def surface_product(self):
+        pt = self.points
+        return self.idx, self.gw, pt.n, pt.dt, pt.H
+
+    def explicit_force(self, model, ws, dt):
+        """−∂Ψ_σ/∂x̂ on the grid nodes, (*grid.shape, d) [N] (the explicit integrator's force,
+        :meth:`solver.energy_surface.SurfaceEnergy.explicit_force`)."""
+        return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
+
+
+TERMS = {"elastic": Elastic, "viscous": Viscous, "pressure_geometric": PressureGeometric,
+         "surface": SurfaceTension}
+
+
+def make(name: str, *args, **kw) -> Term:
+    """The term called ``name`` (one of :data:`TERMS`) built with ``args``/``kw``."""
+    try:
+        cls = TERMS[name]
+    except KeyError:
+        raise InputError(f"unknown energy term {name!r}; the terms are {', '.join(sorted(TERMS))}") from None
+    return cls(*args, **kw)
+
+
+def material_terms(model) -> list:
+    """The bulk terms the model's materials need: elasticity always, viscosity where any η > 0."""
+    terms = [Elastic()]
+    if any(m.viscosity > 0 for m in model.materials):
+        terms.append(Viscous())
+    return terms
