@@ -433,6 +433,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     eta_prev = model.cg_forcing
     releases = 0
     need_full = bool(prob.k_node.size) and bool((prob.k_kind == SEPARATE).any() or (prob.k_mu > 0).any())
+    # the stagnation guard of the forcing terms, for problems with surface-point terms (the bulk-only
+    # problems keep the plain Eisenstat–Walker rule and their bits)
+    stall_guard = bool(prob.point_terms)
     gfull = None
     while True:
         while True:
@@ -461,6 +464,12 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                     eta = min(model.cg_forcing, 0.9 * (err / err_prev) ** 2)
                     if 0.9 * eta_prev ** 2 > 0.1:
                         eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
+                    if stall_guard and err > 0.5 * err_prev:
+                        # Newton stagnates: the loose forcing made CG stop after an iteration or two
+                        # (steepest-descent-like steps; measured on the 100 × capillary-limit ball: 25
+                        # Newton iterations of 1 CG iteration each, residual 2.2e-4 m/s, until the cap).
+                        # Solve the next Newton systems ten times tighter each time.
+                        eta = min(eta, 0.1 * eta_prev)
                 eta_prev = eta
                 cg_tol = max(eta * err, 0.5 * tol)
             dv, its, cg_err = prob.pcg(g, Minv, cg_tol, model.cg_max_iter)

@@ -127,11 +127,14 @@ def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: floa
     :mod:`solver.energy_surface`) once k_max dt² > ρ_min dx³, i.e. dt > √(2π) ≈ 2.5 × the capillary
     limit sqrt(ρ dx³/(2π k)), where the area's negative in-plane-shear curvature (≈ k dt² per node)
     outgrows the node mass ρ dx³ and Newton with clamped eigenvalues slows down (measured on a cube of
-    8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); "clamp" (the exact area,
-    second-order accurate in time, what the l = 2 validations use) below. 2D is convex: "clamp"."""
+    8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); below it "none": the
+    exact area with its exact Hessian blocks, whose negative curvature the node masses outweigh, so the
+    Newton system stays positive definite and Newton converges faster than with clamped blocks (the
+    3D l = 2 drop at R = 8 cells, 2.5 × the capillary limit: 4 Newton / 35 CG iterations a step
+    against 7 / 60 clamped, the same trajectory to 2e-5). 2D is convex: "clamp" (exact there)."""
     if dim == 3 and k_max * dt * dt > rho_min * dx ** 3:
         return "convex"
-    return "clamp"
+    return "none" if dim == 3 else "clamp"
 
 
 class SurfaceStage:

@@ -184,18 +184,18 @@ def _small_problem(factor, surface_fix, Rc=4.0):
 
 
 def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
-    """surface_fix="auto": the exact area with clamped eigenvalues while k dt² < ρ dx³ (dt < √(2π)
+    """surface_fix="auto": the exact area with its exact Hessian blocks while k dt² < ρ dx³ (dt < √(2π)
     ≈ 2.5 × the capillary limit), the convex surrogate beyond; 2D always keeps the area."""
     from solver.implicit_surface import auto_surface_fix
 
-    assert _small_problem(2.0, "auto", Rc=2.5).terms[-1].fix == "clamp"
+    assert _small_problem(2.0, "auto", Rc=2.5).terms[-1].fix == "none"
     prob = _small_problem(3.0, "auto", Rc=2.5)
     surface, pressure = prob.terms[-1], prob.terms[-2]
     assert surface.name == "surface" and surface.fix == "convex" and surface.points.project == 4
     assert pressure.name == "pressure_geometric" and pressure.convex
     dx = 1.0 / 32
     assert auto_surface_fix(2, 100.0, dx, 1.0, 1000.0) == "clamp"
-    assert auto_surface_fix(3, 0.99 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "clamp"
+    assert auto_surface_fix(3, 0.99 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "none"
     assert auto_surface_fix(3, 1.01 * np.sqrt(1000.0 * dx ** 3), dx, 1.0, 1000.0) == "convex"
 
 

@@ -97,8 +97,7 @@ class Timers:
                    (surface_particles, "isocontour", "isocontour"),
                    (surface_particles, "merge_facets_per_cell", "per_cell"),
                    (surface_particles, "nearest_particle", "nearest"),
-                   (surface_step, "split", "split"), (surface_step, "merge", "merge"),
-                   (implicit_surface, "split", "split"), (implicit_surface, "merge", "merge")]
+                   (surface_step, "split", "split"), (surface_step, "merge", "merge")]
         for mod, attr, name in targets:
             f = getattr(mod, attr)
             saved.append((mod, attr, f))
