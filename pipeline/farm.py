@@ -53,7 +53,6 @@ FARM_JSON = "farm.json"
 LOCK_NAME = ".farm.lock"
 TOPIC_TASK = "marangoni-farm-task"
 TOPIC_LOG = "marangoni-farm-log"
-STAGE_DIRS = ("import", "voxelize", "emit", "simulate", "surface", "export")
 
 
 class FarmError(PipelineError, ValueError):
@@ -327,7 +326,7 @@ class Variant:
     message: str = ""
     exit_code: int | None = None
     frames_total: int = 0
-    done: dict = field(default_factory=lambda: {"simulate": set(), "surface": set(), "export": set()})
+    done: dict = field(default_factory=lambda: _per_frame_sets())  # per-frame stage -> frames written
     wall_s: float = 0.0
     started: float | None = None
     retries: int = 0
@@ -335,11 +334,12 @@ class Variant:
 
     def completed(self) -> set:
         """Frames with every output written (checkpoint, surface VDB and USD points as enabled)."""
+        from .stages import FRAME_STAGES
+
         out = set(self.done["simulate"])
-        if self.scene is not None and self.scene.surface.enabled:
-            out &= self.done["surface"]
-        if self.scene is not None and self.scene.export.points:
-            out &= self.done["export"]
+        for st in FRAME_STAGES:
+            if self.scene is not None and st.enabled(self.scene):
+                out &= self.done[st.name]
         return out
 
     def record(self) -> dict:
@@ -354,6 +354,12 @@ class Variant:
         elif self.message:
             rec["message"] = self.message
         return rec
+
+
+def _per_frame_sets() -> dict:
+    from .stages import PIPELINE
+
+    return {st.name: set() for st in PIPELINE if st.per_frame}
 
 
 def _ranges(frames: list) -> str:
@@ -588,10 +594,10 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
     """Worker task: import, voxelize, emit (when not cached) and simulate frames up to ``last``, from
     the last checkpoint. Returns ``{"status": "done"|"failed", "exit_code", "message", "computed"}``;
     pipeline errors come back as data (no traceback), anything else raises."""
-    from . import geometry, simulate
+    from . import simulate
     from .cache import StageDir
     from .errors import SimulationError
-    from .stages import run_emit, run_import, run_voxelize, stage_keys
+    from .stages import STAGES, WHOLE_STAGES, StageInputs, run_whole_stages, stage_keys
 
     import numba
 
@@ -603,14 +609,15 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
         if not farm_alive(lock_path):  # before touching anything
             raise FarmGone(_gone_message(lock_path))
         mine = stage_keys(scene)
-        bad = [st for st in STAGE_DIRS if mine[st][0] != keys[st]]
+        bad = [st for st in STAGES if mine[st][0] != keys[st]]
         if bad:  # before creating any folder under keys the client does not know
             _task_started("simulate", variant)
             return {"status": "failed", "exit_code": 1, "computed": [],
                     "message": f"worker {socket.gethostname()} computes other stage keys than the farm client for "
                                f"{', '.join(bad)} (different Marangoni, solver or library versions); install the "
                                "same version on every worker and on the machine running 'marangoni farm'"}
-        dirs = {st: StageDir(root, st, mine[st][0], mine[st][1]) for st in STAGE_DIRS[:4]}
+        names = [s.name for s in WHOLE_STAGES] + ["simulate"]
+        dirs = {st: StageDir(root, st, mine[st][0], mine[st][1]) for st in names}
         sim = dirs["simulate"]
         resume = scene.frames.start - 1
         while resume + 1 <= last and sim.frame_done(resume + 1):
@@ -623,18 +630,10 @@ def simulate_task(scene, root: str, last: int, threads: int, keys: dict, variant
                 plog.setLevel(level)
         threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
 
-        def once(st, fn, *args):
-            sd = dirs[st]
-            if sd.complete and sd.verify():
-                return
-            fn(sd, *args)
-
-        once("import", run_import, scene)
-        desc = geometry.SceneDesc.load(dirs["import"].path)
-        once("voxelize", run_voxelize, scene, desc, mine["voxelize"][0])
-        once("emit", run_emit, scene, desc, dirs["voxelize"].path)
+        ctx = StageInputs(scene, dirs)
+        run_whole_stages(dirs, ctx)
         try:
-            done = simulate.run(sim, scene, desc, dirs["emit"].path, dirs["voxelize"].path, last, None, threads,
+            done = simulate.run(sim, scene, ctx.desc, dirs["emit"].path, dirs["voxelize"].path, last, None, threads,
                                 _FrameWatch(lock_path), logging.DEBUG)
         except SimulationError as exc:
             return {"status": "failed", "exit_code": exc.exit_code, "message": str(exc), "computed": []}
@@ -802,8 +801,7 @@ class Farm:
         for v in self.variants:
             if v.status == "running":
                 n = v.frames_total
-                parts.append(f"{v.name}: simulate {len(v.done['simulate'])}, surface {len(v.done['surface'])}, "
-                             f"export {len(v.done['export'])} of {n}")
+                parts.append(f"{v.name}: " + ", ".join(f"{k} {len(d)}" for k, d in v.done.items()) + f" of {n}")
         log.info("farm: %d/%d variant(s) done, %d failed, %d running, %d waiting, %.0f s%s", done,
                  len(self.variants), failed, sum(v.status == "running" for v in self.variants),
                  sum(v.status == "pending" for v in self.variants), now - self.t0,
@@ -815,7 +813,7 @@ class Farm:
 
         from . import simulate
         from .cache import StageDir
-        from .stages import FrameJob, points_name, requested_frames, stage_keys, surface_name
+        from .stages import FRAME_STAGES, FrameJob, requested_frames, stage_keys
 
         by_name = {v.name: v for v in self.variants}
         self.client.subscribe_topic(TOPIC_TASK, self.on_task_event)
@@ -836,8 +834,7 @@ class Farm:
                   "pending": 0, "src": {},
                   "sim_path": os.path.join(v.cache, "simulate", keys["simulate"][0][:12]),
                   "import_path": os.path.join(v.cache, "import", keys["import"][0][:12])}
-            st["sdir"] = StageDir(v.cache, "surface", keys["surface"][0], keys["surface"][1])
-            st["edir"] = StageDir(v.cache, "export", keys["export"][0], keys["export"][1])
+            st["fdirs"] = {s.name: StageDir(v.cache, s.name, keys[s.name][0], keys[s.name][1]) for s in FRAME_STAGES}
             state[v.name] = st
             v.frames_total = len(frames)
             v.status, v.submitted = "pending", time.perf_counter()  # "running" once its task starts
@@ -891,11 +888,10 @@ class Farm:
                 src = e["files"][name]
                 st["src"][f] = src
                 st["submitted"].add(f)
-                for kind, sd, out in (("surface", st["sdir"], surface_name(f)), ("export", st["edir"], points_name(f))):
-                    if kind == "surface" and not v.scene.surface.enabled:
+                for stage in FRAME_STAGES:
+                    if not stage.enabled(v.scene):
                         continue
-                    if kind == "export" and not v.scene.export.points:
-                        continue
+                    kind, sd, out = stage.name, st["fdirs"][stage.name], stage.output(f)
                     if sd.frame_done(f, src=src):
                         v.done[kind].add(f)
                         continue
@@ -956,7 +952,7 @@ class Farm:
                         st["frame_error"] = res
                     elif res is not None:
                         frame, name, digest, info = res
-                        sd = st["sdir"] if kind == "surface" else st["edir"]
+                        sd = st["fdirs"][kind]
                         sd.set_frame(frame, {name: digest}, src=st["src"][frame])
                         v.done[kind].add(frame)
                         log.debug("[%s] %s frame %d: %s", v.name, kind, frame, info)
@@ -978,7 +974,7 @@ class Farm:
         """What ``marangoni bake`` does after its per-frame stages: top-level USD, bake.json."""
         from . import cache
         from .cache import StageDir
-        from .stages import STAGES, write_top_level
+        from .stages import FRAME_STAGES, STAGES
 
         keys = st["keys"]
         res = st["sim_done"]
@@ -989,8 +985,10 @@ class Farm:
             last += 1
         if res["status"] != "done" and last < frames.start and not sim.frame_done(frames.start):
             return  # nothing simulated in range: a serial bake writes nothing either
-        dirs = {"simulate": sim, "surface": st["sdir"], "export": st["edir"]}
-        write_top_level(v.scene, dirs, v.cache)
+        dirs = {"simulate": sim, **st["fdirs"]}
+        for stage in FRAME_STAGES:
+            if stage.finish is not None:
+                stage.finish(v.scene, dirs, v.cache)
         scene = v.scene
         bake_doc = {"scene": os.path.abspath(scene.source) if os.path.exists(scene.source) else scene.source,
                     "name": scene.name, "keys": {s: keys[s][0] for s in STAGES}}

@@ -1,7 +1,8 @@
 """Stage graph, stage keys and the bake driver.
 
-``import -> voxelize -> emit -> simulate -> surface -> export``. Each stage's key hashes its config
-subsection, its input files' content, the keys of the stages it reads and its code version
+``import -> voxelize -> emit -> simulate -> surface -> export``, one :class:`Stage` record each in
+:data:`PIPELINE` (the only place that lists them). Each stage's key hashes its settings (the config it
+reads), its input files' content, the keys of the stages it reads and its code version
 (:func:`stage_keys`); outputs live in ``CACHE/<stage>/<key[:12]>/`` (:class:`pipeline.cache.StageDir`).
 A stage whose key is unchanged and whose outputs are listed in its manifest is skipped without
 touching any file. Per-frame stages (simulate, surface, export) track frames individually; surface and
@@ -14,6 +15,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,11 +27,6 @@ from .errors import InternalError, SceneError, SimulationError, is_bug
 from .scene import FrameRange, Scene
 
 log = logging.getLogger(__name__)
-
-STAGES = ("import", "voxelize", "emit", "simulate", "surface", "export")
-UPSTREAM = {"import": (), "voxelize": ("import",), "emit": ("import", "voxelize"),
-            "simulate": ("import", "voxelize", "emit"), "surface": ("simulate", "import"),
-            "export": ("simulate", "surface")}
 
 
 @dataclass(frozen=True)
@@ -89,23 +86,6 @@ def _solver_modules(integrator: str, surface_tension: bool = False):
     return [seen[k] for k in sorted(seen)]
 
 
-def _code_modules(stage: str, integrator: str = "explicit", surface_tension: bool = False):
-    """Source files whose content goes into a stage's key. The simulate stage's logic lives entirely
-    in :mod:`pipeline.simulate` (plus the solver), so edits to this orchestration module do not
-    invalidate simulations; the other stages' run functions live here, so it is part of their keys."""
-    import pipeline.stages as me
-
-    base = [cache, scenemod]
-    return base + {
-        "import": [me, assets, geometry, usd_import, obj_import],
-        "voxelize": [me, voxelize, vdbio, geometry],
-        "emit": [me, emit, geometry],
-        "simulate": [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(integrator, surface_tension),
-        "surface": [me, surface, vdbio],
-        "export": [me, usd_export],
-    }[stage]
-
-
 def input_files(scene: Scene) -> list:
     """Every file the import stage reads (USD stages with all their layer dependencies, OBJ files)."""
     files = set()
@@ -139,43 +119,44 @@ def has_time_samples(paths) -> bool:
 def stage_keys(scene: Scene) -> dict:
     """stage -> (key, key document), computed without running anything.
 
-    The frame range enters only as its first frame, plus its end when an input is animated (the
-    import samples poses over the range): extending a static scene's range continues the simulation
-    from its last checkpoint instead of starting over.
+    A key hashes the stage's :attr:`Stage.settings`, the content of the input files (import only),
+    the keys of its :attr:`Stage.upstream` stages and the source of :mod:`pipeline.cache`,
+    :mod:`pipeline.scene` and its :attr:`Stage.code` modules with the library versions.
     """
     versions = _versions()
-    files = input_files(scene)
-    frames = scene.scene.frames if has_time_samples(files) else f"{scene.frames.start}-"
-    configs = {
-        "import": {"usd": scene.section("usd"), "emitter": scene.section("emitter"),
-                   "collider": scene.section("collider"), "domain": scene.section("domain"),
-                   "frames": frames, "materials": [m.name for m in scene.material]},
-        "voxelize": scene.section("voxelize"),
-        "emit": {"emit": scene.section("emit"), "material": scene.section("material")},
-        "simulate": {"solver": scene.section("solver"), "material": scene.section("material"),
-                     "integrator": scene.scene.integrator, "fps": scene.scene.fps,
-                     "first_frame": scene.frames.start, "domain": scene.section("domain")},
-        "surface": scene.section("surface"),
-        "export": {"export": scene.section("export"), "name": scene.name, "fps": scene.scene.fps},
-    }
-    inputs = {p: sha256_file(p) for p in files if os.path.isfile(p)}
+    inputs = {p: sha256_file(p) for p in input_files(scene) if os.path.isfile(p)}
     keys = {}
-    for st in STAGES:
-        code = cache.code_version(_code_modules(st, scene.scene.integrator, scenemod.surface_tension(scene) > 0),
-                                  versions)
-        ups = {u: keys[u][0] for u in UPSTREAM[st]}
-        keys[st] = cache.stage_key(st, configs[st], inputs if st == "import" else {}, ups, code)
+    for st in PIPELINE:
+        code = cache.code_version([cache, scenemod] + list(st.code(scene)), versions)
+        ups = {u: keys[u][0] for u in st.upstream}
+        keys[st.name] = cache.stage_key(st.name, st.settings(scene), inputs if st.reads_files else {}, ups, code)
     return keys
 
 
 # --------------------------------------------------------------------------------------------- stages
 
 
+class StageInputs:
+    """What a whole stage's ``run(sd, ctx)`` reads: ``ctx.scene``, ``ctx.dirs`` (stage name ->
+    :class:`StageDir` of this bake, upstream stages complete) and ``ctx.desc`` (the import stage's
+    :class:`pipeline.geometry.SceneDesc`, loaded on first use)."""
+
+    def __init__(self, scene: Scene, dirs: dict):
+        self.scene, self.dirs, self._desc = scene, dirs, None
+
+    @property
+    def desc(self) -> geometry.SceneDesc:
+        if self._desc is None:
+            self._desc = geometry.SceneDesc.load(self.dirs["import"].path)
+        return self._desc
+
+
 def _file_hashes(sd: StageDir, names) -> dict:
     return {n: sha256_file(sd.file(n)) for n in names}
 
 
-def run_import(sd: StageDir, scene: Scene):
+def run_import(sd: StageDir, ctx: StageInputs):
+    scene = ctx.scene
     desc = assets.import_scene(scene)
     sd.set_complete(_file_hashes(sd, desc.save(sd.path)))
     log.info("import: %d collider(s), %d emitter(s); domain %s..%s m, dx %.4g m", len(desc.colliders),
@@ -186,7 +167,8 @@ def _fmt(v):
     return "(" + ", ".join(f"{c:.3g}" for c in v) + ")"
 
 
-def run_voxelize(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, key: str):
+def run_voxelize(sd: StageDir, ctx: StageInputs):
+    scene, desc, key = ctx.scene, ctx.desc, sd.key
     cfg = scene.voxelize
     origin, voxel, shape = voxelize.index_space(desc.lo, desc.hi, desc.dx, cfg.oversample)
     entries, files, used = [], [], set()
@@ -220,7 +202,8 @@ def run_voxelize(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, key: str)
     log.info("voxelize: %d collider level set(s), %d file(s), voxel %.4g m", len(entries), len(files), voxel)
 
 
-def run_emit(sd: StageDir, scene: Scene, desc: geometry.SceneDesc, vox_dir: str):
+def run_emit(sd: StageDir, ctx: StageInputs):
+    scene, desc, vox_dir = ctx.scene, ctx.desc, ctx.dirs["voxelize"].path
     cfg = scene.emit
     spacing = emit.lattice_spacing(desc.dx, cfg.particles_per_cell)
     grid = simulate.grid_spec(desc)
@@ -288,8 +271,8 @@ def particle_scalars(p) -> dict:
 class FrameJob:
     """One frame of the surface or export stage: everything a worker process needs (picklable).
 
-    kind : "surface" or "export"; checkpoint, checkpoint_sha : the verified input; out : file to write;
-    lo, dx : domain node origin [m] and grid spacing [m]; key : the stage key (VDB metadata).
+    kind : the per-frame stage's name ("surface", "export"); checkpoint, checkpoint_sha : the verified
+    input; out : file to write; lo, dx : domain node origin [m] and grid spacing [m]; key : the stage key (VDB metadata).
     """
 
     kind: str
@@ -303,25 +286,34 @@ class FrameJob:
     key: str
 
 
-def run_frame_job(job: FrameJob) -> tuple:
-    """Write one frame's output atomically; returns (frame, file name, sha256, log text)."""
+def surface_frame(job: FrameJob) -> str:
+    """The surface stage's frame: level set (and velocity, scalar) grids of one checkpoint as a VDB."""
     import solver
 
     p, _, t, _ = simulate.load_checkpoint_file(job.checkpoint, job.checkpoint_sha, job.frame)
     scene = job.scene
     t0 = time.perf_counter()
-    if job.kind == "surface":
-        grids = surface.surface_grids(p.x, p.v, p.vol0, job.lo, job.dx, scene.surface, particle_scalars(p))
-        vdbio.write(job.out, grids, {"frame": job.frame, "time": t, "fps": scene.scene.fps,
-                                     "dx": float(job.dx * scene.surface.voxel_scale),
-                                     "solver_version": solver.__version__, "cache_key": job.key[:12],
-                                     "units": "m, m/s", "up_axis": "Z"})
-        info = (f"{', '.join(g.name for g in grids)}, {grids[0].activeVoxelCount()} active voxels, "
-                f"{time.perf_counter() - t0:.2f} s")
-    else:
-        usd_export.write_points(job.out, job.frame, scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
-                                {"J": p.J, "material": p.material, **particle_scalars(p)})
-        info = f"{os.path.basename(job.out)}, {p.n} points"
+    grids = surface.surface_grids(p.x, p.v, p.vol0, job.lo, job.dx, scene.surface, particle_scalars(p))
+    vdbio.write(job.out, grids, {"frame": job.frame, "time": t, "fps": scene.scene.fps,
+                                 "dx": float(job.dx * scene.surface.voxel_scale),
+                                 "solver_version": solver.__version__, "cache_key": job.key[:12],
+                                 "units": "m, m/s", "up_axis": "Z"})
+    return (f"{', '.join(g.name for g in grids)}, {grids[0].activeVoxelCount()} active voxels, "
+            f"{time.perf_counter() - t0:.2f} s")
+
+
+def export_frame(job: FrameJob) -> str:
+    """The export stage's frame: one checkpoint's particles as a USD points file."""
+    p, _, _, _ = simulate.load_checkpoint_file(job.checkpoint, job.checkpoint_sha, job.frame)
+    usd_export.write_points(job.out, job.frame, job.scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
+                            {"J": p.J, "material": p.material, **particle_scalars(p)})
+    return f"{os.path.basename(job.out)}, {p.n} points"
+
+
+def run_frame_job(job: FrameJob) -> tuple:
+    """Write one frame's output atomically (the ``run`` of stage ``job.kind``); returns (frame, file
+    name, sha256, log text)."""
+    info = STAGE[job.kind].run(job)
     return job.frame, os.path.basename(job.out), sha256_file(job.out), info
 
 
@@ -361,6 +353,100 @@ def run_frame_jobs(sd: StageDir, jobs: list, n_jobs: int, progress: bool, level:
         raise
     finally:
         bar.close()
+
+
+# ------------------------------------------------------------------------------------------ the stages
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage: everything the keys, the cache, ``--force`` and the bake driver know of it.
+
+    name : its folder under ``CACHE`` and the name ``--force`` takes.
+    upstream : the stages whose keys go into its key (they come earlier in :data:`PIPELINE`).
+    settings : scene -> JSON-able key material: every scene setting the stage reads.
+    code : scene -> the modules whose source goes into its key (besides :mod:`pipeline.cache` and
+        :mod:`pipeline.scene`); a stage whose run function lives in this module lists it (``_ME``).
+    run : a whole stage: ``run(sd, ctx)`` writes its outputs into ``sd`` and calls
+        ``sd.set_complete`` (``ctx`` is a :class:`StageInputs`); a per-frame stage: ``run(job)``
+        writes ``job.out`` from the checkpoint of :class:`FrameJob` ``job`` and returns a log text;
+        None for simulate, which the driver runs itself (checkpoints, resume, ``--resim``).
+    per_frame : outputs tracked frame by frame (simulate and what is made from its checkpoints);
+        whole stages run, in list order, before the simulation, per-frame ones after it.
+    output : frame -> the file a per-frame stage writes for that frame.
+    enabled : scene -> whether a per-frame stage writes frames for this scene.
+    reads_files : the content hashes of :func:`input_files` go into the key (import).
+    finish : ``finish(scene, dirs, root) -> bool`` after a per-frame stage's frames (export: the
+        top-level USD layers); True when it wrote something.
+    """
+
+    name: str
+    upstream: tuple
+    settings: Callable
+    code: Callable
+    run: Callable | None
+    per_frame: bool = False
+    output: Callable | None = None
+    enabled: Callable = lambda scene: True
+    reads_files: bool = False
+    finish: Callable | None = None
+
+
+_ME = sys.modules[__name__]
+
+
+def _import_settings(scene: Scene) -> dict:
+    # the frame range enters only as its first frame, plus its end when an input is animated (the
+    # import samples poses over the range): extending a static scene's range continues the
+    # simulation from its last checkpoint instead of starting over
+    frames = scene.scene.frames if has_time_samples(input_files(scene)) else f"{scene.frames.start}-"
+    return {"usd": scene.section("usd"), "emitter": scene.section("emitter"),
+            "collider": scene.section("collider"), "domain": scene.section("domain"),
+            "frames": frames, "materials": [m.name for m in scene.material]}
+
+
+def _simulate_code(scene: Scene) -> list:
+    # the simulate stage's logic lives entirely in pipeline.simulate (plus the solver), so edits to
+    # this orchestration module do not invalidate simulations
+    return [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(scene.scene.integrator,
+                                                                         scenemod.surface_tension(scene) > 0)
+
+
+PIPELINE = (
+    Stage("import", (), _import_settings, lambda sc: [_ME, assets, geometry, usd_import, obj_import], run_import,
+          reads_files=True),
+    Stage("voxelize", ("import",), lambda sc: sc.section("voxelize"),
+          lambda sc: [_ME, voxelize, vdbio, geometry], run_voxelize),
+    Stage("emit", ("import", "voxelize"), lambda sc: {"emit": sc.section("emit"), "material": sc.section("material")},
+          lambda sc: [_ME, emit, geometry], run_emit),
+    Stage("simulate", ("import", "voxelize", "emit"),
+          lambda sc: {"solver": sc.section("solver"), "material": sc.section("material"),
+                      "integrator": sc.scene.integrator, "fps": sc.scene.fps, "first_frame": sc.frames.start,
+                      "domain": sc.section("domain")},
+          _simulate_code, None, per_frame=True),
+    Stage("surface", ("simulate", "import"), lambda sc: sc.section("surface"), lambda sc: [_ME, surface, vdbio],
+          surface_frame, per_frame=True, output=surface_name, enabled=lambda sc: sc.surface.enabled),
+    Stage("export", ("simulate", "surface"),
+          lambda sc: {"export": sc.section("export"), "name": sc.name, "fps": sc.scene.fps},
+          lambda sc: [_ME, usd_export], export_frame, per_frame=True, output=points_name,
+          enabled=lambda sc: sc.export.points, finish=lambda sc, dirs, root: write_top_level(sc, dirs, root)),
+)
+"""Every stage, in the order they run: the one list to extend (docs/architecture.md, "A pipeline stage")."""
+STAGE = {st.name: st for st in PIPELINE}
+STAGES = tuple(STAGE)
+WHOLE_STAGES = tuple(st for st in PIPELINE if not st.per_frame)   # run before the simulation
+FRAME_STAGES = tuple(st for st in PIPELINE if st.per_frame and st.run is not None)   # made from checkpoints
+
+
+def run_whole_stages(dirs: dict, ctx: StageInputs, once=None) -> None:
+    """Run each whole stage whose outputs are not complete and verified (``once(stage, sd, fn)``, when
+    given, wraps each run: logging, bug reports)."""
+    for st in WHOLE_STAGES:
+        sd = dirs[st.name]
+        if once is not None:
+            once(st.name, sd, lambda sd, st=st: st.run(sd, ctx))
+        elif not (sd.complete and sd.verify()):
+            st.run(sd, ctx)
 
 
 # ----------------------------------------------------------------------------------------------- bake
@@ -437,8 +523,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     if not os.path.exists(bake_json):
         point_bake_json()
 
-    def once(st, fn, *args):
-        sd = dirs[st]
+    def once(st, sd, fn):
         if sd.complete:
             if sd.verify():
                 log.info("%s: up to date (%s)", st, sd.key[:12])
@@ -446,7 +531,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
             log.warning("%s: an output in %s failed its checksum; recomputing the stage", st, sd.path)
         t = time.perf_counter()
         try:
-            fn(sd, *args)
+            fn(sd)
         except Exception as exc:
             if is_bug(exc):
                 raise InternalError(st) from exc
@@ -454,10 +539,9 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
         summary[st]["ran"] = True
         log.debug("%s: %.2f s", st, time.perf_counter() - t)
 
-    once("import", run_import, scene)
-    desc = geometry.SceneDesc.load(dirs["import"].path)
-    once("voxelize", run_voxelize, scene, desc, keys["voxelize"][0])
-    once("emit", run_emit, scene, desc, dirs["voxelize"].path)
+    ctx = StageInputs(scene, dirs)
+    run_whole_stages(dirs, ctx, once)
+    desc = ctx.desc
     point_bake_json()
 
     sim = dirs["simulate"]
@@ -482,8 +566,8 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
     if not done and failure is None:
         log.info("simulate: up to date (%s), frames %d-%d", sim.key[:12], scene.frames.start, frames.end)
     if opts.resim:  # rewrite the re-simulated frames' downstream outputs too
-        dirs["surface"].drop_frames(frames)
-        dirs["export"].drop_frames(frames)
+        for st in FRAME_STAGES:
+            dirs[st.name].drop_frames(frames)
     if failure is not None:
         last = frames.start - 1
         while last + 1 <= frames.end and sim.frame_done(last + 1):
@@ -502,22 +586,17 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
                         checkpoint_sha=src(f), out=sd.file(name), scene=scene, lo=tuple(desc.lo), dx=desc.dx,
                         key=sd.key)
 
-    if scene.surface.enabled:
-        sdir = dirs["surface"]
-        todo = [f for f in frames if not sdir.frame_done(f, src=src(f))]
-        run_frame_jobs(sdir, [job("surface", sdir, f, surface_name(f)) for f in todo], opts.jobs, opts.progress,
-                       flvl)
-        summary["surface"].update(ran=bool(todo), frames=todo)
-        if not todo:
-            log.info("surface: up to date (%s), frames %s", sdir.key[:12], frames)
-
-    edir = dirs["export"]
-    todo = [f for f in frames if scene.export.points and not edir.frame_done(f, src=src(f))]
-    run_frame_jobs(edir, [job("export", edir, f, points_name(f)) for f in todo], opts.jobs, opts.progress, flvl)
-    top = write_top_level(scene, dirs, root)
-    summary["export"].update(ran=bool(todo) or top, frames=todo)
-    if not todo and not top:
-        log.info("export: up to date (%s)", edir.key[:12])
+    for st in FRAME_STAGES:
+        on = st.enabled(scene)
+        if not on and st.finish is None:
+            continue
+        sd = dirs[st.name]
+        todo = [f for f in frames if on and not sd.frame_done(f, src=src(f))]
+        run_frame_jobs(sd, [job(st.name, sd, f, st.output(f)) for f in todo], opts.jobs, opts.progress, flvl)
+        wrote = st.finish(scene, dirs, root) if st.finish is not None else False
+        summary[st.name].update(ran=bool(todo) or wrote, frames=todo)
+        if not todo and not wrote:
+            log.info("%s: up to date (%s), frames %s", st.name, sd.key[:12], frames)
     if failure is not None:
         raise failure
     return summary
@@ -525,7 +604,7 @@ def _bake(scene: Scene, opts: BakeOptions, frames: FrameRange, root: str) -> dic
 
 def write_top_level(scene: Scene, dirs: dict, root: str) -> bool:
     """(Re)write the export's top-level ``<name>.usda`` and ``CACHE/<name>.usda`` when they change."""
-    edir, sdir, sim = dirs["export"], dirs["surface"], dirs["simulate"]
+    edir, sdir = dirs["export"], dirs["surface"]
     first, last = scene.frames.start, scene.frames.end
     pts_frames = [f for f in edir.frames_present() if first <= f <= last] if scene.export.points else []
     vdb_frames = [f for f in sdir.frames_present() if first <= f <= last] if (
