@@ -406,8 +406,9 @@ def _import_settings(scene: Scene) -> dict:
 
 
 def _simulate_code(scene: Scene) -> list:
-    # the simulate stage's logic lives entirely in pipeline.simulate (plus the solver), so edits to
-    # this orchestration module do not invalidate simulations
+    # the simulate stage's logic lives entirely in pipeline.simulate (plus the solver), so this module
+    # is not among its code modules; an edit here still reaches the simulate key through the keys of
+    # import, voxelize and emit (its upstream), which list this module
     return [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(scene.scene.integrator,
                                                                          scenemod.surface_tension(scene) > 0)
 

@@ -116,3 +116,30 @@ def test_dam_break_sample_is_the_default_scene():
 
     a, b = stage_keys(default_scene()), stage_keys(load_scene(f"{ASSETS}/scenes/dam_break.toml"))
     assert {k: v[0] for k, v in a.items()} == {k: v[0] for k, v in b.items()}
+
+
+def test_stage_list_fixes_the_cache_layout():
+    """The stage graph of ``pipeline.stages.PIPELINE`` and what each key is made of: a change here
+    recomputes every existing cache (update this test only on purpose)."""
+    from pipeline import stages
+
+    assert stages.STAGES == ("import", "voxelize", "emit", "simulate", "surface", "export")
+    docs = {k: v[1] for k, v in stages.stage_keys(default_scene()).items()}
+    assert {k: sorted(d["upstream"]) for k, d in docs.items()} == {
+        "import": [], "voxelize": ["import"], "emit": ["import", "voxelize"],
+        "simulate": ["emit", "import", "voxelize"], "surface": ["import", "simulate"],
+        "export": ["simulate", "surface"]}
+    sc = default_scene()
+    assert sorted(docs["import"]["config"]) == ["collider", "domain", "emitter", "frames", "materials", "usd"]
+    assert docs["voxelize"]["config"] == sc.section("voxelize")
+    assert docs["emit"]["config"] == {"emit": sc.section("emit"), "material": sc.section("material")}
+    assert docs["simulate"]["config"] == {"solver": sc.section("solver"), "material": sc.section("material"),
+                                          "integrator": sc.scene.integrator, "fps": sc.scene.fps,
+                                          "first_frame": sc.frames.start, "domain": sc.section("domain")}
+    assert docs["surface"]["config"] == sc.section("surface")
+    assert docs["export"]["config"] == {"export": sc.section("export"), "name": sc.name, "fps": sc.scene.fps}
+    assert [k for k, d in docs.items() if d["inputs"] or k == "import"] == ["import"]
+    for st in stages.PIPELINE:   # every upstream stage comes earlier; per-frame stages after simulate
+        assert all(stages.STAGES.index(u) < stages.STAGES.index(st.name) for u in st.upstream)
+        if st.per_frame and st.run is not None:
+            assert st.output is not None and stages.STAGES.index(st.name) > stages.STAGES.index("simulate")
