@@ -249,14 +249,11 @@ def test_empty_particle_set_is_rejected():
 
 @pytest.mark.slow
 def test_stiff_implicit_dam_break_surge_front_matches_martin_moyce():
-    """The stiff (c = 150 m/s) dam break of tools/bench_implicit.py at 64 cells/m, implicit at the
-    advection step: surge front within 10 % of Martin & Moyce 1952 for 1 <= T <= 3. Measured: RMS 6.6 %,
+    """The stiff (c = 150 m/s) dam break of validation/dam_break.py (tools/bench_implicit.py's scene) at
+    64 cells/m, implicit at the advection step: surge front within 10 % of Martin & Moyce 1952 for 1 <= T <= 3. Measured: RMS 6.6 %,
     max 8.5 % (explicit at its sound-CFL step on the same scene: 8.1 %, 10.2 %)."""
-    import os
-    import sys
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tools"))
-    import bench_implicit
-    r = bench_implicit.run_dam_break(implicit, 64, 0.34, 1e-2, 1, newton_rtol=0.2)
+    from validation.dam_break import run_dam_break
+    r = run_dam_break(implicit, 64, 0.34, 1e-2, 1, newton_rtol=0.2)
     print(f"front error RMS {r['rms_err']:.3f}, max {r['max_err']:.3f}, {r['steps']} steps")
     assert r["max_err"] < 0.10
 

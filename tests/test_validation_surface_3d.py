@@ -2,8 +2,8 @@
 tension step against the backward-Euler-corrected analytic value atan(ω₀ dt)/dt,
 ω₀² = l(l−1)(l+2) k/(ρR³), within the 2 % of issue 4.
 
-Scene and measurement are those of ``tools/report_surface_tension.py`` (imported from there so the test
-and docs/validation/surface_tension.md cannot drift apart): ball R = 0.1 m, k = 1 N/m, ρ = 1000 kg/m³,
+Scene and measurement are those of ``tools/report_surface_tension.py`` (both import them from
+``validation/drop.py``, so the test and docs/validation/surface_tension.md cannot drift apart): ball R = 0.1 m, k = 1 N/m, ρ = 1000 kg/m³,
 inviscid, λ = 2000 Pa (ω₀R/c = 0.2), started with the l = 2 potential flow; Q(t) = Σ m (2z² − x² − y²)/Σ m
 fitted by a damped sinusoid over 1.5 periods; Newton stopped at 2e-4 × the initial velocity amplitude.
 
@@ -27,13 +27,8 @@ APIC's affine inertia (the quadratic B-spline grid mass adds D = dx²/4 per axis
 moment: the mode's inertia rises by 1.25 (dx/R)², 1.9 % at R = 8 cells, ω lower by half that) and the
 contour sitting ~0.05 dx inside the particle volume (ω ∝ R_contour).
 """
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 NC = 10            # drop radius in cells
 OMEGA_DT = 0.125   # ω₀ dt
@@ -44,7 +39,7 @@ BOUND = 0.02       # the issue's 2 % (measured −1.55 %)
 def test_oscillating_drop_3d_l2_frequency():
     import numba
 
-    import report_surface_tension as rst
+    from validation import drop as rst
 
     numba.set_num_threads(1)
     r = rst.drop3d(NC, "implicit", OMEGA_DT / rst.OMEGA0)

@@ -19,15 +19,12 @@ Usage: ``.venv/bin/python tools/bench_isocontour.py``
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from solver.surface_particles import marching_cubes_facets, marching_tetrahedra, particle_level_set  # noqa: E402
+from solver.surface_particles import marching_cubes_facets, marching_tetrahedra, particle_level_set
 
 
 def best(f, n=5):

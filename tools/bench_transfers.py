@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Throughput of the explicit 3D APIC MPM step: ours (Numba) against a Taichi CPU reference.
 
-Scene: the explicit 3D dam-break block: a 64³-node grid (dx = 1/64 m, box walls 'separate' two cells
+Scene (:mod:`validation.block3d`): the explicit 3D dam-break block: a 64³-node grid (dx = 1/64 m, box walls 'separate' two cells
 in), a 32 × 32 × 24-cell block of water at 8 particles per cell (196 608 particles) in one corner,
 J-based liquid (λ = 2·10⁵ Pa, ρ = 1000 kg/m³), gravity, fixed dt = the acoustic CFL step.
 
@@ -28,7 +28,7 @@ runs ours and Taichi in one process per configuration with alternating batches, 
 same load, and reports the median of the per-pair ratios as well.
 
 ``--variants`` also times the prototype kernels of ``tools/transfer_proto.py`` ("proto", proposed
-solver changes) and, for more than one thread, ours and the prototype with
+solver changes not adopted yet: the fully unrolled stencil and the fused G2P epilogue) and, for more than one thread, ours and the prototype with
 ``OMP_WAIT_POLICY=PASSIVE`` ("+passive": libgomp threads sleep at barriers instead of spinning).
 
 ``--compile`` also measures the cold Numba compile of the kernels the default bake touches (fresh
@@ -59,43 +59,6 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCH_VENV = os.environ.get("MARANGONI_BENCH_VENV", os.path.join(ROOT, ".venv-bench"))
-
-# ---------------------------------------------------------------------------------------------
-# the scene (shared by both workers)
-# ---------------------------------------------------------------------------------------------
-
-def build_scene(precision: str, cells: int = 64, block=(32, 32, 24)):
-    """Model and initial particle arrays of the dam-break block, sorted by block as ``advance`` does."""
-    import numpy as np
-    from solver import GridSpec, Material, Model, Particles
-    from solver import explicit, transfer
-
-    dtype = np.float32 if precision == "f32" else np.float64
-    dx = 1.0 / cells
-    grid = GridSpec((0.0, 0.0, 0.0), dx, (cells, cells, cells), wall_cells=2)
-    model = Model(grid, materials=(Material("water", density=1000.0, bulk=2.0e5),), walls="separate")
-    wc = grid.wall_cells
-    axes = [(wc + (np.arange(2 * nb) + 0.5) * 0.5) * dx for nb in block]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    p = Particles.create(X, 1000.0, vol0=dx ** 3 / 8.0, dtype=dtype)
-    ws = explicit.Workspace(model, p.n, dtype)
-    order = transfer.sort_particles(p.x, ws.origin, 1.0 / dx, ws.shape, transfer.BLOCK)[0]
-    p.permute(order)
-    dt = explicit.stable_dt(model, 0.0)
-    return model, p, ws, dt
-
-
-def summary(x, v, J, mass) -> dict:
-    import numpy as np
-
-    x = np.asarray(x, np.float64)
-    v = np.asarray(v, np.float64)
-    m = np.asarray(mass, np.float64)
-    M = m.sum()
-    return {"momentum": (m[:, None] * v).sum(0).tolist(), "com": ((m[:, None] * x).sum(0) / M).tolist(),
-            "mean_J": float(np.asarray(J, np.float64).mean()), "mass": float(M),
-            "vmax": float(np.sqrt((v * v).sum(1).max()))}
-
 
 # ---------------------------------------------------------------------------------------------
 # workers (each in its own process)
@@ -142,6 +105,7 @@ def _ours_profiled_step(model, p, dt, t, ws, acc):
 def worker_ours(args) -> dict:
     import numba
     from solver import explicit
+    from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
@@ -176,10 +140,10 @@ def worker_proto(args) -> dict:
     """The prototype kernels of ``tools/transfer_proto.py`` (proposed solver changes)."""
     import numba
     import solver  # noqa: F401  (its threading-layer choice must precede the first thread launch)
+    from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
-    sys.path.insert(0, os.path.join(ROOT, "tools"))
-    import transfer_proto as tp
+    import transfer_proto as tp   # next to this script (its folder is sys.path[0])
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
     st = tp.ProtoStep(model, p, ws)
@@ -204,15 +168,15 @@ def worker_proto(args) -> dict:
     if args.profile:
         from solver import boundary, transfer
 
-        acc = {"sort(par keys)": 0.0, "grid_zero": 0.0, "p2g_unrolled(+stress)": 0.0, "grid_update_3d": 0.0,
+        acc = {"sort_particles": 0.0, "grid_zero": 0.0, "p2g_unrolled(+stress)": 0.0, "grid_update_3d": 0.0,
                "g2p_unrolled(+walls,check,vmax)": 0.0}
         g = model.grid
         tic = time.perf_counter
         for _ in range(args.steps):
             t0 = tic()
-            order, starts, blocks, color_ptr = tp.sort_keys_parallel_driver(p.x, ws.origin, 1.0 / g.dx, ws.shape,
-                                                                            transfer.BLOCK)
-            t1 = tic(); acc["sort(par keys)"] += t1 - t0
+            order, starts, blocks, color_ptr = transfer.sort_particles(p.x, ws.origin, 1.0 / g.dx, ws.shape,
+                                                                       transfer.BLOCK)
+            t1 = tic(); acc["sort_particles"] += t1 - t0
             ws.G.fill(0.0)
             t0 = tic(); acc["grid_zero"] += t0 - t1
             tp.p2g_3d_unrolled(p.x, p.v, p.C, p.mass, p.vol0, p.J, p.material, st.table, order, starts, blocks,
@@ -235,12 +199,12 @@ def worker_pair(args) -> dict:
     import numba
     import taichi as ti
     from solver import explicit
+    from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
     fp = ti.f32 if args.precision == "f32" else ti.f64
     ti.init(arch=ti.cpu, cpu_max_num_threads=args.threads, default_fp=fp, log_level=ti.WARN)
-    sys.path.insert(0, os.path.join(ROOT, "tools"))
-    from taichi_reference import TaichiMPM3D
+    from taichi_reference import TaichiMPM3D   # next to this script (its folder is sys.path[0])
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
     g = model.grid
@@ -289,8 +253,8 @@ def worker_taichi(args) -> dict:
 
     fp = ti.f32 if args.precision == "f32" else ti.f64
     ti.init(arch=ti.cpu, cpu_max_num_threads=args.threads, default_fp=fp, log_level=ti.WARN)
-    sys.path.insert(0, os.path.join(ROOT, "tools"))
-    from taichi_reference import TaichiMPM3D
+    from taichi_reference import TaichiMPM3D   # next to this script (its folder is sys.path[0])
+    from validation.block3d import build_scene, summary
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
     g = model.grid

@@ -38,16 +38,12 @@ other problems keep block-Jacobi.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from numba import njit
 
-import os
-import sys
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from solver import energy_elastic as _el  # noqa: E402
+from solver import energy_elastic as _el
 
 
 @njit(cache=True)
@@ -395,8 +391,8 @@ def main(argv=None) -> int:
 
     import numba
 
-    import bench_implicit as B
     from solver import implicit
+    from validation import dam_break as B
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
     ap.add_argument("--res", type=int, nargs="+", default=[177, 354, 708])
