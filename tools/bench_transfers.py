@@ -143,7 +143,8 @@ def worker_proto(args) -> dict:
     from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
-    import transfer_proto as tp   # next to this script (its folder is sys.path[0])
+    # next to this script: its folder is sys.path[0]
+    import transfer_proto as tp
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
     st = tp.ProtoStep(model, p, ws)
@@ -204,7 +205,8 @@ def worker_pair(args) -> dict:
     numba.set_num_threads(args.threads)
     fp = ti.f32 if args.precision == "f32" else ti.f64
     ti.init(arch=ti.cpu, cpu_max_num_threads=args.threads, default_fp=fp, log_level=ti.WARN)
-    from taichi_reference import TaichiMPM3D   # next to this script (its folder is sys.path[0])
+    # next to this script: its folder is sys.path[0]
+    from taichi_reference import TaichiMPM3D
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
     g = model.grid
@@ -253,7 +255,8 @@ def worker_taichi(args) -> dict:
 
     fp = ti.f32 if args.precision == "f32" else ti.f64
     ti.init(arch=ti.cpu, cpu_max_num_threads=args.threads, default_fp=fp, log_level=ti.WARN)
-    from taichi_reference import TaichiMPM3D   # next to this script (its folder is sys.path[0])
+    # next to this script: its folder is sys.path[0]
+    from taichi_reference import TaichiMPM3D
     from validation.block3d import build_scene, summary
 
     model, p, ws, dt = build_scene(args.precision, args.cells, args.block)
