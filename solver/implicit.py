@@ -159,6 +159,8 @@ class Problem:
         # every particle an inviscid liquid and nothing else: the fused gradient + diagonal kernel and
         # the CG product that reads the stencil as int32 and recomputes ∇w (memory traffic)
         self.liquid_only = (not self.has_solid) and [term.name for term in self.terms] == ["elastic"]
+        # inviscid liquids (other terms allowed): the fused liquid gradient + diagonal pass
+        self.liquid_fast = not self.has_solid and not self.has_visc
         self.idx32 = self.idx.astype(np.int32) if self.liquid_only else np.zeros((0, S), np.int32)
         sample_colliders(model, ws, t)
         self._build_constraints()
@@ -282,16 +284,24 @@ class Problem:
         :func:`solver.energy_elastic.liquid_grad_diag`)."""
         out = self.m[:, None] * (v - self.vstar)
         self._diag = None
-        if hessian and self.liquid_only:
+        if hessian and self.liquid_fast:
+            # inviscid liquids: the elastic gradient, its Hessian cache and diagonal blocks in one pass
             p, d = self.p, self.d
             D = np.zeros((self.m.size, d, d))
             _el.liquid_grad_diag(v, self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt,
                                  *self.sort, out, D, self.c)
             D[:, np.arange(d), np.arange(d)] += self.m[:, None]
             self._diag = D
-            return out
-        self._eval_bulk(v, 2 if hessian else 1)
-        _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+            others = [term for term in self.bulk if term.name != "elastic"]
+            if others:
+                _ig.gather_grad(v, self.idx, self.gw, self._L)
+                self._S.fill(0.0)
+                for term in others:
+                    term.add_stress(self, self._L, 2, self._S)
+                _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+        else:
+            self._eval_bulk(v, 2 if hessian else 1)
+            _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
         for term in self.point_terms:
             term.add_gradient(self, v, out, hessian)
         return out
@@ -322,8 +332,12 @@ class Problem:
 
     def block_diag(self) -> np.ndarray:
         """Node-diagonal d×d blocks of the Hessian (n_act, d, d) at the cached point."""
-        if self._diag is not None:
-            return self._diag.copy()
+        if self._diag is not None:      # inertia + elastic from the fused liquid pass; the other terms here
+            D = self._diag.copy()
+            for term in self.terms:
+                if term.name != "elastic":
+                    term.add_diag(self, D)
+            return D
         d = self.d
         D = np.zeros((self.m.size, d, d))
         D[:, np.arange(d), np.arange(d)] = self.m[:, None]

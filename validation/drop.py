@@ -134,9 +134,15 @@ def fit_frequency(ts, qs, om_guess):
 
 def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=None,
            vfrac: float = NEWTON_VFRAC, newton_tol: float | None = None, newton_rtol: float = 0.5,
-           warm: bool = True):
-    """One run: R = nc cells; returns a dict of results (ω measured / analytic / BE, errors, timings)."""
+           warm: bool = True, surface_fix: str | None = None):
+    """One run: R = nc cells; returns a dict of results (ω measured / analytic / BE, errors, timings).
+
+    surface_fix : the implicit runs' 3D surface Hessian treatment; None: the exact blocks ("none")
+    while the node masses outweigh their negative curvature (k dt² ≤ ρ dx³, where the Newton system
+    stays positive definite), clamped eigenvalues ("clamp") beyond; both minimise the exact area."""
     dx = R_DROP / nc
+    if surface_fix is None:
+        surface_fix = "none" if K * dt * dt <= RHO * dx ** 3 else "clamp"
     n = 2 * nc + 8
     grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
     c = np.full(3, n * dx / 2)
@@ -173,7 +179,7 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
         for i in range(steps):
             if integrator == "implicit":
                 rep = {}
-                p, info = stepf(model, p, dt, t, K, ws=ws, report=rep)
+                p, info = stepf(model, p, dt, t, K, ws=ws, report=rep, surface_fix=surface_fix)
                 newton.append(rep.get("newton", 0))
             else:
                 p, info = stepf(model, p, dt, t, K)
