@@ -60,18 +60,18 @@ def _versions() -> dict:
             "usd": ".".join(map(str, Usd.GetVersion())), "solver": solver.__version__}
 
 
-def _solver_modules(integrator: str, surface_tension: bool = False):
-    """The solver modules the scene's integrator runs: its module (:mod:`solver.surface_advance` for a
-    scene with surface tension) and everything it imports from the ``solver`` package, transitively
-    (so unrelated solver work does not invalidate bakes)."""
+def _solver_modules(integrator: str = "", surface_tension: bool = False):
+    """The solver modules a simulation runs: :mod:`solver.driver` (the one advance, for either
+    integrator, with the step stages the materials need) and everything it imports from the
+    ``solver`` package, transitively (so work on unrelated modules such as tools' references does not
+    invalidate bakes). The arguments are kept for callers; every scene runs the same driver."""
     import importlib
     import inspect
 
     import solver
 
     try:
-        top = importlib.import_module("solver.surface_advance" if surface_tension
-                                      else simulate.INTEGRATOR_MODULES[integrator])
+        top = importlib.import_module("solver.driver")
     except ImportError:
         return [solver]
     seen = {solver.__name__: solver, top.__name__: top}

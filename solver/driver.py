@@ -28,6 +28,8 @@ from . import explicit, implicit, transfer
 from .errors import InputError
 from .state import Model, Particles, StepStats
 from .stepping import copy_into, substeps
+from .surface_law import from_materials
+from .surface_step import SurfaceStage
 
 log = logging.getLogger(__name__)
 
@@ -37,9 +39,6 @@ INTEGRATORS = ("explicit", "implicit")
 def scene_stages(model: Model) -> list:
     """The step stages the model's materials need: surface tension where a material has k > 0 (the
     law of :func:`solver.surface_law.from_materials`)."""
-    from .surface_law import from_materials
-    from .surface_step import SurfaceStage
-
     law = from_materials(model.materials)
     return [] if law is None else [SurfaceStage(law)]
 
