@@ -23,6 +23,12 @@ momentum exactly (for any x*; the centre of mass also keeps Σ m x and makes a u
 group merge with no spurious affine part). Extensive quantities (mass, V⁰) are summed, intensive ones
 (J, F, ...) averaged with mass weights, integer ones (material, ids) taken from the parent.
 
+**Particle fields** (``Particles.fields``, :mod:`solver.fields`) follow without being named here:
+split copies every field to the children; merge applies each field's rule, "mass_average" as
+a_p = a_ref + Σ m_k (a_k − a_ref) / Σ m_k with a_ref the parent row's own value (the mass-weighted
+average, written so that children that all still hold the parent's value give it back bit for bit),
+"parent" keeping the parent row's value. NumPy ``bincount`` over the rows in order: deterministic.
+
 **Massless baseline** (Hyde et al. 2020): surface particles are appended with zero mass and volume
 and simply dropped after G2P. Mass is trivially conserved, but the surface force lands partly on grid
 nodes without mass, where it is discarded: linear and angular momentum are not conserved
@@ -40,6 +46,8 @@ import numpy as np
 from numba import njit
 
 from .errors import InputError
+from .fields import PARENT
+from .fields import spec as fieldspec
 from .state import Particles
 
 CONSERVATIVE = "conservative"
@@ -79,7 +87,8 @@ def split(p: Particles, s: np.ndarray, parent: np.ndarray, dx: float, mode: str 
 
     Returns (q, smap[, extra_q]): the split :class:`Particles` (layout in the module docstring), the
     :class:`SplitMap` for :func:`merge`, and, when ``extra`` is given (name -> (N, ...) intensive
-    per-particle arrays such as temperature), the same arrays extended to the split state by copying.
+    per-particle arrays, e.g. the implicit warm start), the same arrays extended to the split state by
+    copying. ``p.fields`` are copied to the children the same way (always; no need to pass them).
     In massless mode the surface rows have zero mass and V⁰ and copy the parent's other fields.
     """
     if mode not in MODES:
@@ -113,9 +122,33 @@ def split(p: Particles, s: np.ndarray, parent: np.ndarray, dx: float, mode: str 
 
 
 def _gather(p: Particles, idx: np.ndarray) -> Particles:
+    """Rows ``idx`` of every core array and field of ``p`` (copies)."""
     kw = {k: (None if getattr(p, k) is None else np.ascontiguousarray(getattr(p, k)[idx]))
           for k in Particles.ARRAYS}
-    return Particles(**kw)
+    return Particles(**kw, fields={k: np.ascontiguousarray(a[idx]) for k, a in p.fields.items()})
+
+
+def merge_fields(q: Particles, smap: "SplitMap") -> dict:
+    """The fields of the conservative split state ``q`` (N + 2R rows) merged into its N parents by each
+    field's rule (module docstring): name -> (N,) array."""
+    N = smap.n_parent
+    if not q.fields:
+        return {}
+    par = np.concatenate([np.arange(N, dtype=np.int64), smap.parent, smap.parent])
+    m = q.mass
+    msum = None
+    out = {}
+    for name, a in q.fields.items():
+        sp = fieldspec(name)
+        ref = a[:N]
+        if sp.merge == PARENT:
+            out[name] = np.ascontiguousarray(ref.copy())
+            continue
+        if msum is None:
+            msum = np.bincount(par, weights=m, minlength=N)
+        dev = np.bincount(par, weights=m * (a - ref[par]), minlength=N)
+        out[name] = np.ascontiguousarray(ref + dev / msum, np.float64)
+    return out
 
 
 @njit(cache=True)
@@ -192,7 +225,8 @@ def merge(q: Particles, smap: SplitMap, extra: dict | None = None):
 
     Conservative mode: the merge formulas of the module docstring; J and F (when present) and the
     arrays of ``extra`` (name -> (N + 2R, ...) intensive arrays) are mass-weighted averages; material
-    and ids come from the parents. Massless mode: the surface rows are dropped. Returns the merged
+    and ids come from the parents; ``q.fields`` merge by their rules (:func:`merge_fields`). Massless
+    mode: the surface rows are dropped (fields included). Returns the merged
     :class:`Particles` (and the merged ``extra`` dict when given).
     """
     N = smap.n_parent
@@ -229,7 +263,8 @@ def merge(q: Particles, smap: SplitMap, extra: dict | None = None):
         F = np.ascontiguousarray(out_int[:, 1:1 + d * d].reshape(N, d, d))
         c += d * d
     p = Particles(x=out_x, v=out_v, C=out_C, J=np.ascontiguousarray(out_int[:, 0]), mass=out_m,
-                  vol0=out_V, material=q.material[:N].copy(), ids=q.ids[:N].copy(), F=F)
+                  vol0=out_V, material=q.material[:N].copy(), ids=q.ids[:N].copy(), F=F,
+                  fields=merge_fields(q, smap))
     if extra is None:
         return p
     merged = {}

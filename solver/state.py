@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fields as fieldreg
 from .errors import InputError
 
 BOUNDARY_KINDS = {"sticky": 0, "slip": 1, "separate": 2}
@@ -41,6 +42,10 @@ class Particles:
     material : (N,) int32 index into ``Model.materials``
     ids : (N,) int64 persistent particle ids (stable across sorting, emission and export)
     F : (N, d, d) deformation gradient, or None when no material in the scene needs it (solids)
+    fields : name -> (N,) optional per-particle fields registered in :data:`solver.fields.FIELDS`
+        (temperature [K], concentration, phase, surface_tension [N/m], ...); empty by default. Every
+        method below carries them (sorting, copies, joins, checkpoints through :meth:`arrays`), and
+        :mod:`solver.resample` splits and merges them by their spec's merge rule.
     """
 
     x: np.ndarray
@@ -52,8 +57,10 @@ class Particles:
     material: np.ndarray
     ids: np.ndarray
     F: np.ndarray | None = None
+    fields: dict = dataclasses.field(default_factory=dict)
 
     ARRAYS = ("x", "v", "C", "J", "mass", "vol0", "material", "ids", "F")
+    """Names of the core arrays (the fields are not among them)."""
 
     @property
     def n(self) -> int:
@@ -90,28 +97,86 @@ class Particles:
 
     def copy(self) -> "Particles":
         return dataclasses.replace(self, **{k: (None if getattr(self, k) is None else getattr(self, k).copy())
-                                            for k in self.ARRAYS})
+                                            for k in self.ARRAYS},
+                                   fields={k: a.copy() for k, a in self.fields.items()})
+
+    def field(self, name: str) -> np.ndarray | None:
+        """The (N,) array of field ``name``, or None when these particles do not carry it.
+
+        Raises :class:`InputError` for a name that is not registered (:data:`solver.fields.FIELDS`)."""
+        fieldreg.spec(name)
+        return self.fields.get(name)
+
+    def set_field(self, name: str, values) -> np.ndarray:
+        """Set field ``name`` to ``values`` (a number for every particle, or an (N,) array), converted to
+        the field's dtype; returns the stored array. :class:`InputError` for an unregistered name, a
+        wrong length, NaN/inf or a non-integer label."""
+        a = fieldreg.spec(name).coerce(values, self.n)
+        if a is values:
+            a = a.copy()
+        self.fields[name] = a
+        return a
 
     def permute(self, order: np.ndarray) -> None:
-        """Reorder every array in place by ``order`` (N,) int64 (a permutation)."""
+        """Reorder every array (fields included) in place by ``order`` (N,) int64 (a permutation)."""
         for k in self.ARRAYS:
             a = getattr(self, k)
             if a is not None:
                 setattr(self, k, np.ascontiguousarray(a[order]))
+        for k, a in self.fields.items():
+            self.fields[k] = np.ascontiguousarray(a[order])
 
     def concatenate(self, other: "Particles") -> "Particles":
-        """A new state holding ``self`` followed by ``other`` (used by emitters)."""
+        """A new state holding ``self`` followed by ``other`` (used by emitters).
+
+        A field that only one side carries is filled with its default on the other side (an
+        :class:`InputError` when the field has no default and that side has particles)."""
         if (self.F is None) != (other.F is None):
             raise InputError("cannot join particle sets with and without deformation gradients")
         kw = {}
         for k in self.ARRAYS:
             a, b = getattr(self, k), getattr(other, k)
             kw[k] = None if a is None else np.concatenate([a, b])
-        return Particles(**kw)
+        fields = {}
+        for name in sorted(set(self.fields) | set(other.fields)):
+            sp = fieldreg.spec(name)
+            parts = []
+            for side in (self, other):
+                a = side.fields.get(name)
+                if a is None:
+                    if side.n and sp.default is None:
+                        raise InputError(f"cannot join particle sets: field '{name}' [{sp.unit}] has no default "
+                                         f"and {side.n} particle(s) lack it; set it on every particle set "
+                                         "(every emitter) or on none")
+                    a = sp.full(side.n) if side.n else np.zeros(0, sp.dtype)
+                parts.append(a)
+            fields[name] = np.concatenate(parts).astype(sp.dtype, copy=False)
+        return Particles(**kw, fields=fields)
 
     def arrays(self) -> dict:
-        """Name -> array for every array present (for checkpoints)."""
-        return {k: getattr(self, k) for k in self.ARRAYS if getattr(self, k) is not None}
+        """Name -> array for every array present (for checkpoints): the core arrays, then the fields
+        under their own names in sorted order (so a checkpoint's contents do not depend on the order
+        fields were added in)."""
+        out = {k: getattr(self, k) for k in self.ARRAYS if getattr(self, k) is not None}
+        for k in sorted(self.fields):
+            out[k] = self.fields[k]
+        return out
+
+    @classmethod
+    def from_arrays(cls, a: dict, extra=()) -> "Particles":
+        """Inverse of :meth:`arrays`: core arrays by name, every other entry a registered field.
+
+        ``extra``: names in ``a`` that are neither (e.g. a checkpoint's ``frame``, ``time``,
+        ``next_id``) and are skipped. Raises :class:`InputError` naming an unknown entry."""
+        core = {k: a[k] for k in cls.ARRAYS if k in a}
+        missing = [k for k in cls.ARRAYS if k != "F" and k not in core]
+        if missing:
+            raise InputError(f"particle arrays {missing} are missing (have {sorted(a)})")
+        fields = {}
+        for k in sorted(set(a) - set(cls.ARRAYS) - set(extra)):
+            fieldreg.spec(k)
+            fields[k] = np.asarray(a[k])
+        return cls(**core, fields=fields)
 
     def validate(self, grid: "GridSpec | None" = None) -> None:
         """Raise :class:`InputError` on inconsistent shapes, NaN/inf, or particles outside ``grid``."""
@@ -124,12 +189,25 @@ class Particles:
             a = getattr(self, k)
             if a.shape != s:
                 raise InputError(f"particle array '{k}' has shape {a.shape}, expected {s}")
+        for name, a in self.fields.items():
+            sp = fieldreg.spec(name)
+            if not isinstance(a, np.ndarray) or a.shape != (n,):
+                raise InputError(f"particle field '{name}' has shape {np.shape(a)}, expected ({n},)")
+            if a.dtype != sp.dtype:
+                raise InputError(f"particle field '{name}' has dtype {a.dtype}, expected {np.dtype(sp.dtype)} "
+                                 "(use Particles.set_field)")
         for k in ("x", "v", "C", "J", "mass", "vol0") + (("F",) if self.F is not None else ()):
             a = getattr(self, k)
             bad = ~np.isfinite(a.reshape(n, -1)).all(axis=1) if n else np.zeros(0, bool)
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 raise InputError(f"particle '{k}' is not finite for {int(bad.sum())} particle(s), "
+                                 f"first id {int(self.ids[i])}: {a[i]}")
+        for name, a in self.fields.items():
+            if a.dtype.kind == "f" and n and not np.isfinite(a).all():
+                bad = ~np.isfinite(a)
+                i = int(np.flatnonzero(bad)[0])
+                raise InputError(f"particle field '{name}' is not finite for {int(bad.sum())} particle(s), "
                                  f"first id {int(self.ids[i])}: {a[i]}")
         if n and (self.mass <= 0).any():
             i = int(np.flatnonzero(self.mass <= 0)[0])
