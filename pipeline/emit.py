@@ -15,12 +15,20 @@ gets ``vol0 = s**3`` and ``mass = density * vol0``.
 ``fill`` emitters create their particles once, at the first frame. ``inflow`` emitters keep their
 volume full over ``[start_frame, end_frame]``: at every frame, template samples farther than
 ``0.75 s`` from any existing particle are added with the emitter's velocity (see :func:`inflow`).
+
+Particle fields (:mod:`solver.fields`): an emitter's ``temperature`` [K], ``concentration`` [1] and
+``surface_tension`` [N/m] become fields of its particles only when some emitter of the scene sets
+them (a scene that sets none has no fields: the same checkpoints as before fields existed). Once one
+emitter sets a field, every emitter's particles carry it: its own value, else the field's default
+(temperature 293.15 K, concentration 0) or, for ``surface_tension``, its material's value
+(:func:`emitter_fields`).
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from solver.fields import spec as field_spec
 from solver.state import Particles
 
 from . import vdb as vdbio
@@ -79,12 +87,46 @@ def sample_trilinear(sdf: np.ndarray, origin, spacing: float, x: np.ndarray) -> 
     return map_coordinates(sdf, idx, order=1, mode="constant", cval=1.0e30)
 
 
+EMITTER_FIELDS = ("temperature", "concentration", "surface_tension")
+"""Emitter attributes (``MeshDesc.attrs`` keys, None = not set) that become particle fields."""
+
+
+def scene_field_names(emitters) -> tuple:
+    """The fields the scene's particles carry: those of :data:`EMITTER_FIELDS` that at least one of
+    ``emitters`` (:class:`pipeline.geometry.MeshDesc`, emitter role) sets."""
+    return tuple(k for k in EMITTER_FIELDS if any(e.attrs.get(k) is not None for e in emitters))
+
+
+def emitter_fields(scene, emitters, mesh) -> dict:
+    """name -> value of the particle fields for the particles of emitter ``mesh``.
+
+    scene : :class:`pipeline.scene.Scene` (materials); emitters : every emitter mesh of the scene
+    (decides which fields exist, :func:`scene_field_names`); mesh : one of them. A field ``mesh`` does
+    not set gets the field's default, or for ``surface_tension`` the value of the emitter's material
+    [N/m]. Empty when no emitter sets any field."""
+    out = {}
+    for k in scene_field_names(emitters):
+        v = mesh.attrs.get(k)
+        if v is None:
+            if k == "surface_tension":
+                mat = mesh.attrs.get("material") or scene.material[0].name
+                v = next(m.surface_tension for m in scene.material if m.name == mat)
+            else:
+                v = field_spec(k).default
+        out[k] = float(v)
+    return out
+
+
 def make_particles(x: np.ndarray, spacing: float, density: float, material: int, velocity, first_id: int,
-                   with_F: bool = False) -> Particles:
+                   with_F: bool = False, fields: dict | None = None) -> Particles:
     """Particles at ``x`` (N, 3) with ``vol0 = spacing**3`` and the given velocity [m/s]; ``with_F``
-    gives them a deformation gradient (scenes with a solid material)."""
-    return Particles.create(x, density, material=material, v=np.asarray(velocity, float), first_id=first_id,
-                            vol0=spacing ** 3, with_F=with_F)
+    gives them a deformation gradient (scenes with a solid material); ``fields``: name -> one value
+    for every particle (:func:`emitter_fields`)."""
+    p = Particles.create(x, density, material=material, v=np.asarray(velocity, float), first_id=first_id,
+                         vol0=spacing ** 3, with_F=with_F)
+    for k in sorted(fields or {}):
+        p.set_field(k, fields[k])
+    return p
 
 
 def empty_particles(with_F: bool = False) -> Particles:
@@ -92,9 +134,11 @@ def empty_particles(with_F: bool = False) -> Particles:
 
 
 def inflow(state: Particles, template: np.ndarray, spacing: float, density: float, material: int,
-           velocity, first_id: int) -> Particles:
-    """Template points (M, 3) not within ``0.75 spacing`` of a particle of ``state``, as new particles."""
+           velocity, first_id: int, fields: dict | None = None) -> Particles:
+    """Template points (M, 3) not within ``0.75 spacing`` of a particle of ``state``, as new particles
+    (with the emitter's ``fields``, see :func:`make_particles`)."""
     if state.n:
         d, _ = cKDTree(state.x).query(template, k=1, distance_upper_bound=0.75 * spacing)
         template = template[~np.isfinite(d)]
-    return make_particles(template, spacing, density, material, velocity, first_id, with_F=state.F is not None)
+    return make_particles(template, spacing, density, material, velocity, first_id, with_F=state.F is not None,
+                          fields=fields)

@@ -126,7 +126,8 @@ class MaterialConfig:
     k [N/m] of a liquid's free surface (0: none; a scene with k > 0 runs the surface-tension step),
     varying as k + surface_tension_gradient · x + surface_tension_rate · t (x [m] world position,
     t [s] since the first frame; gradient [N/m²], 3 numbers or empty; rate [N/(m s)]): a linear law
-    for Marangoni flow and look development."""
+    for Marangoni flow and look development. The TOML key ``surface_tension`` may also be a table
+    ``{ value = 0.07, gradient = [0, 0, -0.5], rate = 0 }`` (:func:`_material_surface_tension`)."""
 
     name: str = "water"
     density: float = 1000.0
@@ -140,8 +141,12 @@ class MaterialConfig:
 
 
 def surface_tension(scene: "Scene") -> float:
-    """The scene's largest base surface tension coefficient k [N/m] (0: the scene has none)."""
-    return max((m.surface_tension for m in scene.material), default=0.0)
+    """The scene's largest base surface tension coefficient k [N/m] (0: the scene has none): over the
+    materials and the scene file's per-emitter ``surface_tension`` overrides (USD emitter prims'
+    ``marangoni:surfaceTension`` are known only after the import stage)."""
+    ks = [m.surface_tension for m in scene.material] + [e.surface_tension for e in scene.emitter
+                                                        if e.surface_tension is not None]
+    return max(ks, default=0.0)
 
 
 def surface_tension_law(scene: "Scene"):
@@ -166,8 +171,11 @@ class ShapeConfig:
     6 numbers ``[x0, y0, z0, x1, y1, z1]``), ``obj`` (file) or ``usd`` + ``prim``.
 
     OBJ files carry no units: ``up_axis`` ("Y" default, as DCC exporters write) and ``meters_per_unit``
-    (1.0) say how to read them. Emitter keys: material, velocity [m/s], temperature [K], mode
-    ("fill" | "inflow"), start_frame/end_frame (inflow, 0 = scene range). Collider keys: boundary,
+    (1.0) say how to read them. Emitter keys: material, velocity [m/s], mode ("fill" | "inflow"),
+    start_frame/end_frame (inflow, 0 = scene range), and the particle fields temperature [K],
+    concentration [1] and surface_tension [N/m] (this emitter's coefficient, replacing its material's):
+    None = not set; a field exists in a scene only when some emitter sets it
+    (:func:`pipeline.emit.emitter_fields`). Collider keys: boundary,
     friction, contact_angle [deg], thickness [m] (a single-sided mesh's slab, 0 = 2 grid cells; set on
     an open mesh it forces the shell reading). ``strict`` refuses a mesh that is not closed instead of
     repairing it (``bake --strict`` sets it on every entry).
@@ -183,7 +191,9 @@ class ShapeConfig:
     translate: tuple = (0.0, 0.0, 0.0)
     material: str = ""
     velocity: tuple = (0.0, 0.0, 0.0)
-    temperature: float = 293.15
+    temperature: float | None = None
+    concentration: float | None = None
+    surface_tension: float | None = None
     mode: str = "fill"
     start_frame: int = 0
     end_frame: int = 0
@@ -289,9 +299,11 @@ _ARRAY_TABLES = {"material": MaterialConfig, "emitter": ShapeConfig, "collider":
 
 
 def to_dict(obj):
-    """Plain JSON-able structure (dicts, lists, numbers, strings) of a config dataclass or tuple."""
+    """Plain JSON-able structure (dicts, lists, numbers, strings) of a config dataclass or tuple.
+    Optional keys that are not set (None) are left out, as in the TOML they came from."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if getattr(obj, f.name) is not None}
     if isinstance(obj, (tuple, list)):
         return [to_dict(v) for v in obj]
     return obj
@@ -349,8 +361,47 @@ def _build(cls, table, where: str, file: str):
             raise SceneError(f"{file}: unknown key '{dotted}' (known keys in [{where}]: {known})")
         f = fields[key]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if default is None:  # an optional number (None = not set)
+            default = 0.0
         kw[key] = _convert(value, default, f"{file}: {dotted}")
     return cls(**kw)
+
+
+SURFACE_TENSION_TABLE = {"value": "surface_tension", "gradient": "surface_tension_gradient",
+                         "rate": "surface_tension_rate"}
+"""Keys of the table form of a material's ``surface_tension`` -> the MaterialConfig fields they set."""
+
+
+def _material_surface_tension(table, where: str, file: str):
+    """A [[material]] TOML table with ``surface_tension = { value, gradient, rate }`` rewritten to the
+    flat keys (``surface_tension``, ``surface_tension_gradient``, ``surface_tension_rate``); any other
+    table is returned unchanged. Errors name the file, the dotted key and the fix."""
+    if not isinstance(table, dict) or not isinstance(table.get("surface_tension"), dict):
+        return table
+    st = table["surface_tension"]
+    key = f"{where}.surface_tension"
+    example = "surface_tension = { value = 0.07, gradient = [0, 0, -0.5], rate = 0 }"
+    unknown = sorted(set(st) - set(SURFACE_TENSION_TABLE))
+    if unknown:
+        raise SceneError(f"{file}: unknown key '{key}.{unknown[0]}' (the surface_tension table takes "
+                         f"{', '.join(SURFACE_TENSION_TABLE)}); write e.g. {example}")
+    both = [k for k in ("surface_tension_gradient", "surface_tension_rate") if k in table]
+    if both:
+        raise SceneError(f"{file}: {where}: '{both[0]}' and the table form of 'surface_tension' both set the "
+                         f"law; give it once, e.g. {example}")
+    if "value" not in st:
+        raise SceneError(f"{file}: {key}: the table needs 'value' (the coefficient k [N/m] at x = 0, t = 0); "
+                         f"write e.g. {example}")
+    v = st["value"]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SceneError(f"{file}: {key}.value: expected a number [N/m], got {_type_name(v)} {v!r}")
+    if not (math.isfinite(v) and v >= 0):
+        raise SceneError(f"{file}: {key}.value must be a finite number >= 0 N/m (0 = no surface tension), got "
+                         f"{v}; e.g. water is 0.072")
+    out = {k: val for k, val in table.items() if k != "surface_tension"}
+    for k, val in st.items():
+        out[SURFACE_TENSION_TABLE[k]] = val
+    return out
 
 
 def _vec(values, n, where, file, allow_empty=True):
@@ -375,6 +426,8 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene
             if not isinstance(value, list):
                 raise SceneError(f"{file}: '{key}' must be an array of tables ([[{key}]]), "
                                  f"got {_type_name(value)}")
+            if key == "material":
+                value = [_material_surface_tension(v, f"{key}[{i}]", file) for i, v in enumerate(value)]
             kw[key] = tuple(_build(_ARRAY_TABLES[key], v, f"{key}[{i}]", file) for i, v in enumerate(value))
         else:
             cls = typing.get_type_hints(Scene)[key]
@@ -594,6 +647,16 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
                          f"single-sided mesh), got {s.thickness}")
     if emitter and s.thickness:
         raise SceneError(f"{file}: {where}.thickness is for colliders (an emitter fills what it encloses)")
+    for k, ok, rule in (("temperature", lambda v: v > 0, "> 0 K"), ("concentration", lambda v: v >= 0, ">= 0"),
+                        ("surface_tension", lambda v: v >= 0, ">= 0 N/m")):
+        v = getattr(s, k)
+        if v is None:
+            continue
+        if not emitter:
+            raise SceneError(f"{file}: {where}.{k} is for emitters (it sets a particle field of the liquid "
+                             "they emit); remove it from the collider")
+        if not (math.isfinite(v) and ok(v)):
+            raise SceneError(f"{file}: {where}.{k} must be a finite number {rule}, got {v}")
     if not 0 <= s.contact_angle <= 180:
         raise SceneError(f"{file}: {where}.contact_angle must be in [0, 180] degrees, got {s.contact_angle}")
     name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else

@@ -1,8 +1,9 @@
 """The simulate stage: frame-by-frame advance with per-frame checkpoints of the complete solver state.
 
 Frame ``f`` shows the state at time ``t(f) = (f - first) / fps`` [s]; the first frame is the emitted
-state. ``state.<f>.npz`` (checkpoint) holds every particle array (``solver.state.Particles.arrays``)
-plus ``frame``, ``time`` and ``next_id``: loading it and advancing gives the same bits as an
+state. ``state.<f>.npz`` (checkpoint) holds every particle array (``solver.state.Particles.arrays``: the
+core arrays and the particle fields, e.g. ``temperature``, under their own names) plus ``frame``,
+``time`` and ``next_id``: loading it and advancing gives the same bits as an
 uninterrupted run (the solver is deterministic for a given input state). Each checkpoint is written
 atomically and listed in the stage manifest with its sha256 only afterwards; it is verified against
 that checksum before it is loaded, and a mismatch stops the bake (:class:`pipeline.errors.CacheError`).
@@ -146,7 +147,13 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
         raise SceneError(f"{scene.source}: {exc}") from None
 
 
+CHECKPOINT_META = ("frame", "time", "next_id")
+"""Checkpoint entries beyond the particle arrays (no particle field may take these names)."""
+
+
 def state_arrays(p: Particles, frame: int, t: float, next_id: int) -> dict:
+    """Checkpoint contents: name -> array for every particle array and field, plus ``frame``, ``time``
+    [s] and ``next_id`` (a scene without particle fields gives exactly the entries it always had)."""
     a = dict(p.arrays())
     a["frame"] = np.array(frame, np.int64)
     a["time"] = np.array(t, np.float64)
@@ -154,9 +161,19 @@ def state_arrays(p: Particles, frame: int, t: float, next_id: int) -> dict:
     return a
 
 
-def particles_from(a: dict) -> tuple:
-    """(Particles, frame, time, next_id) from checkpoint arrays."""
-    p = Particles(**{k: a[k] for k in Particles.ARRAYS if k in a})
+def particles_from(a: dict, where: str = "checkpoint") -> tuple:
+    """(Particles, frame, time, next_id) from checkpoint arrays; every entry that is not a core array
+    or ``frame``/``time``/``next_id`` is a particle field (:class:`CacheError` naming ``where`` when it
+    is not a registered field or has the wrong length)."""
+    try:
+        p = Particles.from_arrays(a, extra=CHECKPOINT_META)
+        n = p.n
+        for k, v in p.fields.items():
+            if v.shape != (n,):
+                raise InputError(f"particle field '{k}' has shape {v.shape}, expected ({n},)")
+    except InputError as exc:
+        raise CacheError(f"{where}: {exc}. It was written by another build of Marangoni (one that registers "
+                         "other particle fields) or is damaged; re-simulate with '--force simulate'") from None
     return p, int(a["frame"]), float(a["time"]), int(a["next_id"])
 
 
@@ -173,13 +190,17 @@ def load_checkpoint_file(path: str, sha256: str, frame: int) -> tuple:
     """Load the checkpoint at ``path`` only if its content hashes to ``sha256``."""
     hint = (f"Re-simulate from the frame before it with '--frames {frame}-END --resim', or start over "
             "with '--force simulate'")
-    return particles_from(load_npz_verified(path, sha256, f"checkpoint of frame {frame}", hint))
+    return particles_from(load_npz_verified(path, sha256, f"checkpoint of frame {frame}", hint),
+                          f"{path} (checkpoint of frame {frame})")
 
 
 class Inflow:
-    """Inflow emitters (templates from the emit stage) added at the end of every frame in range."""
+    """Inflow emitters (templates from the emit stage) added at the end of every frame in range.
 
-    def __init__(self, emit_dir: str, scene: Scene):
+    Their particles get the emitter's particle fields (:func:`pipeline.emit.emitter_fields`, from the
+    emitter of the same name in ``desc``; an ``emit.json`` entry's own ``fields`` win when present)."""
+
+    def __init__(self, emit_dir: str, scene: Scene, desc: SceneDesc | None = None):
         with open(f"{emit_dir}/emit.json") as f:
             self.entries = json.load(f)["inflow"]
         self.templates = {}
@@ -187,13 +208,21 @@ class Inflow:
             with np.load(f"{emit_dir}/inflow.npz") as z:
                 self.templates = {k: z[k] for k in z.files}
         self.scene = scene
+        self.fields = {}
+        if desc is not None:
+            emitters = desc.emitters
+            by_name = {m.name: m for m in emitters}
+            for e in self.entries:
+                m = by_name.get(e.get("name"))
+                self.fields[e["key"]] = (e["fields"] if "fields" in e else
+                                         emitlib.emitter_fields(scene, emitters, m) if m is not None else {})
 
     def add(self, p: Particles, frame: int, next_id: int) -> tuple:
         for e in self.entries:
             if not e["start"] <= frame <= (e["end"] or self.scene.frames.end):
                 continue
             new = emitlib.inflow(p, self.templates[e["key"]], e["spacing"], e["density"], e["material"],
-                                 e["velocity"], next_id)
+                                 e["velocity"], next_id, fields=self.fields.get(e["key"]))
             if new.n:
                 p = p.concatenate(new)
                 next_id += new.n
@@ -221,11 +250,11 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         return []
     advance = get_advance(scene.scene.integrator, surface_tension_law(scene) if surface_tension(scene) > 0 else 0.0)
     colliders = ColliderSet(vox_dir, desc, fps, first)
-    inflow = Inflow(emit_dir, scene)
+    inflow = Inflow(emit_dir, scene, desc)
     if done < first:
         with np.load(f"{emit_dir}/particles.npz") as z:
             a = {k: z[k] for k in z.files}
-        p, _, _, next_id = particles_from(a)
+        p, _, _, next_id = particles_from(a, f"{emit_dir}/particles.npz")
         p, next_id = inflow.add(p, first, next_id)
         _save(sd, p, first, 0.0, next_id)
         done = first

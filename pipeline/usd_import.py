@@ -7,8 +7,10 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
   ``marangoni:friction`` (float), ``marangoni:contactAngle`` (float, degrees);
 * an **emitter** is a ``UsdGeom.Mesh`` with bool ``marangoni:emitter = true``; optional
   ``marangoni:material`` (token), ``marangoni:velocity`` (float3, stage units per second, world axes),
-  ``marangoni:temperature`` (float, K), ``marangoni:mode`` (token fill/inflow),
-  ``marangoni:startFrame``, ``marangoni:endFrame``;
+  ``marangoni:mode`` (token fill/inflow), ``marangoni:startFrame``, ``marangoni:endFrame``, and the
+  particle fields ``marangoni:temperature`` (float, K), ``marangoni:concentration`` (float, 1) and
+  ``marangoni:surfaceTension`` (float, N/m: this emitter's coefficient, replacing its material's);
+  a field that is not authored is not set (``attrs[key] = None``, see :mod:`pipeline.emit`);
 * ``metersPerUnit`` (fallback 0.01) and ``upAxis`` (fallback Y) are honoured: everything comes out in
   metres, Z up; world transforms come from ``UsdGeom.XformCache``; instance proxies are traversed;
   n-gons are fan-triangulated, ``holeIndices`` skipped, ``orientation = leftHanded`` flips the winding;
@@ -262,7 +264,7 @@ def _instancer(prim, path, role, frames, codes, conv, up, mpu, overrides) -> lis
             for key, val in _attrs(prim, r, where, up, mpu).items():
                 if prim.HasAttribute(ATTR_PREFIX + _USD_NAMES.get(key, key)):
                     md.attrs[key] = val
-            md.attrs.update(overrides)
+            _apply_overrides(md.attrs, overrides)
             mesh_w = np.array(UsdGeom.XformCache(t0).GetLocalToWorldTransform(p), dtype=np.float64).reshape(4, 4)
             rel = mesh_w @ np.linalg.inv(root_w)  # mesh -> prototype root (its own xform is in the instances')
             label = f"{name}/{p.GetPath().pathString[len(root.GetPath().pathString):].strip('/') or root.GetName()}"
@@ -281,7 +283,8 @@ def _instancer(prim, path, role, frames, codes, conv, up, mpu, overrides) -> lis
     return out
 
 
-_USD_NAMES = {"contact_angle": "contactAngle", "start_frame": "startFrame", "end_frame": "endFrame"}
+_USD_NAMES = {"contact_angle": "contactAngle", "start_frame": "startFrame", "end_frame": "endFrame",
+              "surface_tension": "surfaceTension"}
 
 
 def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> MeshDesc:
@@ -309,7 +312,7 @@ def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> 
     if len(mats) > 1 and np.allclose(mats, mats[0], rtol=0, atol=1e-12):
         mats, fr = mats[:1], fr[:1]
     attrs = _attrs(prim, role, where, up, mpu)
-    attrs.update(overrides)
+    _apply_overrides(attrs, overrides)
     return MeshDesc(name=name, source=path, role=role, points=points, triangles=tris, frames=fr,
                     matrices=mats, attrs=attrs)
 
@@ -332,13 +335,34 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         vel = _get(prim, "velocity", None)
         attrs = {"material": str(_get(prim, "material", "") or ""),
                  "velocity": [0.0, 0.0, 0.0] if vel is None else convert_vector(list(vel), up, mpu).tolist(),
-                 "temperature": float(_get(prim, "temperature", 293.15)),
                  "mode": str(_get(prim, "mode", "fill")),
                  "start_frame": int(_get(prim, "startFrame", 0) or 0),
                  "end_frame": int(_get(prim, "endFrame", 0) or 0)}
         if attrs["mode"] not in ("fill", "inflow"):
             raise AssetError(f"{where}: marangoni:mode must be fill or inflow, got {attrs['mode']!r}")
+        for key, rule, ok in EMITTER_FIELD_ATTRS:
+            v = _get(prim, _USD_NAMES.get(key, key), None)
+            if v is not None:
+                try:
+                    v = float(v)
+                except (TypeError, ValueError):
+                    raise AssetError(f"{where}: marangoni:{_USD_NAMES.get(key, key)} must be a float, got {v!r}; "
+                                     "author it as 'float' or 'double'") from None
+                if not (np.isfinite(v) and ok(v)):
+                    raise AssetError(f"{where}: marangoni:{_USD_NAMES.get(key, key)} must be a finite number "
+                                     f"{rule}, got {v}; fix the attribute")
+            attrs[key] = v
     return attrs
+
+
+EMITTER_FIELD_ATTRS = (("temperature", "> 0 K", lambda v: v > 0), ("concentration", ">= 0", lambda v: v >= 0),
+                       ("surface_tension", ">= 0 N/m", lambda v: v >= 0))
+"""Emitter attributes that become particle fields: (attrs key, rule for messages, check)."""
+
+
+def _apply_overrides(attrs: dict, overrides: dict) -> None:
+    """Scene-file entry values replace the prim's, except those the entry leaves unset (None)."""
+    attrs.update({k: v for k, v in overrides.items() if v is not None})
 
 
 def domain_prims(path: str) -> list:
