@@ -501,3 +501,41 @@ def test_fill_emitter_temperature_reaches_checkpoints_and_usd(tmp_path):
     stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
     pts = UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles"))
     assert np.all(np.asarray(UsdGeom.PrimvarsAPI(pts).GetPrimvar("temperature").Get(1003)) == np.float32(310.0))
+
+
+def test_fields_keep_their_particles_through_the_surface_tension_step_and_resim(tmp_path):
+    """Two emitters at 300 K and 350 K in a surface-tension drop (implicit integrator: sorting, split and
+    merge every step): each particle keeps its emitter's temperature frame after frame (checked by id),
+    and --resim reproduces the checkpoints bit for bit. Inflow emitters filled once at the first frame
+    (start_frame = end_frame) carry their fields through pipeline/simulate.py alone."""
+    from pipeline import cli
+    from test_pipeline_surface_tension import drop_scene
+
+    path = drop_scene(str(tmp_path))
+    one = 'mode = "inflow"\nstart_frame = 1001\nend_frame = 1001\n'
+    with open(path) as f:
+        text = f.read()
+    text = text.replace('[[emitter]]\nname = "cube"\nbox = [0.156, 0.156, 0.156, 0.344, 0.344, 0.344]\n',
+                        '[[emitter]]\nname = "cold"\nbox = [0.156, 0.156, 0.156, 0.25, 0.344, 0.344]\n'
+                        f'temperature = 300.0\n{one}'
+                        '[[emitter]]\nname = "hot"\nbox = [0.25, 0.156, 0.156, 0.344, 0.344, 0.344]\n'
+                        f'temperature = 350.0\n{one}')
+    assert text.count("temperature") == 2
+    with open(path, "w") as f:
+        f.write(text)
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", path, "--cache", cache, "-q", "--threads", "1"]) == 0
+    cps = _checkpoints(cache)
+    first = cps[1001]
+    T_of = dict(zip(first["ids"].tolist(), first["temperature"].tolist()))
+    assert sorted(set(T_of.values())) == [300.0, 350.0]
+    hot_x = first["x"][first["temperature"] == 350.0][:, 0]
+    assert hot_x.min() > 0.25 - 0.02          # the hot particles are the +x half's
+    for f in (1002, 1003):
+        a = cps[f]
+        assert np.array_equal(a["temperature"], np.array([T_of[i] for i in a["ids"].tolist()])), f
+        assert not np.array_equal(a["x"], first["x"])    # the particles moved (and were re-sorted)
+    ref = {f: dict(a) for f, a in cps.items()}
+    assert cli.main(["bake", path, "--cache", cache, "--frames", "1002-1003", "--resim", "-q", "--threads", "1"]) == 0
+    again = _checkpoints(cache)
+    assert all(np.array_equal(again[f][k], ref[f][k]) for f in ref for k in ref[f])
