@@ -656,7 +656,9 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
             raise SceneError(f"{file}: {where}.{k} is for emitters (it sets a particle field of the liquid "
                              "they emit); remove it from the collider")
         if not (math.isfinite(v) and ok(v)):
-            raise SceneError(f"{file}: {where}.{k} must be a finite number {rule}, got {v}")
+            raise SceneError(f"{file}: {where}.{k} must be a finite number {rule}, got {v}; fix the value, or "
+                             "leave the key out (the particles then carry no such field, unless another "
+                             "emitter sets it: see docs/scene-format.md, Particle fields)")
     if not 0 <= s.contact_angle <= 180:
         raise SceneError(f"{file}: {where}.contact_angle must be in [0, 180] degrees, got {s.contact_angle}")
     name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else

@@ -477,30 +477,49 @@ def test_kill_and_resume_gives_the_same_checkpoints_with_the_field(tmp_path):
 
 
 def _stages_emit_wires_fields() -> bool:
+    """True once pipeline/stages.run_emit and pipeline/assets._entry_attrs (not this branch's files)
+    pass the emitter fields on (the change is in issue 10's report)."""
     import inspect
 
-    from pipeline import stages
+    from pipeline import assets, stages
 
-    return "emitter_fields" in inspect.getsource(stages.run_emit)
+    return ("emitter_fields" in inspect.getsource(stages.run_emit)
+            and "surface_tension" in inspect.getsource(assets._entry_attrs))
 
 
 @pytest.mark.skipif(not _stages_emit_wires_fields(),
-                    reason="pipeline/stages.run_emit does not pass emit.emitter_fields to make_particles yet "
-                           "(issue 10: the one-line change is in the fields branch's report)")
-def test_fill_emitter_temperature_reaches_checkpoints_and_usd(tmp_path):
+                    reason="pipeline/stages.run_emit / assets._entry_attrs do not pass the emitter fields yet "
+                           "(issue 10: the two-line change is in the fields branch's report)")
+def test_fill_emitters_fields_reach_checkpoints_and_usd(tmp_path):
+    """Fill emitters: 'block' sets temperature = 310 K, 'drop' surface_tension = 0.02 N/m. Every
+    particle carries both fields; 'drop' gets the default 293.15 K, 'block' its material's 0 N/m."""
     from pxr import Usd, UsdGeom
 
     from pipeline import cli
 
-    scene = _scene(str(tmp_path), frames="1001-1003", emitter="temperature = 310.0")
+    scene = _scene(str(tmp_path), frames="1001-1003",
+                   emitter='temperature = 310.0\n[[emitter]]\nname = "drop"\nbox = [0.26, 0.26, 0.1, 0.3, 0.3, 0.14]\n'
+                           'surface_tension = 0.02')
     cache = str(tmp_path / "cache")
     assert cli.main(["bake", scene, "--cache", cache, "-q", "--threads", "1"]) == 0
     cps = _checkpoints(cache)
-    assert all(np.all(a["temperature"] == 310.0) and len(a["temperature"]) == len(a["ids"]) > 100
-               for a in cps.values())
+    first = cps[1001]
+    block = first["x"][:, 0] < 0.24
+    assert 100 < block.sum() < len(block)
+    assert np.array_equal(first["temperature"], np.where(block, 310.0, 293.15))
+    assert np.array_equal(first["surface_tension"], np.where(block, 0.0, 0.02))
+    T = dict(zip(first["ids"].tolist(), first["temperature"].tolist()))
+    for a in cps.values():
+        assert np.array_equal(a["temperature"], [T[i] for i in a["ids"].tolist()])
     stage = Usd.Stage.Open(os.path.join(cache, "tiny.usda"))
     pts = UsdGeom.Points(stage.GetPrimAtPath("/fluid/particles"))
-    assert np.all(np.asarray(UsdGeom.PrimvarsAPI(pts).GetPrimvar("temperature").Get(1003)) == np.float32(310.0))
+    api = UsdGeom.PrimvarsAPI(pts)
+    ids = np.asarray(pts.GetIdsAttr().Get(1003))
+    order = np.argsort(cps[1003]["ids"])
+    assert np.array_equal(ids, cps[1003]["ids"][order])
+    for name in ("temperature", "surface_tension"):
+        np.testing.assert_array_equal(np.asarray(api.GetPrimvar(name).Get(1003)),
+                                      cps[1003][name][order].astype(np.float32))
 
 
 def test_fields_keep_their_particles_through_the_surface_tension_step_and_resim(tmp_path):
