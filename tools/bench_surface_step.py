@@ -18,12 +18,10 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "tools"))
-sys.path.insert(0, ROOT)
 
 import numba  # noqa: E402
 
-import report_surface_tension as rep  # noqa: E402
+from validation import drop as rep  # noqa: E402
 
 
 def main():
