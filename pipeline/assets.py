@@ -26,6 +26,7 @@ def _entry_attrs(e, role: str, scene: Scene) -> dict:
             a["thickness"] = e.thickness
         return a
     return {"material": e.material, "velocity": list(e.velocity), "temperature": e.temperature,
+            "concentration": e.concentration, "surface_tension": e.surface_tension,
             "mode": e.mode, "start_frame": e.start_frame, "end_frame": e.end_frame}
 
 

@@ -237,7 +237,7 @@ def convert_value(raw: str, default, key: str, where: str):
         if raw.lower() not in ("true", "false"):
             raise bad("true or false", "true,false")
         return raw.lower() == "true"
-    if isinstance(default, float):
+    if isinstance(default, float) or default is None:   # None: an optional number (emitter fields)
         try:
             v = float(raw)
         except ValueError:

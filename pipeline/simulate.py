@@ -13,7 +13,6 @@ with the frame's translation velocity, box walls, gravity, materials.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import time
@@ -28,31 +27,27 @@ from . import vdb as vdbio
 from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
 from .geometry import SceneDesc
-from .scene import Scene, surface_tension, surface_tension_law
+from .scene import Scene
 from .voxelize import collider_velocity, crop_box, dense_sdf
 
 log = logging.getLogger(__name__)
-
-INTEGRATOR_MODULES = {"explicit": "solver.explicit", "implicit": "solver.implicit"}
 
 
 def checkpoint_name(frame: int) -> str:
     return f"state.{frame:04d}.npz"
 
 
-def get_advance(name: str, k=0.0):
-    """``advance(model, particles, t0, t1, nthreads)`` of the scene's integrator; with a surface
-    tension k > 0 [N/m] (or a :class:`solver.surface_law.SurfaceTensionLaw`),
-    :func:`solver.surface_advance.advance` with that integrator."""
-    if not isinstance(k, (int, float)) or k > 0:
-        import functools
-        from solver import surface_advance
-        return functools.partial(surface_advance.advance, k=k, integrator=name)
-    try:
-        return importlib.import_module(INTEGRATOR_MODULES[name]).advance
-    except (ImportError, AttributeError):
-        raise SceneError(f"scene.integrator = {name!r} is not available in this build (module "
-                         f"{INTEGRATOR_MODULES[name]} has no advance()); use 'explicit'") from None
+def get_advance(name: str):
+    """``advance(model, particles, t0, t1, nthreads)`` of the scene's integrator: the solver's one
+    driver (:func:`solver.driver.advance`) with that integrator name; the model's materials (and the
+    particles' ``surface_tension`` field) decide which step stages run."""
+    import functools
+
+    from solver import driver
+
+    if name not in driver.INTEGRATORS:
+        raise SceneError(f"scene.integrator = {name!r} is not one of {', '.join(driver.INTEGRATORS)}")
+    return functools.partial(driver.advance, integrator=name)
 
 
 def grid_spec(desc: SceneDesc) -> GridSpec:
@@ -60,8 +55,11 @@ def grid_spec(desc: SceneDesc) -> GridSpec:
 
 
 def materials(scene: Scene) -> tuple:
+    """The solver's materials (each owns its surface tension law, :class:`solver.state.Material`)."""
     return tuple(Material(name=m.name, density=m.density, bulk=m.bulk, kind=m.kind, mu=m.mu,
-                          viscosity=m.viscosity) for m in scene.material)
+                          viscosity=m.viscosity, surface_tension=m.surface_tension,
+                          surface_tension_gradient=tuple(m.surface_tension_gradient),
+                          surface_tension_rate=m.surface_tension_rate) for m in scene.material)
 
 
 def material_index(scene: Scene, name: str) -> int:
@@ -248,7 +246,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
                     "manifest); it is not loaded and is recomputed from frame %d", done + 1, done)
     if done == last:
         return []
-    advance = get_advance(scene.scene.integrator, surface_tension_law(scene) if surface_tension(scene) > 0 else 0.0)
+    advance = get_advance(scene.scene.integrator)
     colliders = ColliderSet(vox_dir, desc, fps, first)
     inflow = Inflow(emit_dir, scene, desc)
     if done < first:

@@ -236,7 +236,8 @@ def run_emit(sd: StageDir, ctx: StageInputs):
             raise assets.AssetError(f"{m.source}: emitter '{m.name}' produced no particles: it is smaller than "
                                     f"the particle spacing ({spacing:.3g} m), inside a collider, or outside the "
                                     "domain walls")
-        new = emit.make_particles(x, spacing, dens, mat, a["velocity"], next_id, with_F)
+        new = emit.make_particles(x, spacing, dens, mat, a["velocity"], next_id, with_F,
+                                  fields=emit.emitter_fields(scene, desc.emitters, m))
         p = p.concatenate(new)
         next_id += new.n
         log.info("emit: '%s': %d particles (spacing %.4g m)", m.name, new.n, spacing)

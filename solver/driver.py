@@ -28,7 +28,7 @@ from . import explicit, implicit, transfer
 from .errors import InputError
 from .state import Model, Particles, StepStats
 from .stepping import copy_into, substeps
-from .surface_law import from_materials
+from .surface_law import SurfaceTensionLaw, from_materials
 from .surface_step import SurfaceStage
 
 log = logging.getLogger(__name__)
@@ -36,10 +36,14 @@ log = logging.getLogger(__name__)
 INTEGRATORS = ("explicit", "implicit")
 
 
-def scene_stages(model: Model) -> list:
-    """The step stages the model's materials need: surface tension where a material has k > 0 (the
-    law of :func:`solver.surface_law.from_materials`)."""
+def scene_stages(model: Model, p: Particles | None = None) -> list:
+    """The step stages the scene needs: surface tension where a material has k > 0 (the law of
+    :func:`solver.surface_law.from_materials`) or the particles carry a ``surface_tension`` field with
+    a positive value (an emitter's override of its material's coefficient)."""
     law = from_materials(model.materials)
+    own = None if p is None else p.fields.get("surface_tension")
+    if law is None and own is not None and own.size and float(own.max()) > 0.0:
+        law = SurfaceTensionLaw(k=(0.0,) * len(model.materials))   # every k from the field
     return [] if law is None else [SurfaceStage(law)]
 
 
@@ -92,7 +96,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     if nthreads is not None:
         numba.set_num_threads(int(nthreads))
     stats = stats if stats is not None else StepStats()
-    stages = scene_stages(model) if stages is None else list(stages)
+    stages = scene_stages(model, particles) if stages is None else list(stages)
     p = particles
     ws = (implicit.ImplicitWorkspace if integrator == "implicit" else explicit.Workspace)(model, p.n, p.x.dtype)
     order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]

@@ -294,6 +294,10 @@ class Material:
     kind : "liquid" or "solid"
     mu : shear modulus μ [Pa] (solids)
     viscosity : dynamic viscosity η [Pa s]
+    surface_tension : coefficient k [N/m] of the liquid's free surface (0: none); the step driver adds
+        the surface stage when a material has one (:func:`solver.driver.scene_stages`)
+    surface_tension_gradient : () or (d,) [N/m²], k's gradient over world position
+    surface_tension_rate : [N/(m s)], k's rate over time (k = k₀ + g·x + β t, :mod:`solver.surface_law`)
     """
 
     name: str = "water"
@@ -302,6 +306,9 @@ class Material:
     kind: str = "liquid"
     mu: float = 0.0
     viscosity: float = 0.0
+    surface_tension: float = 0.0
+    surface_tension_gradient: tuple = ()
+    surface_tension_rate: float = 0.0
 
     def __post_init__(self):
         for k in ("density", "bulk"):
@@ -316,6 +323,18 @@ class Material:
             raise InputError(f"material '{self.name}': kind must be 'liquid' or 'solid', got {self.kind!r}")
         if self.kind == "solid" and self.mu <= 0:
             raise InputError(f"material '{self.name}': a solid needs a positive shear modulus mu")
+        k = self.surface_tension
+        if not (np.isfinite(k) and k >= 0):
+            raise InputError(f"material '{self.name}': surface_tension must be non-negative and finite [N/m], got {k}")
+        g = np.asarray(self.surface_tension_gradient, np.float64)
+        if g.ndim != 1 or g.size not in (0, 2, 3) or not np.isfinite(g).all():
+            raise InputError(f"material '{self.name}': surface_tension_gradient must be 2 or 3 finite numbers "
+                             f"[N/m²], got {self.surface_tension_gradient}")
+        if not np.isfinite(self.surface_tension_rate):
+            raise InputError(f"material '{self.name}': surface_tension_rate must be finite [N/(m s)]")
+        if self.kind == "solid" and (k > 0 or g.any() or self.surface_tension_rate):
+            raise InputError(f"material '{self.name}': a solid has no surface tension (it acts on liquid "
+                             "surfaces); remove surface_tension from this material or make it kind = \"liquid\"")
 
     @property
     def sound_speed(self) -> float:

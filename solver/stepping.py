@@ -34,11 +34,18 @@ NUMERICAL_FAILURES = (StepFailure, ZeroDivisionError, FloatingPointError, np.lin
 
 
 def copy_into(dst: Particles, src: Particles) -> None:
-    """Overwrite the arrays of ``dst`` in place by those of ``src`` (same particle count and order)."""
+    """Overwrite the arrays of ``dst`` in place by those of ``src`` (same particle count and order),
+    its particle fields (:mod:`solver.fields`) included."""
     for name in Particles.ARRAYS:
         a = getattr(src, name)
         if a is not None:
             getattr(dst, name)[...] = a
+    for name, a in src.fields.items():
+        b = dst.fields.get(name)
+        if b is not None and b.shape == a.shape and b.dtype == a.dtype:
+            b[...] = a
+        else:
+            dst.fields[name] = a.copy()
 
 
 class StateBackup:
@@ -56,13 +63,15 @@ class StateBackup:
         self.buf = {}
 
     def save(self, p: Particles) -> None:
-        for name in self.names:
-            a = getattr(p, name)
+        """Copy the named arrays and every particle field of ``p`` into the buffers."""
+        items = [(name, getattr(p, name)) for name in self.names]
+        items += [("field:" + name, a) for name, a in p.fields.items()]
+        for key, a in items:
             if a is None:
                 continue
-            b = self.buf.get(name)
+            b = self.buf.get(key)
             if b is None or b.shape != a.shape or b.dtype != a.dtype:
-                b = self.buf[name] = np.empty_like(a)
+                b = self.buf[key] = np.empty_like(a)
             np.copyto(b, a)
 
     def restore(self, p: Particles) -> None:
@@ -70,6 +79,8 @@ class StateBackup:
             a = getattr(p, name)
             if a is not None:
                 np.copyto(a, self.buf[name])
+        for name, a in p.fields.items():
+            np.copyto(a, self.buf["field:" + name])
 
 
 def check_after_step(model: Model, p: Particles, origin: np.ndarray, shape: np.ndarray, t: float,

@@ -88,24 +88,23 @@ def test_a_nan_produced_inside_a_step_is_retried_from_the_state_before_it():
     grid = GridSpec.box((0.0, 0.0), (1.0, 1.0), 0.05)
     g = np.stack(np.meshgrid(np.arange(0.3, 0.6, 0.025), np.arange(0.2, 0.5, 0.025)), -1).reshape(-1, 2)
     model = Model(grid, materials=(Material(bulk=1e4),), dt_max=4e-3)
-    real = explicit.step
+    real = explicit.core
     calls = {"n": 0}
 
-    def poisoned(m, p, dt, t=0.0, ws=None):
+    def poisoned(m, p, dt, t, ws, terms=()):
         calls["n"] += 1
-        v = real(m, p, dt, t, ws)
+        real(m, p, dt, t, ws, terms)
         if calls["n"] == 1:
             p.v[3, 0] = np.nan
-        return v
 
     a = Particles.create(g.copy(), 1000.0, vol0=0.025 ** 2)
     b = a.copy()
     import solver.explicit as ex
-    ex.step, saved = poisoned, ex.step
+    ex.core, saved = poisoned, ex.core
     try:
         st = explicit.advance(model, a, 0.0, 0.02)
     finally:
-        ex.step = saved
+        ex.core = saved
     ev = [e for e in st.events if e["event"] == "retry"]
     assert st.retries == 1 and "non-finite position or velocity of 1 particle(s)" in ev[0]["reason"]
     assert np.isfinite(a.v).all() and st.dt_max_used <= 0.5 * ev[0]["dt"] * (1 + 1e-12)

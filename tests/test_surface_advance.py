@@ -1,4 +1,4 @@
-"""solver.surface_advance: frame stepping with surface tension (landing, retries, bad input)."""
+"""solver.driver with the surface stage: frame stepping with surface tension (landing, retries, bad input)."""
 import dataclasses
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 from conftest import lattice
 from solver import GridSpec, InputError, Material, Model, Particles
-from solver import surface_advance
-from solver.surface_step import capillary_dt
+from solver import driver
+from solver.surface_step import SurfaceStage, capillary_dt
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -28,7 +28,7 @@ def _square(dt_max=0.05):
 def test_advance_lands_on_the_frame_with_equal_steps_and_conserves_momentum(integrator):
     model, p, dx = _square()
     k = 50.0    # capillary limit 9.9 ms at dx = 1/32 m
-    st = surface_advance.advance(model, p, 0.0, 1 / 24, k=k, integrator=integrator)
+    st = driver.advance(model, p, 0.0, 1 / 24, integrator=integrator, stages=[SurfaceStage(k)])
     steps = [e for e in st.events if e["event"] == "surface_step"]
     assert len(steps) == st.steps and steps[0]["surface_particles"] > 0
     assert sum(e["dt"] for e in steps) == pytest.approx(1 / 24, rel=1e-12)
@@ -45,7 +45,7 @@ def test_advance_lands_on_the_frame_with_equal_steps_and_conserves_momentum(inte
 def test_failed_implicit_solve_is_retried_with_half_the_step_and_logged():
     model, p, dx = _square(dt_max=0.05)
     model = dataclasses.replace(model, newton_max_iter=2, newton_tol=1e-9, newton_rtol=1e-6)
-    st = surface_advance.advance(model, p, 0.0, 0.05, k=1.0, integrator="implicit")
+    st = driver.advance(model, p, 0.0, 0.05, integrator="implicit", stages=[SurfaceStage(1.0)])
     retries = [e for e in st.events if e["event"] == "retry"]
     assert st.retries == len(retries) >= 1 and "Newton did not converge" in retries[0]["reason"]
     assert st.dt_max_used <= 0.5 * retries[0]["dt"] * (1 + 1e-12)
@@ -54,14 +54,14 @@ def test_failed_implicit_solve_is_retried_with_half_the_step_and_logged():
 def test_bad_input_is_named():
     model, p, _ = _square()
     with pytest.raises(InputError, match=r"surface tension k must be positive and finite \[N/m\], got 0.0"):
-        surface_advance.advance(model, p, 0.0, 0.01, k=0.0)
+        driver.advance(model, p, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(0.0)])
     with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, got 'rk4'"):
-        surface_advance.advance(model, p, 0.0, 0.01, k=1.0, integrator="rk4")
+        driver.advance(model, p, 0.0, 0.01, integrator="rk4", stages=[SurfaceStage(1.0)])
     with pytest.raises(InputError, match=r"t1 > t0"):
-        surface_advance.advance(model, p, 0.01, 0.01, k=1.0)
+        driver.advance(model, p, 0.01, 0.01, integrator="implicit", stages=[SurfaceStage(1.0)])
     empty = Particles.create(np.zeros((0, 2)), 1000.0, vol0=1e-4)
     with pytest.raises(InputError, match=r"particle set is empty"):
-        surface_advance.advance(model, empty, 0.0, 0.01, k=1.0)
+        driver.advance(model, empty, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(1.0)])
 
 
 def _resting_ball(walls, collider=False):
@@ -106,3 +106,20 @@ def test_contact_facets_are_dropped_and_every_split_particle_stays_inside(walls,
     # the same ball in free space keeps every facet
     free = Model(model.grid, materials=model.materials, walls=None)
     assert make_surface(free, p, 1.0, 0.0, SurfaceOptions()).n_surface == raw.n_surface
+
+
+def test_a_material_with_surface_tension_brings_the_surface_stage_by_itself():
+    """Material owns its k: the driver's default stages (solver.driver.scene_stages) give the same bits
+    as the stage passed by hand; a solid with surface tension is refused with the fix."""
+    model, p, dx = _square()
+    q = p.copy()
+    wet = dataclasses.replace(model, materials=(dataclasses.replace(model.materials[0], surface_tension=50.0),))
+    st = driver.advance(wet, p, 0.0, 0.02, integrator="explicit")
+    ref = driver.advance(model, q, 0.0, 0.02, integrator="explicit", stages=[SurfaceStage(50.0)])
+    assert st.steps == ref.steps and [e["event"] for e in st.events] == ["surface_step"] * st.steps
+    np.testing.assert_array_equal(p.x, q.x)
+    assert driver.scene_stages(model) == []
+    with pytest.raises(InputError, match=r"material 'steel': a solid has no surface tension .* make it kind"):
+        Material(name="steel", kind="solid", mu=1e6, surface_tension=0.5)
+    with pytest.raises(InputError, match=r"surface_tension must be non-negative and finite"):
+        Material(surface_tension=-0.1)

@@ -173,7 +173,7 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     ts, qs = [0.0], [0.0]
     t = 0.0
     t0 = time.perf_counter()
-    # one workspace for the run, as solver.surface_advance keeps within a frame (warm starts)
+    # one workspace for the run, as solver.driver.advance keeps within a frame (warm starts)
     ws = ImplicitWorkspace(model, p.n) if (integrator == "implicit" and warm) else None
     with timers.active():
         for i in range(steps):
