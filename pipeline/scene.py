@@ -151,13 +151,13 @@ def surface_tension(scene: "Scene") -> float:
 
 def surface_tension_law(scene: "Scene"):
     """What the solver gets as k: the number when every material has the same constant coefficient
-    (the same arithmetic as before per-material laws), else a :class:`solver.surface_law.
+    (the same arithmetic as before per-material laws), else a :class:`solver.surface.surface_law.
     SurfaceTensionLaw` (per material index, linear in position and time)."""
     mats = scene.material
     varying = any(m.surface_tension_gradient or m.surface_tension_rate for m in mats)
     if not varying and len({m.surface_tension for m in mats}) == 1:
         return mats[0].surface_tension
-    from solver.surface_law import SurfaceTensionLaw
+    from solver.surface.surface_law import SurfaceTensionLaw
 
     return SurfaceTensionLaw(
         k=tuple(m.surface_tension for m in mats),

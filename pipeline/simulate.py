@@ -39,11 +39,11 @@ def checkpoint_name(frame: int) -> str:
 
 def get_advance(name: str):
     """``advance(model, particles, t0, t1, nthreads)`` of the scene's integrator: the solver's one
-    driver (:func:`solver.driver.advance`) with that integrator name; the model's materials (and the
+    driver (:func:`solver.integrators.driver.advance`) with that integrator name; the model's materials (and the
     particles' ``surface_tension`` field) decide which step stages run."""
     import functools
 
-    from solver import driver
+    from solver.integrators import driver
 
     if name not in driver.INTEGRATORS:
         raise SceneError(f"scene.integrator = {name!r} is not one of {', '.join(driver.INTEGRATORS)}")

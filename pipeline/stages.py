@@ -61,7 +61,7 @@ def _versions() -> dict:
 
 
 def _solver_modules(integrator: str = "", surface_tension: bool = False):
-    """The solver modules a simulation runs: :mod:`solver.driver` (the one advance, for either
+    """The solver modules a simulation runs: :mod:`solver.integrators.driver` (the one advance, for either
     integrator, with the step stages the materials need) and everything it imports from the
     ``solver`` package, transitively (so work on unrelated modules such as tools' references does not
     invalidate bakes). The arguments are kept for callers; every scene runs the same driver."""
@@ -71,7 +71,7 @@ def _solver_modules(integrator: str = "", surface_tension: bool = False):
     import solver
 
     try:
-        top = importlib.import_module("solver.driver")
+        top = importlib.import_module("solver.integrators.driver")
     except ImportError:
         return [solver]
     seen = {solver.__name__: solver, top.__name__: top}

@@ -18,7 +18,7 @@ _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _source_keyed_cache_dir() -> str:
-    """Numba's on-disk cache folder for this package, keyed by a hash of every ``solver/*.py``.
+    """Numba's on-disk cache folder for this package, keyed by a hash of every ``solver/**/*.py``.
 
     Numba invalidates a cached kernel only when its own file changes, so a kernel that calls an edited
     function of another module would load stale machine code. Keying the whole cache by the package's
@@ -28,11 +28,14 @@ def _source_keyed_cache_dir() -> str:
 
     here = _os.path.dirname(_os.path.abspath(__file__))
     h = hashlib.sha256()
-    for name in sorted(_os.listdir(here)):
-        if name.endswith(".py"):
-            h.update(name.encode())
-            with open(_os.path.join(here, name), "rb") as f:
-                h.update(f.read())
+    names = []
+    for folder, dirs, files in _os.walk(here):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        names += [_os.path.relpath(_os.path.join(folder, f), here) for f in files if f.endswith(".py")]
+    for name in sorted(names):
+        h.update(name.encode())
+        with open(_os.path.join(here, name), "rb") as f:
+            h.update(f.read())
     base = _os.environ.get("NUMBA_CACHE_DIR") or _os.path.join(here, "__pycache__")
     return _os.path.join(base, "numba-" + h.hexdigest()[:12])
 
@@ -61,8 +64,8 @@ def _prune_old_cache_dirs(current: str, age_s: float = 3600.0) -> None:
 _numba.config.CACHE_DIR = _source_keyed_cache_dir()
 _prune_old_cache_dirs(_numba.config.CACHE_DIR)
 
-from .errors import InputError, SolverError, StepFailure
-from .state import Collider, GridSpec, Material, Model, Particles, StepStats
+from solver.errors import InputError, SolverError, StepFailure
+from solver.state import Collider, GridSpec, Material, Model, Particles, StepStats
 
 __version__ = "0.1.0"
 

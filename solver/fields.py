@@ -2,14 +2,14 @@
 
 A *field* is an (N,) array carried by :class:`solver.state.Particles` in ``Particles.fields`` next to
 the core arrays. Everything that moves, copies, splits or stores particles (sorting, emission,
-:mod:`solver.resample` split/merge, checkpoints, export) follows the fields through their
+:mod:`solver.surface.resample` split/merge, checkpoints, export) follows the fields through their
 :class:`FieldSpec`, without knowing any of them. A physics module adds a field by registering it once
 at import time::
 
     from solver.fields import FieldSpec, register
     register(FieldSpec("salinity", "kg/kg", np.float64, 0.0, "mass_average"))
 
-Merge rules (what :func:`solver.resample.merge` does when split children go back into their parent):
+Merge rules (what :func:`solver.surface.resample.merge` does when split children go back into their parent):
 
 * ``"mass_average"`` — an intensive quantity: split copies the parent's value to its children; merge
   takes the mass-weighted average Σ m_k a_k / Σ m_k of the children (so Σ m a is conserved to
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from solver.errors import InputError
 
 MASS_AVERAGE = "mass_average"
 PARENT = "parent"

@@ -5,7 +5,7 @@ The split follows warp's Model/State and JAX-MD's state + step function:
 * :class:`Particles` — the mutable per-step state, structure of arrays, SI units;
 * :class:`GridSpec`, :class:`Material`, :class:`Collider`, :class:`Model` — the static description
   of a scene (frozen dataclasses, built once at the pipeline boundary);
-* the step functions live in :mod:`solver.explicit` (and later the implicit integrator).
+* the step functions live in :mod:`solver.integrators.explicit` (and later the implicit integrator).
 
 Shapes use ``d`` for the spatial dimension (2 or 3) and ``N`` for the particle count.
 """
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import fields as fieldreg
-from .errors import InputError
+from solver import fields as fieldreg
+from solver.errors import InputError
 
 BOUNDARY_KINDS = {"sticky": 0, "slip": 1, "separate": 2}
 """Boundary conditions, as integer codes handed to the kernels.
@@ -45,7 +45,7 @@ class Particles:
     fields : name -> (N,) optional per-particle fields registered in :data:`solver.fields.FIELDS`
         (temperature [K], concentration, phase, surface_tension [N/m], ...); empty by default. Every
         method below carries them (sorting, copies, joins, checkpoints through :meth:`arrays`), and
-        :mod:`solver.resample` splits and merges them by their spec's merge rule.
+        :mod:`solver.surface.resample` splits and merges them by their spec's merge rule.
     """
 
     x: np.ndarray
@@ -295,9 +295,9 @@ class Material:
     mu : shear modulus μ [Pa] (solids)
     viscosity : dynamic viscosity η [Pa s]
     surface_tension : coefficient k [N/m] of the liquid's free surface (0: none); the step driver adds
-        the surface stage when a material has one (:func:`solver.driver.scene_stages`)
+        the surface stage when a material has one (:func:`solver.integrators.driver.scene_stages`)
     surface_tension_gradient : () or (d,) [N/m²], k's gradient over world position
-    surface_tension_rate : [N/(m s)], k's rate over time (k = k₀ + g·x + β t, :mod:`solver.surface_law`)
+    surface_tension_rate : [N/(m s)], k's rate over time (k = k₀ + g·x + β t, :mod:`solver.surface.surface_law`)
     """
 
     name: str = "water"
@@ -432,7 +432,7 @@ class Model:
     warm_start : implicit only: start each Newton solve from v* plus the previous step's velocity
         correction carried by the particles (within one ``advance`` call, so runs stay reproducible
         from frame checkpoints)
-    max_retries : a failed step (:mod:`solver.stepping`) is retried with half the step at most this
+    max_retries : a failed step (:mod:`solver.integrators.stepping`) is retried with half the step at most this
         many times in a row before the advance stops with :class:`StepFailure`
     """
 

@@ -5,7 +5,7 @@ voxelized collider level set, emit, simulate).
 
 What must hold: the bake finishes (before: the implicit path stopped at first contact with a
 ZeroDivisionError in the block-Jacobi preconditioner — a node of ~1e-22 kg at a tilted collider, see
-``solver.implicit_constraints.block_jacobi_inverse``); no particle ends deeper than a cell inside the
+``solver.integrators.implicit_constraints.block_jacobi_inverse``); no particle ends deeper than a cell inside the
 mesh; the drop comes to rest on a flat support; on a flat slip support the tangential momentum is kept.
 """
 from __future__ import annotations

@@ -13,7 +13,7 @@ import pytest
 from pxr import Usd
 
 from pipeline import cli, simulate, stages
-from solver import explicit, implicit
+from solver.integrators import explicit, implicit
 from solver.state import GridSpec, Material, Model, Particles
 
 SCENE = """
@@ -99,7 +99,7 @@ def test_a_nan_produced_inside_a_step_is_retried_from_the_state_before_it():
 
     a = Particles.create(g.copy(), 1000.0, vol0=0.025 ** 2)
     b = a.copy()
-    import solver.explicit as ex
+    import solver.integrators.explicit as ex
     ex.core, saved = poisoned, ex.core
     try:
         st = explicit.advance(model, a, 0.0, 0.02)

@@ -1,14 +1,14 @@
 """Implicit energies: value, gradient and Hessian-vector product against central finite differences.
 
 Each energy (J-based liquid, fixed-corotated solid, Newtonian viscosity) is isolated by the material
-table, evaluated through :class:`solver.implicit.Problem` on a random particle state (random v, C, J,
+table, evaluated through :class:`solver.integrators.implicit.Problem` on a random particle state (random v, C, J,
 F) at random grid velocities, in 2D and 3D, float64.
 """
 import numpy as np
 import pytest
 
 from solver import GridSpec, Material, Model, Particles
-from solver.implicit import ImplicitWorkspace, Problem
+from solver.integrators.implicit import ImplicitWorkspace, Problem
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -103,7 +103,7 @@ def test_definiteness_fix_gives_a_symmetric_psd_hessian_equal_to_the_exact_one_w
 
 
 def test_compiled_pcg_matches_the_reference_python_pcg(dim):
-    from solver.implicit import _pcg
+    from solver.integrators.implicit import _pcg
     prob, v, rng = _problem(dim, ENERGIES["mixed"], seed=7, project=True)
     g = prob.project(prob.gradient(v, hessian=True))
     Minv = prob.preconditioner()
@@ -118,12 +118,12 @@ def test_compiled_pcg_matches_the_reference_python_pcg(dim):
 def test_implicit_gradient_at_rest_is_dt_times_the_explicit_stress(dim):
     """The implicit energy's gradient at ∇v̂ = 0 is the explicit force impulse: S = dt V⁰ τ(F, J)
     (liquid and fixed-corotated rows; viscosity contributes nothing at ∇v̂ = 0)."""
-    from solver.materials import material_stress
+    from solver.terms.materials import material_stress
     prob, v, rng = _problem(dim, ENERGIES["mixed"], seed=8)
     p = prob.p
     L = np.zeros((p.n, dim, dim))
     S = np.zeros_like(L)
-    from solver import energy_elastic as el
+    from solver.terms import energy_elastic as el
     el.elastic_eval(L, p.J, prob.F, p.vol0, p.material, prob.table, prob.dt, 1, 0, np.empty(p.n), S,
                     prob.U, prob.V, prob.Hs, prob.pair, prob.c)
     tau = np.empty_like(S)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from solver import GridSpec, Material, Model, Particles
-from solver import implicit_constraints as ic
-from solver.implicit import STICKY, SLIP, ImplicitWorkspace, Problem, _pcg
+from solver.integrators import implicit_constraints as ic
+from solver.integrators.implicit import STICKY, SLIP, ImplicitWorkspace, Problem, _pcg
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -184,7 +184,7 @@ def test_block_jacobi_inverse_reports_singular_blocks(dim):
 
 
 def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_bit(dim):
-    from solver.energy_elastic import hessp_fused, liquid_hvp
+    from solver.terms.energy_elastic import hessp_fused, liquid_hvp
     prob, v, rng = _liquid_problem(dim, seed=5)
     prob.gradient(v, hessian=True)
     dv = rng.normal(size=v.shape)
@@ -199,8 +199,8 @@ def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_
 
 def test_fused_product_adds_the_deviatoric_term_of_geo(dim):
     """hessp_fused with per-particle ``geo``: + Σ_p geo_p (dev sym δL_p) ∇w_ip, the PSD Hessian of the
-    surface step's pressure term (solver.implicit_surface), equal to gather / dev sym / scatter."""
-    from solver.implicit_grid import gather_grad, scatter_stress
+    surface step's pressure term (solver.integrators.implicit_surface), equal to gather / dev sym / scatter."""
+    from solver.grid.implicit_grid import gather_grad, scatter_stress
     for viscous in (False, True):
         rng = np.random.default_rng(6)
         prob, v, rng = _liquid_problem(dim, seed=6)

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from conftest import block
-from solver import GridSpec, Material, Model, implicit
-from solver.materials import solid_material
+from solver import GridSpec, Material, Model
+from solver.integrators import implicit
+from solver.terms.materials import solid_material
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")

@@ -7,8 +7,8 @@ import pytest
 
 from conftest import block, lattice
 from solver import GridSpec, InputError, Material, Model, Particles, StepFailure, StepStats
-from solver import explicit, implicit
-from solver.materials import solid_material
+from solver.integrators import explicit, implicit
+from solver.terms.materials import solid_material
 from test_solver_transfer import angular_momentum_particles
 
 

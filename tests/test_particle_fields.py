@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from solver import fields as fieldreg
-from solver import resample
+from solver.surface import resample
 from solver.errors import InputError
 from solver.fields import FieldSpec
 from solver.state import Particles

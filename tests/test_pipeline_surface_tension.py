@@ -1,5 +1,5 @@
 """Surface tension from the scene file: ``[[material]] surface_tension`` routes the simulate stage
-through :func:`solver.driver.advance` with the scene's integrator.
+through :func:`solver.integrators.driver.advance` with the scene's integrator.
 
 A cube of liquid in zero gravity (no walls) rounds toward a ball; the same scene without surface
 tension keeps its corners. Re-simulating frames from a checkpoint reproduces the uninterrupted bake

@@ -4,8 +4,8 @@ import pytest
 
 from conftest import block, lattice
 from solver import Collider, GridSpec, InputError, Material, Model, Particles, StepFailure
-from solver.explicit import Workspace, advance, stable_dt, step
-from solver.materials import liquid_pressure
+from solver.integrators.explicit import Workspace, advance, stable_dt, step
+from solver.terms.materials import liquid_pressure
 from test_solver_transfer import angular_momentum_particles
 
 
@@ -204,7 +204,7 @@ def test_particle_leaving_the_domain_mid_run_stops_with_its_id():
 def test_explicit_elastic_block_keeps_its_shape_after_landing():
     """A fixed-corotated block dropped on the floor with the explicit integrator: it lands, stays
     finite and stays a block (a liquid of the same bulk modulus would spread)."""
-    from solver.materials import solid_material
+    from solver.terms.materials import solid_material
     dx = 0.05
     grid = GridSpec.box((0.0, 0.0), (1.0, 1.0), dx)
     lo, hi = np.array([0.35, 0.3]), np.array([0.65, 0.6])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from solver import GridSpec, Particles
-from solver import transfer
+from solver.grid import transfer
 
 
 @pytest.mark.parametrize("xi", np.linspace(3.0, 4.0, 11))
@@ -170,7 +170,7 @@ def test_liquid_g2p_matches_the_general_g2p_and_conserves_momenta():
 
 def test_fused_liquid_p2g_matches_stress_then_p2g():
     from solver import Material, Model
-    from solver.materials import liquid_stress
+    from solver.terms.materials import liquid_stress
     grid, p = _random_state(3, seed=17)
     p.J[:] = 1.0 + 0.05 * np.random.default_rng(2).normal(size=p.n)
     table = Model(grid, materials=(Material(bulk=3e4, viscosity=0.5),)).material_table()

@@ -1,4 +1,4 @@
-"""solver.driver with the surface stage: frame stepping with surface tension (landing, retries, bad input)."""
+"""solver.integrators.driver with the surface stage: frame stepping with surface tension (landing, retries, bad input)."""
 import dataclasses
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 from conftest import lattice
 from solver import GridSpec, InputError, Material, Model, Particles
-from solver import driver
-from solver.surface_step import SurfaceStage, capillary_dt
+from solver.integrators import driver
+from solver.surface.surface_step import SurfaceStage, capillary_dt
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -91,8 +91,8 @@ def test_contact_facets_are_dropped_and_every_split_particle_stays_inside(walls,
     """A ball resting on the floor (or on a collider plane): the level set closes it below the
     support plane too; those facets are liquid–solid contact, dropped (neutral 90° contact), and every
     remaining surface and balance particle lies above the support and inside the wall planes."""
-    from solver.surface_step import SurfaceOptions, make_surface
-    from solver.surface_particles import sample_surface
+    from solver.surface.surface_step import SurfaceOptions, make_surface
+    from solver.surface.surface_particles import sample_surface
     model, p, floor = _resting_ball(walls, collider)
     dx = model.grid.dx
     raw = sample_surface(p.x, dx, per_cell=True, anchor=np.asarray(model.grid.origin))
@@ -109,7 +109,7 @@ def test_contact_facets_are_dropped_and_every_split_particle_stays_inside(walls,
 
 
 def test_a_material_with_surface_tension_brings_the_surface_stage_by_itself():
-    """Material owns its k: the driver's default stages (solver.driver.scene_stages) give the same bits
+    """Material owns its k: the driver's default stages (solver.integrators.driver.scene_stages) give the same bits
     as the stage passed by hand; a solid with surface tension is refused with the fix."""
     model, p, dx = _square()
     q = p.copy()

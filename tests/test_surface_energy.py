@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from solver import GridSpec
-from solver import transfer
-from solver.energy_surface import SurfaceEnergy
-from solver.surface_particles import isocontour, sample_surface
+from solver.grid import transfer
+from solver.terms.energy_surface import SurfaceEnergy
+from solver.surface.surface_particles import isocontour, sample_surface
 
 
 def _random_energy(dim, project=True, seed=0, R=12):
@@ -177,7 +177,7 @@ def test_per_point_form_matches_the_grid_form(dim):
     """SurfaceTerm (functions of L_r = ∇v̂(s_r)) composed with the compact-node stencil table, gather
     and scatter gives the same value, gradient and Hessian-vector product as SurfaceEnergy, and its
     block diagonal equals the Hessian's node-diagonal blocks."""
-    from solver.energy_surface import SurfaceTerm, surface_gather, surface_scatter, surface_stencil
+    from solver.terms.energy_surface import SurfaceTerm, surface_gather, surface_scatter, surface_stencil
 
     E, v, rng = _random_energy(dim, project=True)
     R = E.s.shape[0]
@@ -210,8 +210,8 @@ def test_per_point_form_matches_the_grid_form(dim):
             e[i, a] = 1.0
             col = E.hvp(e.reshape(v.shape)).reshape(-1, dim)[i]
             assert np.allclose(D[i, :, a], col, rtol=1e-10, atol=1e-14 * np.abs(D).max())
-    # the integrator's own gather (solver.implicit_grid) gives the same L
-    from solver import implicit_grid as ig
+    # the integrator's own gather (solver.grid.implicit_grid) gives the same L
+    from solver.grid import implicit_grid as ig
     L2 = np.empty_like(L)
     ig.gather_grad(vc, idx, gw, L2)
     assert np.allclose(L2, L, rtol=1e-14, atol=1e-14)

@@ -1,5 +1,5 @@
 """3D backward Euler with surface tension at large steps (issue 4): the convex surrogate surface energy
-ψ̃ = k dA ((σ1 + σ2)/2)² = k dA (|a1|² + |a2|² + 2 |a1 × a2|)/4 of :mod:`solver.energy_surface`
+ψ̃ = k dA ((σ1 + σ2)/2)² = k dA (|a1|² + |a2|² + 2 |a1 × a2|)/4 of :mod:`solver.terms.energy_surface`
 (``surface_fix="convex"``).
 
 Why: the exact area |a1 × a2| of the linear map F̂ = I + dt ∇v̂ loses area under in-plane shear
@@ -17,10 +17,10 @@ import pytest
 
 from conftest import lattice
 from solver import GridSpec, Material, Model, Particles
-from solver.energy_surface import SurfaceEnergy, SurfaceTerm
+from solver.terms.energy_surface import SurfaceEnergy, SurfaceTerm
 from solver.errors import InputError
-from solver.surface_particles import sample_surface
-from solver.surface_step import capillary_dt
+from solver.surface.surface_particles import sample_surface
+from solver.surface.surface_step import capillary_dt
 
 
 def _points(R=60, seed=3, scale=0.8):
@@ -113,12 +113,12 @@ def test_perturbed_ball_at_a_hundred_times_the_capillary_limit_in_3d():
     """Ellipsoid of semi-axes (1.25, 1, 0.8) × 8 dx, dx = 1/32, k = 1 N/m (liquid-metal strength),
     λ = 1e4 Pa, η = 2 Pa s, zero gravity, dt = 100 × sqrt(ρ dx³/(2πk)) = 6.97 s, three steps: every
     Newton solve converges (cap 30), no NaN, the total energy (kinetic + surface + elastic) falls
-    every step, linear momentum stays zero to round-off (the translation step of solver.implicit.solve) and the
+    every step, linear momentum stays zero to round-off (the translation step of solver.integrators.implicit.solve) and the
     drop rounds without flinging particles. Measured: Newton 13 / 6 / 4, E 0.7978 → 0.7248 → 0.7166 →
     0.7146 J, aspect ratio 1.56 → 1.07, largest displacement 3.19 / 0.63 / 0.38 cells (step 1: the
     long-axis tips moving in coherently, median 1.7 cells). See the module docstring for the
     clamped-eigenvalue comparison."""
-    from solver import implicit_surface
+    from solver.integrators import implicit_surface
 
     dx, n, k, lam = 1.0 / 32, 28, 1.0, 1e4
     grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
@@ -160,12 +160,12 @@ def test_perturbed_ball_at_a_hundred_times_the_capillary_limit_in_3d():
 
 
 def _small_problem(factor, surface_fix, Rc=4.0):
-    """The surface Problem (:func:`solver.implicit_surface.surface_problem`) of an off-centre ellipsoid of semi-axes (1.25, 1, 0.8) × Rc cells, dx = 1/32,
+    """The surface Problem (:func:`solver.integrators.implicit_surface.surface_problem`) of an off-centre ellipsoid of semi-axes (1.25, 1, 0.8) × Rc cells, dx = 1/32,
     k = 1 N/m, at dt = factor × the capillary limit."""
-    from solver.implicit import ImplicitWorkspace
-    from solver.implicit_surface import surface_problem
-    from solver.resample import split
-    from solver.surface_step import SurfaceOptions, make_surface
+    from solver.integrators.implicit import ImplicitWorkspace
+    from solver.integrators.implicit_surface import surface_problem
+    from solver.surface.resample import split
+    from solver.surface.surface_step import SurfaceOptions, make_surface
 
     dx, n = 1.0 / 32, 20
     grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
@@ -186,7 +186,7 @@ def _small_problem(factor, surface_fix, Rc=4.0):
 def test_auto_picks_the_convex_surrogate_above_the_mass_dominated_range():
     """surface_fix="auto": the exact area with its exact Hessian blocks while k dt² < ρ dx³ (dt < √(2π)
     ≈ 2.5 × the capillary limit), the convex surrogate beyond; 2D always keeps the area."""
-    from solver.implicit_surface import auto_surface_fix
+    from solver.integrators.implicit_surface import auto_surface_fix
 
     assert _small_problem(2.0, "auto", Rc=2.5).terms[-1].fix == "none"
     prob = _small_problem(3.0, "auto", Rc=2.5)
@@ -204,7 +204,7 @@ def test_the_solve_conserves_momentum_where_the_newton_rule_cannot_see_it():
     Σ m (v̂ − v*) exceeds tol × Σ m (the stopping rule weighs g by the Hessian diagonal, D/m ~ 1e5);
     the translation step of the solve (for terms that see ∇v̂ only), v̂ → v̂ − Σ g/Σ m, brings it to
     round-off and lowers E."""
-    from solver.implicit import solve
+    from solver.integrators.implicit import solve
 
     prob = _small_problem(100.0, "convex", Rc=3.0)
     trace = []

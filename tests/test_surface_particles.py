@@ -5,7 +5,7 @@ import pytest
 
 from conftest import lattice
 from solver import InputError
-from solver import surface_particles as sp
+from solver.surface import surface_particles as sp
 
 skimage_measure = pytest.importorskip("skimage.measure")
 

@@ -6,9 +6,9 @@ import pytest
 
 from conftest import lattice
 from solver import GridSpec, Material, Model, Particles
-from solver import resample
-from solver.energy_surface import SurfaceEnergy
-from solver.surface_step import SurfaceOptions, step
+from solver.surface import resample
+from solver.terms.energy_surface import SurfaceEnergy
+from solver.surface.surface_step import SurfaceOptions, step
 from test_solver_transfer import angular_momentum_particles
 
 

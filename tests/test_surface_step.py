@@ -1,4 +1,4 @@
-"""Explicit stepping with surface tension (solver.surface_step): a 2D square drop rounds to a circle of
+"""Explicit stepping with surface tension (solver.surface.surface_step): a 2D square drop rounds to a circle of
 radius L/√π and stays stable; a drop with a k gradient in zero gravity keeps its centre of mass while
 its surface flows toward higher k (Marangoni)."""
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 from conftest import lattice
 from solver import GridSpec, Material, Model, Particles
-from solver.surface_particles import sample_surface
-from solver.surface_step import capillary_dt, step
+from solver.surface.surface_particles import sample_surface
+from solver.surface.surface_step import capillary_dt, step
 
 
 def _enclosed(S):
@@ -142,7 +142,7 @@ def test_cube_drop_starts_rounding_in_3d_with_momentum_conserved():
 
 
 def _implicit_square(dt_factor, T, eta=5.0, k=1.0, newton_max_iter=30):
-    from solver import implicit_surface
+    from solver.integrators import implicit_surface
 
     dx = 1.0 / 64
     n = 40
@@ -174,7 +174,7 @@ def _implicit_square(dt_factor, T, eta=5.0, k=1.0, newton_max_iter=30):
 
 
 def test_implicit_square_drop_at_ten_times_the_capillary_limit():
-    """Backward Euler with Ψ_σ in the incremental potential (solver.implicit_surface), dt = 10 × the
+    """Backward Euler with Ψ_σ in the incremental potential (solver.integrators.implicit_surface), dt = 10 × the
     explicit capillary limit sqrt(ρ dx³/(2πk)), k = 1 N/m: stable, round (spread < 1 %), the radius of
     the explicit run (L/√π within 2 %), momentum zero to the Newton tolerance."""
     p, L, S1, round1, P, Es, info = _implicit_square(10.0, 1.5)
@@ -210,10 +210,10 @@ def test_implicit_cube_drop_in_3d(fix, factor, steps):
     """3D backward Euler with a definiteness-fixed surface Hessian: the cube rounds (spread 0.109 →
     < 0.02) with momentum zero to the Newton tolerance. Newton iterations of the first step
     (measured): clamped eigenvalues 7 at dt = 3 × the capillary limit, 24 at 10 ×, the cap of 100 at
-    30 × and 100 × (the surface folds, see :mod:`solver.energy_surface`); Gauss-Newton (X dropped)
+    30 × and 100 × (the surface folds, see :mod:`solver.terms.energy_surface`); Gauss-Newton (X dropped)
     6 / 13; flipped eigenvalues (|λ|) 11 / 46; the convex surrogate energy ("convex") 4 / 4, 4 at
     30 ×, 5 at 100 ×."""
-    from solver import implicit_surface
+    from solver.integrators import implicit_surface
 
     dx = 1.0 / 32
     n = 24
@@ -255,7 +255,7 @@ def test_static_drop_laplace_pressure_2d():
     step 2 −0.7 % (start-up transient); parasitic speed 0.97 %. The inner-particle mean is printed for
     comparison only (+1.9 … +2.3 % on steps 3–8).
     """
-    from solver import implicit_surface
+    from solver.integrators import implicit_surface
 
     dx = 1.0 / 64
     n = 32
@@ -292,7 +292,7 @@ def test_static_drop_laplace_pressure_2d():
 
 def test_no_surface_tension_skips_the_surface_work():
     """k == 0: the surface steps are exactly the plain explicit / implicit steps (no level set)."""
-    from solver import explicit, implicit, implicit_surface
+    from solver.integrators import explicit, implicit, implicit_surface
 
     dx = 1.0 / 32
     grid = GridSpec((0.0, 0.0), dx, (24, 24))
@@ -315,8 +315,8 @@ def test_oscillating_drop_2d_frequency():
     """2D drop R = 10 dx, k = 1 N/m, η = 0, started with the n = 2 potential flow v = A (x, −y):
     the oscillation of Σ m (x² − y²) has ω within 2 % of the backward-Euler value atan(ω₀ dt)/dt,
     ω₀² = (n³ − n) k/(ρR³) (measured −1.54 % at dt = 0.1 s = 4 × the capillary limit; −1.6 % before
-    the pressure geometric term of solver.implicit_surface)."""
-    from solver import implicit_surface
+    the pressure geometric term of solver.integrators.implicit_surface)."""
+    from solver.integrators import implicit_surface
 
     dx = 1.0 / 64
     R = 10 * dx
@@ -353,11 +353,11 @@ def test_oscillating_drop_2d_frequency():
 
 
 def test_surface_problem_cg_uses_the_surface_hessian():
-    """The compiled CG (solver.krylov.pcg) solves (P H P) x = −P g with H including the surface term,
+    """The compiled CG (solver.linalg.krylov.pcg) solves (P H P) x = −P g with H including the surface term,
     and takes the iterates of the NumPy reference loop through Problem.hessp."""
-    from solver import implicit_surface
-    from solver.implicit import ImplicitWorkspace, _pcg
-    from solver.resample import split
+    from solver.integrators import implicit_surface
+    from solver.integrators.implicit import ImplicitWorkspace, _pcg
+    from solver.surface.resample import split
 
     dx = 1.0 / 64
     grid = GridSpec((0.0, 0.0), dx, (32, 32))
@@ -395,7 +395,7 @@ def test_static_drop_laplace_pressure_3d():
     pressure is 2k/R within 2 % once the start-up transient has passed (measured −0.24 … +0.22 % over
     steps 4–8, −2.2 % / +2.7 % on steps 1–2); the parasitic velocity (measured 7.1e-3 → 2.0e-3 m/s,
     2.5 % of sqrt(k/(ρR)) at the end) decays."""
-    from solver import implicit_surface
+    from solver.integrators import implicit_surface
 
     dx = 1.0 / 64
     n = 32
@@ -426,9 +426,9 @@ def test_static_drop_laplace_pressure_3d():
 
 def _pressurised_disc_problem(pressure_geometric, R_cells=10, lam=1e4, k=1.0):
     """The surface Problem of a disc of R = R_cells dx at its Laplace compression J = 1 − k/(Rλ), at rest."""
-    from solver import implicit_surface
-    from solver.implicit import ImplicitWorkspace
-    from solver.resample import split
+    from solver.integrators import implicit_surface
+    from solver.integrators.implicit import ImplicitWorkspace
+    from solver.surface.resample import split
 
     dx = 1.0 / 64
     n = 2 * R_cells + 12
@@ -453,7 +453,7 @@ def test_pressure_geometric_term_gives_the_mode_its_incremental_stiffness():
     """The step's incremental stiffness of the n = 2 mode v̂ = a G x, G = diag(1, −1), of a disc at its
     Laplace pressure. The linear map I + dt a G loses area (det = 1 − h², h = dt a), so the contour's
     length grows only by π R h²/2, a third of the area-preserving ellipse's 3π R h²/2; the pressure's
-    second-order volume term (solver.implicit_surface, Ψ_p = −Σ V p (det F̂ − 1 − tr(F̂ − I))) adds the
+    second-order volume term (solver.integrators.implicit_surface, Ψ_p = −Σ V p (det F̂ − 1 − tr(F̂ − I))) adds the
     missing π k R h². Checked: d²(Ψ_σ + Ψ_p)/dh² = 3π k R within 3 % with the term, ≈ π k R (within
     10 %) without; and the gradient of the full E matches its finite difference."""
     out = {}

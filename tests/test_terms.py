@@ -1,4 +1,4 @@
-"""solver.terms / solver.driver: the incremental potential as a list of energy terms, one driver.
+"""solver.terms / solver.integrators.driver: the incremental potential as a list of energy terms, one driver.
 
 What could break when terms become a list: a term left out or doubled, a term without a compiled
 product taking a different path, the surface stage's split/merge not conserving what it conserved as
@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from conftest import lattice
-from solver import GridSpec, InputError, Material, Model, Particles, driver, implicit, terms
-from solver.implicit import ImplicitWorkspace, Problem
-from solver.implicit_surface import surface_problem
-from solver.resample import split
-from solver.surface_step import SurfaceOptions, SurfaceStage, capillary_dt, make_surface
+from solver import GridSpec, InputError, Material, Model, Particles, terms
+from solver.integrators import driver, implicit
+from solver.integrators.implicit import ImplicitWorkspace, Problem
+from solver.integrators.implicit_surface import surface_problem
+from solver.surface.resample import split
+from solver.surface.surface_step import SurfaceOptions, SurfaceStage, capillary_dt, make_surface
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

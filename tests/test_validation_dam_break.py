@@ -18,7 +18,7 @@ import pytest
 
 from conftest import block
 from solver import GridSpec, Material, Model
-from solver.explicit import advance
+from solver.integrators.explicit import advance
 
 MARTIN_MOYCE = np.array([
     (0.41, 1.11), (0.84, 1.22), (1.19, 1.44), (1.43, 1.67), (1.63, 1.89), (1.83, 2.11), (1.98, 2.33),

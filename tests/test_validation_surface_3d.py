@@ -16,7 +16,7 @@ the marching-cubes isosurface (−1.57 %, decay 0.183 /s with marching tetrahedr
   integrator linearises Ĵ = J (1 + dt tr ∇v̂)); it cancels the surface energy's own second-order area
   loss under the linear map I + dt ∇v̂, so without it the implicit part of the capillary force had the
   wrong sign: the oscillation grew (fitted decay rate −0.039 /s at R = 6 cells instead of backward
-  Euler's +0.17 /s) and ran 0.6–1.1 % slow (solver.implicit_surface, module docstring);
+  Euler's +0.17 /s) and ran 0.6–1.1 % slow (solver.integrators.implicit_surface, module docstring);
 * the Newton rule (2e-3 × the velocity amplitude) stopped early: its error estimate divides by the
   block diagonal, which holds the pressure stiffness (c dt/dx)² m, so for the divergence-free mode it
   reads ~25–40 × low (R = 8 cells: −3.52 % at 2e-3, −3.03 % at 2e-4, −3.02 % at 2e-5).

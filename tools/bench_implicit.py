@@ -7,7 +7,7 @@ Scene (2D, as ``tests/test_validation_dam_break.py``): a water column of width a
 ~50× shorter than the advection step at equal CFL numbers 0.5).
 
 Part 1 — wall time to simulate 1 s of scene time, explicit at its stable step (``stable_dt``: the
-sound-speed CFL) against implicit at the advection step (``solver.implicit.stable_dt``, CFL ``--cfl``, default 0.5 as the explicit sound CFL; Newton tolerance ``--newton-tol`` 0.01 cells per step, ``--newton-rtol`` 0.2), with the surge
+sound-speed CFL) against implicit at the advection step (``solver.integrators.implicit.stable_dt``, CFL ``--cfl``, default 0.5 as the explicit sound CFL; Newton tolerance ``--newton-tol`` 0.01 cells per step, ``--newton-rtol`` 0.2), with the surge
 front against Martin & Moyce 1952 (n² = 2) over 1 ≤ T ≤ 3 for both, and Newton / CG iterations per
 implicit step. The last line printed is ``implicit_vs_explicit_speedup: X`` (explicit wall time divided
 by implicit).
@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from solver import explicit, implicit
+from solver.integrators import explicit, implicit
 # the scene and its surge-front measurement are shared with the tests: validation/dam_break.py
 from validation.dam_break import EXPLICIT_SOUND_CFL, LAMBDA, column, model_for, run_dam_break
 

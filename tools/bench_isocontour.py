@@ -6,11 +6,11 @@ bottleneck. This measures, on the smoothed particle level set of a filled ball (
 2 particles per cell per axis, level-set spacing h = dx/2 as the surface-tension step uses), the time
 from φ to surface particles (centroids s, unit normals n, areas dA):
 
-* ours: :func:`solver.surface_particles.marching_tetrahedra` (one compiled pass);
-* scikit-image: :func:`solver.surface_particles.marching_cubes_facets` (``skimage.measure.marching_cubes``,
+* ours: :func:`solver.surface.surface_particles.marching_tetrahedra` (one compiled pass);
+* scikit-image: :func:`solver.surface.surface_particles.marching_cubes_facets` (``skimage.measure.marching_cubes``,
   Lewiner, + NumPy centroids / cross products);
 
-and, for scale, the level set itself (:func:`solver.surface_particles.particle_level_set`). Best of 5,
+and, for scale, the level set itself (:func:`solver.surface.surface_particles.particle_level_set`). Best of 5,
 one thread, compiled beforehand. Prints a markdown table; the total areas are printed to show both
 produce the same surface (they differ by the triangulation only: marching tetrahedra splits each cube
 into 6 tetrahedra).
@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from solver.surface_particles import marching_cubes_facets, marching_tetrahedra, particle_level_set
+from solver.surface.surface_particles import marching_cubes_facets, marching_tetrahedra, particle_level_set
 
 
 def best(f, n=5):

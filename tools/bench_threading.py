@@ -14,7 +14,7 @@ CHILD = r"""
 import json, sys, time
 import numpy as np
 from solver import GridSpec, Material, Model, Particles
-from solver.explicit import advance
+from solver.integrators.explicit import advance
 import numba
 dx = 1 / 32
 h = dx / 2

@@ -5,7 +5,7 @@ Scene (:mod:`validation.block3d`): the explicit 3D dam-break block: a 64³-node 
 in), a 32 × 32 × 24-cell block of water at 8 particles per cell (196 608 particles) in one corner,
 J-based liquid (λ = 2·10⁵ Pa, ρ = 1000 kg/m³), gravity, fixed dt = the acoustic CFL step.
 
-For every (threads, precision) configuration, ours (``solver.explicit.step``, the production step
+For every (threads, precision) configuration, ours (``solver.integrators.explicit.step``, the production step
 with its sort, stress, P2G, grid update, G2P and wall projection) and the Taichi reference of the same
 step (``tools/taichi_reference.py``) each run in their own subprocess (Taichi can be initialised
 only once per process), alternately, for ``--rounds`` rounds; each worker runs ``--warmup`` steps
@@ -65,9 +65,10 @@ BENCH_VENV = os.environ.get("MARANGONI_BENCH_VENV", os.path.join(ROOT, ".venv-be
 # ---------------------------------------------------------------------------------------------
 
 def _ours_profiled_step(model, p, dt, t, ws, acc):
-    """``solver.explicit.step`` body (no colliders) with a timer around every part."""
+    """``solver.integrators.explicit.step`` body (no colliders) with a timer around every part."""
     import numpy as np
-    from solver import boundary, materials, transfer
+    from solver.grid import boundary, transfer
+    from solver.terms import materials
 
     g = model.grid
     tic = time.perf_counter
@@ -104,7 +105,7 @@ def _ours_profiled_step(model, p, dt, t, ws, acc):
 
 def worker_ours(args) -> dict:
     import numba
-    from solver import explicit
+    from solver.integrators import explicit
     from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
@@ -167,7 +168,7 @@ def worker_proto(args) -> dict:
            "layer": numba.threading_layer(), "dtype": str(p.x.dtype),
            "warmup_s": warm_s, "step_s": batches, "cpu_s": cpu, "summary": summary(p.x, p.v, p.J, p.mass)}
     if args.profile:
-        from solver import boundary, transfer
+        from solver.grid import boundary, transfer
 
         acc = {"sort_particles": 0.0, "grid_zero": 0.0, "p2g_unrolled(+stress)": 0.0, "grid_update_3d": 0.0,
                "g2p_unrolled(+walls,check,vmax)": 0.0}
@@ -199,7 +200,7 @@ def worker_pair(args) -> dict:
     that both see the same load on a shared machine; one Taichi configuration per process."""
     import numba
     import taichi as ti
-    from solver import explicit
+    from solver.integrators import explicit
     from validation.block3d import build_scene, summary
 
     numba.set_num_threads(args.threads)
@@ -306,7 +307,8 @@ COMPILE_SNIPPET = r"""
 import json, sys, time
 t0 = time.perf_counter()
 import numpy as np
-from solver import GridSpec, Material, Model, Particles, explicit
+from solver import GridSpec, Material, Model, Particles
+from solver.integrators import explicit
 t_import = time.perf_counter() - t0
 
 def scene(d):

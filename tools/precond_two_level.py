@@ -43,7 +43,7 @@ import sys
 import numpy as np
 from numba import njit
 
-from solver import energy_elastic as _el
+from solver.terms import energy_elastic as _el
 
 
 @njit(cache=True)
@@ -316,7 +316,7 @@ class TwoLevel:
 
     def jacobi(self, r):
         z = np.empty_like(r)
-        from solver.implicit_grid import apply_blocks
+        from solver.grid.implicit_grid import apply_blocks
         apply_blocks(self.Minv, r, z)
         return z
 
@@ -352,7 +352,7 @@ class TwoLevel:
 
 def pcg_two_level(prob, g, Minv, tol, maxit, lam=None, factor=4):
     """(P H P) x = −g by CG with the two-level preconditioner; stopping test as
-    :func:`solver.energy_elastic.pcg_fused` (mass-weighted RMS of D⁻¹ r ≤ tol [m/s]).
+    :func:`solver.terms.energy_elastic.pcg_fused` (mass-weighted RMS of D⁻¹ r ≤ tol [m/s]).
     Returns (x, iterations, error estimate, final residual r, the preconditioner)."""
     M = TwoLevel(prob, Minv, factor, lam)
     x = np.zeros_like(g)
@@ -391,7 +391,7 @@ def main(argv=None) -> int:
 
     import numba
 
-    from solver import implicit
+    from solver.integrators import implicit
     from validation import dam_break as B
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])

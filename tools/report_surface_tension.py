@@ -30,9 +30,10 @@ import numba
 import numpy as np
 
 from solver import GridSpec, Material, Model, Particles
-from solver import implicit_surface, surface_particles, surface_step
+from solver.integrators import implicit_surface
+from solver.surface import surface_particles, surface_step
 from solver.errors import StepFailure
-from solver.surface_step import capillary_dt
+from solver.surface.surface_step import capillary_dt
 # the 3D drop (scene, run, frequency fit) is shared with the tests: validation/drop.py
 from validation.drop import (EPS, K, KAPPA_R, LAMBDA, NEWTON_VFRAC, NEWTON_VFRAC_RETRY, OMEGA0, PERIODS, R_DROP,
                              RHO, Timers, drop3d, explicit_dt, fit_frequency, lattice)
@@ -368,7 +369,7 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       "measures 0.98 → 3.00 × πkR against 3), a θ = −¼ scheme: at R = 6 cells, ω₀dt = 0.125 the fitted "
       "decay rate was −0.039 /s (the oscillation grew; backward Euler gives +0.176) and the frequency "
       "−4.00 % against atan(ω₀dt)/dt (−3.59 % at ω₀dt = 0.0625: the extra first-order dt dependence); "
-      "with the term (`solver/implicit_surface.py`) +0.180 /s and −3.39 %, the explicit step at the "
+      "with the term (`solver/integrators/implicit_surface.py`) +0.180 /s and −3.39 %, the explicit step at the "
       "same resolution −3.26 %. R = 8 cells: −3.03 % → −2.18 %.")
     w("2. **Newton rule too loose (fixed).** The stopping rule's velocity-error estimate divides the "
       "residual by the Hessian's block diagonal, which holds the pressure stiffness ≈ (c dt/dx)² m "

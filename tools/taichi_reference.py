@@ -1,6 +1,6 @@
 """Taichi (CPU backend) reference of the explicit APIC MPM step, for ``tools/bench_transfers.py`` only.
 
-It implements the same step as :func:`solver.explicit.step` for a single J-based liquid in a box with
+It implements the same step as :func:`solver.integrators.explicit.step` for a single J-based liquid in a box with
 wall-band boundary conditions and no colliders (Jiang et al. 2015 APIC; quadratic B-splines;
 D_p = dx²/4 I):
 

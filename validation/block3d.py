@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver import GridSpec, Material, Model, Particles, explicit, transfer
+from solver import GridSpec, Material, Model, Particles
+from solver.integrators import explicit
+from solver.grid import transfer
 
 
 def build_scene(precision: str, cells: int = 64, block=(32, 32, 24)):

@@ -17,17 +17,11 @@ import time
 
 import numpy as np
 
-from solver import (
-    GridSpec,
-    Material,
-    Model,
-    Particles,
-    implicit_surface,
-    surface_particles,
-    surface_step,
-)
-from solver.implicit import ImplicitWorkspace
-from solver.surface_step import capillary_dt
+from solver import GridSpec, Material, Model, Particles
+from solver.integrators import implicit_surface
+from solver.surface import surface_particles, surface_step
+from solver.integrators.implicit import ImplicitWorkspace
+from solver.surface.surface_step import capillary_dt
 
 # ------------------------------------------------------------------------------------------------
 # 3D drop parameters (SI)
@@ -40,7 +34,7 @@ EPS = 0.05            # initial velocity amplitude: z-displacement amplitude ≈
 PERIODS = 1.5         # simulated time in periods of the expected (discrete) frequency
 # Newton stopping rule of the implicit runs: velocity error estimate below NEWTON_VFRAC × the initial
 # velocity amplitude 2AR (solver.state.Model.newton_tol set to that in cells per step, newton_rtol = 0.5
-# so the absolute bound governs). The estimate (solver.implicit.Problem.velocity_error) divides the
+# so the absolute bound governs). The estimate (solver.integrators.implicit.Problem.velocity_error) divides the
 # residual by the block-Jacobi diagonal, which holds the pressure stiffness λ dt²/dx² ≈ (c dt/dx)² m
 # (14–39 × the node mass at ω₀dt = 0.125, R = 6–10 cells); the l = 2 mode is divergence-free and
 # mass-dominated, so its velocity error is underestimated by about that factor. Measured at R = 8 cells,
@@ -173,7 +167,7 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     ts, qs = [0.0], [0.0]
     t = 0.0
     t0 = time.perf_counter()
-    # one workspace for the run, as solver.driver.advance keeps within a frame (warm starts)
+    # one workspace for the run, as solver.integrators.driver.advance keeps within a frame (warm starts)
     ws = ImplicitWorkspace(model, p.n) if (integrator == "implicit" and warm) else None
     with timers.active():
         for i in range(steps):
@@ -209,5 +203,5 @@ def explicit_dt(nc: int) -> float:
     dx = R_DROP / nc
     model = Model(GridSpec((0.0,) * 3, dx, (8,) * 3), materials=(Material(density=RHO, bulk=LAMBDA),),
                   gravity=(0.0,) * 3, walls=None)
-    from solver.explicit import stable_dt
+    from solver.integrators.explicit import stable_dt
     return min(0.5 * capillary_dt(RHO, dx, K), stable_dt(model, 0.0))

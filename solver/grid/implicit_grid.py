@@ -8,18 +8,18 @@ that table every operator below is dimension-generic:
 
 * :func:`gather_grad`   — ∇v̂_p = Σ_i v̂_i ∇w_ipᵀ  (N, d, d), a parallel gather over particles;
 * :func:`scatter_stress` — f_i = Σ_p S_p ∇w_ip  (n_active, d), the race-free coloured block scatter of
-  :func:`solver.transfer.sort_particles` (blocks of one colour touch disjoint nodes), so the result is
+  :func:`solver.grid.transfer.sort_particles` (blocks of one colour touch disjoint nodes), so the result is
   bit-identical on any thread count.
 
 An energy Σ_p e_p(∇v̂_p) then has gradient ∂E/∂v̂_i = Σ_p (∂e_p/∂∇v̂_p) ∇w_ip = scatter(S = ∂e/∂L), and
 its Hessian-vector product is scatter(δS) with δS = ∂²e/∂L² : gather(δv̂). The stencil uses the
-quadratic B-spline of :mod:`solver.transfer` (helper copied here: Numba's cache does not see changes
+quadratic B-spline of :mod:`solver.grid.transfer` (helper copied here: Numba's cache does not see changes
 in other modules).
 """
 import numpy as np
 from numba import njit, prange
 
-from .transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
+from solver.grid.transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
 
 
 @njit(parallel=True, cache=True)
@@ -135,7 +135,7 @@ def scatter_stress(S, idx, gw, order, starts, blocks, color_ptr, out):
     """out[i] += Σ_p S_p ∇w_ip over the compact nodes, race-free by coloured blocks.
 
     S : (N, d, d) [J]; idx, gw from the stencil table; order/starts/blocks/color_ptr from
-    :func:`solver.transfer.sort_particles` of the same positions; out : (n_act, d), accumulated into.
+    :func:`solver.grid.transfer.sort_particles` of the same positions; out : (n_act, d), accumulated into.
     """
     ns = idx.shape[1]
     d = out.shape[1]

@@ -276,7 +276,7 @@ def p2g_3d(x, v, C, mass, stress, order, starts, blocks, color_ptr, origin, dx, 
 @njit(parallel=True, cache=True)
 def p2g_liquid_3d(x, v, C, mass, J, vol0, material, table, order, starts, blocks, color_ptr, origin, dx, dt, G):
     """:func:`p2g_3d` for liquid-only scenes with the stress of
-    :func:`solver.materials.liquid_stress` formed in place (J, vol0 : (N,); material : (N,) int32;
+    :func:`solver.terms.materials.liquid_stress` formed in place (J, vol0 : (N,); material : (N,) int32;
     table : (n_mat, 5) as ``Model.material_table()``), saving the (N, 3, 3) stress pass."""
     T = x.dtype.type
     c05 = T(0.5)

@@ -9,15 +9,15 @@ One step (docs/architecture.md §2; Gast et al. 2015, Hyde et al. 2020, Chen et 
        E(v̂) = Σ_i m_i/2 |v̂_i − v_i*|² + Σ_p e_p^elastic(∇v̂_p) + Σ_p dt η V_p |sym ∇v̂_p|²,
 
    v_i* = v_i + dt g (this equals the E of docs/architecture.md §2 up to a constant); elastic energies are the
-   J-based liquid with linearised J and the fixed-corotated solid (:mod:`solver.energy_elastic`),
-   viscosity in :mod:`solver.energy_viscous`;
+   J-based liquid with linearised J and the fixed-corotated solid (:mod:`solver.terms.energy_elastic`),
+   viscosity in :mod:`solver.terms.energy_viscous`;
 4. G2P of v̂ (v, C, J ← J (1 + dt tr ∇v̂), F ← (I + dt ∇v̂) F, x ← x + dt v), and the same particle
    projections as the explicit core (colliders, box walls).
 
 Solver. Newton's method with a backtracking (Armijo) line search on E; each Newton direction from
 block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessian, matrix-free (one
 fused, race-free gather–apply–scatter pass per product, the CG loop compiled:
-:func:`solver.energy_elastic.pcg_fused`); the CG
+:func:`solver.terms.energy_elastic.pcg_fused`); the CG
 tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
 ``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
@@ -42,7 +42,7 @@ Newton continues. Coulomb friction: after the solve the wall's normal impulse j_
 
 Robustness: a step whose solve fails (non-finite values, a singular preconditioner block, no descent
 in the line search, Newton iteration cap) changes nothing; :func:`advance` retries it from the same
-state with half the step and records the event in ``StepStats.events`` (:mod:`solver.stepping`).
+state with half the step and records the event in ``StepStats.events`` (:mod:`solver.integrators.stepping`).
 Every step also appends a report ``{"event": "implicit_step", "t", "dt", "newton", "cg", "residual",
 "tol"}``.
 """
@@ -53,17 +53,17 @@ import math
 
 import numpy as np
 
-from . import energy_elastic as _el
-from . import implicit_constraints as _ic
-from . import implicit_grid as _ig
-from . import krylov as _krylov
-from . import terms as _terms
-from . import transfer
-from .energy_surface import surface_stencil
-from .errors import InputError, StepFailure
-from .explicit import Workspace, sample_colliders
-from .explicit import finish as _explicit_finish
-from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+from solver.terms import energy_elastic as _el
+from solver.integrators import implicit_constraints as _ic
+from solver.grid import implicit_grid as _ig
+from solver.linalg import krylov as _krylov
+from solver import terms as _terms
+from solver.grid import transfer
+from solver.terms.energy_surface import surface_stencil
+from solver.errors import InputError, StepFailure
+from solver.integrators.explicit import Workspace, sample_colliders
+from solver.integrators.explicit import finish as _explicit_finish
+from solver.state import BOUNDARY_KINDS, Model, Particles, StepStats
 
 log = logging.getLogger(__name__)
 
@@ -281,7 +281,7 @@ class Problem:
     def gradient(self, v: np.ndarray, hessian: bool = False) -> np.ndarray:
         """∂E/∂v̂ (n_act, d) [kg m/s], unprojected; with hessian=True also caches the Hessian at v
         (for an inviscid liquid in one fused pass with the node-diagonal blocks,
-        :func:`solver.energy_elastic.liquid_grad_diag`)."""
+        :func:`solver.terms.energy_elastic.liquid_grad_diag`)."""
         out = self.m[:, None] * (v - self.vstar)
         self._diag = None
         if hessian and self.liquid_fast:
@@ -308,7 +308,7 @@ class Problem:
 
     def hessp(self, dv: np.ndarray) -> np.ndarray:
         """H dv (n_act, d), unprojected, at the point of the last ``gradient(v, hessian=True)``: the
-        bulk terms in one fused gather–apply–scatter pass (:func:`solver.energy_elastic.hessp_fused`,
+        bulk terms in one fused gather–apply–scatter pass (:func:`solver.terms.energy_elastic.hessp_fused`,
         the pressure geometric term through ``self.geo``), then each point term."""
         p = self.p
         out = self.m[:, None] * dv
@@ -350,7 +350,7 @@ class Problem:
         return math.sqrt(float(((r * r).sum(axis=1) / self.m).sum()) / self.mass_total)
 
     def pcg(self, g, Minv, tol, maxit):
-        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.krylov.pcg`, every term's
+        """(P H P) x = −g by the compiled block-Jacobi PCG :func:`solver.linalg.krylov.pcg`, every term's
         product inside it (the bulk terms fused, the surface-point terms by their stencils); a term
         with neither fast path makes it the NumPy loop :func:`_pcg` through :meth:`hessp`.
 
@@ -384,7 +384,7 @@ class Problem:
 
     def preconditioner(self):
         """Block-Jacobi inverse of the projected Hessian diagonal, (n_act, d, d)
-        (:func:`solver.implicit_constraints.block_jacobi_inverse`). Raises :class:`SolveFailure`
+        (:func:`solver.integrators.implicit_constraints.block_jacobi_inverse`). Raises :class:`SolveFailure`
         when a block is singular or not finite (the step is then retried with a smaller step)."""
         Minv, n_bad, first = _ic.block_jacobi_inverse(self.block_diag(), self.cnode, self.cP)
         if n_bad:
@@ -396,7 +396,7 @@ class Problem:
 
 def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int):
     """NumPy PCG for P H P x = −P g through :meth:`Problem.hessp` (the fallback for a term without a
-    compiled product, and the reference the tests compare :func:`solver.krylov.pcg` with); stops when
+    compiled product, and the reference the tests compare :func:`solver.linalg.krylov.pcg` with); stops when
     the velocity error estimate of the residual is ≤ tol [m/s]. Returns (x, iterations, final error
     estimate [m/s], final residual)."""
     x = np.zeros_like(g)
@@ -631,15 +631,15 @@ def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
 
 def finish(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
            speed_from_grid: bool = True) -> float:
-    """The particle projections at t + dt and the max speed [m/s] (:func:`solver.explicit.finish`)."""
+    """The particle projections at t + dt and the max speed [m/s] (:func:`solver.integrators.explicit.finish`)."""
     return _explicit_finish(model, p, dt, t, ws, speed_from_grid)
 
 
 def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
             stats: StepStats | None = None) -> StepStats:
-    """:func:`solver.driver.advance` with the implicit integrator (the scene's surface tension, if any,
+    """:func:`solver.integrators.driver.advance` with the implicit integrator (the scene's surface tension, if any,
     included): ``particles`` in place from ``t0`` to exactly ``t1`` [s], each step bounded only by
     the advection CFL (:func:`stable_dt`)."""
-    from .driver import advance as drive
+    from solver.integrators.driver import advance as drive
 
     return drive(model, particles, t0, t1, nthreads, stats, integrator="implicit")

@@ -1,16 +1,16 @@
 """Surface tension as a stage of the step driver: surface particles and the conservative split before
 the integrator's solve, the merge after it (Chen et al. 2021, Alg. 1).
 
-:class:`SurfaceStage` around either integrator (:func:`solver.driver.step`):
+:class:`SurfaceStage` around either integrator (:func:`solver.integrators.driver.step`):
 
-1. surface particles from the particle level set (:func:`solver.surface_particles.sample_surface`);
+1. surface particles from the particle level set (:func:`solver.surface.surface_particles.sample_surface`);
    k_r from the parent particle (its ``surface_tension`` field when it has one, else its material's
-   law, :mod:`solver.surface_law`), without the facets on a wall or collider (:func:`drop_contact`);
-2. conservative split (:func:`solver.resample.split`; or Hyde 2020's massless surface particles);
+   law, :mod:`solver.surface.surface_law`), without the facets on a wall or collider (:func:`drop_contact`);
+2. conservative split (:func:`solver.surface.resample.split`; or Hyde 2020's massless surface particles);
 3. the integrator's step on the split state with the terms this stage hands it: explicit, the grid
    force f_σ,i = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r) (:class:`solver.terms.SurfaceTension`);
    implicit, Ψ_σ and the pressure geometric term Ψ_p in the incremental potential;
-4. merge the children back into their parents (:func:`solver.resample.merge`); the driver then does
+4. merge the children back into their parents (:func:`solver.surface.resample.merge`); the driver then does
    the collider / wall projections.
 
 Explicit steps also respect the capillary limit dt < sqrt(ρ dx³ / (2π k_max)) (Brackbill et al. 1992),
@@ -24,14 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import boundary
-from . import terms as _terms
-from .errors import InputError, StepFailure
-from .explicit import Workspace
-from .resample import CONSERVATIVE, merge, split
-from .state import Model, Particles
-from .surface_law import SurfaceTensionLaw
-from .surface_particles import SurfaceParticles, sample_surface
+from solver.grid import boundary
+from solver import terms as _terms
+from solver.errors import InputError, StepFailure
+from solver.integrators.explicit import Workspace
+from solver.surface.resample import CONSERVATIVE, merge, split
+from solver.state import Model, Particles
+from solver.surface.surface_law import SurfaceTensionLaw
+from solver.surface.surface_particles import SurfaceParticles, sample_surface
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
 
 def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
     """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t: a
-    number, a callable k(s, t), or a :class:`solver.surface_law.SurfaceTensionLaw` per parent
+    number, a callable k(s, t), or a :class:`solver.surface.surface_law.SurfaceTensionLaw` per parent
     material), without those on liquid–solid contact (:func:`drop_contact`)."""
     g = model.grid
     dx = g.dx
@@ -90,7 +90,7 @@ def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
 
 def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -> SurfaceParticles:
     """Remove the surface particles that lie on a wall or inside a collider at time t (or whose
-    balance particle 2 x_p − s_r, :func:`solver.resample.split`, would lie beyond a wall).
+    balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall).
 
     The particle level set closes the liquid everywhere, also where it rests on a box wall (its
     contour lies up to ~½ dx beyond the wall plane, where the particles are held) or touches a
@@ -124,7 +124,7 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -
 
 def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: float) -> str:
     """The 3D surface treatment for ``surface_fix="auto"``: "convex" (the convex surrogate energy of
-    :mod:`solver.energy_surface`) once k_max dt² > ρ_min dx³, i.e. dt > √(2π) ≈ 2.5 × the capillary
+    :mod:`solver.terms.energy_surface`) once k_max dt² > ρ_min dx³, i.e. dt > √(2π) ≈ 2.5 × the capillary
     limit sqrt(ρ dx³/(2π k)), where the area's negative in-plane-shear curvature (≈ k dt² per node)
     outgrows the node mass ρ dx³ and Newton with clamped eigenvalues slows down (measured on a cube of
     8 dx: 7 iterations at 3 ×, 24 at 10 ×, the cap of 100 at 30 ×; convex 4–5); below it "none": the
@@ -138,10 +138,10 @@ def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: floa
 
 
 class SurfaceStage:
-    """Surface tension as a pre/post stage of :func:`solver.driver.step` (module docstring).
+    """Surface tension as a pre/post stage of :func:`solver.integrators.driver.step` (module docstring).
 
     k : the coefficient [N/m] (a number, a callable k(s (R, d), t), or a
-    :class:`solver.surface_law.SurfaceTensionLaw` per parent material); opts : how surface particles
+    :class:`solver.surface.surface_law.SurfaceTensionLaw` per parent material); opts : how surface particles
     are made; surface_fix : definiteness fix of the implicit 3D surface Hessian ("clamp", "abs",
     "gauss-newton", "convex", or "auto": :func:`auto_surface_fix`); pressure_geometric : add the liquid
     pressure's second-order volume term Ψ_p to an implicit step (False only to measure what it
@@ -221,7 +221,7 @@ class SurfaceStage:
         return q, terms, (smap, surf)
 
     def after(self, model: Model, q: Particles, ctx, ws) -> Particles:
-        """The merged state (:func:`solver.resample.merge`), the warm start merged with it."""
+        """The merged state (:func:`solver.surface.resample.merge`), the warm start merged with it."""
         smap, _ = ctx
         warm = getattr(ws, "warm_dv", None)
         if warm is not None and warm.shape[0] == q.n:
@@ -233,11 +233,11 @@ class SurfaceStage:
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: Workspace | None = None,
          opts: SurfaceOptions = SurfaceOptions()):
-    """One explicit step with surface tension k (:class:`SurfaceStage`, :func:`solver.driver.step`);
+    """One explicit step with surface tension k (:class:`SurfaceStage`, :func:`solver.integrators.driver.step`);
     returns (new Particles, info dict: ``surface`` (the :class:`SurfaceParticles`, None when k == 0),
     ``max_speed`` [m/s]). ``p`` is left unchanged; the result's rows are those of ``p``. A constant
     k == 0 runs the plain explicit step with no surface work."""
-    from .driver import step as drive_step
+    from solver.integrators.driver import step as drive_step
 
     q = p.copy()
     stages = [] if (not callable(k) and float(k) == 0.0) else [SurfaceStage(k, opts)]

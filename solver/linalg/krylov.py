@@ -1,12 +1,12 @@
 """The compiled conjugate-gradient solve of every implicit step, for any combination of energy terms.
 
 :func:`pcg` solves (P H P) x = −P g with block-Jacobi preconditioning, compiled end to end (no Python
-per iteration). H v = m v + the bulk terms' fused product (:func:`solver.energy_elastic.hessp_fused`:
+per iteration). H v = m v + the bulk terms' fused product (:func:`solver.terms.energy_elastic.hessp_fused`:
 elasticity, viscosity and the pressure geometric coefficient ``geo``; or
-:func:`solver.energy_elastic.liquid_hvp` for a plain inviscid liquid) + the surface-point terms'
+:func:`solver.terms.energy_elastic.liquid_hvp` for a plain inviscid liquid) + the surface-point terms'
 product, Σ_r ∇N(s_r) (∂²ψ_r/∂L²: Σ_j dv_j ∇N_j(s_r)ᵀ), through their stencils (gather
-:func:`solver.implicit_grid.gather_grad`, blocks :func:`solver.energy_surface.surface_hvp`, scatter
-:func:`solver.energy_surface.surface_scatter`).
+:func:`solver.grid.implicit_grid.gather_grad`, blocks :func:`solver.terms.energy_surface.surface_hvp`, scatter
+:func:`solver.terms.energy_surface.surface_scatter`).
 
 With surface-point terms the solves are long and ill-conditioned (hundreds of iterations at 100 × the
 capillary limit), and sequential dot products drift from the exact recurrence; there the sums are
@@ -19,9 +19,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .energy_elastic import hessp_fused, liquid_hvp
-from .energy_surface import surface_hvp, surface_scatter
-from .implicit_grid import gather_grad
+from solver.terms.energy_elastic import hessp_fused, liquid_hvp
+from solver.terms.energy_surface import surface_hvp, surface_scatter
+from solver.grid.implicit_grid import gather_grad
 
 REPLACE_EVERY = 50
 """Iterations between residual replacements r = −P g − P H P x when surface-point terms are present."""

@@ -3,7 +3,7 @@
 Per particle (docs/architecture.md §2): e_p = dt η V_p |sym L_p|², with L_p = ∇v̂_p (N, d, d) [1/s], V_p = V_p⁰ J_p
 the current volume [m³] and η the dynamic viscosity [Pa s] (material table column 4). Its gradient is
 S_p = ∂e/∂L = 2 dt η V_p sym L_p, i.e. the viscous stress τ = η (∇v̂ + ∇v̂ᵀ) of the explicit path
-(:func:`solver.materials.liquid_stress`) applied at the end-of-step velocity, and e_p is quadratic and
+(:func:`solver.terms.materials.liquid_stress`) applied at the end-of-step velocity, and e_p is quadratic and
 convex, Hessian δS = 2 dt η V sym δL. Symmetric in L, so it exerts no torque (angular momentum).
 
 Arrays: psi (N,) [J] overwritten; S, dS (N, d, d) accumulated into; diag (n_act, d, d) accumulated.

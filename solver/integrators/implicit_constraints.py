@@ -2,7 +2,7 @@
 
 A constrained active node i carries an orthogonal projector P_i (d, d) onto its free directions and the
 fixed part (I − P_i) v_c [m/s] of the wall velocity (docs/architecture.md §2, "Boundaries inside the
-solve"; :mod:`solver.implicit`). The constraints are collected as a list, one entry per (node, wall)
+solve"; :mod:`solver.integrators.implicit`). The constraints are collected as a list, one entry per (node, wall)
 pair with the wall's unit normal n (pointing into the liquid), kind (sticky / slip / separate), Coulomb
 μ and velocity v_c; a node with several entries gets P = I − Q Qᵀ, Q the Gram–Schmidt orthonormal
 basis of its normals in list order (sticky anywhere: P = 0).

@@ -1,10 +1,10 @@
 """The one step driver: every advance, explicit or implicit, with or without surface tension.
 
 :func:`advance` steps a particle state from t0 to exactly t1 with one integrator ("explicit" or
-"implicit") and the step stages the scene needs (today :class:`solver.surface_step.SurfaceStage` when
+"implicit") and the step stages the scene needs (today :class:`solver.surface.surface_step.SurfaceStage` when
 a material has surface tension; heat, concentration and phase change are the coming ones):
 
-    for each substep of [t0, t1] (equal substeps under the bound, :func:`solver.stepping.substeps`):
+    for each substep of [t0, t1] (equal substeps under the bound, :func:`solver.integrators.stepping.substeps`):
         q, terms ← each stage's ``before`` (e.g. surface particles + conservative split)
         the integrator's core on q with those extra energy terms (solve / forces, P2G, G2P)
         q ← each stage's ``after``, in reverse order (e.g. merge)
@@ -12,7 +12,7 @@ a material has surface tension; heat, concentration and phase change are the com
 
 The bound of a substep is the integrator's (advection CFL; explicit: also the acoustic and viscous
 limits) and every stage's (explicit surface tension: the capillary limit). Failures are retried at
-dt/2 from the restored state (:mod:`solver.stepping`), empty particle sets and bad times are refused
+dt/2 from the restored state (:mod:`solver.integrators.stepping`), empty particle sets and bad times are refused
 here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
 ``before(model, p, dt, t, ws, integrator) -> (q, terms, ctx)`` and ``after(model, q, ctx, ws) -> p``.
 """
@@ -24,12 +24,14 @@ import math
 import numba
 import numpy as np
 
-from . import explicit, implicit, transfer
-from .errors import InputError
-from .state import Model, Particles, StepStats
-from .stepping import copy_into, substeps
-from .surface_law import SurfaceTensionLaw, from_materials
-from .surface_step import SurfaceStage
+from solver.integrators import explicit
+from solver.integrators import implicit
+from solver.grid import transfer
+from solver.errors import InputError
+from solver.state import Model, Particles, StepStats
+from solver.integrators.stepping import copy_into, substeps
+from solver.surface.surface_law import SurfaceTensionLaw, from_materials
+from solver.surface.surface_step import SurfaceStage
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +40,7 @@ INTEGRATORS = ("explicit", "implicit")
 
 def scene_stages(model: Model, p: Particles | None = None) -> list:
     """The step stages the scene needs: surface tension where a material has k > 0 (the law of
-    :func:`solver.surface_law.from_materials`) or the particles carry a ``surface_tension`` field with
+    :func:`solver.surface.surface_law.from_materials`) or the particles carry a ``surface_tension`` field with
     a positive value (an emitter's override of its material's coefficient)."""
     law = from_materials(model.materials)
     own = None if p is None else p.fields.get("surface_tension")

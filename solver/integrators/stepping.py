@@ -23,9 +23,9 @@ import math
 
 import numpy as np
 
-from . import transfer
-from .errors import StepFailure
-from .state import Model, Particles, StepStats
+from solver.grid import transfer
+from solver.errors import StepFailure
+from solver.state import Model, Particles, StepStats
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ material's coefficient, g_m (d,) [N/m²] its gradient over world position, β_m 
 Several liquids with different coefficients in one scene take their own k (a surface particle takes
 its parent's material); a gradient or a rate drives Marangoni flow through the surface energy alone
 (Chen et al. 2021: no curvature or surface gradient is ever estimated). Laws over temperature or
-concentration plug in at the same place (:func:`solver.surface_step.make_surface`).
+concentration plug in at the same place (:func:`solver.surface.surface_step.make_surface`).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from solver.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,11 @@
 """Explicit (symplectic Euler) APIC MPM step and the adaptive time loop.
 
-One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.materials`):
+One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.terms.materials`):
 
-1. sort particles by coloured block (:func:`solver.transfer.sort_particles`);
+1. sort particles by coloured block (:func:`solver.grid.transfer.sort_particles`);
 2. particle stresses V_p⁰ τ_p (liquid kernel unless the scene has a solid material);
 3. P2G of mass, momentum and the force impulse −dt Σ_p V_p⁰ τ_p ∇w_ip;
-4. grid update: v_i = (m v)_i / m_i + dt g, walls and colliders (:mod:`solver.boundary`);
+4. grid update: v_i = (m v)_i / m_i + dt g, walls and colliders (:mod:`solver.grid.boundary`);
 5. G2P of v, C, ∇v; J ← J (1 + dt tr ∇v); x ← x + dt v;
 6. particles inside a collider are projected back to its surface, and particles past a box wall
    plane back onto it (the wall planes sit ``wall_cells`` cells inside the grid edge).
@@ -19,9 +19,11 @@ import math
 
 import numpy as np
 
-from . import boundary, materials, transfer
-from .errors import StepFailure
-from .state import BOUNDARY_KINDS, Model, Particles, StepStats
+from solver.grid import boundary
+from solver.terms import materials
+from solver.grid import transfer
+from solver.errors import StepFailure
+from solver.state import BOUNDARY_KINDS, Model, Particles, StepStats
 
 
 class Workspace:
@@ -194,8 +196,8 @@ def finish(model: Model, p: Particles, dt: float, t: float, ws: Workspace, speed
 
 def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: int | None = None,
             stats: StepStats | None = None) -> StepStats:
-    """:func:`solver.driver.advance` with the explicit integrator (the scene's surface tension, if any,
+    """:func:`solver.integrators.driver.advance` with the explicit integrator (the scene's surface tension, if any,
     included): ``particles`` in place from ``t0`` to exactly ``t1`` [s]."""
-    from .driver import advance as drive
+    from solver.integrators.driver import advance as drive
 
     return drive(model, particles, t0, t1, nthreads, stats, integrator="explicit")

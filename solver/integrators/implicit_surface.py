@@ -1,7 +1,7 @@
 """Backward-Euler step with surface tension: the surface energy Ψ_σ added to the implicit integrator's
 incremental potential (Chen et al. 2021, Alg. 1 with q̂ = v̂; Hyde et al. 2020).
 
-No integrator of its own: the surface stage (:class:`solver.surface_step.SurfaceStage`) hands the
+No integrator of its own: the surface stage (:class:`solver.surface.surface_step.SurfaceStage`) hands the
 implicit step two energy terms of :mod:`solver.terms`, :class:`solver.terms.SurfaceTension`
 
     Ψ_σ(v̂) = Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r|
@@ -31,24 +31,24 @@ Hessian-vector product uses its PSD part V p dt² |dev sym dL|² (exact for trac
 mode; the dropped rotation/dilation parts are O(p/λ) next to the elastic term), so Newton stays a
 descent method on the exact E.
 
-One step (:func:`solver.driver.step` with the surface stage): surface particles → conservative split
+One step (:func:`solver.integrators.driver.step` with the surface stage): surface particles → conservative split
 → P2G + Newton solve on the split state → G2P → merge → collider / wall projections.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from . import terms as _terms
-from .implicit import ImplicitWorkspace, Problem, _check_dt
-from .state import Model, Particles
-from .surface_particles import SurfaceParticles
-from .surface_step import SurfaceOptions, SurfaceStage, auto_surface_fix  # noqa: F401  (auto_surface_fix: API)
+from solver import terms as _terms
+from solver.integrators.implicit import ImplicitWorkspace, Problem, _check_dt
+from solver.state import Model, Particles
+from solver.surface.surface_particles import SurfaceParticles
+from solver.surface.surface_step import SurfaceOptions, SurfaceStage, auto_surface_fix  # noqa: F401  (auto_surface_fix: API)
 
 
 def surface_problem(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
                     surf: SurfaceParticles, project: bool = True, surface_fix="clamp",
                     pressure_geometric: bool = True) -> Problem:
-    """The :class:`solver.implicit.Problem` of a split state ``p`` with the surface particles ``surf``:
+    """The :class:`solver.integrators.implicit.Problem` of a split state ``p`` with the surface particles ``surf``:
     the materials' terms, Ψ_p (unless ``pressure_geometric`` is False) and Ψ_σ with the definiteness
     fix ``surface_fix`` ("auto": :func:`auto_surface_fix` from the densest k and the lightest ρ)."""
     if surface_fix == "auto":
@@ -62,8 +62,8 @@ def surface_problem(model: Model, p: Particles, dt: float, t: float, ws: Implici
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
          opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp",
          pressure_geometric: bool = True, energy: bool = False):
-    """One backward-Euler step with surface tension k (:class:`solver.surface_step.SurfaceStage` in
-    :func:`solver.driver.step`); returns (new Particles, info dict); ``p`` is left unchanged.
+    """One backward-Euler step with surface tension k (:class:`solver.surface.surface_step.SurfaceStage` in
+    :func:`solver.integrators.driver.step`); returns (new Particles, info dict); ``p`` is left unchanged.
 
     k : [N/m] number or callable k(s (R, d), t) or a law. ``report`` receives the Newton/CG report.
     surface_fix : definiteness fix of the 3D surface Hessian blocks ("clamp", "abs", "gauss-newton",
@@ -71,9 +71,9 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     measure what it changes). info: ``surface``, ``max_speed`` [m/s], ``energy`` (the parts of E at the
     solution [J] when ``energy=True``, else None). With a workspace ``ws`` kept across steps and
     ``model.warm_start``, Newton starts from v* plus the previous step's correction. A constant k == 0
-    runs the plain implicit step. Raises :class:`solver.implicit.SolveFailure` (input untouched).
+    runs the plain implicit step. Raises :class:`solver.integrators.implicit.SolveFailure` (input untouched).
     """
-    from .driver import step as drive_step
+    from solver.integrators.driver import step as drive_step
 
     dt = _check_dt(dt)
     q = p.copy()

@@ -21,7 +21,7 @@ Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al.
 3. **One surface particle per facet** (segment in 2D, triangle in 3D): position s_r = facet centroid,
    dA_r = facet length [m] (2D) or area [m²] (3D), n_r the unit outward normal (towards φ > 0).
 4. For each surface particle the **nearest interior particle** p(r) (cell-list search), used by the
-   conservative resampling in :mod:`solver.resample`.
+   conservative resampling in :mod:`solver.surface.resample`.
 
 All kernels are serial ``@njit(cache=True)`` (surface work is O(surface), small next to the bulk
 transfers) and deterministic. Shapes: ``d`` = 2 or 3, ``N`` particles, ``R`` surface particles.
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import InputError
+from solver.errors import InputError
 
 
 # ----------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ step dt [s] (docs/architecture.md §2, "Backward Euler as a minimisation"; Hyde 
 
 The gradient with respect to v̂_i is S_p ∇w_ip with S_p = ∂e_p/∂L_p, i.e. V⁰ λ (Ĵ − 1) J dt I (liquid)
 and dt V⁰ P(F̂) F_pᵀ (solid); the Hessian-vector product is δS_p ∇w_ip. Grid sums are done by
-:mod:`solver.implicit_grid`. Material table rows are [density, λ, μ, kind, η] (``Model.material_table``).
+:mod:`solver.grid.implicit_grid`. Material table rows are [density, λ, μ, kind, η] (``Model.material_table``).
 
 Arrays: psi (N,) [J]; S, dS (N, d, d) [J] *accumulated into*; Hessian cache U, V, Hs (N, d, d),
 pair (N, 3, 2), c (N,) filled by :func:`elastic_eval` with ``want = 2`` (U, V, Hs, pair may have 0 rows
@@ -27,7 +27,7 @@ when the scene has no solid).
 import numpy as np
 from numba import njit, prange
 
-from .transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
+from solver.grid.transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
 
 
 @njit(cache=True)
@@ -233,7 +233,7 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
     """Node-diagonal d×d blocks of the elastic Hessian, diag (n_act, d, d) accumulated into.
 
     Block of node i: Σ_p ∂²e_p/∂v̂_i∂v̂_i = Σ_p [c_p ∇w ∇wᵀ] (liquid) or dt² V⁰ H_p(e_b qᵀ) q per column b
-    with q = F_pᵀ ∇w_ip (solid). Race-free coloured scatter as :func:`solver.implicit_grid.scatter_stress`.
+    with q = F_pᵀ ∇w_ip (solid). Race-free coloured scatter as :func:`solver.grid.implicit_grid.scatter_stress`.
     """
     ns = idx.shape[1]
     d = diag.shape[1]
@@ -277,10 +277,10 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
     """out[i] += Σ_p (∂²e_p/∂L²: δL_p) ∇w_ip with δL_p = Σ_i dv_i ∇w_ipᵀ, in one coloured pass.
 
     The Hessian-vector product of the elastic energy (liquid and solid, as :func:`elastic_hvp`) plus
-    the Newtonian viscosity of :mod:`solver.energy_viscous` (δS = dt η V⁰ J (δL + δLᵀ); the formula is
+    the Newtonian viscosity of :mod:`solver.terms.energy_viscous` (δS = dt η V⁰ J (δL + δLᵀ); the formula is
     repeated here so the fused kernel stays self-contained), plus, when ``geo`` (N,) [J s²] is given
     (shape (0,): none), a deviatoric term δS = geo_p dev sym δL (the PSD Hessian of the pressure's
-    second-order volume term of :mod:`solver.implicit_surface`), without the (N, d, d) intermediate
+    second-order volume term of :mod:`solver.integrators.implicit_surface`), without the (N, d, d) intermediate
     arrays. Gathering is race-free because ``dv`` is only read; the scatter writes nodes of blocks of
     one colour only. out : (n_act, d) accumulated into.
     """
@@ -436,7 +436,7 @@ def liquid_hvp(dv, x, origin, dx, idx, c, order, starts, blocks, color_ptr, out)
     (kind 0, η = 0: δS = c (div δv) I, as :func:`hessp_fused`).
 
     The weight gradients ∇w_ip [1/m] are recomputed from the positions x (N, d) [m] (the same
-    arithmetic as :func:`solver.implicit_grid.stencil_2d` / ``stencil_3d``, so the same bits) instead
+    arithmetic as :func:`solver.grid.implicit_grid.stencil_2d` / ``stencil_3d``, so the same bits) instead
     of read from the (N, 3^d, d) table, and idx is the stencil's compact node index table as int32
     (N, 3^d): per particle and product 52 instead of 216 bytes in 2D, 132 instead of 864 in 3D — CG
     at production sizes is memory-bound. The d = 2 / 3 sums are written out. Race-free coloured

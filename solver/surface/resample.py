@@ -2,7 +2,7 @@
 al. 2020's massless surface particles as the non-conservative baseline.
 
 **Split** (before P2G). For every surface particle r with nearest interior particle p = p(r) (see
-:mod:`solver.surface_particles`) make a *balance particle* b_r = 2 x_p − s_r (s_r mirrored through
+:mod:`solver.surface.surface_particles`) make a *balance particle* b_r = 2 x_p − s_r (s_r mirrored through
 x_p). Parent p with |Π_p| surface particles is split into 2|Π_p| + 1 children — p itself at x_p, its
 surface particles at s_r and their balance particles at b_r — each with
 
@@ -45,10 +45,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import InputError
-from .fields import PARENT
-from .fields import spec as fieldspec
-from .state import Particles
+from solver.errors import InputError
+from solver.fields import PARENT
+from solver.fields import spec as fieldspec
+from solver.state import Particles
 
 CONSERVATIVE = "conservative"
 MASSLESS = "massless"

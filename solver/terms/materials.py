@@ -85,8 +85,8 @@ def solid_material(name: str = "solid", density: float = 1000.0, young: float = 
     Raises :class:`~solver.errors.InputError` naming the parameter for E ≤ 0, ν ≤ 0 (λ must be
     positive) or ν ≥ 0.5 (incompressible: λ infinite).
     """
-    from .errors import InputError
-    from .state import Material
+    from solver.errors import InputError
+    from solver.state import Material
 
     if not (np.isfinite(young) and young > 0):
         raise InputError(f"material '{name}': Young's modulus (young) must be positive and finite, got {young}")

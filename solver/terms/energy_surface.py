@@ -62,10 +62,10 @@ any extra term, and no curvature is ever computed.
 Two equivalent forms:
 
 * :class:`SurfaceEnergy` works on dense, node-major grid arrays ``(nx, ny[, nz], d)`` float64 with
-  nodes at ``origin + i dx`` (the layout of ``G[..., 1:]`` in :mod:`solver.transfer`): value,
+  nodes at ``origin + i dx`` (the layout of ``G[..., 1:]`` in :mod:`solver.grid.transfer`): value,
   gradient, linearize + Hessian-vector product, explicit force. Self-contained, used by the explicit
   step and the finite-difference tests.
-* :class:`SurfaceTerm` is the per-point form that matches :class:`solver.implicit.Problem`'s other
+* :class:`SurfaceTerm` is the per-point form that matches :class:`solver.integrators.implicit.Problem`'s other
   energies: functions of L_r = ∇v̂(s_r) (psi_r, S_r = ∂psi_r/∂L_r, ∂²psi/∂L² : dL, node-diagonal
   blocks), to be composed with that integrator's stencil table / gather / coloured scatter over its
   compact active nodes (``tests/test_surface_energy.py`` checks that the two forms agree).
@@ -80,9 +80,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .errors import InputError
-from .implicit_grid import gather_grad
-from .transfer import _weights
+from solver.errors import InputError
+from solver.grid.implicit_grid import gather_grad
+from solver.grid.transfer import _weights
 
 
 @njit(cache=True, inline="always")
@@ -455,7 +455,7 @@ def project_mode(project) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
-# per-point form for solver.implicit.Problem: functions of L_r = ∇v̂(s_r), F̂_r = I + dt L_r
+# per-point form for solver.integrators.implicit.Problem: functions of L_r = ∇v̂(s_r), F̂_r = I + dt L_r
 
 
 @njit(parallel=True, cache=True)
@@ -686,13 +686,13 @@ def surface_scatter(S, idx, gw, out):
 
 
 class SurfaceTerm:
-    """Ψ_σ in the per-point form that :class:`solver.implicit.Problem` uses for its other energies.
+    """Ψ_σ in the per-point form that :class:`solver.integrators.implicit.Problem` uses for its other energies.
 
     The integrator builds a stencil table (idx, gw) for the surface particle positions s_r over its
     compact active nodes (:func:`surface_stencil`), gathers L_r = ∇v̂(s_r) (:func:`surface_gather`),
     calls :meth:`eval` / :meth:`hvp` here, and scatters ``S`` / ``dS`` back to node forces
     (:func:`surface_scatter`); :meth:`diag` adds the block-Jacobi diagonal. The gather is
-    :func:`solver.implicit_grid.gather_grad`; the scatter stays here (serial, fixed order: the surface
+    :func:`solver.grid.implicit_grid.gather_grad`; the scatter stays here (serial, fixed order: the surface
     points are not sorted into coloured blocks).
 
     n : (R, d) unit normals; dA : (R,) [m or m²]; k : (R,) or scalar [N/m]; dt [s].
@@ -777,7 +777,7 @@ class SurfaceEnergy:
 
     @classmethod
     def from_surface(cls, surf, grid, dt, project=True) -> "SurfaceEnergy":
-        """From :class:`solver.surface_particles.SurfaceParticles` and :class:`solver.state.GridSpec`."""
+        """From :class:`solver.surface.surface_particles.SurfaceParticles` and :class:`solver.state.GridSpec`."""
         return cls(surf.s, surf.n, surf.dA, surf.k, grid.origin, grid.dx, grid.shape, dt, project)
 
     def _check_inside(self):

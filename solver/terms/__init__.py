@@ -4,7 +4,7 @@ A backward-Euler step minimises (docs/architecture.md §2)
 
     E(v̂) = Σ_i ½ m_i |v̂_i − v*_i|² + Σ_terms Ψ(v̂)
 
-over the active nodes' velocities v̂ (n_act, d) [m/s]. :class:`solver.implicit.Problem` owns the
+over the active nodes' velocities v̂ (n_act, d) [m/s]. :class:`solver.integrators.implicit.Problem` owns the
 inertia, the stencil table and the constraints; every other part of E is a :class:`Term` from the list
 the step was given. A term's interface (all arrays over the Problem's compact nodes, SI units):
 
@@ -16,17 +16,17 @@ the step was given. A term's interface (all arrays over the Problem's compact no
   node-diagonal blocks (the block-Jacobi preconditioner);
 * ``quadratic``: Ψ is quadratic in v̂ (then one Newton step solves a problem of only such terms);
 * ``exact_translation``: Ψ sees only ∇v̂ and the solve may finish with the exact minimisation along a
-  uniform translation (:func:`solver.implicit.solve`; needed for momentum where the stopping rule is
+  uniform translation (:func:`solver.integrators.implicit.solve`; needed for momentum where the stopping rule is
   blind to the net force, see :class:`SurfaceTension`).
 
 Two families share fast paths. *Bulk* terms (``bulk = True``: :class:`Elastic`, :class:`Viscous`,
 :class:`PressureGeometric`) are per-particle functions of L_p = ∇v̂(x_p): the Problem gathers L once
 and each adds its stress ∂Ψ/∂L_p (``add_stress``) before one scatter, and their Hessian products run
-in one fused gather–apply–scatter kernel (:func:`solver.energy_elastic.hessp_fused`, with the
+in one fused gather–apply–scatter kernel (:func:`solver.terms.energy_elastic.hessp_fused`, with the
 pressure geometric coefficient as its ``geo`` argument) inside the compiled CG. *Surface-point* terms
 (:class:`SurfaceTension`; the contact-angle term fills the same slot) live on surface particles with
 their own stencil; their products also run inside the compiled CG
-(:func:`solver.krylov.pcg`) through ``surface_product()``. A term that provides neither fast path
+(:func:`solver.linalg.krylov.pcg`) through ``surface_product()``. A term that provides neither fast path
 still works: the Problem then runs its CG loop in NumPy through ``add_hessp``.
 
 Terms by name (:func:`make`): ``elastic``, ``viscous``, ``pressure_geometric``, ``surface``.
@@ -36,13 +36,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from . import energy_elastic as _el
-from . import energy_viscous as _vi
-from . import implicit_grid as _ig
-from .energy_surface import SurfaceEnergy as _SurfaceGrid
-from .energy_surface import SurfaceTerm as _SurfacePoints
-from .energy_surface import surface_scatter, surface_stencil
-from .errors import InputError
+from solver.terms import energy_elastic as _el
+from solver.terms import energy_viscous as _vi
+from solver.grid import implicit_grid as _ig
+from solver.terms.energy_surface import SurfaceEnergy as _SurfaceGrid
+from solver.terms.energy_surface import SurfaceTerm as _SurfacePoints
+from solver.terms.energy_surface import surface_scatter, surface_stencil
+from solver.errors import InputError
 
 
 class Term:
@@ -84,7 +84,7 @@ class Term:
 
 class Elastic(Term):
     """Σ_p V⁰_p ψ(F̂_p): the J-based liquid ψ = λ/2 (J − 1)² with Ĵ = J (1 + dt tr L̂) and the
-    fixed-corotated solid with F̂ = (I + dt L̂) F (:func:`solver.energy_elastic.elastic_eval`).
+    fixed-corotated solid with F̂ = (I + dt L̂) F (:func:`solver.terms.energy_elastic.elastic_eval`).
     Quadratic for liquids only."""
 
     name = "elastic"
@@ -112,7 +112,7 @@ class Elastic(Term):
 
 
 class Viscous(Term):
-    """Σ_p dt η V_p |sym L̂_p|² (:mod:`solver.energy_viscous`); quadratic."""
+    """Σ_p dt η V_p |sym L̂_p|² (:mod:`solver.terms.energy_viscous`); quadratic."""
 
     name = "viscous"
     bulk = True
@@ -185,7 +185,7 @@ def pressure_geometric_eval(L, w, dt, want, S):
 
 class PressureGeometric(Term):
     """The liquid pressure's second-order volume term (needed with surface tension for the right
-    capillary stiffness; derivation in :mod:`solver.implicit_surface`):
+    capillary stiffness; derivation in :mod:`solver.integrators.implicit_surface`):
 
         Ψ_p(v̂) = −Σ_p V_p p_p [det(I + dt L̂_p) − 1 − dt tr L̂_p],  V_p = V⁰_p J_p, p_p = −λ (J_p − 1),
 
@@ -245,10 +245,10 @@ class PressureGeometric(Term):
 
 class SurfaceTension(Term):
     """Ψ_σ = Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r| over the surface particles ``surf``
-    (:class:`solver.surface_particles.SurfaceParticles`: s (R, d) [m], n (R, d), dA (R,) [m or m²],
+    (:class:`solver.surface.surface_particles.SurfaceParticles`: s (R, d) [m], n (R, d), dA (R,) [m or m²],
     k (R,) [N/m]; Chen et al. 2021 eq. 5). ``fix``: the definiteness fix of the 3D blocks ("clamp",
     "abs", "gauss-newton", "convex" (the convex surrogate, exact PSD Hessian), False = exact) — see
-    :func:`solver.implicit_surface.auto_surface_fix` for the choice.
+    :func:`solver.integrators.implicit_surface.auto_surface_fix` for the choice.
 
     Only ∇v̂ enters, so a uniform translation leaves it unchanged (``exact_translation``)."""
 
@@ -291,7 +291,7 @@ class SurfaceTension(Term):
 
     def explicit_force(self, model, ws, dt):
         """−∂Ψ_σ/∂x̂ on the grid nodes, (*grid.shape, d) [N] (the explicit integrator's force,
-        :meth:`solver.energy_surface.SurfaceEnergy.explicit_force`)."""
+        :meth:`solver.terms.energy_surface.SurfaceEnergy.explicit_force`)."""
         return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
 
 

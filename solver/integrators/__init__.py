@@ -1,0 +1,1 @@
+"""Integrators and the one step driver: explicit and implicit cores, constraints, substeps."""

@@ -1,0 +1,1 @@
+"""Linear algebra: the compiled conjugate-gradient solve."""

@@ -1,0 +1,1 @@
+"""Surface sampling and resampling: level sets, surface particles, the conservative split/merge, k laws, the surface stage."""
