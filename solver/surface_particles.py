@@ -23,8 +23,11 @@ Chen et al. 2021 (TOG 40(4), Sec. 4 "Conservative resampling", after Hyde et al.
 4. For each surface particle the **nearest interior particle** p(r) (cell-list search), used by the
    conservative resampling in :mod:`solver.resample`.
 
-All kernels are serial ``@njit(cache=True)`` (surface work is O(surface), small next to the bulk
-transfers) and deterministic. Shapes: ``d`` = 2 or 3, ``N`` particles, ``R`` surface particles.
+The kernels are ``@njit(cache=True, parallel=True)`` and deterministic: each parallel task owns its
+outputs (node slabs, facet columns, queries, cells) and sums in the serial order, so the results are the
+same bits for any thread count and the same as the former serial kernels
+(``tests/test_surface_parallel.py`` against ``tools/surface_serial_reference.py``). scikit-image's
+marching cubes (the 3D default) is serial C code holding the GIL. Shapes: ``d`` = 2 or 3, ``N`` particles, ``R`` surface particles.
 """
 from __future__ import annotations
 
@@ -32,16 +35,42 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .errors import InputError
 
 
 # ----------------------------------------------------------------------------------------------
 # particle level set
+#
+# Parallel and deterministic: the node grid is cut into slabs of SLAB node planes along x, one slab per
+# parallel task; within its slab a task visits the particles in ascending index, so every node
+# accumulates (or takes the minimum of) its particles' contributions in the same order as the serial
+# loop over particles: the same bits for any thread count and the same as the serial kernels
+# (tools/surface_serial_reference.py, tests/test_surface_parallel.py). The smoothed level set also
+# skips the nodes of a particle's bounding box outside its kernel sphere (rows whose partial squared
+# distance already reaches support², and z ranges beyond sqrt(support² − d0² − d1²) plus one node), which
+# the serial kernel tested and discarded: fewer visits, the same sums.
+
+SLAB = 4
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
+def _node_boxes(x, reach, origin, h, shape):
+    """Per particle the node index box [lo, hi] (N, d) int64 within ``reach`` [m], clipped to the grid;
+    lo > hi on an axis when the box misses the grid."""
+    N, d = x.shape
+    lo = np.empty((N, d), np.int64)
+    hi = np.empty((N, d), np.int64)
+    inv_h = 1.0 / h
+    for p in prange(N):
+        for a in range(d):
+            lo[p, a] = max(0, int(math.ceil((x[p, a] - reach - origin[a]) * inv_h)))
+            hi[p, a] = min(shape[a] - 1, int(math.floor((x[p, a] + reach - origin[a]) * inv_h)))
+    return lo, hi
+
+
+@njit(cache=True, parallel=True)
 def particle_level_set_2d(x, radius, origin, h, nx, ny, band):
     """Union-of-discs level set φ (nx, ny) [m] at nodes ``origin + (i, j) h``.
 
@@ -50,48 +79,50 @@ def particle_level_set_2d(x, radius, origin, h, nx, ny, band):
     """
     phi = np.full((nx, ny), band)
     reach = radius + band
-    inv_h = 1.0 / h
-    for p in range(x.shape[0]):
-        i0 = max(0, int(math.ceil((x[p, 0] - reach - origin[0]) * inv_h)))
-        i1 = min(nx - 1, int(math.floor((x[p, 0] + reach - origin[0]) * inv_h)))
-        j0 = max(0, int(math.ceil((x[p, 1] - reach - origin[1]) * inv_h)))
-        j1 = min(ny - 1, int(math.floor((x[p, 1] + reach - origin[1]) * inv_h)))
-        for i in range(i0, i1 + 1):
-            dx0 = origin[0] + i * h - x[p, 0]
-            for j in range(j0, j1 + 1):
-                dx1 = origin[1] + j * h - x[p, 1]
-                dist = math.sqrt(dx0 * dx0 + dx1 * dx1) - radius
-                if dist < phi[i, j]:
-                    phi[i, j] = dist
+    lo, hi = _node_boxes(x, reach, origin, h, np.array([nx, ny], np.int64))
+    nslab = (nx + SLAB - 1) // SLAB
+    for sl in prange(nslab):
+        a = sl * SLAB
+        b = min(nx, a + SLAB)
+        for p in range(x.shape[0]):
+            i0 = max(lo[p, 0], a)
+            i1 = min(hi[p, 0], b - 1)
+            for i in range(i0, i1 + 1):
+                dx0 = origin[0] + i * h - x[p, 0]
+                for j in range(lo[p, 1], hi[p, 1] + 1):
+                    dx1 = origin[1] + j * h - x[p, 1]
+                    dist = math.sqrt(dx0 * dx0 + dx1 * dx1) - radius
+                    if dist < phi[i, j]:
+                        phi[i, j] = dist
     return phi
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def particle_level_set_3d(x, radius, origin, h, nx, ny, nz, band):
     """Union-of-spheres level set φ (nx, ny, nz) [m]; as :func:`particle_level_set_2d`."""
     phi = np.full((nx, ny, nz), band)
     reach = radius + band
-    inv_h = 1.0 / h
-    for p in range(x.shape[0]):
-        i0 = max(0, int(math.ceil((x[p, 0] - reach - origin[0]) * inv_h)))
-        i1 = min(nx - 1, int(math.floor((x[p, 0] + reach - origin[0]) * inv_h)))
-        j0 = max(0, int(math.ceil((x[p, 1] - reach - origin[1]) * inv_h)))
-        j1 = min(ny - 1, int(math.floor((x[p, 1] + reach - origin[1]) * inv_h)))
-        k0 = max(0, int(math.ceil((x[p, 2] - reach - origin[2]) * inv_h)))
-        k1 = min(nz - 1, int(math.floor((x[p, 2] + reach - origin[2]) * inv_h)))
-        for i in range(i0, i1 + 1):
-            dx0 = origin[0] + i * h - x[p, 0]
-            for j in range(j0, j1 + 1):
-                dx1 = origin[1] + j * h - x[p, 1]
-                for k in range(k0, k1 + 1):
-                    dx2 = origin[2] + k * h - x[p, 2]
-                    dist = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2) - radius
-                    if dist < phi[i, j, k]:
-                        phi[i, j, k] = dist
+    lo, hi = _node_boxes(x, reach, origin, h, np.array([nx, ny, nz], np.int64))
+    nslab = (nx + SLAB - 1) // SLAB
+    for sl in prange(nslab):
+        a = sl * SLAB
+        b = min(nx, a + SLAB)
+        for p in range(x.shape[0]):
+            i0 = max(lo[p, 0], a)
+            i1 = min(hi[p, 0], b - 1)
+            for i in range(i0, i1 + 1):
+                dx0 = origin[0] + i * h - x[p, 0]
+                for j in range(lo[p, 1], hi[p, 1] + 1):
+                    dx1 = origin[1] + j * h - x[p, 1]
+                    for k in range(lo[p, 2], hi[p, 2] + 1):
+                        dx2 = origin[2] + k * h - x[p, 2]
+                        dist = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2) - radius
+                        if dist < phi[i, j, k]:
+                            phi[i, j, k] = dist
     return phi
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
     """Smoothed particle level set of Zhu & Bridson 2005 (Sec. 4.1) at nodes ``origin + (i, j) h``:
 
@@ -103,23 +134,33 @@ def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
     X = np.zeros((nx, ny, 2))
     inv_h = 1.0 / h
     inv_s2 = 1.0 / (support * support)
-    for p in range(x.shape[0]):
-        i0 = max(0, int(math.ceil((x[p, 0] - support - origin[0]) * inv_h)))
-        i1 = min(nx - 1, int(math.floor((x[p, 0] + support - origin[0]) * inv_h)))
-        j0 = max(0, int(math.ceil((x[p, 1] - support - origin[1]) * inv_h)))
-        j1 = min(ny - 1, int(math.floor((x[p, 1] + support - origin[1]) * inv_h)))
-        for i in range(i0, i1 + 1):
-            d0 = origin[0] + i * h - x[p, 0]
-            for j in range(j0, j1 + 1):
-                d1 = origin[1] + j * h - x[p, 1]
-                q = (d0 * d0 + d1 * d1) * inv_s2
-                if q < 1.0:
-                    w = (1.0 - q) ** 3
-                    W[i, j] += w
-                    X[i, j, 0] += w * x[p, 0]
-                    X[i, j, 1] += w * x[p, 1]
+    s2 = support * support
+    lo, hi = _node_boxes(x, support, origin, h, np.array([nx, ny], np.int64))
+    nslab = (nx + SLAB - 1) // SLAB
+    for sl in prange(nslab):
+        a = sl * SLAB
+        b = min(nx, a + SLAB)
+        for p in range(x.shape[0]):
+            i0 = max(lo[p, 0], a)
+            i1 = min(hi[p, 0], b - 1)
+            for i in range(i0, i1 + 1):
+                d0 = origin[0] + i * h - x[p, 0]
+                q0 = d0 * d0
+                if q0 * inv_s2 >= 1.0:      # then every q of this row is >= 1 (sums of squares grow)
+                    continue
+                rem = math.sqrt(max(0.0, s2 - q0))
+                j0 = max(lo[p, 1], int(math.ceil((x[p, 1] - rem - origin[1]) * inv_h)) - 1)
+                j1 = min(hi[p, 1], int(math.floor((x[p, 1] + rem - origin[1]) * inv_h)) + 1)
+                for j in range(j0, j1 + 1):
+                    d1 = origin[1] + j * h - x[p, 1]
+                    q = (d0 * d0 + d1 * d1) * inv_s2
+                    if q < 1.0:
+                        w = (1.0 - q) ** 3
+                        W[i, j] += w
+                        X[i, j, 0] += w * x[p, 0]
+                        X[i, j, 1] += w * x[p, 1]
     phi = np.full((nx, ny), band)
-    for i in range(nx):
+    for i in prange(nx):
         for j in range(ny):
             if W[i, j] > 0.0:
                 e0 = origin[0] + i * h - X[i, j, 0] / W[i, j]
@@ -128,35 +169,49 @@ def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
     return phi
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def smooth_level_set_3d(x, radius, support, origin, h, nx, ny, nz, band):
     """3D version of :func:`smooth_level_set_2d`; returns φ (nx, ny, nz) [m]."""
     W = np.zeros((nx, ny, nz))
     X = np.zeros((nx, ny, nz, 3))
     inv_h = 1.0 / h
     inv_s2 = 1.0 / (support * support)
-    for p in range(x.shape[0]):
-        i0 = max(0, int(math.ceil((x[p, 0] - support - origin[0]) * inv_h)))
-        i1 = min(nx - 1, int(math.floor((x[p, 0] + support - origin[0]) * inv_h)))
-        j0 = max(0, int(math.ceil((x[p, 1] - support - origin[1]) * inv_h)))
-        j1 = min(ny - 1, int(math.floor((x[p, 1] + support - origin[1]) * inv_h)))
-        k0 = max(0, int(math.ceil((x[p, 2] - support - origin[2]) * inv_h)))
-        k1 = min(nz - 1, int(math.floor((x[p, 2] + support - origin[2]) * inv_h)))
-        for i in range(i0, i1 + 1):
-            d0 = origin[0] + i * h - x[p, 0]
-            for j in range(j0, j1 + 1):
-                d1 = origin[1] + j * h - x[p, 1]
-                for k in range(k0, k1 + 1):
-                    d2 = origin[2] + k * h - x[p, 2]
-                    q = (d0 * d0 + d1 * d1 + d2 * d2) * inv_s2
-                    if q < 1.0:
-                        w = (1.0 - q) ** 3
-                        W[i, j, k] += w
-                        X[i, j, k, 0] += w * x[p, 0]
-                        X[i, j, k, 1] += w * x[p, 1]
-                        X[i, j, k, 2] += w * x[p, 2]
+    s2 = support * support
+    lo, hi = _node_boxes(x, support, origin, h, np.array([nx, ny, nz], np.int64))
+    nslab = (nx + SLAB - 1) // SLAB
+    for sl in prange(nslab):
+        a = sl * SLAB
+        b = min(nx, a + SLAB)
+        for p in range(x.shape[0]):
+            i0 = max(lo[p, 0], a)
+            i1 = min(hi[p, 0], b - 1)
+            for i in range(i0, i1 + 1):
+                d0 = origin[0] + i * h - x[p, 0]
+                if d0 * d0 * inv_s2 >= 1.0:     # every q of this plane is >= 1 (sums of squares grow)
+                    continue
+                rem = math.sqrt(max(0.0, s2 - d0 * d0))
+                j0 = max(lo[p, 1], int(math.ceil((x[p, 1] - rem - origin[1]) * inv_h)) - 1)
+                j1 = min(hi[p, 1], int(math.floor((x[p, 1] + rem - origin[1]) * inv_h)) + 1)
+                for j in range(j0, j1 + 1):
+                    d1 = origin[1] + j * h - x[p, 1]
+                    q01 = d0 * d0 + d1 * d1
+                    if q01 * inv_s2 >= 1.0:
+                        continue
+                    # nodes with |d2| > sqrt(support² − q01) have q > 1; one node of slack for rounding
+                    rem = math.sqrt(max(0.0, s2 - q01))
+                    k0 = max(lo[p, 2], int(math.ceil((x[p, 2] - rem - origin[2]) * inv_h)) - 1)
+                    k1 = min(hi[p, 2], int(math.floor((x[p, 2] + rem - origin[2]) * inv_h)) + 1)
+                    for k in range(k0, k1 + 1):
+                        d2 = origin[2] + k * h - x[p, 2]
+                        q = (q01 + d2 * d2) * inv_s2      # = (d0² + d1² + d2²) / support², same order
+                        if q < 1.0:
+                            w = (1.0 - q) ** 3
+                            W[i, j, k] += w
+                            X[i, j, k, 0] += w * x[p, 0]
+                            X[i, j, k, 1] += w * x[p, 1]
+                            X[i, j, k, 2] += w * x[p, 2]
     phi = np.full((nx, ny, nz), band)
-    for i in range(nx):
+    for i in prange(nx):
         for j in range(ny):
             for k in range(nz):
                 if W[i, j, k] > 0.0:
@@ -222,25 +277,36 @@ def _ms_cell(phi, i, j, pts):
     return 1
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def marching_squares(phi, origin, h):
     """Zero isocontour of φ (nx, ny) sampled at ``origin + (i, j) h`` as surface particles.
 
     Returns s (R, 2) segment midpoints [m], n (R, 2) unit outward normals (towards φ > 0, oriented by
     the bilinear gradient at the midpoint), dA (R,) segment lengths [m]. Segments shorter than
-    1e-12 h (a contour through a node) are dropped.
+    1e-12 h (a contour through a node) are dropped. Parallel over cell columns i: segments counted per
+    column, a serial prefix sum gives each column its rows, then filled and compacted in column order
+    (the serial order: i, then j, then the cell's segments).
     """
     nx, ny = phi.shape
-    pts = np.zeros((2, 4))
-    count = 0
-    for i in range(nx - 1):
+    ncol = max(nx - 1, 0)
+    cnt = np.zeros(ncol + 1, np.int64)
+    for i in prange(ncol):
+        pts = np.zeros((2, 4))
+        c = 0
         for j in range(ny - 1):
-            count += _ms_cell(phi, i, j, pts)
+            c += _ms_cell(phi, i, j, pts)
+        cnt[i + 1] = c
+    start = np.zeros(ncol + 1, np.int64)
+    for i in range(ncol):
+        start[i + 1] = start[i] + cnt[i + 1]
+    count = start[ncol]
     s = np.empty((count, 2))
     n = np.empty((count, 2))
     dA = np.empty(count)
-    r = 0
-    for i in range(nx - 1):
+    kept = np.zeros(ncol + 1, np.int64)
+    for i in prange(ncol):
+        pts = np.zeros((2, 4))
+        r = start[i]
         for j in range(ny - 1):
             m = _ms_cell(phi, i, j, pts)
             f0 = phi[i, j]
@@ -269,7 +335,38 @@ def marching_squares(phi, origin, h):
                 n[r, 1] = ny_
                 dA[r] = ln * h
                 r += 1
-    return s[:r].copy(), n[:r].copy(), dA[:r].copy()
+        kept[i + 1] = r - start[i]
+    return _compact(start, kept, s, n, dA)
+
+
+@njit(cache=True)
+def _compact_offsets(start, kept):
+    ncol = start.shape[0] - 1
+    dst = np.zeros(ncol + 1, np.int64)
+    for i in range(ncol):
+        dst[i + 1] = dst[i] + kept[i + 1]
+    return dst
+
+
+@njit(cache=True, parallel=True)
+def _compact(start, kept, s, n, dA):
+    """Rows [start[i], start[i] + kept[i+1]) of each column i, in column order, as new arrays."""
+    dst = _compact_offsets(start, kept)
+    ncol = start.shape[0] - 1
+    tot = dst[ncol]
+    d = s.shape[1]
+    s2 = np.empty((tot, d))
+    n2 = np.empty((tot, d))
+    dA2 = np.empty(tot)
+    for i in prange(ncol):
+        for q in range(kept[i + 1]):
+            a = start[i] + q
+            b = dst[i] + q
+            for ax in range(d):
+                s2[b, ax] = s[a, ax]
+                n2[b, ax] = n[a, ax]
+            dA2[b] = dA[a]
+    return s2, n2, dA2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -386,28 +483,38 @@ def _mt_cell(phi, i, j, k, tets, out, write):
     return cnt
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def marching_tetrahedra(phi, origin, h):
     """Zero isosurface of φ (nx, ny, nz) sampled at ``origin + (i, j, k) h`` as surface particles.
 
     Returns s (R, 3) triangle centroids [m], n (R, 3) unit outward normals, dA (R,) areas [m²], and
     tri (R, 3, 3) the triangle corners [m] (for tests and previews). Triangles with area below
-    1e-14 h² are dropped.
+    1e-14 h² are dropped. Parallel over cube slabs i: triangles counted per slab, a serial prefix sum
+    gives each slab its rows, then filled and compacted in slab order (the serial order).
     """
     nx, ny, nz = phi.shape
     tets = _TETS
-    buf = np.zeros((12, 9))
-    count = 0
-    for i in range(nx - 1):
+    ncol = max(nx - 1, 0)
+    cnt = np.zeros(ncol + 1, np.int64)
+    for i in prange(ncol):
+        buf = np.zeros((12, 9))
+        c = 0
         for j in range(ny - 1):
             for k in range(nz - 1):
-                count += _mt_cell(phi, i, j, k, tets, buf, False)
+                c += _mt_cell(phi, i, j, k, tets, buf, False)
+        cnt[i + 1] = c
+    start = np.zeros(ncol + 1, np.int64)
+    for i in range(ncol):
+        start[i + 1] = start[i] + cnt[i + 1]
+    count = start[ncol]
     s = np.empty((count, 3))
     n = np.empty((count, 3))
     dA = np.empty(count)
     tri = np.empty((count, 3, 3))
-    r = 0
-    for i in range(nx - 1):
+    kept = np.zeros(ncol + 1, np.int64)
+    for i in prange(ncol):
+        buf = np.zeros((12, 9))
+        r = start[i]
         for j in range(ny - 1):
             for k in range(nz - 1):
                 m = _mt_cell(phi, i, j, k, tets, buf, True)
@@ -425,7 +532,7 @@ def marching_tetrahedra(phi, origin, h):
                     if ln < 2e-14:
                         continue
                     for ax in range(3):
-                        o = (i, j, k)[ax]
+                        o = i if ax == 0 else (j if ax == 1 else k)
                         s[r, ax] = origin[ax] + (o + (buf[q, ax] + buf[q, 3 + ax] + buf[q, 6 + ax]) / 3.0) * h
                         for v in range(3):
                             tri[r, v, ax] = origin[ax] + (o + buf[q, 3 * v + ax]) * h
@@ -434,20 +541,28 @@ def marching_tetrahedra(phi, origin, h):
                     n[r, 2] = c2 / ln
                     dA[r] = 0.5 * ln * h * h
                     r += 1
-    return s[:r].copy(), n[:r].copy(), dA[:r].copy(), tri[:r].copy()
+        kept[i + 1] = r - start[i]
+    s2, n2, dA2 = _compact(start, kept, s, n, dA)
+    dst = _compact_offsets(start, kept)
+    tri2 = np.empty((dst[ncol], 3, 3))
+    for i in prange(ncol):
+        for q in range(kept[i + 1]):
+            tri2[dst[i] + q] = tri[start[i] + q]
+    return s2, n2, dA2, tri2
 
 
 # ----------------------------------------------------------------------------------------------
 # nearest interior particle
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def nearest_particle(x, s, cell):
     """Index (R,) int64 of the particle in x (N, d) nearest to each point of s (R, d) [m].
 
     Cell list of edge ``cell`` [m] over the particles' bounding box; the search grows cube shells
     around the query's cell until no unsearched cell can hold a closer particle. Ties go to the lower
-    index, so the result is deterministic.
+    index, so the result is deterministic. Queries run in parallel (one output per query; the cell
+    list is built in a fixed order).
     """
     n, d = x.shape
     R = s.shape[0]
@@ -464,7 +579,7 @@ def nearest_particle(x, s, cell):
     for a in range(d):
         ncell *= dims[a]
     key = np.empty(n, np.int64)
-    for p in range(n):
+    for p in prange(n):
         kk = 0
         for a in range(d):
             c = min(dims[a] - 1, int((x[p, a] - lo[a]) / cell))
@@ -481,26 +596,27 @@ def nearest_particle(x, s, cell):
         idx[fill[key[p]]] = p
         fill[key[p]] += 1
     out = np.empty(R, np.int64)
-    qc = np.empty(d, np.int64)
-    maxdim = 0
-    for a in range(d):
-        maxdim = max(maxdim, dims[a])
-    for r in range(R):
-        for a in range(d):
-            qc[a] = int(math.floor((s[r, a] - lo[a]) / cell))
+    for r in prange(R):
+        q0 = int(math.floor((s[r, 0] - lo[0]) / cell))
+        q1 = int(math.floor((s[r, 1] - lo[1]) / cell))
+        q2 = int(math.floor((s[r, 2] - lo[2]) / cell)) if d == 3 else 0
+        far = max(q0, dims[0] - 1 - q0)
+        far = max(far, max(q1, dims[1] - 1 - q1))
+        if d == 3:
+            far = max(far, max(q2, dims[2] - 1 - q2))
         best = np.inf
         bi = -1
         L = 0
         while True:
-            # visit cells at Chebyshev distance exactly L from qc
+            # visit cells at Chebyshev distance exactly L from the query's cell
             if d == 2:
-                for ci in range(qc[0] - L, qc[0] + L + 1):
+                for ci in range(q0 - L, q0 + L + 1):
                     if ci < 0 or ci >= dims[0]:
                         continue
-                    for cj in range(qc[1] - L, qc[1] + L + 1):
+                    for cj in range(q1 - L, q1 + L + 1):
                         if cj < 0 or cj >= dims[1]:
                             continue
-                        if max(abs(ci - qc[0]), abs(cj - qc[1])) != L:
+                        if max(abs(ci - q0), abs(cj - q1)) != L:
                             continue
                         c = ci * dims[1] + cj
                         for jj in range(start[c], start[c + 1]):
@@ -512,16 +628,16 @@ def nearest_particle(x, s, cell):
                                 best = dd
                                 bi = p
             else:
-                for ci in range(qc[0] - L, qc[0] + L + 1):
+                for ci in range(q0 - L, q0 + L + 1):
                     if ci < 0 or ci >= dims[0]:
                         continue
-                    for cj in range(qc[1] - L, qc[1] + L + 1):
+                    for cj in range(q1 - L, q1 + L + 1):
                         if cj < 0 or cj >= dims[1]:
                             continue
-                        for ck in range(qc[2] - L, qc[2] + L + 1):
+                        for ck in range(q2 - L, q2 + L + 1):
                             if ck < 0 or ck >= dims[2]:
                                 continue
-                            if max(abs(ci - qc[0]), abs(cj - qc[1]), abs(ck - qc[2])) != L:
+                            if max(abs(ci - q0), abs(cj - q1), abs(ck - q2)) != L:
                                 continue
                             c = (ci * dims[1] + cj) * dims[2] + ck
                             for jj in range(start[c], start[c + 1]):
@@ -537,13 +653,61 @@ def nearest_particle(x, s, cell):
             if bi >= 0 and best <= (L * cell) * (L * cell):
                 break
             L += 1
-            far = 0
-            for a in range(d):
-                far = max(far, max(qc[a], dims[a] - 1 - qc[a]))
             if L > far + 1:
                 break
         out[r] = bi
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# one surface particle per level-set cell
+
+
+@njit(cache=True, parallel=True)
+def _per_cell_sums(s, n, dA, origin, h):
+    """Facets (F,) grouped by level-set cell: returns (A (m,), S (m, d), Nv (m, d)) with, per cell in
+    ascending cell order, A = Σ dA_f, S = Σ s_f dA_f, Nv = Σ n_f dA_f summed in facet order (the order
+    of ``np.add.at`` in the former NumPy version: the same bits). Cells in parallel."""
+    F, d = s.shape
+    cell = np.empty((F, d), np.int64)
+    for f in prange(F):
+        for a in range(d):
+            cell[f, a] = int(math.floor((s[f, a] - origin[a]) / h))
+    cmin = np.empty(d, np.int64)
+    dims = np.empty(d, np.int64)
+    for a in range(d):
+        lo = cell[0, a]
+        hi = cell[0, a]
+        for f in range(F):
+            lo = min(lo, cell[f, a])
+            hi = max(hi, cell[f, a])
+        cmin[a] = lo
+        dims[a] = hi - lo + 1
+    key = np.empty(F, np.int64)
+    for f in prange(F):
+        kk = 0
+        for a in range(d):
+            kk = kk * dims[a] + (cell[f, a] - cmin[a])
+        key[f] = kk
+    order = np.argsort(key, kind="mergesort")     # stable: facet order within a cell
+    first = np.zeros(F + 1, np.int64)
+    m = 0
+    for q in range(F):
+        if q == 0 or key[order[q]] != key[order[q - 1]]:
+            first[m] = q
+            m += 1
+    first[m] = F
+    A = np.zeros(m)
+    S = np.zeros((m, d))
+    Nv = np.zeros((m, d))
+    for c in prange(m):
+        for q in range(first[c], first[c + 1]):
+            f = order[q]
+            A[c] += dA[f]
+            for a in range(d):
+                S[c, a] += s[f, a] * dA[f]
+                Nv[c, a] += n[f, a] * dA[f]
+    return A, S, Nv
 
 
 # ----------------------------------------------------------------------------------------------
@@ -686,18 +850,8 @@ def merge_facets_per_cell(s, n, dA, origin, h):
     s = np.asarray(s, np.float64)
     if s.shape[0] == 0:
         return s, n, dA
-    cell = np.floor((s - np.asarray(origin)) / h).astype(np.int64)
-    cell -= cell.min(axis=0)
-    dims = cell.max(axis=0) + 1
-    key = np.ravel_multi_index(tuple(cell.T), tuple(dims))
-    uniq, inv = np.unique(key, return_inverse=True)
-    m = uniq.shape[0]
-    A = np.zeros(m)
-    np.add.at(A, inv, dA)
-    S = np.zeros((m, s.shape[1]))
-    np.add.at(S, inv, s * dA[:, None])
-    Nv = np.zeros((m, s.shape[1]))
-    np.add.at(Nv, inv, n * dA[:, None])
+    A, S, Nv = _per_cell_sums(np.ascontiguousarray(s), np.ascontiguousarray(n, np.float64),
+                              np.ascontiguousarray(dA, np.float64), np.asarray(origin, np.float64), float(h))
     ln = np.linalg.norm(Nv, axis=1)
     keep = ln > 1e-12 * A
     return (np.ascontiguousarray(S[keep] / A[keep, None]), np.ascontiguousarray(Nv[keep] / ln[keep, None]),
