@@ -47,10 +47,8 @@ from .errors import InputError
 # parallel task; within its slab a task visits the particles in ascending index, so every node
 # accumulates (or takes the minimum of) its particles' contributions in the same order as the serial
 # loop over particles: the same bits for any thread count and the same as the serial kernels
-# (tools/surface_serial_reference.py, tests/test_surface_parallel.py). The smoothed level set also
-# skips the nodes of a particle's bounding box outside its kernel sphere (rows whose partial squared
-# distance already reaches support², and z ranges beyond sqrt(support² − d0² − d1²) plus one node), which
-# the serial kernel tested and discarded: fewer visits, the same sums.
+# (tools/surface_serial_reference.py, tests/test_surface_parallel.py). (Skipping the box nodes outside
+# a particle's kernel sphere, row by row, was measured 20 % slower than testing them.)
 
 SLAB = 4
 
@@ -132,9 +130,7 @@ def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
     """
     W = np.zeros((nx, ny))
     X = np.zeros((nx, ny, 2))
-    inv_h = 1.0 / h
     inv_s2 = 1.0 / (support * support)
-    s2 = support * support
     lo, hi = _node_boxes(x, support, origin, h, np.array([nx, ny], np.int64))
     nslab = (nx + SLAB - 1) // SLAB
     for sl in prange(nslab):
@@ -145,13 +141,7 @@ def smooth_level_set_2d(x, radius, support, origin, h, nx, ny, band):
             i1 = min(hi[p, 0], b - 1)
             for i in range(i0, i1 + 1):
                 d0 = origin[0] + i * h - x[p, 0]
-                q0 = d0 * d0
-                if q0 * inv_s2 >= 1.0:      # then every q of this row is >= 1 (sums of squares grow)
-                    continue
-                rem = math.sqrt(max(0.0, s2 - q0))
-                j0 = max(lo[p, 1], int(math.ceil((x[p, 1] - rem - origin[1]) * inv_h)) - 1)
-                j1 = min(hi[p, 1], int(math.floor((x[p, 1] + rem - origin[1]) * inv_h)) + 1)
-                for j in range(j0, j1 + 1):
+                for j in range(lo[p, 1], hi[p, 1] + 1):
                     d1 = origin[1] + j * h - x[p, 1]
                     q = (d0 * d0 + d1 * d1) * inv_s2
                     if q < 1.0:
@@ -174,9 +164,7 @@ def smooth_level_set_3d(x, radius, support, origin, h, nx, ny, nz, band):
     """3D version of :func:`smooth_level_set_2d`; returns φ (nx, ny, nz) [m]."""
     W = np.zeros((nx, ny, nz))
     X = np.zeros((nx, ny, nz, 3))
-    inv_h = 1.0 / h
     inv_s2 = 1.0 / (support * support)
-    s2 = support * support
     lo, hi = _node_boxes(x, support, origin, h, np.array([nx, ny, nz], np.int64))
     nslab = (nx + SLAB - 1) // SLAB
     for sl in prange(nslab):
@@ -187,23 +175,11 @@ def smooth_level_set_3d(x, radius, support, origin, h, nx, ny, nz, band):
             i1 = min(hi[p, 0], b - 1)
             for i in range(i0, i1 + 1):
                 d0 = origin[0] + i * h - x[p, 0]
-                if d0 * d0 * inv_s2 >= 1.0:     # every q of this plane is >= 1 (sums of squares grow)
-                    continue
-                rem = math.sqrt(max(0.0, s2 - d0 * d0))
-                j0 = max(lo[p, 1], int(math.ceil((x[p, 1] - rem - origin[1]) * inv_h)) - 1)
-                j1 = min(hi[p, 1], int(math.floor((x[p, 1] + rem - origin[1]) * inv_h)) + 1)
-                for j in range(j0, j1 + 1):
+                for j in range(lo[p, 1], hi[p, 1] + 1):
                     d1 = origin[1] + j * h - x[p, 1]
-                    q01 = d0 * d0 + d1 * d1
-                    if q01 * inv_s2 >= 1.0:
-                        continue
-                    # nodes with |d2| > sqrt(support² − q01) have q > 1; one node of slack for rounding
-                    rem = math.sqrt(max(0.0, s2 - q01))
-                    k0 = max(lo[p, 2], int(math.ceil((x[p, 2] - rem - origin[2]) * inv_h)) - 1)
-                    k1 = min(hi[p, 2], int(math.floor((x[p, 2] + rem - origin[2]) * inv_h)) + 1)
-                    for k in range(k0, k1 + 1):
+                    for k in range(lo[p, 2], hi[p, 2] + 1):
                         d2 = origin[2] + k * h - x[p, 2]
-                        q = (q01 + d2 * d2) * inv_s2      # = (d0² + d1² + d2²) / support², same order
+                        q = (d0 * d0 + d1 * d1 + d2 * d2) * inv_s2
                         if q < 1.0:
                             w = (1.0 - q) ** 3
                             W[i, j, k] += w

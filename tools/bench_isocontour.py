@@ -16,6 +16,15 @@ produce the same surface (they differ by the triangulation only: marching tetrah
 into 6 tetrahedra).
 
 Usage: ``.venv/bin/python tools/bench_isocontour.py``
+
+``--step``: instead, the explicit surface-tension step (:func:`solver.surface_step.step`, k = 0.072 N/m,
+dx = 1.5 mm) of a 1.2 cm water cube of 4096 particles in a box with gravity and of a ball of radius
+8 cells (17k particles, zero gravity), with the surface sampling of the frozen serial kernels
+(``tools/surface_serial_reference.py``, "old") against the parallel ones ("new"), at 1 and 2 threads,
+interleaved round by round (``--rounds``, best round kept). Prints per step the CPU time
+(``time.process_time``, all threads: what the work costs on a shared machine) and wall time, and the
+sampling part (level set, isocontour, per-cell merge, nearest particle: ``sample_surface``), and
+checks that old and new give the same bits.
 """
 from __future__ import annotations
 
@@ -40,7 +49,102 @@ def best(f, n=5):
     return min(t)
 
 
+def _scene(kind):
+    from solver import GridSpec, Material, Model, Particles
+    dx = 1.5e-3
+    if kind == "cube4k":   # 1.2 cm water cube (8 cells a side) in a box, gravity
+        n = 20
+        c = np.full(3, n * dx / 2)
+        g = [c[a] - 0.006 + (np.arange(16) + 0.5) * dx / 2 for a in range(3)]
+        model = Model(GridSpec((0.0,) * 3, dx, (n,) * 3),
+                      materials=(Material(density=1000.0, bulk=2e5, viscosity=1e-3),))
+    else:                  # ball of radius 8 cells, zero gravity, no walls
+        n = 26
+        c = np.full(3, n * dx / 2)
+        g = [c[a] - 8 * dx + (np.arange(32) + 0.5) * dx / 2 for a in range(3)]
+        model = Model(GridSpec((0.0,) * 3, dx, (n,) * 3), gravity=(0.0,) * 3, walls=None,
+                      materials=(Material(density=1000.0, bulk=2e5, viscosity=1e-3),))
+    x = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
+    if kind != "cube4k":
+        x = x[np.linalg.norm(x - c, axis=1) < 8 * dx]
+    return model, Particles.create(x, 1000.0, vol0=(dx / 2) ** 3)
+
+
+def step_bench(rounds: int, steps: int) -> int:
+    import numba
+    import solver.surface_particles as sp
+    import solver.surface_step as ss
+    from solver.explicit import Workspace
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import surface_serial_reference as ref
+
+    new_sample = ss.sample_surface
+    clock = {"t": 0.0, "w": 0.0}
+
+    def timed(f):
+        def g(*a, **kw):
+            c0, w0 = time.process_time(), time.perf_counter()
+            try:
+                return f(*a, **kw)
+            finally:
+                clock["t"] += time.process_time() - c0
+                clock["w"] += time.perf_counter() - w0
+        return g
+
+    versions = {"old": timed(ref.sample_surface), "new": timed(new_sample)}
+    print(f"numba {numba.__version__}, threading layer {numba.config.THREADING_LAYER_PRIORITY}, "
+          f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; {steps} steps per round, best of {rounds} rounds")
+    print("| scene | particles | surface particles | kernels | threads | step CPU [ms] | step wall [ms] | "
+          "sampling CPU [ms] | sampling wall [ms] | sampling share of step CPU |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for kind in ("cube4k", "ball17k"):
+        model, p0 = _scene(kind)
+        dt = 1e-5
+        best = {}
+        finals = {}
+        for rnd in range(rounds + 1):            # round 0 compiles / loads and is not counted
+            for th in (1, 2):
+                numba.set_num_threads(th)
+                for name, f in versions.items():
+                    ss.sample_surface = f
+                    ws = Workspace(model, p0.n)
+                    q = p0.copy()
+                    q, info = ss.step(model, q, dt, 0.0, 0.072, ws)
+                    clock["t"] = clock["w"] = 0.0
+                    c0, w0 = time.process_time(), time.perf_counter()
+                    for i in range(steps):
+                        q, info = ss.step(model, q, dt, (i + 1) * dt, 0.072, ws)
+                    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+                    key = (name, th)
+                    finals[key] = q.x.tobytes() + q.v.tobytes()
+                    row = (cpu / steps, wall / steps, clock["t"] / steps, clock["w"] / steps, info["surface"].n_surface)
+                    if rnd and (key not in best or row[0] < best[key][0]):
+                        best[key] = row
+        ss.sample_surface = new_sample
+        if len(set(finals.values())) != 1:
+            print(f"ERROR: {kind}: old/new kernels or thread counts gave different particles")
+            return 1
+        for th in (1, 2):
+            for name in ("old", "new"):
+                c, w, sc, sw, ns = best[(name, th)]
+                print(f"| {kind} | {p0.n} | {ns} | {name} | {th} | {1e3 * c:.1f} | {1e3 * w:.1f} | {1e3 * sc:.1f} | "
+                      f"{1e3 * sw:.1f} | {sc / c:.0%} |", flush=True)
+        for th in (1, 2):
+            print(f"{kind}: step CPU old/new at {th} thread(s): {best[('old', th)][0] / best[('new', th)][0]:.2f}x, "
+                  f"wall old(1 thread)/new({th}): {best[('old', 1)][1] / best[('new', th)][1]:.2f}x")
+    print("bit-identical: yes (old and new kernels, 1 and 2 threads, particles after each run)")
+    return 0
+
+
 def main() -> int:
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--step", action="store_true", help="time the explicit surface-tension step, old vs new kernels")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=10)
+    a = ap.parse_args()
+    if a.step:
+        return step_bench(a.rounds, a.steps)
     import numba
     numba.set_num_threads(1)
     dx = 1.0 / 32
