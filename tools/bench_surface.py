@@ -15,7 +15,9 @@ Scene (SI; everything scales with R, the equivalent sphere radius in cells):
   limit sound_cfl dx / (c √3) and the viscous limit ρ dx² / (12 η) are both MARGIN = 1.2 × that step;
   so the liquid is as stiff and as viscous as the capillary limit allows (η then damps the cube's
   l = 4 mode with ζ₄ = 27 η / (ρ R² ω₄) ≈ 1.1 / sqrt(R / dx), ω₄² = 72 k / (ρ R³));
-* simulated time T = SETTLE / (ζ₄ ω₄) (SETTLE = 4 e-folding times of the l = 4 amplitude).
+* simulated time T = SETTLE / (ζ₄ ω₄) (SETTLE = 2 e-folding times of the l = 4 amplitude, so the
+  area excess, quadratic in it, has fallen ~e⁻⁴ but is still above the sampling floor: measured at
+  R = 6, 4 e-folding times left every run at the floor, where the error no longer tells settings apart).
 
 Error (the stated quantity): the **isoperimetric excess** of the final surface,
 e = A / (36 π V²)^(1/3) − 1, with A = Σ dA and V = (1/3) Σ (s · n) dA of
@@ -65,7 +67,7 @@ RHO = 1000.0
 K = 1.0
 DX = 1.0 / 64
 MARGIN = 1.2          # acoustic and viscous explicit limits = MARGIN × the explicit capillary step
-SETTLE = 4.0          # simulated time in e-folding times of the l = 4 mode
+SETTLE = 2.0          # simulated time in e-folding times of the l = 4 amplitude (area excess ~ e^-2SETTLE)
 EQUAL_SLACK = 0.05    # implicit reaches "equal error" at e <= (1 + EQUAL_SLACK) e_explicit
 
 
@@ -96,8 +98,9 @@ def scene(R_cells: float, capillary_cfl: float = 0.5, settle: float = SETTLE) ->
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     p = Particles.create(x, RHO, vol0=(0.5 * dx) ** 3)
     R = (3.0 * float(p.vol0.sum()) / (4.0 * math.pi)) ** (1.0 / 3.0)
+    # dt_max far above every bound (the default 0.01 s would cap the explicit step below 0.5 dt_cap here)
     model = Model(grid, materials=(Material(density=RHO, bulk=lam, viscosity=eta),), gravity=(0.0,) * 3,
-                  walls=None)
+                  walls=None, dt_max=100.0 * dt_cap)
     om4 = math.sqrt(72.0 * K / (RHO * R ** 3))
     zeta4 = 27.0 * eta / (RHO * R * R * om4)
     T = settle / (zeta4 * om4)
