@@ -11,9 +11,9 @@ from φ to surface particles (centroids s, unit normals n, areas dA):
   Lewiner, + NumPy centroids / cross products);
 
 and, for scale, the level set itself (:func:`solver.surface_particles.particle_level_set`). Best of 5,
-one thread, compiled beforehand. Prints a markdown table; the total areas are printed to show both
-produce the same surface (they differ by the triangulation only: marching tetrahedra splits each cube
-into 6 tetrahedra).
+one thread (the compiled kernels also at 2 threads, wall-clock), compiled beforehand. Prints a
+markdown table; the total areas are printed to show both produce the same surface (they differ by
+the triangulation only: marching tetrahedra splits each cube into 6 tetrahedra).
 
 Usage: ``.venv/bin/python tools/bench_isocontour.py``
 
@@ -149,8 +149,9 @@ def main() -> int:
     numba.set_num_threads(1)
     dx = 1.0 / 32
     print("| R [cells] | particles | level-set nodes | level set [ms] | ours: marching tetrahedra [ms] | "
-          "scikit-image marching_cubes + NumPy [ms] | ratio | area ours / skimage |")
-    print("|---|---|---|---|---|---|---|---|")
+          "scikit-image marching_cubes + NumPy [ms] | ratio | area ours / skimage | level set, 2 threads [ms] | "
+          "ours, 2 threads [ms] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for nc in (8, 12, 16):
         R = nc * dx
         g = (np.arange(-R, R, dx / 2) + dx / 4)
@@ -162,8 +163,12 @@ def main() -> int:
         t_sk = best(lambda: marching_cubes_facets(phi, origin, 0.5 * dx))
         a_ours = marching_tetrahedra(phi, origin, 0.5 * dx)[2].sum()
         a_sk = marching_cubes_facets(phi, origin, 0.5 * dx)[2].sum()
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        t_ls2 = best(lambda: particle_level_set(x, 0.5 * dx, 0.5 * dx), 3)
+        t_ours2 = best(lambda: marching_tetrahedra(phi, origin, 0.5 * dx))
+        numba.set_num_threads(1)
         print(f"| {nc} | {len(x)} | {phi.size} | {1e3 * t_ls:.1f} | {1e3 * t_ours:.2f} | {1e3 * t_sk:.2f} | "
-              f"{t_sk / t_ours:.2f} | {a_ours / a_sk:.4f} |", flush=True)
+              f"{t_sk / t_ours:.2f} | {a_ours / a_sk:.4f} | {1e3 * t_ls2:.1f} | {1e3 * t_ours2:.2f} |", flush=True)
     return 0
 
 
