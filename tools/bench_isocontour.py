@@ -72,7 +72,6 @@ def _scene(kind):
 
 def step_bench(rounds: int, steps: int) -> int:
     import numba
-    import solver.surface_particles as sp
     import solver.surface_step as ss
     from solver.explicit import Workspace
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
