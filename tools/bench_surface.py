@@ -30,16 +30,19 @@ volume, sampled the same way).
 
 Runs (all with :func:`solver.surface_advance.advance` from 0 to T in one call, i.e. equal substeps):
 explicit at ``capillary_cfl`` × dt_cap; implicit for each dt multiple of dt_cap in ``--mults``
-(model.dt_max = mult × dt_cap; the advection CFL may shorten it), each ``--surface-fix`` and
-``--newton-tol``; at each thread count of ``--threads`` (numba.set_num_threads). An implicit setting
-reaches "equal error" when e_implicit ≤ (1 + EQUAL_SLACK) × e_explicit at the same thread count. Prints
+(model.dt_max = mult × dt_cap; the advection CFL, model.cfl × dx / max|v|, may shorten it), each
+``--surface-fix``, ``--newton-tol`` and ``--cfl`` (model.cfl of the implicit runs); at each thread
+count of ``--threads`` (numba.set_num_threads). An implicit setting reaches "equal error" when e_implicit ≤ (1 + EQUAL_SLACK) × e_explicit at the same thread count. Prints
 a table (integrator, settings, threads, steps, wall s, CPU s, error) and as the last line
 ``implicit_vs_explicit_surface_speedup: X``: explicit CPU time / CPU time of the fastest implicit
 setting at equal error, 1 thread (``nan`` when none reaches it).
 
-``--quick``: R = 6, the default sweep (about 5 minutes on one core); ``--smoke``: R = 4, T cut to a
-tenth, one implicit setting, one thread (a test-sized run, under a minute on one core: checks that the
-scene, both integrators and the table work; its speedup is not meaningful).
+``--quick``: R = 6 (the default sweep: about 2 CPU minutes); ``--smoke``: R = 4, T cut to a tenth, one
+implicit setting, one thread (about 5 s once the kernels are compiled; minutes on a cold Numba cache:
+checks that the scene, both integrators and the table work; its speedup is not meaningful;
+``tests/test_bench_surface.py`` runs the same scene). The default R = 16 takes about 5 CPU minutes for
+the explicit run and 2–3 per implicit setting on this project's 2-core machine (see
+docs/benchmarks.md, section 10).
 """
 from __future__ import annotations
 
@@ -138,13 +141,15 @@ def second_moment_error(p: Particles, V: float) -> float:
 
 
 def run(sc: Scene, integrator: str, threads: int, capillary_cfl: float = 0.5, mult: float | None = None,
-        surface_fix: str = "auto", newton_tol: float | None = None) -> dict:
+        surface_fix: str = "auto", newton_tol: float | None = None, cfl: float | None = None) -> dict:
     numba.set_num_threads(threads)
     model = sc.model
     if integrator == "implicit":
         kw = {"dt_max": mult * sc.dt_cap}
         if newton_tol is not None:
             kw["newton_tol"] = newton_tol
+        if cfl is not None:
+            kw["cfl"] = cfl
         model = dataclasses.replace(model, **kw)
     p = sc.p.copy()
     stats = StepStats()
@@ -159,6 +164,7 @@ def run(sc: Scene, integrator: str, threads: int, capillary_cfl: float = 0.5, mu
     row = {"integrator": integrator, "threads": threads, "steps": stats.steps, "retries": stats.retries,
            "wall": wall, "cpu": cpu, "mult": mult, "capillary_cfl": capillary_cfl, "surface_fix": surface_fix,
            "newton_tol": model.newton_tol if integrator == "implicit" else None, "failed": err,
+           "cfl": model.cfl,
            "dt_max_used": stats.dt_max_used}
     if integrator == "implicit":
         nw = [e.get("newton", 0) for e in stats.events if e.get("event") == "surface_step"]
@@ -175,7 +181,8 @@ def run(sc: Scene, integrator: str, threads: int, capillary_cfl: float = 0.5, mu
 def label(r: dict) -> str:
     if r["integrator"] == "explicit":
         return f"explicit, dt = {r['capillary_cfl']:g} dt_cap"
-    return f"implicit, dt_max = {r['mult']:g} dt_cap, {r['surface_fix']}, newton_tol {r['newton_tol']:g}"
+    return (f"implicit, dt_max = {r['mult']:g} dt_cap, {r['surface_fix']}, newton_tol {r['newton_tol']:g}, "
+            f"cfl {r['cfl']:g}")
 
 
 def main() -> int:
@@ -187,6 +194,8 @@ def main() -> int:
     ap.add_argument("--capillary-cfl", type=float, default=0.5, help="explicit step in dt_cap (default 0.5)")
     ap.add_argument("--mults", default="4,8,16", help="implicit dt_max in dt_cap (default 4,8,16)")
     ap.add_argument("--surface-fix", default="auto", help="comma-separated surface_fix values (default auto)")
+    ap.add_argument("--cfl", default="0.5", help="comma-separated advection CFL numbers of the implicit runs "
+                    "(model.cfl; default 0.5, the solver's)")
     ap.add_argument("--newton-tol", default="1e-5,1e-3",
                     help="comma-separated model.newton_tol values [cells per step] (default 1e-5,1e-3)")
     a = ap.parse_args()
@@ -195,6 +204,7 @@ def main() -> int:
     mults = [8.0] if a.smoke else [float(m) for m in a.mults.split(",")]
     fixes = a.surface_fix.split(",")
     tols = [1e-3] if a.smoke else [float(t) for t in a.newton_tol.split(",")]
+    cfls = [float(c) for c in a.cfl.split(",")]
     sc = scene(R, a.capillary_cfl, SETTLE / 10 if a.smoke else SETTLE)
     inf = sc.info
     print(f"cube -> ball, R = {inf['R_cells']:.2f} cells (equivalent sphere), {inf['particles']} particles, "
@@ -231,9 +241,10 @@ def main() -> int:
         for m in mults:
             for fx in fixes:
                 for tol in tols:
-                    r = run(sc, "implicit", th, mult=m, surface_fix=fx, newton_tol=tol)
-                    rows.append(r)
-                    show(r)
+                    for cf in cfls:
+                        r = run(sc, "implicit", th, mult=m, surface_fix=fx, newton_tol=tol, cfl=cf)
+                        rows.append(r)
+                        show(r)
     speed = {}
     for th in threads:
         ex = [r for r in rows if r["integrator"] == "explicit" and r["threads"] == th][0]
