@@ -37,7 +37,12 @@ a table (integrator, settings, threads, steps, wall s, CPU s, error) and as the 
 ``implicit_vs_explicit_surface_speedup: X``: explicit CPU time / CPU time of the fastest implicit
 setting at equal error, 1 thread (``nan`` when none reaches it).
 
-``--quick``: R = 6 (the default sweep: about 2 CPU minutes); ``--smoke``: R = 4, T cut to a tenth, one
+The default sweep (dt_max 32 and 64 dt_cap, model.cfl 1 and 2, newton_tol 1e-2, surface_fix auto)
+holds the fastest settings at equal error measured at R = 16 (docs/benchmarks.md, section 10: the
+solver's cfl 0.5, dt_max ≤ 16 dt_cap and newton_tol ≤ 1e-3 were slower there for no gain that the
+error registers; surface_fix "clamp" needs 2–3× the Newton iterations above 4 dt_cap).
+
+``--quick``: R = 6 (about 1 CPU minute); ``--smoke``: R = 4, T cut to a tenth, one
 implicit setting, one thread (about 5 s once the kernels are compiled; minutes on a cold Numba cache:
 checks that the scene, both integrators and the table work; its speedup is not meaningful;
 ``tests/test_bench_surface.py`` runs the same scene). The default R = 16 takes about 5 CPU minutes for
@@ -192,19 +197,19 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="R = 6 (a few minutes)")
     ap.add_argument("--smoke", action="store_true", help="R = 4, T/10, one implicit setting, 1 thread (< 1 min)")
     ap.add_argument("--capillary-cfl", type=float, default=0.5, help="explicit step in dt_cap (default 0.5)")
-    ap.add_argument("--mults", default="4,8,16", help="implicit dt_max in dt_cap (default 4,8,16)")
+    ap.add_argument("--mults", default="32,64", help="implicit dt_max in dt_cap (default 32,64)")
     ap.add_argument("--surface-fix", default="auto", help="comma-separated surface_fix values (default auto)")
-    ap.add_argument("--cfl", default="0.5", help="comma-separated advection CFL numbers of the implicit runs "
-                    "(model.cfl; default 0.5, the solver's)")
-    ap.add_argument("--newton-tol", default="1e-5,1e-3",
-                    help="comma-separated model.newton_tol values [cells per step] (default 1e-5,1e-3)")
+    ap.add_argument("--cfl", default="1,2", help="comma-separated advection CFL numbers of the implicit runs "
+                    "(model.cfl; default 1,2; the solver's default is 0.5)")
+    ap.add_argument("--newton-tol", default="1e-2",
+                    help="comma-separated model.newton_tol values [cells per step] (default 1e-2)")
     a = ap.parse_args()
     R = 6.0 if a.quick else (4.0 if a.smoke else a.R)
     threads = [1] if a.smoke else [int(t) for t in a.threads.split(",")]
     mults = [8.0] if a.smoke else [float(m) for m in a.mults.split(",")]
     fixes = a.surface_fix.split(",")
     tols = [1e-3] if a.smoke else [float(t) for t in a.newton_tol.split(",")]
-    cfls = [float(c) for c in a.cfl.split(",")]
+    cfls = [1.0] if a.smoke else [float(c) for c in a.cfl.split(",")]
     sc = scene(R, a.capillary_cfl, SETTLE / 10 if a.smoke else SETTLE)
     inf = sc.info
     print(f"cube -> ball, R = {inf['R_cells']:.2f} cells (equivalent sphere), {inf['particles']} particles, "
