@@ -352,7 +352,7 @@ class TwoLevel:
 
 def pcg_two_level(prob, g, Minv, tol, maxit, lam=None, factor=4):
     """(P H P) x = −g by CG with the two-level preconditioner; stopping test as
-    :func:`solver.terms.energy_elastic.pcg_fused` (mass-weighted RMS of D⁻¹ r ≤ tol [m/s]).
+    :func:`solver.linalg.krylov.pcg` (mass-weighted RMS of D⁻¹ r ≤ tol [m/s]).
     Returns (x, iterations, error estimate, final residual r, the preconditioner)."""
     M = TwoLevel(prob, Minv, factor, lam)
     x = np.zeros_like(g)

@@ -1,4 +1,5 @@
-"""Explicit (symplectic Euler) APIC MPM step and the adaptive time loop.
+"""Explicit (symplectic Euler) APIC MPM step: its core (P2G, forces, grid update, G2P) and finish
+(particle projections), which the step driver (:mod:`solver.integrators.driver`) runs.
 
 One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.terms.materials`):
 
@@ -10,8 +11,9 @@ One step (Jiang et al. 2015 APIC; stresses from :mod:`solver.terms.materials`):
 6. particles inside a collider are projected back to its surface, and particles past a box wall
    plane back onto it (the wall planes sit ``wall_cells`` cells inside the grid edge).
 
-Time step: dt = min(dt_max, cfl dx / max|v|, sound_cfl dx / (c √d), ρ dx²/(4 d η)), then shortened so that an integer
-number of equal substeps ends exactly on the requested end time (frame boundary).
+Time step (:func:`stable_dt`): dt = min(dt_max, cfl dx / max|v|, sound_cfl dx / (c √d), ρ dx²/(4 d η)); the
+driver shortens it so that an integer number of equal substeps ends exactly on the frame boundary.
+Extra energy terms (e.g. the surface energy of the surface stage) add their grid force in step 3.
 """
 from __future__ import annotations
 

@@ -6,7 +6,9 @@ One step (docs/architecture.md §2; Gast et al. 2015, Hyde et al. 2020, Chen et 
 2. the active nodes (m_i > 0) get a compact index; the unknowns are their new velocities v̂ (n_act, d);
 3. minimise over v̂ (box walls and colliders as linear constraints, see below)
 
-       E(v̂) = Σ_i m_i/2 |v̂_i − v_i*|² + Σ_p e_p^elastic(∇v̂_p) + Σ_p dt η V_p |sym ∇v̂_p|²,
+       E(v̂) = Σ_i m_i/2 |v̂_i − v_i*|² + Σ_terms Ψ(v̂)      (:mod:`solver.terms`; the materials' terms
+                                                        Σ_p e_p^elastic(∇v̂_p) + Σ_p dt η V_p |sym ∇v̂_p|²
+                                                        plus what the step's stages add),
 
    v_i* = v_i + dt g (this equals the E of docs/architecture.md §2 up to a constant); elastic energies are the
    J-based liquid with linearised J and the fixed-corotated solid (:mod:`solver.terms.energy_elastic`),
@@ -17,7 +19,7 @@ One step (docs/architecture.md §2; Gast et al. 2015, Hyde et al. 2020, Chen et 
 Solver. Newton's method with a backtracking (Armijo) line search on E; each Newton direction from
 block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessian, matrix-free (one
 fused, race-free gather–apply–scatter pass per product, the CG loop compiled:
-:func:`solver.terms.energy_elastic.pcg_fused`); the CG
+:func:`solver.linalg.krylov.pcg`); the CG
 tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
 ``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
