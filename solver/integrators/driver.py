@@ -73,7 +73,7 @@ def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, s
             ws.warm_dv = warm0          # a failed step leaves the warm start as it was
         raise
     vmax = explicit.finish(model, q, dt, t, ws, speed_from_grid=not stages)
-    surf = next((c[1] for c in ctxs if isinstance(c, tuple) and len(c) == 2), None)
+    surf = next((ctx[1] for st, ctx in zip(stages, ctxs) if st.name == "surface"), None)
     return q, {"max_speed": vmax, "surface": surf}
 
 

@@ -186,8 +186,11 @@ class SurfaceStage:
 
     def bound(self, model: Model, integrator: str) -> float:
         """The explicit capillary limit × ``capillary_cfl`` [s]; inf for the implicit integrator."""
-        if integrator != "explicit" or not math.isfinite(self.k_max):
+        if integrator != "explicit":
             return math.inf
+        if not math.isfinite(self.k_max):
+            raise InputError("an explicit advance needs the largest surface tension for its capillary step "
+                             "bound; give k as a number or a solver.surface.surface_law.SurfaceTensionLaw, not a callable")
         return self.capillary_cfl * capillary_dt(self.rho_min, model.grid.dx, self.k_max)
 
     def before(self, model: Model, p: Particles, dt: float, t: float, ws, integrator: str):
