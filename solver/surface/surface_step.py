@@ -31,7 +31,8 @@ from solver.integrators.explicit import Workspace
 from solver.surface.resample import CONSERVATIVE, merge, split
 from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
-from solver.surface.surface_particles import SurfaceParticles, sample_surface
+from solver.surface.surface_particles import (SurfaceParticles, isocontour, merge_facets_per_cell,
+                                              nearest_particle, particle_level_set, sample_surface)
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,16 @@ def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
     g = model.grid
     dx = g.dx
     law = isinstance(k, SurfaceTensionLaw)
-    surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=opts.radius * dx, h=opts.h * dx,
-                          method=opts.method, support=None if opts.support is None else opts.support * dx,
-                          anchor=np.asarray(g.origin),
-                          per_cell=(g.dim == 3) if opts.per_cell is None else bool(opts.per_cell))
+    radius, h = opts.radius * dx, opts.h * dx
+    support = 4.0 * radius if opts.support is None else opts.support * dx
+    per_cell = (g.dim == 3) if opts.per_cell is None else bool(opts.per_cell)
+    ghosts = contact_ghosts(model, p.x, support if opts.method == "smooth" else radius + h, t)
+    if ghosts.shape[0] == 0:
+        surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=radius, h=h, method=opts.method,
+                              support=support, anchor=np.asarray(g.origin), per_cell=per_cell)
+    else:
+        surf = _surface_with_ghosts(p.x, ghosts, dx, 0.0 if law else k, t, radius, h, opts.method, support,
+                                    np.asarray(g.origin), per_cell)
     if law:   # per material (the surface particle's parent), linear in position and time
         surf.k = k(surf.s, t, p.material[surf.parent])
     own = getattr(p, "fields", {}).get("surface_tension")
@@ -88,13 +95,101 @@ def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
     return drop_contact(model, p, surf, t)
 
 
+def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
+    """:func:`solver.surface.surface_particles.sample_surface` of the particles x (N, d) with ghost
+    particles (G, d) added to the level set only: facets from the level set of both, each parent the
+    nearest real particle."""
+    from solver.surface.surface_particles import evaluate_k
+    if not (0 < h <= dx * (1 + 1e-12)):
+        raise InputError(f"level-set spacing h = {h} must be in (0, dx = {dx}]")
+    x = np.ascontiguousarray(x, np.float64)
+    xs = np.ascontiguousarray(np.concatenate([x, ghosts]))
+    phi, origin = particle_level_set(xs, radius, h, anchor=anchor, method=method, support=support)
+    s, n, dA = isocontour(phi, origin, h)
+    if per_cell:
+        s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
+    parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
+    return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t))
+
+
+def _sdf_sample(c, x, t):
+    """A collider's SDF φ (M,) [m] and unit gradient (M, d) at the points x (M, d) by the same
+    multilinear interpolation as :mod:`solver.grid.boundary`; +inf and 0 outside its grid."""
+    sdf = c.sdf
+    d = sdf.ndim
+    u = (x - c.offset(t) - np.asarray(c.origin, np.float64)) / float(c.spacing)
+    shape = np.asarray(sdf.shape)
+    ok = ((u >= 0.0) & (u <= shape - 1)).all(axis=1)
+    i = np.minimum(np.floor(np.where(ok[:, None], u, 0.0)).astype(np.int64), shape - 2)
+    f = np.where(ok[:, None], u, 0.0) - i
+    phi = np.zeros(x.shape[0])
+    grad = np.zeros_like(x)
+    for corner in range(1 << d):
+        bits = [(corner >> a) & 1 for a in range(d)]
+        val = sdf[tuple(i[:, a] + bits[a] for a in range(d))]
+        w = np.ones(x.shape[0])
+        for a in range(d):
+            w = w * (f[:, a] if bits[a] else 1.0 - f[:, a])
+        phi += w * val
+        for a in range(d):
+            wa = np.ones(x.shape[0]) / float(c.spacing) * (1.0 if bits[a] else -1.0)
+            for b in range(d):
+                if b != a:
+                    wa = wa * (f[:, b] if bits[b] else 1.0 - f[:, b])
+            grad[:, a] += wa * val
+    gn = np.linalg.norm(grad, axis=1)
+    good = ok & (gn > 0.0)
+    grad[good] /= gn[good, None]
+    phi[~good] = np.inf
+    return phi, grad
+
+
+def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.ndarray:
+    """Ghost particles (G, d) [m] for the level set at the supports: the mirror images of the particles
+    within ``reach`` of a box wall plane across it (then of those images across the other planes, for
+    corners), and of the particles within ``reach`` outside a collider across its surface,
+    x − 2 φ(x) ∇φ(x). Used only for the particle level set (:func:`make_surface`), so that its contour
+    runs on through the support and meets it at 90° (Young's neutral contact) instead of closing a
+    rounded bottom just above it; the facets on or beyond the support are then dropped
+    (:func:`drop_contact`). Without ghosts, particles at their volume-centred positions (the lowest
+    layer ¼ dx above the plane) give the bottom contour at +0.05 dx, above the plane: no bottom facet
+    was dropped and the liquid–solid interface carried the full k (θ → 180°,
+    ``docs/validation/contact.md``). Deterministic: the ghosts are appended in particle order, plane
+    by plane."""
+    x = np.ascontiguousarray(x, np.float64)
+    d = x.shape[1]
+    out = []
+    if model.walls is not None:
+        lo, hi = model.grid.walls_bounds()
+        pts = x
+        for a in range(d):
+            add = []
+            for plane, side in ((lo[a], 1.0), (hi[a], -1.0)):
+                near = pts[side * (pts[:, a] - plane) < reach]
+                if near.shape[0]:
+                    gph = near.copy()
+                    gph[:, a] = 2.0 * plane - gph[:, a]
+                    add.append(gph)
+            if add:
+                pts = np.concatenate([pts] + add)
+        out.append(pts[x.shape[0]:])
+    for c in model.colliders:
+        phi, n = _sdf_sample(c, x, t)
+        near = (phi >= 0.0) & (phi < reach)
+        if near.any():
+            out.append(x[near] - 2.0 * phi[near, None] * n[near])
+    if not out:
+        return np.zeros((0, d))
+    return np.ascontiguousarray(np.concatenate(out))
+
+
 def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -> SurfaceParticles:
     """Remove the surface particles that lie on a wall or inside a collider at time t (or whose
     balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall).
 
-    The particle level set closes the liquid everywhere, also where it rests on a box wall (its
-    contour lies up to ~½ dx beyond the wall plane, where the particles are held) or touches a
-    collider. Those facets are liquid–solid interface, not free surface: dropping them gives the
+    With the ghost particles of :func:`contact_ghosts` the particle level set runs on through a box
+    wall or a collider where the liquid touches it, meeting it at 90°; the facets on or beyond the
+    support are the liquid's mirror image, not free surface: dropping them gives the liquid–solid
     interface no surface energy, i.e. a neutral 90° contact angle (Young: γ_SL − γ_SV = −k cos θ = 0),
     and keeps every surface and balance particle inside the grid. Other contact angles are not built.
     """

@@ -1,0 +1,141 @@
+"""The neutral (90°) contact of a liquid resting on a box wall or a flat collider (issue 11).
+
+Before: the smoothed particle level set closed the liquid with its own bottom contour just above the
+wall plane (+0.05 dx for a volume-centred lowest layer ¼ dx above the plane), so no bottom facet was
+dropped, the liquid–solid interface carried the full k and a zero-gravity drop beaded up and lifted
+off the floor (θ = 153–158° after 0.1 s and rising, R = 10 cells). Now ghost particles mirrored across
+the support (``solver.surface.surface_step.contact_ghosts``) let the contour run on through it and meet
+it at 90°; the facets beyond the plane are dropped as before. ``docs/validation/contact.md``.
+"""
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from conftest import lattice
+from solver import Collider, GridSpec, Material, Model, Particles
+from solver.integrators import driver
+from solver.surface.surface_step import SurfaceOptions, SurfaceStage, contact_ghosts, make_surface
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+DX = 1.0e-3
+K = 1.0
+
+
+def _scene(shape="square", R=10, walls="slip", collider=False, dim=2, eta=2.0):
+    """A liquid block (or half-disc) of the area of the 90° cap of radius R cells, resting on the floor
+    wall (or on a collider plane 3 cells above it, box walls off), zero gravity, lowest particle
+    layer at its volume-centred height ¼ dx above the support."""
+    n = 3 * R + 12
+    grid = GridSpec((0.0,) * dim, DX, (2 * n,) * (dim - 1) + (n,))
+    floor = grid.walls_bounds()[0][-1] + (3 * DX if collider else 0.0)
+    c = np.array([n * DX] * (dim - 1) + [floor])
+    h = DX / 2
+    if shape == "square":
+        L = R * DX * (math.sqrt(math.pi / 2) if dim == 2 else (2 * math.pi / 3) ** (1 / 3))
+        L = round(L / h) * h
+        x = lattice(np.r_[c[:-1] - L / 2, floor], np.r_[c[:-1] + L / 2, floor + L], h)
+    else:
+        x = lattice(np.r_[c[:-1] - R * DX, floor], np.r_[c[:-1] + R * DX, floor + R * DX], h)
+        x = x[np.linalg.norm(x - c, axis=1) < R * DX]
+    cols = ()
+    if collider:
+        s = DX / 2
+        ax = [np.arange(0.0, (grid.shape[a] - 1) * DX + s / 2, s) for a in range(dim)]
+        X = np.stack(np.meshgrid(*ax, indexing="ij"), -1)
+        cols = (Collider(X[..., -1] - floor, (0.0,) * dim, s, boundary="slip", name="table"),)
+        walls = None if walls == "slip" else walls
+    model = Model(grid, materials=(Material(bulk=1e5, viscosity=eta),), gravity=(0.0,) * dim, walls=walls,
+                  colliders=cols, dt_max=2e-3)
+    return model, Particles.create(x, 1000.0, vol0=h ** dim), floor
+
+
+def cap_angle(model, p, floor):
+    """(θ_ha, θ_fit, h, a) of a settled 2D/3D cap [deg, m]: θ_ha from tan(θ/2) = h/a with h the top
+    and a the base radius of the particles padded by half their spacing; θ_fit from a least-squares
+    circle/sphere through the free-surface facets more than 2 dx above the support (cos θ = −z_c/R_c)."""
+    sp = DX / 2
+    x = p.x
+    y = x[:, -1]
+    cen = (p.mass[:, None] * x).sum(0) / p.mass.sum()
+    ht = y.max() - floor + sp / 2
+    bot = y < max(floor, y.min()) + 1.01 * sp
+    a = np.linalg.norm(x[bot, :-1] - cen[:-1], axis=1).max() + sp / 2
+    th_ha = 2 * math.degrees(math.atan(ht / a))
+    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+    s = surf.s[surf.s[:, -1] > floor + 2 * DX]
+    A = np.c_[2 * s, np.ones(len(s))]
+    sol = np.linalg.lstsq(A, (s * s).sum(1), rcond=None)[0]
+    cc = sol[:-1]
+    Rc = math.sqrt(sol[-1] + cc @ cc)
+    th_fit = math.degrees(math.acos(-(cc[-1] - floor) / Rc))
+    return th_ha, th_fit, ht, a
+
+
+def _settle(model, p, T, integrator="implicit"):
+    driver.advance(model, p, 0.0, T, integrator=integrator, stages=[SurfaceStage(K)])
+
+
+def test_a_volume_centred_bottom_layer_keeps_no_contact_facet():
+    """The cause: without ghosts the level set's bottom contour of a block whose lowest layer sits ¼ dx
+    above the floor lies at +0.05 dx, above the plane, so every bottom facet was kept (the whole
+    liquid–solid interface carried k). With the ghosts no kept facet faces the floor and the contour
+    meets the plane at 90° (the facets of the lowest cell row are vertical)."""
+    from solver.surface.surface_particles import sample_surface
+    for collider in (False, True):
+        model, p, floor = _scene(collider=collider)
+        raw = sample_surface(p.x, DX, anchor=np.asarray(model.grid.origin))
+        down = raw.n[:, 1] < -0.7
+        assert raw.s[down, 1].min() > floor and raw.dA[down].sum() > 10 * DX   # the former bug, measured
+        surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+        assert surf.s[:, 1].min() >= floor and (surf.n[:, 1] < -0.3).sum() == 0
+        low = surf.s[:, 1] < floor + DX / 2
+        assert low.sum() == 2 and np.abs(surf.n[low, 1]).max() < 0.05
+        b = 2 * p.x[surf.parent] - surf.s
+        assert b[:, 1].min() >= floor
+        # free of the support, no ghost and the same facets as before
+        model2, q, _ = _scene(collider=collider)
+        q.x[:, 1] += 5 * DX
+        assert contact_ghosts(model2, q.x, 2 * DX, 0.0).shape[0] == 0
+
+
+@pytest.mark.parametrize("shape", ["square", "half"])
+def test_2d_drop_on_a_slip_floor_settles_at_90_degrees(shape):
+    """Zero gravity, k = 1 N/m, η = 2 Pa s (Oh = 0.6), R = 10 cells, implicit, 0.6 s (~30 η R / k):
+    θ within 6° of 90° (both estimators, measured 93–95.5°; before the fix 153–158° after 0.1 s and the drop lifting off),
+    the area within 1 %, the lowest particle layer still on the floor."""
+    model, p, floor = _scene(shape)
+    A0 = float((p.vol0 * p.J).sum())
+    _settle(model, p, 0.6)
+    th_ha, th_fit, ht, a = cap_angle(model, p, floor)
+    print(f"{shape}: theta h/a {th_ha:.1f}, fit {th_fit:.1f}, h {ht / DX:.2f} a {a / DX:.2f} cells")
+    assert abs(th_ha - 90) < 6 and abs(th_fit - 90) < 6
+    assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
+    assert p.x[:, 1].min() < floor + DX / 2
+
+
+def test_2d_drop_on_a_flat_collider_settles_at_90_degrees():
+    """The same block on a flat slip collider (SDF grid, box walls off): ghosts x − 2φ∇φ."""
+    model, p, floor = _scene("square", collider=True)
+    A0 = float((p.vol0 * p.J).sum())
+    _settle(model, p, 0.6)
+    th_ha, th_fit, ht, a = cap_angle(model, p, floor)
+    print(f"collider: theta h/a {th_ha:.1f}, fit {th_fit:.1f}, h {ht / DX:.2f} a {a / DX:.2f} cells")
+    assert abs(th_ha - 90) < 6 and abs(th_fit - 90) < 6
+    assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
+
+
+def test_the_ghosted_surface_is_the_same_bits_on_one_and_two_threads():
+    model, p, floor = _scene("square")
+    q = p.copy()
+    _settle(model, p, 0.02)
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    try:
+        _settle(model, q, 0.02)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(p.x, q.x)
+    np.testing.assert_array_equal(p.v, q.v)
