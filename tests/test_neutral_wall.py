@@ -78,27 +78,30 @@ def _settle(model, p, T, integrator="implicit"):
     driver.advance(model, p, 0.0, T, integrator=integrator, stages=[SurfaceStage(K)])
 
 
-def test_a_volume_centred_bottom_layer_keeps_no_contact_facet():
+@pytest.mark.parametrize("dim,collider", [(2, False), (2, True), (3, False), (3, True)])
+def test_a_volume_centred_bottom_layer_keeps_no_contact_facet(dim, collider):
     """The cause: without ghosts the level set's bottom contour of a block whose lowest layer sits ¼ dx
     above the floor lies at +0.05 dx, above the plane, so every bottom facet was kept (the whole
     liquid–solid interface carried k). With the ghosts no kept facet faces the floor and the contour
-    meets the plane at 90° (the facets of the lowest cell row are vertical)."""
+    meets the plane at 90° (the facets of the lowest level-set cell row are vertical)."""
     from solver.surface.surface_particles import sample_surface
-    for collider in (False, True):
-        model, p, floor = _scene(collider=collider)
-        raw = sample_surface(p.x, DX, anchor=np.asarray(model.grid.origin))
-        down = raw.n[:, 1] < -0.7
-        assert raw.s[down, 1].min() > floor and raw.dA[down].sum() > 10 * DX   # the former bug, measured
-        surf = make_surface(model, p, K, 0.0, SurfaceOptions())
-        assert surf.s[:, 1].min() >= floor and (surf.n[:, 1] < -0.3).sum() == 0
-        low = surf.s[:, 1] < floor + DX / 2
-        assert low.sum() == 2 and np.abs(surf.n[low, 1]).max() < 0.05
-        b = 2 * p.x[surf.parent] - surf.s
-        assert b[:, 1].min() >= floor
-        # free of the support, no ghost and the same facets as before
-        model2, q, _ = _scene(collider=collider)
-        q.x[:, 1] += 5 * DX
-        assert contact_ghosts(model2, q.x, 2 * DX, 0.0).shape[0] == 0
+    model, p, floor = _scene(collider=collider, dim=dim, R=10 if dim == 2 else 6)
+    raw = sample_surface(p.x, DX, anchor=np.asarray(model.grid.origin), per_cell=dim == 3)
+    down = raw.n[:, -1] < -0.7
+    assert raw.s[down, -1].min() > floor and raw.dA[down].sum() > 0.5 * raw.dA.sum() / (2 * dim)  # the former bug
+    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+    assert surf.s[:, -1].min() >= floor and (surf.n[:, -1] < -0.3).sum() == 0
+    low = surf.s[:, -1] < floor + DX / 2
+    assert low.sum() >= 2 and np.abs(surf.n[low, -1]).max() < 0.1
+    b = 2 * p.x[surf.parent] - surf.s
+    assert b[:, -1].min() >= floor
+    # the free surface away from the support is unchanged (to round-off: 3D marching cubes on a larger grid)
+    top = raw.s[:, -1] > floor + 3 * DX
+    assert surf.dA[surf.s[:, -1] > floor + 3 * DX].sum() == pytest.approx(raw.dA[top].sum(), rel=1e-6)
+    # lifted off the support: no ghost, the same facets as before
+    q = p.copy()
+    q.x[:, -1] += 5 * DX
+    assert contact_ghosts(model, q.x, 2 * DX, 0.0).shape[0] == 0
 
 
 @pytest.mark.parametrize("shape", ["square", "half"])
@@ -139,3 +142,15 @@ def test_the_ghosted_surface_is_the_same_bits_on_one_and_two_threads():
         numba.set_num_threads(before)
     np.testing.assert_array_equal(p.x, q.x)
     np.testing.assert_array_equal(p.v, q.v)
+
+
+@pytest.mark.slow
+def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
+    """3D, R = 6 cells (3375 particles), 0.3 s: measured 91.9° (h/a) and 93.4° (sphere fit), volume
+    −0.3 % (the Laplace compression 2k/(Rλ)); ~4 min on one thread."""
+    model, p, floor = _scene("square", R=6, dim=3)
+    V0 = float((p.vol0 * p.J).sum())
+    _settle(model, p, 0.3)
+    th_ha, th_fit, ht, a = cap_angle(model, p, floor)
+    assert abs(th_ha - 90) < 5 and abs(th_fit - 90) < 5
+    assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
