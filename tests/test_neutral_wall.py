@@ -90,9 +90,12 @@ def test_a_volume_centred_bottom_layer_keeps_no_contact_facet(dim, collider):
     down = raw.n[:, -1] < -0.7
     assert raw.s[down, -1].min() > floor and raw.dA[down].sum() > 0.5 * raw.dA.sum() / (2 * dim)  # the former bug
     surf = make_surface(model, p, K, 0.0, SurfaceOptions())
-    assert surf.s[:, -1].min() >= floor and (surf.n[:, -1] < -0.3).sum() == 0
-    low = surf.s[:, -1] < floor + DX / 2
-    assert low.sum() >= 2 and np.abs(surf.n[low, -1]).max() < 0.1
+    assert (surf.n[:, -1] < -0.3).sum() == 0
+    # kept beyond the support: only the first level-set cell of the side's continuation (h = dx/2)
+    beyond = surf.s[:, -1] < floor
+    assert beyond.sum() >= 2 and surf.s[:, -1].min() >= floor - DX / 2
+    low = np.abs(surf.s[:, -1] - floor) < DX / 2
+    assert np.abs(surf.n[low, -1]).max() < 0.1
     b = 2 * p.x[surf.parent] - surf.s
     assert b[:, -1].min() >= floor
     # the free surface away from the support is unchanged (to round-off: 3D marching cubes on a larger grid)
@@ -104,17 +107,20 @@ def test_a_volume_centred_bottom_layer_keeps_no_contact_facet(dim, collider):
     assert contact_ghosts(model, q.x, 2 * DX, 0.0).shape[0] == 0
 
 
-@pytest.mark.parametrize("shape", ["square", "half"])
-def test_2d_drop_on_a_slip_floor_settles_at_90_degrees(shape):
+@pytest.mark.parametrize("shape,walls", [("square", "slip"), ("half", "slip"), pytest.param(
+    "square", "separate", marks=[pytest.mark.slow, pytest.mark.xfail(reason="separating walls: the drop peels off "
+                                                                     "(no adhesion in the step's energy), see "
+                                                                     "docs/validation/contact.md", strict=True)])])
+def test_2d_drop_on_the_floor_settles_at_90_degrees(shape, walls):
     """Zero gravity, k = 1 N/m, η = 2 Pa s (Oh = 0.6), R = 10 cells, implicit, 0.6 s (~30 η R / k):
-    θ within 6° of 90° (both estimators, measured 93–95.5°; before the fix 153–158° after 0.1 s and the drop lifting off),
+    θ within 3.5° of 90° (both estimators, measured 87.3–89.6°; before the fix 153–158° after 0.1 s and the drop lifting off),
     the area within 1 %, the lowest particle layer still on the floor."""
-    model, p, floor = _scene(shape)
+    model, p, floor = _scene(shape, walls=walls)
     A0 = float((p.vol0 * p.J).sum())
     _settle(model, p, 0.6)
     th_ha, th_fit, ht, a = cap_angle(model, p, floor)
-    print(f"{shape}: theta h/a {th_ha:.1f}, fit {th_fit:.1f}, h {ht / DX:.2f} a {a / DX:.2f} cells")
-    assert abs(th_ha - 90) < 6 and abs(th_fit - 90) < 6
+    print(f"{shape} {walls}: theta h/a {th_ha:.1f}, fit {th_fit:.1f}, h {ht / DX:.2f} a {a / DX:.2f} cells")
+    assert abs(th_ha - 90) < 3.5 and abs(th_fit - 90) < 3.5
     assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
     assert p.x[:, 1].min() < floor + DX / 2
 
@@ -126,7 +132,7 @@ def test_2d_drop_on_a_flat_collider_settles_at_90_degrees():
     _settle(model, p, 0.6)
     th_ha, th_fit, ht, a = cap_angle(model, p, floor)
     print(f"collider: theta h/a {th_ha:.1f}, fit {th_fit:.1f}, h {ht / DX:.2f} a {a / DX:.2f} cells")
-    assert abs(th_ha - 90) < 6 and abs(th_fit - 90) < 6
+    assert abs(th_ha - 90) < 3.5 and abs(th_fit - 90) < 3.5
     assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
 
 

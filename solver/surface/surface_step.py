@@ -92,7 +92,7 @@ def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
             raise InputError(f"the per-particle surface tension gives k = {base[i]:.4g} N/m < 0 at "
                              f"{surf.s[i].tolist()} m, t = {t:.4g} s; reduce the law's gradient or rate")
         surf.k = np.ascontiguousarray(base)
-    return drop_contact(model, p, surf, t)
+    return drop_contact(model, p, surf, t, h)
 
 
 def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
@@ -183,33 +183,53 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     return np.ascontiguousarray(np.concatenate(out))
 
 
-def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float) -> SurfaceParticles:
+CONTACT_BAND = 1.0   # level-set cells beyond a support in which the contour's continuation is kept
+
+
+def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
+                 h: float | None = None) -> SurfaceParticles:
     """Remove the surface particles that lie on a wall or inside a collider at time t (or whose
-    balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall).
+    balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall or
+    inside a collider), except the continuation of the free surface through the support: the facets
+    within ``CONTACT_BAND`` level-set cells h (default dx/2) beyond it whose normal lies along it
+    (|n · n_support| < ½).
 
     With the ghost particles of :func:`contact_ghosts` the particle level set runs on through a box
-    wall or a collider where the liquid touches it, meeting it at 90°; the facets on or beyond the
-    support are the liquid's mirror image, not free surface: dropping them gives the liquid–solid
-    interface no surface energy, i.e. a neutral 90° contact angle (Young: γ_SL − γ_SV = −k cos θ = 0),
-    and keeps every surface and balance particle inside the grid. Other contact angles are not built.
+    wall or a collider where the liquid touches it, meeting it at 90°. The facets beyond the support
+    are the liquid's mirror image: dropping them gives the liquid–solid interface no surface energy,
+    i.e. a neutral 90° contact angle (Young: γ_SL − γ_SV = −k cos θ = 0). The first cell of the
+    mirrored side is kept: without it the free surface ends at the support and its tension, a
+    dipole on the grid nodes around each facet, pulls the wall nodes towards the liquid with nothing
+    to balance it (the mirrored half would): measured +3–5° on the settled cap (2D, R = 10 cells),
+    89.6° with it (``docs/validation/contact.md``). Its energy is a constant per contact point (its
+    length is set by the band), so it leaves the equilibrium angle alone. Other contact angles are
+    not built.
     """
     if surf.n_surface == 0 or (model.walls is None and not model.colliders):
         return surf
+    band = CONTACT_BAND * (0.5 * model.grid.dx if h is None else float(h))
     keep = np.ones(surf.n_surface, bool)
     if model.walls is not None:
         lo, hi = model.grid.walls_bounds()
-        b = 2.0 * p.x[surf.parent] - surf.s
-        keep &= ((surf.s >= lo) & (surf.s <= hi) & (b >= lo) & (b <= hi)).all(axis=1)
+        s = surf.s
+        b = 2.0 * p.x[surf.parent] - s
+        beyond = (s < lo) | (s > hi)
+        near = ((s >= lo - band) & (s <= hi + band)).all(axis=1)
+        side = ~(beyond & (np.abs(surf.n) >= 0.5)).any(axis=1)
+        keep &= (~beyond.any(axis=1) | (near & side)) & ((b >= lo) & (b <= hi)).all(axis=1)
     if model.colliders:
-        pts = np.concatenate([surf.s, 2.0 * p.x[surf.parent] - surf.s]).astype(np.float64)
-        xs = pts.copy()
+        bal = (2.0 * p.x[surf.parent] - surf.s).astype(np.float64)
+        xs = bal.copy()
         vs = np.zeros_like(xs)
         kern = boundary.project_particles_3d if model.dim == 3 else boundary.project_particles_2d
         for c in model.colliders:
             vel = np.zeros(model.dim) if c.velocity is None else np.asarray(c.velocity, np.float64)
             kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, xs, vs)
-        inside = (xs != pts).any(axis=1)         # a point the projection moved was inside a collider
-        keep &= ~(inside[:surf.n_surface] | inside[surf.n_surface:])
+            phi, g = _sdf_sample(c, surf.s, t)
+            inside = phi < 0.0
+            cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5)
+            keep &= ~inside | cont
+        keep &= ~(xs != bal).any(axis=1)         # a balance point the projection moved was inside
     if keep.all():
         return surf
     return dataclasses.replace(surf, s=np.ascontiguousarray(surf.s[keep]), n=np.ascontiguousarray(surf.n[keep]),
