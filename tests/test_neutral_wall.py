@@ -5,7 +5,9 @@ wall plane (+0.05 dx for a volume-centred lowest layer ¼ dx above the plane), s
 dropped, the liquid–solid interface carried the full k and a zero-gravity drop beaded up and lifted
 off the floor (θ = 153–158° after 0.1 s and rising, R = 10 cells). Now ghost particles mirrored across
 the support (``solver.surface.surface_step.contact_ghosts``) let the contour run on through it and meet
-it at 90°; the facets beyond the plane are dropped as before. ``docs/validation/contact.md``.
+it at 90°; the facets beyond the plane are dropped as before, except the first level-set cell of the
+free surface's continuation (``CONTACT_BAND``), whose tension balances the end of the contour (without
+it the cap settled at 93–95.5°). ``docs/validation/contact.md``.
 """
 import math
 
@@ -152,8 +154,8 @@ def test_the_ghosted_surface_is_the_same_bits_on_one_and_two_threads():
 
 @pytest.mark.slow
 def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
-    """3D, R = 6 cells (3375 particles), 0.3 s: measured 91.9° (h/a) and 93.4° (sphere fit), volume
-    −0.3 % (the Laplace compression 2k/(Rλ)); ~4 min on one thread."""
+    """3D, R = 6 cells (3375 particles), 0.3 s: measured 87.6° (h/a) and 90.2° (sphere fit), volume
+    −0.35 % (the Laplace compression 2k/(Rλ)); ~2 min on one thread."""
     model, p, floor = _scene("square", R=6, dim=3)
     V0 = float((p.vol0 * p.J).sum())
     _settle(model, p, 0.3)
