@@ -144,9 +144,15 @@ def _sdf_sample(c, x, t):
     return phi, grad
 
 
+# supports that hold the liquid's normal velocity both ways get the ghosts and the band; on a "separate" wall or
+# collider they made the zero-gravity drop peel off and the implicit solve blow up with gravity (2D, R = 10: the
+# drop jumped to 2x its height, Newton residuals 1e20 m/s), so separating supports keep the former treatment
+HELD = ("slip", "sticky")
+
+
 def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.ndarray:
-    """Ghost particles (G, d) [m] for the level set at the supports: the mirror images of the particles
-    within ``reach`` of a box wall plane across it (then of those images across the other planes, for
+    """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
+    :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
     x − 2 φ(x) ∇φ(x). Used only for the particle level set (:func:`make_surface`), so that its contour
     runs on through the support and meets it at 90° (Young's neutral contact) instead of closing a
@@ -159,7 +165,7 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     x = np.ascontiguousarray(x, np.float64)
     d = x.shape[1]
     out = []
-    if model.walls is not None:
+    if model.walls in HELD:
         lo, hi = model.grid.walls_bounds()
         pts = x
         for a in range(d):
@@ -174,6 +180,8 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
                 pts = np.concatenate([pts] + add)
         out.append(pts[x.shape[0]:])
     for c in model.colliders:
+        if c.boundary not in HELD:
+            continue
         phi, n = _sdf_sample(c, x, t)
         near = (phi >= 0.0) & (phi < reach)
         if near.any():
@@ -192,7 +200,8 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall or
     inside a collider), except the continuation of the free surface through the support: the facets
     within ``CONTACT_BAND`` level-set cells h (default dx/2) beyond it whose normal lies along it
-    (|n · n_support| < ½).
+    (|n · n_support| < ½), on slip and sticky supports (:data:`HELD`; a separating one keeps the former
+    treatment, with the bias of ``docs/validation/contact.md``).
 
     With the ghost particles of :func:`contact_ghosts` the particle level set runs on through a box
     wall or a collider where the liquid touches it, meeting it at 90°. The facets beyond the support
@@ -214,7 +223,8 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
         s = surf.s
         b = 2.0 * p.x[surf.parent] - s
         beyond = (s < lo) | (s > hi)
-        near = ((s >= lo - band) & (s <= hi + band)).all(axis=1)
+        wb = band if model.walls in HELD else 0.0
+        near = ((s >= lo - wb) & (s <= hi + wb)).all(axis=1)
         side = ~(beyond & (np.abs(surf.n) >= 0.5)).any(axis=1)
         keep &= (~beyond.any(axis=1) | (near & side)) & ((b >= lo) & (b <= hi)).all(axis=1)
     if model.colliders:
@@ -227,7 +237,7 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
             kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, xs, vs)
             phi, g = _sdf_sample(c, surf.s, t)
             inside = phi < 0.0
-            cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5)
+            cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5) & (c.boundary in HELD)
             keep &= ~inside | cont
         keep &= ~(xs != bal).any(axis=1)         # a balance point the projection moved was inside
     if keep.all():
