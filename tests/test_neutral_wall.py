@@ -110,8 +110,8 @@ def test_a_volume_centred_bottom_layer_keeps_no_contact_facet(dim, collider):
 
 
 @pytest.mark.parametrize("shape,walls", [("square", "slip"), ("half", "slip"), pytest.param(
-    "square", "separate", marks=[pytest.mark.slow, pytest.mark.xfail(reason="separating walls: the drop peels off "
-                                                                     "(no adhesion in the step's energy), see "
+    "square", "separate", marks=[pytest.mark.slow, pytest.mark.xfail(reason="separating walls keep the former treatment "
+                                                                     "(the drop beads up and lifts off); see "
                                                                      "docs/validation/contact.md", strict=True)])])
 def test_2d_drop_on_the_floor_settles_at_90_degrees(shape, walls):
     """Zero gravity, k = 1 N/m, η = 2 Pa s (Oh = 0.6), R = 10 cells, implicit, 0.6 s (~30 η R / k):
