@@ -98,6 +98,8 @@ def setup_logging(args) -> None:
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)-7s %(message)s", datefmt="%H:%M:%S",
                         stream=sys.stderr, force=True)
+    # -v is the tool's debug output, not the compiler's: Numba logs every bytecode it compiles at DEBUG
+    logging.getLogger("numba").setLevel(logging.WARNING)
 
 
 def cmd_bake(args) -> int:

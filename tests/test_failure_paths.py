@@ -84,7 +84,9 @@ def test_a_singular_block_is_retried_then_stops_with_exit_3_and_keeps_earlier_fr
 
 def test_a_nan_produced_inside_a_step_is_retried_from_the_state_before_it():
     """The driver restores the state of a step that produced a NaN and retries it at dt/2: the run
-    then equals one whose first step was half as long (same bits), and the event names the failure."""
+    then equals one whose steps were half as long (same bits; over 8 ms the four 2 ms steps after the
+    failure land on t1 before the halved cap grows back, after solver.integrators.stepping.GROW_AFTER
+    good steps), and the event names the failure."""
     grid = GridSpec.box((0.0, 0.0), (1.0, 1.0), 0.05)
     g = np.stack(np.meshgrid(np.arange(0.3, 0.6, 0.025), np.arange(0.2, 0.5, 0.025)), -1).reshape(-1, 2)
     model = Model(grid, materials=(Material(bulk=1e4),), dt_max=4e-3)
@@ -102,13 +104,13 @@ def test_a_nan_produced_inside_a_step_is_retried_from_the_state_before_it():
     import solver.integrators.explicit as ex
     ex.core, saved = poisoned, ex.core
     try:
-        st = explicit.advance(model, a, 0.0, 0.02)
+        st = explicit.advance(model, a, 0.0, 0.008)
     finally:
         ex.core = saved
     ev = [e for e in st.events if e["event"] == "retry"]
     assert st.retries == 1 and "non-finite position or velocity of 1 particle(s)" in ev[0]["reason"]
     assert np.isfinite(a.v).all() and st.dt_max_used <= 0.5 * ev[0]["dt"] * (1 + 1e-12)
-    ref = explicit.advance(Model(grid, materials=(Material(bulk=1e4),), dt_max=0.5 * ev[0]["dt"]), b, 0.0, 0.02)
+    ref = explicit.advance(Model(grid, materials=(Material(bulk=1e4),), dt_max=0.5 * ev[0]["dt"]), b, 0.0, 0.008)
     assert ref.steps == st.steps
     np.testing.assert_array_equal(a.x, b.x)
 

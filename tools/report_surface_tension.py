@@ -1,13 +1,16 @@
 """Surface-tension validation report: writes docs/validation/surface_tension.md (and a PNG plot).
 
-    .venv/bin/python tools/report_surface_tension.py [--quick]
+    .venv/bin/python tools/report_surface_tension.py [--quick | --big]
 
 1. 3D oscillating drop, mode l = 2, zero gravity, inviscid: a ball of radius R started with the l = 2
    potential flow v = A (−x, −y, 2z) (C = ∇v). The second moment Q(t) = Σ m (2z² − x² − y²) / Σ m is
    fitted by a damped sinusoid; its angular frequency is compared with
    ω₀² = l(l−1)(l+2) k / (ρ R³) (explicit) and with the backward-Euler value atan(ω₀ dt)/dt
    (implicit). Sweep: three resolutions (R in cells) × three time steps, implicit and explicit, with
-   wall times (speed against error).
+   wall times (speed against error). ``--big`` (the slow tier of the report, about 40 minutes on one
+   free core) runs R = 8, 12 and 16 cells instead, implicit at ω₀dt = 0.125 and 0.5 and explicit at its
+   largest stable step, into ``docs/validation/surface_tension_big.md``: where the implicit integrator
+   overtakes the acoustic-limited explicit one.
 2. Cost of resampling (level set, isocontour, nearest particle, split, merge) as a share of the step,
    timed by wrapping those functions (the step functions' ``info`` carries no timings).
 3. The fast 2D validations (Laplace pressure, n = 2 oscillation, square → circle radius).
@@ -155,9 +158,14 @@ def square_to_circle():
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="two resolutions, one dt each (smoke run)")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "validation" / "surface_tension.md"))
+    ap.add_argument("--big", action="store_true", help=f"R = {', '.join(map(str, BIG_RESOLUTIONS))} cells "
+                    "instead (about 40 minutes), into docs/validation/surface_tension_big.md")
+    ap.add_argument("--out", default=None, help="markdown to write (default docs/validation/surface_tension.md, "
+                    "with --big surface_tension_big.md)")
     ap.add_argument("--from-dump", help="rewrite the markdown and plot from a REPORT_DUMP pickle of an earlier run")
     args = ap.parse_args()
+    if args.out is None:
+        args.out = str(ROOT / "docs" / "validation" / ("surface_tension_big.md" if args.big else "surface_tension.md"))
     if args.from_dump:
         import pickle
         with open(args.from_dump, "rb") as fh:
@@ -173,8 +181,7 @@ def main():
     drop3d(3, "implicit", 0.2, periods=0.1)
     drop3d(3, "explicit", explicit_dt(3), periods=0.01)
 
-    resolutions = (4, 6) if args.quick else RESOLUTIONS
-    omdts = (0.5,) if args.quick else IMPLICIT_OMEGA_DT
+    resolutions = (4, 6) if args.quick else BIG_RESOLUTIONS if args.big else RESOLUTIONS
     runs = []
     failures = []
     log(f"3D l=2 drop: R = {R_DROP} m, k = {K} N/m, rho = {RHO}, lambda = {LAMBDA:.1f} Pa, omega0 = {OMEGA0:.4f} rad/s")
@@ -194,16 +201,17 @@ def main():
             return None
 
     for nc in resolutions:
+        omdts = (0.5,) if args.quick else IMPLICIT_OMEGA_DT_BIG if args.big else IMPLICIT_OMEGA_DT
         for w in omdts:
             r = attempt(nc, "implicit", w / OMEGA0)
             if r:
                 runs.append(r)
-        for f in ((1.0,) if args.quick else EXPLICIT_FRACTIONS[nc]):
+        for f in ((1.0,) if args.quick or args.big else EXPLICIT_FRACTIONS[nc]):
             r = attempt(nc, "explicit", f * explicit_dt(nc), periods=EXPLICIT_PERIODS)
             if r:
                 runs.append(r)
     extra = []
-    if not args.quick:
+    if not (args.quick or args.big):
         log("Newton stopping rule: model defaults and a loose rule vs the sweep's rule")
         nc, w = TOL_CHECK
         for tol, rtol in ((1e-5, 1e-3), (1e-2, 0.05)):
@@ -227,10 +235,12 @@ def main():
 
 
 RESOLUTIONS = (4, 6, 8)
+BIG_RESOLUTIONS = (8, 12, 16)            # --big
 IMPLICIT_OMEGA_DT = (0.125, 0.25, 0.5)   # ω₀ dt of the implicit runs (0.75 and 1.0 fail at R = 8 cells)
+IMPLICIT_OMEGA_DT_BIG = (0.125, 0.5)     # --big (R = 16: 137k particles, 75 steps at 0.125)
 # fractions of the explicit stable step per resolution (explicit is acoustic-limited: ~700 steps per
 # period at R = 8 cells, 63 ms per step there, so the smaller fractions run at the coarse resolutions)
-EXPLICIT_FRACTIONS = {4: (1.0, 0.5, 0.25), 6: (1.0, 0.5), 8: (1.0,)}
+EXPLICIT_FRACTIONS = {4: (1.0, 0.5, 0.25), 6: (1.0, 0.5), 8: (1.0,), 12: (1.0,), 16: (1.0,)}
 TOL_CHECK = (4, 0.25)                    # reruns with other Newton rules
 EXPLICIT_PERIODS = 1.0                  # explicit: no numerical damping, one period is enough for the fit
 
@@ -243,7 +253,7 @@ def plot(path, runs):
     except ImportError:
         return False
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    markers = {4: "o", 5: "v", 6: "s", 8: "^", 10: "D"}
+    markers = {4: "o", 5: "v", 6: "s", 8: "^", 10: "D", 12: "P", 16: "*"}
     for integ, col in (("implicit", "tab:blue"), ("explicit", "tab:red")):
         for nc in sorted({r["nc"] for r in runs}):
             rr = [r for r in runs if r["integrator"] == integ and r["nc"] == nc]
@@ -301,13 +311,17 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       f"at R = {R_DROP} m, period {2 * math.pi / OMEGA0:.3f} s); the implicit integrator is compared "
       "with the backward-Euler value ω_BE = atan(ω₀ dt)/dt (the discrete frequency of backward Euler on a "
       "harmonic oscillator), the explicit one with ω₀. Implicit: "
-      f"{PERIODS} periods of ω_BE at ω₀dt = {', '.join(str(v) for v in IMPLICIT_OMEGA_DT)}, Newton stopping "
+      f"{PERIODS} periods of ω_BE at ω₀dt = "
+      f"{', '.join(str(v) for v in sorted({round(OMEGA0 * r['dt'], 6) for r in runs if r['integrator'] == 'implicit'}))}"
+      ", Newton stopping "
       f"rule: velocity error estimate below {NEWTON_VFRAC:g} × the initial velocity amplitude 2AR "
       "(newton_tol set to that in cells per step, newton_rtol = 0.5); a run whose Newton solve hits the "
       f"100-iteration cap is retried at {NEWTON_VFRAC_RETRY:g} × 2AR and marked *retried*; explicit "
       "(symplectic Euler): "
       f"{EXPLICIT_PERIODS} period at "
-      + "; ".join(f"R = {nc}: {', '.join(str(v) for v in fr)}" for nc, fr in EXPLICIT_FRACTIONS.items())
+      + "; ".join(f"R = {nc}: " + ", ".join(f"{r['dt'] / explicit_dt(nc):.3g}" for r in runs
+                                          if r["nc"] == nc and r["integrator"] == "explicit")
+                  for nc in resolutions)
       + " × its largest stable step min(½ capillary limit sqrt(ρdx³/(2πk)), acoustic limit 0.6 dx/(c√3)) "
       "(explicit is acoustic-limited here; the smaller fractions only at the coarser resolutions to keep "
       "the report within ~10 minutes). Wall time: the stepping loop only (kernels compiled beforehand).")
@@ -326,6 +340,21 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
           + (f" ({math.log(1 + (r['omega0'] * r['dt']) ** 2) / (2 * r['dt']):.3f})" if r["integrator"] == "implicit" else "")
           + f" | {r['fit_res']:.1e} | {r['wall']:.1f} | {r['resample'] / r['wall']:.0%} |"
           .replace("| 0.0 |", "| – |"))
+    w("")
+    w("**Where implicit overtakes explicit.** Per resolution, the explicit run at its largest stable step "
+      "against the implicit run at ω₀dt = 0.125, both against the continuum ω₀ (the error a user sees), "
+      "and their wall times:")
+    w("")
+    w("| R [cells] | explicit: error vs ω₀, wall [s] | implicit ω₀dt = 0.125: error vs ω₀, wall [s] | explicit wall / implicit wall |")
+    w("|---|---|---|---|")
+    for nc in resolutions:
+        ex = [r for r in runs if r["nc"] == nc and r["integrator"] == "explicit"]
+        im = [r for r in runs if r["nc"] == nc and r["integrator"] == "implicit" and abs(OMEGA0 * r["dt"] - 0.125) < 1e-6]
+        if ex and im:
+            e = min(ex, key=lambda r: r["wall"])
+            i = im[0]
+            w(f"| {nc} | {e['err_vs_omega0']:+.2%}, {e['wall']:.1f} | {i['err_vs_omega0']:+.2%}, {i['wall']:.1f} | "
+              f"{e['wall'] / i['wall']:.2f} |")
     w("")
     for r in extra:
         same = [q for q in runs if q["integrator"] == r["integrator"] and q["nc"] == r["nc"]

@@ -12,12 +12,14 @@ a material has surface tension; heat, concentration and phase change are the com
 
 The bound of a substep is the integrator's (advection CFL; explicit: also the acoustic and viscous
 limits) and every stage's (explicit surface tension: the capillary limit). Failures are retried at
-dt/2 from the restored state (:mod:`solver.integrators.stepping`), empty particle sets and bad times are refused
-here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
+dt/2 from the restored state (:mod:`solver.integrators.stepping`; an implicit step whose surface stage chose the
+exact surface and pressure forms is first retried at the same dt with the convex ones, :func:`convex_fallback`),
+empty particle sets and bad times are refused here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
 ``before(model, p, dt, t, ws, integrator) -> (q, terms, ctx)`` and ``after(model, q, ctx, ws) -> p``.
 """
 from __future__ import annotations
 
+import copy
 import logging
 import math
 
@@ -31,7 +33,7 @@ from solver.errors import InputError
 from solver.state import Model, Particles, StepStats
 from solver.integrators.stepping import copy_into, substeps
 from solver.surface.surface_law import SurfaceTensionLaw, from_materials
-from solver.surface.surface_step import SurfaceStage
+from solver.surface.surface_step import SurfaceStage, auto_surface_fix
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +49,29 @@ def scene_stages(model: Model, p: Particles | None = None) -> list:
     if law is None and own is not None and own.size and float(own.max()) > 0.0:
         law = SurfaceTensionLaw(k=(0.0,) * len(model.materials))   # every k from the field
     return [] if law is None else [SurfaceStage(law)]
+
+
+def convex_fallback(model: Model, stages, dt: float):
+    """3D: the stages with every surface stage whose ``surface_fix="auto"`` chose the exact forms at this dt
+    switched to the convex ones (the convex surface surrogate and Ψ_p⁺,
+    :func:`solver.surface.surface_step.auto_surface_fix`), or None when there is none to switch.
+
+    The exact forms are fast where the node masses dominate (k dt² ≤ ρ dx³), but that criterion is
+    on the mean node: a liquid with corners and jittered particles (a 3 mm water drop emitted as a
+    cube, dt = 0.9 ms = 0.68 × that bound) still gets an indefinite Newton system (CG meets negative
+    curvature, Newton fails; with clamped surface blocks the cubic Ψ_p lets E fall without bound),
+    where the convex forms converge in 3 Newton iterations. The driver retries such a failed step once
+    with these stages at the same dt before halving it."""
+    out, changed = [], False
+    for st in stages:
+        if (model.dim == 3 and isinstance(st, SurfaceStage) and st.surface_fix == "auto" and st.k_max is not None
+                and math.isfinite(st.k_max)
+                and auto_surface_fix(model.dim, dt, model.grid.dx, st.k_max, st.rho_min) != "convex"):
+            st = copy.copy(st)
+            st.surface_fix = "convex"
+            changed = True
+        out.append(st)
+    return out if changed else None
 
 
 def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, stages=(),
@@ -116,7 +141,19 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     def one(q, dt, t):
         rep: dict = {}
-        r, info = step(model, q, dt, t, ws, integrator, stages, rep)
+        try:
+            r, info = step(model, q, dt, t, ws, integrator, stages, rep)
+            fallback = None
+        except implicit.SolveFailure as exc:
+            alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+            if alt is None:
+                raise
+            # the stages left q and the warm start as they were: the same step with the convex forms
+            log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
+                     "surface and pressure terms", t, dt, exc)
+            fallback = str(exc)
+            rep = {}
+            r, info = step(model, q, dt, t, ws, integrator, alt, rep)
         if r is not q:
             copy_into(q, r)
         ev = None
@@ -128,6 +165,8 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
                       rep["newton"], rep["cg"], rep["residual"], rep["tol"])
             ev = ev or {"event": "implicit_step", "t": t, "dt": dt}
             ev.update(newton=rep["newton"], cg=rep["cg"], residual=rep["residual"], tol=rep["tol"])
+            if fallback is not None:
+                ev["fallback"] = "convex: " + fallback
         return info["max_speed"], ev
 
     def too_small(dt, t, vmax):

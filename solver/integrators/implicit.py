@@ -21,7 +21,7 @@ block-Jacobi preconditioned CG on the projected, definiteness-fixed (SPD) Hessia
 fused, race-free gather–apply–scatter pass per product, the CG loop compiled:
 :func:`solver.linalg.krylov.pcg`); the CG
 tolerance is the inexact-Newton forcing term of Eisenstat & Walker (choice 2, capped at
-``model.cg_forcing``) for nonlinear (solid) problems, and the Newton tolerance itself when E is
+``model.cg_forcing``, and at :data:`SURFACE_FORCING` with surface-point terms) for nonlinear problems, and the Newton tolerance itself when E is
 quadratic (liquids and viscosity only: one Newton step then suffices). Convergence is measured in
 physical units: the estimated velocity error, the mass-weighted RMS sqrt(Σ m_i |z_i|² / Σ m_i) [m/s]
 of the block-Jacobi preconditioned residual z = D⁻¹ r (r/m where inertia dominates), must fall
@@ -70,6 +70,14 @@ from solver.state import BOUNDARY_KINDS, Model, Particles, StepStats
 log = logging.getLogger(__name__)
 
 STICKY, SLIP, SEPARATE = BOUNDARY_KINDS["sticky"], BOUNDARY_KINDS["slip"], BOUNDARY_KINDS["separate"]
+
+
+SURFACE_FORCING = 0.1
+"""The largest inexact-Newton forcing term for problems with surface-point terms (``model.cg_forcing`` when
+smaller). Measured on the 3D l = 2 drop of ``tools/bench_surface_step.py`` (R = 8 cells, 2.5 × the
+capillary limit, one thread): cap 0.5 / 0.3 / 0.1 / 0.05 gave 4.14 / 3.86 / 3.14 / 3.00 Newton and
+35.7 / 37.7 / 38.4 / 40.9 CG iterations a step, 1003 / 1005 / 895 / 951 CPU ms: the loose first solves
+(2–3 CG iterations) each bought one extra Newton iteration."""
 
 
 class SolveFailure(StepFailure):
@@ -425,6 +433,30 @@ def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int)
     return x, it, err, r
 
 
+STALL_WINDOW = 8
+"""Newton iterations over which :func:`_hopeless` measures the convergence rate."""
+
+
+def _hopeless(errs: list, tol: float, cap: int) -> bool:
+    """True when the error estimates ``errs`` (one per Newton iteration so far) fall so slowly that, at
+    the geometric rate of the last :data:`STALL_WINDOW` iterations, the tolerance ``tol`` is out of reach
+    before the iteration cap ``cap``. Problems with surface-point terms only: a step whose Newton
+    crawls (measured on a 3 mm water drop released as a jittered cube at 16 × the capillary limit: the
+    error halving every ~5 iterations, 400 CG iterations each, 30 iterations and 40–60 s to the cap)
+    then fails at iteration ~12 and is retried at dt/2 (:mod:`solver.integrators.stepping`) sooner."""
+    n = len(errs)
+    if n <= STALL_WINDOW:
+        return False
+    ratio = errs[-1] / errs[-1 - STALL_WINDOW]
+    if not (ratio > 0.0):
+        return False
+    if ratio >= 1.0:
+        return True
+    rate = ratio ** (1.0 / STALL_WINDOW)
+    need = math.log(tol / errs[-1]) / math.log(rate)
+    return n + need > cap
+
+
 def solve(prob: Problem, trace: list | None = None) -> tuple:
     """Minimise E over the feasible velocities. Returns (v̂ (n_act, d), report dict).
 
@@ -446,13 +478,16 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         trace.append(E)
     newton = cg = 0
     err0 = err_prev = None
-    eta_prev = model.cg_forcing
+    # the largest forcing term: model.cg_forcing, and at most SURFACE_FORCING with surface-point terms
+    eta_max = min(model.cg_forcing, SURFACE_FORCING) if prob.point_terms else model.cg_forcing
+    eta_prev = eta_max
     releases = 0
     need_full = bool(prob.k_node.size) and bool((prob.k_kind == SEPARATE).any() or (prob.k_mu > 0).any())
     # the stagnation guard of the forcing terms, for problems with surface-point terms (the bulk-only
     # problems keep the plain Eisenstat–Walker rule and their bits)
     stall_guard = bool(prob.point_terms)
     gfull = None
+    errs = []                    # the error estimate at every Newton iteration (the slow-convergence guard)
     while True:
         while True:
             gfull = prob.gradient(v, hessian=True)
@@ -470,16 +505,21 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             if newton >= model.newton_max_iter:
                 raise SolveFailure(f"Newton did not converge in {newton} iterations (residual "
                                    f"{err:.3g} m/s > tolerance {tol:.3g} m/s)")
+            errs.append(err)
+            if stall_guard and _hopeless(errs, tol, model.newton_max_iter):
+                raise SolveFailure(f"Newton converges too slowly to reach the tolerance in "
+                                   f"{model.newton_max_iter} iterations (residual {err:.3g} m/s after {newton}, "
+                                   f"tolerance {tol:.3g} m/s)")
             if err0 is None:
                 err0 = err
             if prob.quadratic:
                 cg_tol = 0.5 * tol
             else:
-                eta = model.cg_forcing
+                eta = eta_max
                 if err_prev is not None:
-                    eta = min(model.cg_forcing, 0.9 * (err / err_prev) ** 2)
+                    eta = min(eta_max, 0.9 * (err / err_prev) ** 2)
                     if 0.9 * eta_prev ** 2 > 0.1:
-                        eta = max(eta, min(model.cg_forcing, 0.9 * eta_prev ** 2))
+                        eta = max(eta, min(eta_max, 0.9 * eta_prev ** 2))
                     if stall_guard and err > 0.5 * err_prev:
                         # Newton stagnates: the loose forcing made CG stop after an iteration or two
                         # (steepest-descent-like steps; measured on the 100 × capillary-limit ball: 25
@@ -567,7 +607,10 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         # 20 × tol Σ m at convergence. ``rep["translation"]`` is |c|.
         c = np.zeros(prob.d)
         if prob.cnode.size == 0:
-            c = -prob.gradient(v).sum(axis=0) / prob.mass_total
+            # the gradient at the converged v̂ is at hand (the last one the loop evaluated; without
+            # constraints nothing changed v̂ since), else evaluate it
+            gv = gfull if gfull is not None else prob.gradient(v)
+            c = -gv.sum(axis=0) / prob.mass_total
             v = v + c[None, :]
             if trace is not None:
                 trace.append(prob.energy(v))

@@ -8,8 +8,12 @@ explicit, implicit and surface-tension integrators:
   (a singular preconditioner block, Newton not converging, a non-finite value), a ``ZeroDivisionError``,
   ``FloatingPointError`` or ``LinAlgError`` from a kernel, a non-finite particle velocity or position,
   or a particle that left the grid's interior during the step. The particle state is restored to its
-  value before the step, the step is retried with half the step size (the halved bound then holds
-  until t1), and an ``{"event": "retry", "t", "dt", "reason"}`` entry goes to ``stats.events``;
+  value before the step, the step is retried with half the step size, and an ``{"event": "retry", "t",
+  "dt", "reason"}`` entry goes to ``stats.events``. The halved bound is a cap that doubles again after
+  every :data:`GROW_AFTER` successful steps in a row (up to the integrator's own bound), so one hard
+  moment (an impact, a start from rest) does not hold the small step for the rest of the frame
+  (measured: a 3 mm water drop, one failure at the frame's first step held dt at 1/32 of the bound
+  for 160 steps); a failure after a regrowth doubles the count of successes the next regrowth needs;
 * after ``model.max_retries`` consecutive failures, or when dt would fall below ``model.dt_min``, the
   advance stops with a :class:`StepFailure` whose message names the time, the step size, the number of
   retries and what failed (the pipeline adds the frame).
@@ -28,6 +32,9 @@ from solver.errors import StepFailure
 from solver.state import Model, Particles, StepStats
 
 log = logging.getLogger(__name__)
+
+GROW_AFTER = 4
+"""Successful steps in a row after which a retry's halved step cap doubles again (:func:`substeps`)."""
 
 # what a step may raise that counts as a numerical failure of that step (retried at dt/2)
 NUMERICAL_FAILURES = (StepFailure, ZeroDivisionError, FloatingPointError, np.linalg.LinAlgError)
@@ -118,6 +125,9 @@ def substeps(model: Model, p: Particles, t0: float, t1: float, stats: StepStats,
     t = t0
     cap = math.inf
     fails = 0
+    good = 0                 # successful steps in a row since the cap last changed
+    grow_after = GROW_AFTER  # doubles when a step fails after a regrowth (back-off)
+    grown = False
     last_reason = ""
     backup = StateBackup(changes)
     while t < t1:
@@ -148,8 +158,18 @@ def substeps(model: Model, p: Particles, t0: float, t1: float, stats: StepStats,
             log.warning("%s step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", name, t, dt,
                         last_reason)
             cap = 0.5 * dt
+            good = 0
+            if grown:
+                grow_after *= 2
+                grown = False
             continue
         fails = 0
+        if math.isfinite(cap):
+            good += 1
+            if good >= grow_after:
+                cap = 2.0 * cap if 2.0 * cap < bound(vnew) else math.inf
+                good = 0
+                grown = True
         vmax = vnew
         stats.steps += 1
         stats.dt_min_used = min(stats.dt_min_used, dt)
