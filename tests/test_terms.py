@@ -75,7 +75,13 @@ def test_a_term_without_a_compiled_product_takes_the_numpy_cg_to_the_same_soluti
     v1, r1 = implicit.solve(fast)
     v2, r2 = implicit.solve(slow)
     assert r1["newton"] == r2["newton"]
-    np.testing.assert_allclose(v2, v1, rtol=1e-6, atol=1e-6 * np.abs(v1).max())
+    # the same solution to the solver's tolerance: each one is converged for the other problem too (the
+    # velocity error estimate of its gradient; two Newton iterations since the forcing cap of 0.1 leave
+    # 4e-5 relative between the two CG loops' iterates in the stiff directions that estimate discounts)
+    for prob, v in ((fast, v2), (slow, v1)):
+        g = prob.project(prob.gradient(v, hessian=True))
+        assert prob.velocity_error(g, prob.preconditioner()) <= r1["tol"]
+    np.testing.assert_allclose(v2, v1, rtol=1e-4, atol=1e-4 * np.abs(v1).max())
     parts = slow.energy_parts(v2)
     assert set(parts) == {"inertia", "elastic", "viscous", "pressure_geometric", "slow_surface"}
 

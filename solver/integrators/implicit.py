@@ -296,19 +296,22 @@ class Problem:
         self._diag = None
         if hessian and self.liquid_fast:
             # inviscid liquids: the elastic gradient, its Hessian cache and diagonal blocks in one pass
+            # (with the other bulk terms' stresses, e.g. the pressure geometric term, in the same pass)
             p, d = self.p, self.d
             D = np.zeros((self.m.size, d, d))
-            _el.liquid_grad_diag(v, self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt,
-                                 *self.sort, out, D, self.c)
-            D[:, np.arange(d), np.arange(d)] += self.m[:, None]
-            self._diag = D
             others = [term for term in self.bulk if term.name != "elastic"]
             if others:
                 _ig.gather_grad(v, self.idx, self.gw, self._L)
                 self._S.fill(0.0)
                 for term in others:
                     term.add_stress(self, self._L, 2, self._S)
-                _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)
+                _el.liquid_stress_grad_diag(self._L, self._S, p.J, p.vol0, p.material, self.table, self.dt,
+                                            self.idx, self.gw, *self.sort, out, D, self.c)
+            else:
+                _el.liquid_grad_diag(v, self.idx, self.gw, p.J, p.vol0, p.material, self.table, self.dt,
+                                     *self.sort, out, D, self.c)
+            D[:, np.arange(d), np.arange(d)] += self.m[:, None]
+            self._diag = D
         else:
             self._eval_bulk(v, 2 if hessian else 1)
             _ig.scatter_stress(self._S, self.idx, self.gw, *self.sort, out)

@@ -537,3 +537,80 @@ def liquid_grad_diag(v, idx, gw, J, vol0, material, table, dt, order, starts, bl
                             out[i, a] += sc * ga
                             for b in range(d):
                                 diag[i, a, b] += cp * ga * gw[p, s, b]
+
+
+@njit(parallel=True, cache=True)
+def liquid_stress_grad_diag(L, Sx, J, vol0, material, table, dt, idx, gw, order, starts, blocks, color_ptr,
+                            out, diag, c):
+    """As :func:`liquid_grad_diag`, for inviscid liquids that carry other bulk stresses (the pressure
+    geometric term of the surface stage): from the gathered L_p (N, d, d) [1/s] and the other terms'
+    stress Sx (N, d, d) [J], in one coloured pass, out[i] += (S_p I + Sx_p) ∇w_ip with
+    S_p = V⁰ λ (Ĵ − 1) J dt, Ĵ = J (1 + dt tr L_p), diag[i] += c_p ∇w_ip ∇w_ipᵀ, c_p = V⁰ λ J² dt²
+    (written to c (N,)). Replaces the divergence gather and the separate stress scatter of
+    liquid_grad_diag + :func:`solver.grid.implicit_grid.scatter_stress` (one gather and one scatter
+    pass less per Newton iteration). out (n_act, d), diag (n_act, d, d) accumulated into."""
+    ns = idx.shape[1]
+    d = out.shape[1]
+    for col in range(color_ptr.shape[0] - 1):
+        for bb in prange(color_ptr[col], color_ptr[col + 1]):
+            kb = blocks[bb]
+            s_ = np.empty((d, d))
+            for j in range(starts[kb], starts[kb + 1]):
+                p = order[j]
+                lam = table[material[p], 1]
+                tr = 0.0
+                for a in range(d):
+                    tr += L[p, a, a]
+                Jp = J[p]
+                sc = vol0[p] * lam * (Jp * (1.0 + dt * tr) - 1.0) * Jp * dt
+                cp = vol0[p] * lam * Jp * Jp * dt * dt
+                c[p] = cp
+                for a in range(d):
+                    for b in range(d):
+                        s_[a, b] = Sx[p, a, b]
+                    s_[a, a] += sc
+                if d == 3:
+                    s00 = s_[0, 0]
+                    s01 = s_[0, 1]
+                    s02 = s_[0, 2]
+                    s10 = s_[1, 0]
+                    s11 = s_[1, 1]
+                    s12 = s_[1, 2]
+                    s20 = s_[2, 0]
+                    s21 = s_[2, 1]
+                    s22 = s_[2, 2]
+                    for s in range(ns):
+                        i = idx[p, s]
+                        if i < 0:
+                            continue
+                        g0 = gw[p, s, 0]
+                        g1 = gw[p, s, 1]
+                        g2 = gw[p, s, 2]
+                        out[i, 0] += s00 * g0 + s01 * g1 + s02 * g2
+                        out[i, 1] += s10 * g0 + s11 * g1 + s12 * g2
+                        out[i, 2] += s20 * g0 + s21 * g1 + s22 * g2
+                        c0 = cp * g0
+                        c1 = cp * g1
+                        c2 = cp * g2
+                        diag[i, 0, 0] += c0 * g0
+                        diag[i, 0, 1] += c0 * g1
+                        diag[i, 0, 2] += c0 * g2
+                        diag[i, 1, 0] += c1 * g0
+                        diag[i, 1, 1] += c1 * g1
+                        diag[i, 1, 2] += c1 * g2
+                        diag[i, 2, 0] += c2 * g0
+                        diag[i, 2, 1] += c2 * g1
+                        diag[i, 2, 2] += c2 * g2
+                    continue
+                for s in range(ns):
+                    i = idx[p, s]
+                    if i < 0:
+                        continue
+                    for a in range(d):
+                        acc = 0.0
+                        for b in range(d):
+                            acc += s_[a, b] * gw[p, s, b]
+                        out[i, a] += acc
+                        ga = cp * gw[p, s, a]
+                        for b in range(d):
+                            diag[i, a, b] += ga * gw[p, s, b]
