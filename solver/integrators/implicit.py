@@ -72,6 +72,13 @@ log = logging.getLogger(__name__)
 STICKY, SLIP, SEPARATE = BOUNDARY_KINDS["sticky"], BOUNDARY_KINDS["slip"], BOUNDARY_KINDS["separate"]
 
 
+CG_FLOOR_MAX = 0.9
+"""With surface-point terms, the CG target of a Newton iteration near convergence is up to this
+fraction of the Newton tolerance (else half of it), when the last full Newton step's nonlinear
+remainder (its residual's excess over its CG residual, scaled quadratically) leaves room: on the drop
+of ``tools/bench_surface_step.py`` 38.4 → 35.1 CG iterations a step at the same 3.14 Newton iterations
+(Q_end 4.50295e-4 → 4.50299e-4, inside the Newton tolerance)."""
+
 SURFACE_FORCING = 0.1
 """The largest inexact-Newton forcing term for problems with surface-point terms (``model.cg_forcing`` when
 smaller). Measured on the 3D l = 2 drop of ``tools/bench_surface_step.py`` (R = 8 cells, 2.5 × the
@@ -491,6 +498,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     stall_guard = bool(prob.point_terms)
     gfull = None
     errs = []                    # the error estimate at every Newton iteration (the slow-convergence guard)
+    full_prev = None             # the CG residual estimate of the last Newton step when it was taken in full
     while True:
         while True:
             gfull = prob.gradient(v, hessian=True)
@@ -530,7 +538,13 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                         # Solve the next Newton systems ten times tighter each time.
                         eta = min(eta, 0.1 * eta_prev)
                 eta_prev = eta
-                cg_tol = max(eta * err, 0.5 * tol)
+                floor = 0.5 * tol
+                if stall_guard and full_prev is not None and err_prev is not None:
+                    # the CG target's floor leaves room for the Newton step's nonlinear remainder: the
+                    # excess of this residual over the last CG residual, scaled quadratically
+                    excess = max(err - full_prev, 0.0) * (err / err_prev) ** 2
+                    floor = max(floor, min(CG_FLOOR_MAX * tol, tol - 2.0 * excess))
+                cg_tol = max(eta * err, floor)
             dv, its, cg_err = prob.pcg(g, Minv, cg_tol, model.cg_max_iter)
             cg += its
             slope = float((g * dv).sum())
@@ -571,6 +585,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
             v, E = vt, Et
             newton += 1
             err_prev = err
+            full_prev = cg_err if alpha == 1.0 else None   # a full Newton step: its CG residual
             if trace is not None:
                 trace.append(E)
         # separating walls: release nodes whose wall reaction would be tensile
