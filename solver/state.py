@@ -225,6 +225,27 @@ class Particles:
                     "(enlarge the domain or move the emitter)")
 
 
+FACES = ("-x", "+x", "-y", "+y", "-z", "+z")
+"""The box wall faces in the order of :attr:`Model.contact_angle` (2D: the first four)."""
+
+STICKY_WHY = ("a sticky support holds the liquid touching it at rest, so its contact line cannot move and an "
+              "angle other than 90° would only strain the pinned layer; use boundary \"slip\" (or "
+              "\"separate\") for a wetting support, or set the contact angle to 90")
+
+
+def check_contact_angle(value, what: str) -> float:
+    """θ [degrees] as a float, or an :class:`InputError` naming ``what`` when it is not a number in the
+    open interval (0°, 180°) (0 and 180 are total wetting and total non-wetting: no equilibrium cap)."""
+    try:
+        th = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number of degrees in (0, 180), got {value!r}") from None
+    if not (0.0 < th < 180.0):
+        raise InputError(f"{what} must lie strictly between 0 and 180 degrees, got {value!r} (0 and 180 are "
+                         "total wetting / non-wetting, which have no equilibrium contact line; use e.g. 5 or 175)")
+    return th
+
+
 @dataclass(frozen=True)
 class GridSpec:
     """Uniform background grid: nodes at ``origin + i * dx`` for ``0 <= i < shape``.
@@ -356,6 +377,8 @@ class Collider:
     velocity : (d,) translation velocity [m/s]; the SDF moves rigidly with it from ``time0``
     time0 : time [s] at which ``sdf`` is where it is sampled
     name : label used in error messages (file or prim path)
+    contact_angle : Young's contact angle θ of a liquid on it [degrees], in (0, 180); 90 is neutral (the
+        wetted interface carries k_w = −k cos θ, :func:`solver.surface.surface_step.wetting_facets`)
     """
 
     sdf: np.ndarray
@@ -366,6 +389,7 @@ class Collider:
     velocity: tuple | None = None
     time0: float = 0.0
     name: str = "collider"
+    contact_angle: float = 90.0
 
     def __post_init__(self):
         sdf = np.asarray(self.sdf)
@@ -389,6 +413,10 @@ class Collider:
             raise InputError(f"collider '{self.name}': friction must be >= 0, got {self.friction}")
         if self.velocity is not None and len(self.velocity) != d:
             raise InputError(f"collider '{self.name}': velocity must have {d} entries")
+        th = check_contact_angle(self.contact_angle, f"collider '{self.name}': contact_angle")
+        if th != 90.0 and self.boundary == "sticky":
+            raise InputError(f"collider '{self.name}': contact_angle = {th:g}° on a sticky boundary; " + STICKY_WHY)
+        object.__setattr__(self, "contact_angle", th)
         object.__setattr__(self, "sdf", np.ascontiguousarray(sdf, dtype=np.float64))
 
     @property
@@ -434,6 +462,9 @@ class Model:
         from frame checkpoints)
     max_retries : a failed step (:mod:`solver.integrators.stepping`) is retried with half the step at most this
         many times in a row before the advance stops with :class:`StepFailure`
+    contact_angle : Young's contact angle θ [degrees] of the liquid on the box walls, one number or one
+        per face in the order of :data:`FACES` (-x, +x, -y, +y[, -z, +z]); 90 (neutral) by default; the
+        wetted interface carries k_w = −k cos θ (:func:`solver.surface.surface_step.wetting_facets`)
     """
 
     grid: GridSpec
@@ -453,9 +484,19 @@ class Model:
     cg_forcing: float = 0.5
     warm_start: bool = True
     max_retries: int = 8
+    contact_angle: float | tuple = 90.0
 
     def __post_init__(self):
         d = self.grid.dim
+        ca = self.contact_angle
+        ca = (ca,) * (2 * d) if np.ndim(ca) == 0 else tuple(ca)
+        if len(ca) != 2 * d:
+            raise InputError(f"contact_angle needs one number or {2 * d} (one per face {', '.join(FACES[:2 * d])}), "
+                             f"got {len(ca)}")
+        ca = tuple(check_contact_angle(v, f"contact_angle of face {f}") for v, f in zip(ca, FACES))
+        object.__setattr__(self, "contact_angle", ca)
+        if any(v != 90.0 for v in ca) and self.walls == "sticky":
+            raise InputError(f"contact_angle {ca} on sticky box walls; " + STICKY_WHY)
         if self.gravity is None:
             g = [0.0] * d
             g[1 if d == 2 else 2] = -9.81
@@ -469,6 +510,10 @@ class Model:
         for c in self.colliders:
             if c.dim != d:
                 raise InputError(f"collider '{c.name}' is {c.dim}D but the grid is {d}D")
+        if not any(m.kind == "liquid" for m in self.materials) and (
+                any(v != 90.0 for v in ca) or any(c.contact_angle != 90.0 for c in self.colliders)):
+            raise InputError("contact angles other than 90° act on a liquid's surface (k_w = −k cos θ), but the "
+                             "scene has no liquid material; remove the contact angles or add a liquid")
         for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):
             val = getattr(self, k)
             if not (np.isfinite(val) and val > 0):

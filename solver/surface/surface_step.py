@@ -31,8 +31,9 @@ from solver.integrators.explicit import Workspace
 from solver.surface.resample import CONSERVATIVE, merge, split
 from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
-from solver.surface.surface_particles import (SurfaceParticles, isocontour, merge_facets_per_cell,
+from solver.surface.surface_particles import (SurfaceParticles, evaluate_k, isocontour, merge_facets_per_cell,
                                               nearest_particle, particle_level_set, sample_surface)
+from solver.surface.wetting import collider_facets, multilinear, wall_facets
 
 
 @dataclass(frozen=True)
@@ -64,42 +65,112 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
 def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
     """Surface particles of ``p`` for the model's grid with the options ``opts`` (k evaluated at t: a
     number, a callable k(s, t), or a :class:`solver.surface.surface_law.SurfaceTensionLaw` per parent
-    material), without those on liquid–solid contact (:func:`drop_contact`)."""
+    material), without those on liquid–solid contact (:func:`drop_contact`): the free surface of
+    :func:`make_surfaces`."""
+    return make_surfaces(model, p, k, t, opts)[0]
+
+
+def make_surfaces(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
+    """(free surface, wetted interface) of ``p``: the surface particles of the liquid–gas surface
+    (:func:`make_surface`) and those of the liquid–solid interface on the supports whose contact angle
+    is not 90° (:func:`wetting_facets`, k_r = k_w = −k cos θ; empty without one), both
+    :class:`SurfaceParticles`."""
     g = model.grid
     dx = g.dx
-    law = isinstance(k, SurfaceTensionLaw)
     radius, h = opts.radius * dx, opts.h * dx
     support = 4.0 * radius if opts.support is None else opts.support * dx
     per_cell = (g.dim == 3) if opts.per_cell is None else bool(opts.per_cell)
+    law = isinstance(k, SurfaceTensionLaw)
     ghosts = contact_ghosts(model, p.x, support if opts.method == "smooth" else radius + h, t)
+    phi = origin = None
     if ghosts.shape[0] == 0:
         surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=radius, h=h, method=opts.method,
                               support=support, anchor=np.asarray(g.origin), per_cell=per_cell)
     else:
-        surf = _surface_with_ghosts(p.x, ghosts, dx, 0.0 if law else k, t, radius, h, opts.method, support,
-                                    np.asarray(g.origin), per_cell)
-    if law:   # per material (the surface particle's parent), linear in position and time
-        surf.k = k(surf.s, t, p.material[surf.parent])
+        surf, phi, origin = _surface_with_ghosts(p.x, ghosts, dx, 0.0 if law else k, t, radius, h, opts.method,
+                                                 support, np.asarray(g.origin), per_cell)
+    surf.k = _coefficient(p, k, t, surf.s, surf.parent, surf.k)
+    free = drop_contact(model, p, surf, t, h)
+    if phi is None:
+        return free, _empty(g.dim)
+    free = _band_along_support(model, free, t)
+    return free, wetting_facets(model, p, k, t, phi, origin, h, max(radius, h), per_cell)
+
+
+def _empty(d):
+    return SurfaceParticles(s=np.zeros((0, d)), n=np.zeros((0, d)), dA=np.zeros(0), parent=np.zeros(0, np.int64),
+                            k=np.zeros(0))
+
+
+def _coefficient(p: Particles, k, t: float, s, parent, base):
+    """k_r [N/m] of surface particles at s (R, d) with parents (R,): the material law's (a
+    :class:`SurfaceTensionLaw`) or ``base`` (k evaluated at s), replaced by the parent's
+    ``surface_tension`` field when the particles carry one (the law's variation added on top)."""
+    law = isinstance(k, SurfaceTensionLaw)
+    out = k(s, t, p.material[parent]) if law else base
     own = getattr(p, "fields", {}).get("surface_tension")
     if own is not None:
         # a per-particle coefficient (e.g. an emitter's override) replaces the material's constant; a
         # law's variation over position and time still applies on top of it
-        base = np.asarray(own, np.float64)[surf.parent]
+        b = np.asarray(own, np.float64)[parent]
         if law:
-            base = base + (surf.k - np.asarray(k.k, np.float64)[p.material[surf.parent]])
-        if base.size and base.min() < 0.0:
-            i = int(np.argmin(base))
-            raise InputError(f"the per-particle surface tension gives k = {base[i]:.4g} N/m < 0 at "
-                             f"{surf.s[i].tolist()} m, t = {t:.4g} s; reduce the law's gradient or rate")
-        surf.k = np.ascontiguousarray(base)
-    return drop_contact(model, p, surf, t, h)
+            b = b + (out - np.asarray(k.k, np.float64)[p.material[parent]])
+        if b.size and b.min() < 0.0:
+            i = int(np.argmin(b))
+            raise InputError(f"the per-particle surface tension gives k = {b[i]:.4g} N/m < 0 at "
+                             f"{s[i].tolist()} m, t = {t:.4g} s; reduce the law's gradient or rate")
+        out = np.ascontiguousarray(b)
+    return out
+
+
+def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: float, cell: float,
+                   per_cell: bool) -> SurfaceParticles:
+    """The wetted liquid–solid interface as surface particles (:mod:`solver.surface.wetting`): on each
+    box wall face (slip, :data:`HELD`) and collider whose contact angle θ is not 90°, the facets of the
+    support where the ghosted level set φ (nx, ...) [m] at ``origin + i h`` is inside the liquid, with
+    the support's normal and k_r = k_w = −k_parent cos θ [N/m] (Young; negative for θ < 90°). Parents
+    are the nearest real particles (``cell`` [m] the search cell); facets whose balance particle would
+    leave the liquid's side of a support are dropped (none in the validation scenes)."""
+    g = model.grid
+    d = g.dim
+    parts = []
+    if model.walls in HELD:
+        lo, hi = g.walls_bounds()
+        for a in range(d):
+            for side, plane, out in ((0, lo[a], -1.0), (1, hi[a], 1.0)):
+                th = model.contact_angle[2 * a + side]
+                if th != 90.0:
+                    parts.append(wall_facets(phi, origin, h, a, float(plane), out, lo, hi) + (th,))
+    nodes = None
+    for c in model.colliders:
+        if c.boundary not in HELD or c.contact_angle == 90.0:
+            continue
+        if nodes is None:
+            ax = [origin[a] + h * np.arange(phi.shape[a]) for a in range(d)]
+            nodes = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, d)
+        psi = _sdf_sample(c, nodes, t)[0]
+        psi = np.where(np.isfinite(psi), psi, 4.0 * h).reshape(phi.shape)   # outside its grid: no support
+        parts.append(collider_facets(phi, origin, h, psi, per_cell) + (c.contact_angle,))
+    parts = [q for q in parts if q[0].shape[0]]
+    if not parts:
+        return _empty(d)
+    s = np.ascontiguousarray(np.concatenate([q[0] for q in parts]))
+    n = np.ascontiguousarray(np.concatenate([q[1] for q in parts]))
+    dA = np.ascontiguousarray(np.concatenate([q[2] for q in parts]))
+    cos = np.concatenate([np.full(q[0].shape[0], math.cos(math.radians(q[3]))) for q in parts])
+    parent = nearest_particle(p.x, s, cell)
+    law = isinstance(k, SurfaceTensionLaw)
+    kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
+    keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
+    return SurfaceParticles(s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(n[keep]),
+                            dA=np.ascontiguousarray(dA[keep]), parent=np.ascontiguousarray(parent[keep]),
+                            k=np.ascontiguousarray(-(kk * cos)[keep]))
 
 
 def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
     """:func:`solver.surface.surface_particles.sample_surface` of the particles x (N, d) with ghost
-    particles (G, d) added to the level set only: facets from the level set of both, each parent the
-    nearest real particle."""
-    from solver.surface.surface_particles import evaluate_k
+    particles (G, d) added to the level set only: (facets from the level set of both, each parent the
+    nearest real particle; the level set φ; its origin)."""
     if not (0 < h <= dx * (1 + 1e-12)):
         raise InputError(f"level-set spacing h = {h} must be in (0, dx = {dx}]")
     x = np.ascontiguousarray(x, np.float64)
@@ -109,34 +180,13 @@ def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor
     if per_cell:
         s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
     parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
-    return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t))
+    return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t)), phi, origin
 
 
 def _sdf_sample(c, x, t):
     """A collider's SDF φ (M,) [m] and unit gradient (M, d) at the points x (M, d) by the same
     multilinear interpolation as :mod:`solver.grid.boundary`; +inf and 0 outside its grid."""
-    sdf = c.sdf
-    d = sdf.ndim
-    u = (x - c.offset(t) - np.asarray(c.origin, np.float64)) / float(c.spacing)
-    shape = np.asarray(sdf.shape)
-    ok = ((u >= 0.0) & (u <= shape - 1)).all(axis=1)
-    i = np.minimum(np.floor(np.where(ok[:, None], u, 0.0)).astype(np.int64), shape - 2)
-    f = np.where(ok[:, None], u, 0.0) - i
-    phi = np.zeros(x.shape[0])
-    grad = np.zeros_like(x)
-    for corner in range(1 << d):
-        bits = [(corner >> a) & 1 for a in range(d)]
-        val = sdf[tuple(i[:, a] + bits[a] for a in range(d))]
-        w = np.ones(x.shape[0])
-        for a in range(d):
-            w = w * (f[:, a] if bits[a] else 1.0 - f[:, a])
-        phi += w * val
-        for a in range(d):
-            wa = np.ones(x.shape[0]) / float(c.spacing) * (1.0 if bits[a] else -1.0)
-            for b in range(d):
-                if b != a:
-                    wa = wa * (f[:, b] if bits[b] else 1.0 - f[:, b])
-            grad[:, a] += wa * val
+    phi, grad, ok = multilinear(c.sdf, c.origin, c.spacing, x, shift=c.offset(t))
     gn = np.linalg.norm(grad, axis=1)
     good = ok & (gn > 0.0)
     grad[good] /= gn[good, None]
@@ -217,34 +267,89 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     if surf.n_surface == 0 or (model.walls is None and not model.colliders):
         return surf
     band = CONTACT_BAND * (0.5 * model.grid.dx if h is None else float(h))
-    keep = np.ones(surf.n_surface, bool)
+    keep = _balance_inside(model, p, surf.s, surf.parent, t, band)
     if model.walls is not None:
         lo, hi = model.grid.walls_bounds()
         s = surf.s
-        b = 2.0 * p.x[surf.parent] - s
         beyond = (s < lo) | (s > hi)
         wb = band if model.walls in HELD else 0.0
         near = ((s >= lo - wb) & (s <= hi + wb)).all(axis=1)
         side = ~(beyond & (np.abs(surf.n) >= 0.5)).any(axis=1)
-        keep &= (~beyond.any(axis=1) | (near & side)) & ((b >= lo) & (b <= hi)).all(axis=1)
-    if model.colliders:
-        bal = (2.0 * p.x[surf.parent] - surf.s).astype(np.float64)
-        xs = bal.copy()
-        vs = np.zeros_like(xs)
-        kern = boundary.project_particles_3d if model.dim == 3 else boundary.project_particles_2d
-        for c in model.colliders:
-            vel = np.zeros(model.dim) if c.velocity is None else np.asarray(c.velocity, np.float64)
-            kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, xs, vs)
-            phi, g = _sdf_sample(c, surf.s, t)
-            inside = phi < 0.0
-            cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5) & (c.boundary in HELD)
-            keep &= ~inside | cont
-        keep &= ~(xs != bal).any(axis=1)         # a balance point the projection moved was inside
+        keep &= ~beyond.any(axis=1) | (near & side)
+    for c in model.colliders:
+        phi, g = _sdf_sample(c, surf.s, t)
+        inside = phi < 0.0
+        cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5) & (c.boundary in HELD)
+        keep &= ~inside | cont
     if keep.all():
         return surf
     return dataclasses.replace(surf, s=np.ascontiguousarray(surf.s[keep]), n=np.ascontiguousarray(surf.n[keep]),
                                dA=np.ascontiguousarray(surf.dA[keep]), parent=np.ascontiguousarray(surf.parent[keep]),
                                k=np.ascontiguousarray(surf.k[keep]))
+
+
+def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> SurfaceParticles:
+    """The contact band's facets (kept beyond a support by :func:`drop_contact`) of a support whose
+    contact angle is not 90°, with their normal projected onto the support's plane (n − (n·n_s) n_s,
+    normalised): their tension then acts along the support's normal only, which the support takes.
+    The band is the mirrored liquid's first cell; at θ ≠ 90° its contour leaves the support at the
+    mirrored angle, and its tension, along it, pushed the nodes beyond the support (free along it on a
+    slip wall) outwards for θ < 90° and inwards for θ > 90°, with the opposite pull at the contact
+    line: a shear couple that drove the bottom layer ahead of the drop (2D, θ = 60°, R = 10: a foot of
+    lone particles and a neck, 0.1 m/s after 0.6 s; ``docs/validation/contact.md``). At 90° the
+    band's contour already runs along the normal; it is left as it is (the same bits)."""
+    n = surf.n
+    new = None
+    if model.walls in HELD:
+        lo, hi = model.grid.walls_bounds()
+        for a in range(model.dim):
+            for side, sel in ((0, surf.s[:, a] < lo[a]), (1, surf.s[:, a] > hi[a])):
+                if model.contact_angle[2 * a + side] != 90.0 and sel.any():
+                    new = n.copy() if new is None else new
+                    new[sel, a] = 0.0
+    for c in model.colliders:
+        if c.boundary in HELD and c.contact_angle != 90.0:
+            phi, g = _sdf_sample(c, surf.s, t)
+            sel = phi < 0.0
+            if sel.any():
+                new = n.copy() if new is None else new
+                new[sel] -= (new[sel] * g[sel]).sum(axis=1)[:, None] * g[sel]
+    if new is None:
+        return surf
+    ln = np.linalg.norm(new, axis=1)
+    ok = ln > 1e-6
+    new[ok] /= ln[ok, None]
+    new[~ok] = n[~ok]
+    return dataclasses.replace(surf, n=np.ascontiguousarray(new))
+
+
+def _balance_inside(model: Model, p: Particles, s, parent, t: float, band: float = 0.0) -> np.ndarray:
+    """(R,) bool: the balance particle 2 x_p − s_r of each surface particle at s (R, d) with parent p
+    (:func:`solver.surface.resample.split`) lies within the box walls and outside every collider (one
+    the collider projection would move was inside), or, at a support that holds the liquid
+    (:data:`HELD`), at most ``band`` [m] beyond it, where the contact band's surface children lie too
+    (the wall cells' nodes carry the support's condition). Dropping such a facet near a contact line
+    removed its tension in one step and kicked the liquid there (2D drop at θ = 60°: the tip particles
+    jumped to 8 cm/s, ``docs/validation/contact.md``)."""
+    keep = np.ones(s.shape[0], bool)
+    bal = (2.0 * p.x[parent] - s).astype(np.float64)
+    if model.walls is not None:
+        lo, hi = model.grid.walls_bounds()
+        wb = band if model.walls in HELD else 0.0
+        keep &= ((bal >= lo - wb) & (bal <= hi + wb)).all(axis=1)
+    free = [c for c in model.colliders if c.boundary not in HELD or band <= 0.0]
+    if free:
+        xs = bal.copy()
+        vs = np.zeros_like(xs)
+        kern = boundary.project_particles_3d if model.dim == 3 else boundary.project_particles_2d
+        for c in free:
+            vel = np.zeros(model.dim) if c.velocity is None else np.asarray(c.velocity, np.float64)
+            kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), vel, xs, vs)
+        keep &= ~(xs != bal).any(axis=1)
+    for c in model.colliders:
+        if c.boundary in HELD and band > 0.0:
+            keep &= _sdf_sample(c, bal, t)[0] >= -band
+    return keep
 
 
 def auto_surface_fix(dim: int, dt: float, dx: float, k_max: float, rho_min: float) -> str:
@@ -321,14 +426,18 @@ class SurfaceStage:
     def before(self, model: Model, p: Particles, dt: float, t: float, ws, integrator: str):
         """(split state, terms for the integrator, context for :meth:`after`)."""
         g = model.grid
-        surf = make_surface(model, p, self.k, t, self.opts)
+        surf, wet = make_surfaces(model, p, self.k, t, self.opts)
+        s, parent = surf.s, surf.parent
+        if wet.n_surface:   # the wetted interface's surface particles are split like the free surface's
+            s = np.ascontiguousarray(np.concatenate([surf.s, wet.s]))
+            parent = np.ascontiguousarray(np.concatenate([surf.parent, wet.parent]))
         # warm start: the previous step's correction at the (merged) particles, copied to the children
         warm = getattr(ws, "warm_dv", None)
         if warm is not None and model.warm_start and warm.shape == (p.n, g.dim):
-            q, smap, ex = split(p, surf.s, surf.parent, g.dx, self.opts.resampling, extra={"warm": warm})
+            q, smap, ex = split(p, s, parent, g.dx, self.opts.resampling, extra={"warm": warm})
             ws.warm_dv = ex["warm"]
         else:
-            q, smap = split(p, surf.s, surf.parent, g.dx, self.opts.resampling)
+            q, smap = split(p, s, parent, g.dx, self.opts.resampling)
             if warm is not None:
                 ws.warm_dv = None
         out = g.outside(q.x)
@@ -336,7 +445,7 @@ class SurfaceStage:
             raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
                               f"t = {t:.6g} s; enlarge the domain")
         if integrator == "explicit":
-            terms = [_terms.SurfaceTension(surf)]
+            terms = [_terms.SurfaceTension(surf)] + _terms.wetting_terms(wet)
         else:
             fix = self.surface_fix
             if fix == "auto":
@@ -345,12 +454,12 @@ class SurfaceStage:
                 rho = self.rho_min if self.k_max is not None else min(m.density for m in model.materials)
                 fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
             terms = ([_terms.PressureGeometric(convex=fix == "convex")] if self.pressure_geometric else []) + [
-                _terms.SurfaceTension(surf, fix)]
-        return q, terms, (smap, surf)
+                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet)
+        return q, terms, (smap, surf, wet)
 
     def after(self, model: Model, q: Particles, ctx, ws) -> Particles:
         """The merged state (:func:`solver.surface.resample.merge`), the warm start merged with it."""
-        smap, _ = ctx
+        smap = ctx[0]
         warm = getattr(ws, "warm_dv", None)
         if warm is not None and warm.shape[0] == q.n:
             r, ex = merge(q, smap, extra={"warm": warm})

@@ -24,12 +24,13 @@ Two families share fast paths. *Bulk* terms (``bulk = True``: :class:`Elastic`, 
 and each adds its stress ∂Ψ/∂L_p (``add_stress``) before one scatter, and their Hessian products run
 in one fused gather–apply–scatter kernel (:func:`solver.terms.energy_elastic.hessp_fused`, with the
 pressure geometric coefficient as its ``geo`` argument) inside the compiled CG. *Surface-point* terms
-(:class:`SurfaceTension`; the contact-angle term fills the same slot) live on surface particles with
+(:class:`SurfaceTension`, :class:`Wetting`) live on surface particles with
 their own stencil; their products also run inside the compiled CG
 (:func:`solver.linalg.krylov.pcg`) through ``surface_product()``. A term that provides neither fast path
 still works: the Problem then runs its CG loop in NumPy through ``add_hessp``.
 
-Terms by name (:func:`make`): ``elastic``, ``viscous``, ``pressure_geometric``, ``surface``.
+Terms by name (:func:`make`): ``elastic``, ``viscous``, ``pressure_geometric``, ``surface``, ``wetting``
+(:class:`Wetting`, the contact-angle term: Ψ_σ's kernels with k_w = −k cos θ on the wetted interface).
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from solver.grid import implicit_grid as _ig
 from solver.terms.energy_surface import SurfaceEnergy as _SurfaceGrid
 from solver.terms.energy_surface import SurfaceTerm as _SurfacePoints
 from solver.terms.energy_surface import surface_scatter, surface_stencil
+from solver.terms.energy_contact import contact_eval
 from solver.errors import InputError
 
 
@@ -295,8 +297,61 @@ class SurfaceTension(Term):
         return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
 
 
+class Wetting(Term):
+    """Ψ_w = Σ_r k_w,r dA_r [1 + dt tr((I − n_r n_rᵀ) ∇v̂(s_r))] over the wetted liquid–solid interface
+    ``wet`` (:class:`solver.surface.surface_particles.SurfaceParticles` on the supports,
+    :func:`solver.surface.surface_step.wetting_facets`; k = k_w = −k cos θ [N/m], Young): the excess
+    energy of the wetted solid, its area to first order in the step (:mod:`solver.terms.energy_contact`
+    for why). Linear in v̂ (zero Hessian: ``quadratic``, no definiteness fix for either sign); only ∇v̂
+    enters (``exact_translation``); its explicit force is −k_w dA (I − n nᵀ) ∇N_i(s_r)."""
+
+    name = "wetting"
+    quadratic = True
+    exact_translation = True
+
+    def __init__(self, wet):
+        self.surf = wet
+
+    def prepare(self, prob) -> None:
+        surf, d = self.surf, prob.d
+        self.n = np.ascontiguousarray(surf.n, np.float64)
+        self.wk = np.ascontiguousarray(surf.k * surf.dA, np.float64)
+        self.idx, self.gw = prob.stencil_at(surf.s)
+        self._L = np.empty((surf.n_surface, d, d))
+        self._psi = np.empty(surf.n_surface)
+        self.S = np.empty((surf.n_surface, d, d))
+        m = 2 if d == 2 else 6
+        self._none = (np.zeros((0, 3 ** d), np.int64), np.zeros((0, 3 ** d, d)), np.zeros((0, d)), prob.dt,
+                      np.zeros((0, m, m)))
+
+    def _eval(self, prob, v, want):
+        _ig.gather_grad(v, self.idx, self.gw, self._L)
+        contact_eval(self._L, self.n, self.wk, prob.dt, want, self._psi, self.S)
+        return float(self._psi.sum())
+
+    def value(self, prob, v) -> float:
+        return self._eval(prob, v, False)
+
+    def add_gradient(self, prob, v, out, hessian=False) -> None:
+        self._eval(prob, v, True)
+        surface_scatter(self.S, self.idx, self.gw, out)
+
+    def surface_product(self):
+        """No Hessian: an empty table for the compiled CG."""
+        return self._none
+
+    def explicit_force(self, model, ws, dt):
+        """−∂Ψ_w/∂x̂ = −Σ_r k_w,r dA_r (I − n_r n_rᵀ) ∇N_i(s_r) on the grid nodes, (*grid.shape, d) [N]."""
+        return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
+
+
+def wetting_terms(wet) -> list:
+    """[:class:`Wetting`] of the wetted interface ``wet``, or [] when it has no facet."""
+    return [Wetting(wet)] if wet.n_surface else []
+
+
 TERMS = {"elastic": Elastic, "viscous": Viscous, "pressure_geometric": PressureGeometric,
-         "surface": SurfaceTension}
+         "surface": SurfaceTension, "wetting": Wetting}
 
 
 def make(name: str, *args, **kw) -> Term:
