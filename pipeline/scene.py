@@ -94,7 +94,9 @@ class DomainConfig:
     """[domain]: the simulation box. ``lo``/``hi`` [m]; or ``from`` (TOML key; field ``from_prim``): a box or
     mesh prim on the scene's USD stage whose bounds are the box; empty = fitted to the emitters and their
     reach (see :func:`pipeline.assets.import_scene`) plus ``margin`` [m]. ``dx`` [m] grid spacing,
-    0 = longest side / ``resolution`` cells."""
+    0 = longest side / ``resolution`` cells. ``contact_angle`` [degrees]: Young's angle of the liquid on the
+    walls, one number, 6 numbers (faces -x, +x, -y, +y, -z, +z) or a table of faces (and ``default``);
+    stored as 6 numbers (None: 90° everywhere, the neutral wall)."""
 
     lo: tuple = ()
     hi: tuple = ()
@@ -105,6 +107,7 @@ class DomainConfig:
     wall_friction: float = 0.0
     gravity: tuple = (0.0, 0.0, -9.81)
     from_prim: str = ""
+    contact_angle: tuple | None = None   # θ [deg] per wall face -x, +x, -y, +y, -z, +z; None = 90 everywhere
 
 
 @dataclass(frozen=True)
@@ -359,12 +362,85 @@ def _build(cls, table, where: str, file: str):
             if "from_prim" in fields:
                 known += "; from (a USD box or mesh prim)"
             raise SceneError(f"{file}: unknown key '{dotted}' (known keys in [{where}]: {known})")
+        if cls is DomainConfig and key == "contact_angle":
+            kw[key] = _face_angles(value, dotted, file)
+            continue
         f = fields[key]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         if default is None:  # an optional number (None = not set)
             default = 0.0
         kw[key] = _convert(value, default, f"{file}: {dotted}")
     return cls(**kw)
+
+
+WALL_FACES = ("-x", "+x", "-y", "+y", "-z", "+z")
+
+
+def _face_angles(value, where: str, file: str) -> tuple:
+    """[domain] contact_angle as 6 numbers [degrees] in the face order :data:`WALL_FACES`: from one
+    number, a list of 6, or a table of faces (``"-z" = 60``) with an optional ``default`` (90)."""
+    example = 'contact_angle = 60, = [90, 90, 90, 90, 60, 90] or = { "-z" = 60, default = 90 }'
+
+    def num(v, w):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise SceneError(f"{file}: {w}: expected a number of degrees, got {_type_name(v)} {v!r}; write e.g. "
+                             f"{example}")
+        return float(v)
+
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - set(WALL_FACES) - {"default"})
+        if unknown:
+            raise SceneError(f"{file}: unknown key '{where}.{unknown[0]}' (the faces are {', '.join(WALL_FACES)}, "
+                             f"and default; quote them in TOML); write e.g. {example}")
+        base = num(value.get("default", 90.0), f"{where}.default")
+        return tuple(num(value[f], f"{where}.{f}") if f in value else base for f in WALL_FACES)
+    if isinstance(value, list):
+        if len(value) != len(WALL_FACES):
+            raise SceneError(f"{file}: {where}: expected one number or 6 (faces {', '.join(WALL_FACES)}), got "
+                             f"{len(value)}: {value!r}")
+        return tuple(num(v, f"{where}[{i}]") for i, v in enumerate(value))
+    return (num(value, where),) * len(WALL_FACES)
+
+
+def _check_angle(th: float, where: str, file: str) -> None:
+    if not (math.isfinite(th) and 0.0 < th < 180.0):
+        raise SceneError(f"{file}: {where} must lie strictly between 0 and 180 degrees, got {th:g} (0 and 180 "
+                         "are total wetting and non-wetting, with no equilibrium contact line; use e.g. 5 or 175)")
+
+
+def _contact_angles_usable(scene, file: str) -> None:
+    """Contact angles other than 90° need a held support (slip), a wall to act on and a liquid."""
+    from solver.state import STICKY_WHY
+    d = scene.domain
+    faces = [(f"domain.contact_angle ({f})", th) for f, th in zip(WALL_FACES, d.contact_angle or ()) if th != 90.0]
+    cols = [(f"collider[{i}].contact_angle", c.contact_angle, c.boundary) for i, c in enumerate(scene.collider)
+            if c.contact_angle != 90.0]
+    if faces and d.walls == "none":
+        raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} but domain.walls = \"none\" (no wall to wet); "
+                         "remove domain.contact_angle or set domain.walls = \"slip\"")
+    if faces and d.walls == "sticky":
+        raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} on sticky walls: {STICKY_WHY} "
+                         "(domain.walls = \"slip\")")
+    if faces and d.walls == "separate":
+        raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} on separating walls: contact angles act on "
+                         "walls that hold the liquid; set domain.walls = \"slip\" (separating walls keep the "
+                         "neutral treatment, docs/validation/contact.md)")
+    for where, th, b in cols:
+        if b == "sticky":
+            raise SceneError(f"{file}: {where} = {th:g} on a sticky collider: {STICKY_WHY} (boundary = \"slip\")")
+        if b == "separate":
+            raise SceneError(f"{file}: {where} = {th:g} on a separating collider: contact angles act on supports "
+                             "that hold the liquid; set its boundary = \"slip\"")
+    if (faces or cols) and not any(m.kind == "liquid" for m in scene.material):
+        where = (faces or cols)[0][0]
+        raise SceneError(f"{file}: {where} is set but the scene has no liquid (contact angles act on a liquid's "
+                         "surface, k_w = -k cos θ); remove the contact angle or add a liquid [[material]]")
+    if (faces or cols) and not any(m.surface_tension > 0 for m in scene.material) and not any(
+            e.surface_tension for e in scene.emitter):
+        where = (faces or cols)[0][0]
+        raise SceneError(f"{file}: {where} is set but no liquid has surface tension (the wetting coefficient is "
+                         "k_w = -k cos θ); give the liquid [[material]] a surface_tension [N/m] or remove the "
+                         "contact angle")
 
 
 SURFACE_TENSION_TABLE = {"value": "surface_tension", "gradient": "surface_tension_gradient",
@@ -543,6 +619,8 @@ def validate(scene: Scene, file: str) -> Scene:
         raise SceneError(f"{file}: domain.walls must be one of {', '.join(BOUNDARIES + ('none',))}, got {d.walls!r}")
     if d.margin < 0 or d.wall_friction < 0:
         raise SceneError(f"{file}: domain.margin and domain.wall_friction must be >= 0")
+    for f, th in zip(WALL_FACES, d.contact_angle or ()):
+        _check_angle(th, f"domain.contact_angle ({f})", file)
     dom = dataclasses.replace(d, lo=lo, hi=hi, gravity=grav)
     names = [m.name for m in scene.material]
     if not names:
@@ -607,7 +685,9 @@ def validate(scene: Scene, file: str) -> Scene:
             raise SceneError(f"{file}: solver.{k} must be positive")
     if not 0 < scene.solver.newton_rtol < 1:
         raise SceneError(f"{file}: solver.newton_rtol must be in (0, 1), got {scene.solver.newton_rtol}")
-    return dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders, material=tuple(mats))
+    out = dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders, material=tuple(mats))
+    _contact_angles_usable(out, file)
+    return out
 
 
 def _check_file(path: str, key: str, file: str) -> None:
@@ -659,8 +739,7 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
             raise SceneError(f"{file}: {where}.{k} must be a finite number {rule}, got {v}; fix the value, or "
                              "leave the key out (the particles then carry no such field, unless another "
                              "emitter sets it: see docs/scene-format.md, Particle fields)")
-    if not 0 <= s.contact_angle <= 180:
-        raise SceneError(f"{file}: {where}.contact_angle must be in [0, 180] degrees, got {s.contact_angle}")
+    _check_angle(s.contact_angle, f"{where}.contact_angle", file)
     name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else
                       s.prim.rsplit("/", 1)[-1] if s.usd else where.replace("[", "").replace("]", ""))
     return dataclasses.replace(s, box=box, velocity=vel, translate=tr, name=name)

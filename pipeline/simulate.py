@@ -103,12 +103,13 @@ class ColliderSet:
             groups = {}
             for e in self.entries:
                 if not self.meshes[e["name"]].animated:
-                    groups.setdefault((e["boundary"], e["friction"], e["voxel"]), []).append(e)
+                    groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0)),
+                                      []).append(e)
             self._static = []
-            for (boundary, friction, voxel), es in groups.items():
+            for (boundary, friction, voxel, angle), es in groups.items():
                 sdf, origin = self._cropped(es[0], [self._grid(e["files"][0]) for e in es])
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
-                                             boundary=boundary, friction=friction,
+                                             boundary=boundary, friction=friction, contact_angle=angle,
                                              name=" + ".join(e["name"] for e in es)))
         return self._static
 
@@ -129,6 +130,7 @@ class ColliderSet:
             offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
             out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],
                                 boundary=e["boundary"], friction=e["friction"],
+                                contact_angle=e.get("contact_angle", 90.0),
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"]))
         return tuple(out)
@@ -140,7 +142,8 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
         return Model(grid=grid_spec(desc), materials=materials(scene), gravity=tuple(d.gravity),
                      walls=None if d.walls == "none" else d.walls, wall_friction=d.wall_friction,
                      colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
-                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol)
+                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol,
+                     contact_angle=d.contact_angle if d.contact_angle else 90.0)
     except InputError as exc:
         raise SceneError(f"{scene.source}: {exc}") from None
 

@@ -331,6 +331,15 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         if attrs["boundary"] not in ("slip", "sticky", "separate"):
             raise AssetError(f"{where}: marangoni:boundary must be slip, sticky or separate, got "
                              f"{attrs['boundary']!r}")
+        th = attrs["contact_angle"]
+        if not (np.isfinite(th) and 0.0 < th < 180.0):
+            raise AssetError(f"{where}: marangoni:contactAngle must lie strictly between 0 and 180 degrees, got "
+                             f"{th:g}; fix the attribute (90 = neutral)")
+        if th != 90.0 and attrs["boundary"] != "slip":
+            from solver.state import STICKY_WHY
+            why = STICKY_WHY if attrs["boundary"] == "sticky" else (
+                "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
+            raise AssetError(f"{where}: marangoni:contactAngle = {th:g} on a {attrs['boundary']} collider: {why}")
     else:
         vel = _get(prim, "velocity", None)
         attrs = {"material": str(_get(prim, "material", "") or ""),

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 import pytest
 
-from conftest import lattice
+from conftest import flat_collider, lattice
 from solver import Collider, GridSpec, Material, Model, Particles
 from solver.integrators import driver
 from solver.surface.surface_step import SurfaceOptions, SurfaceStage, contact_ghosts, make_surface
@@ -44,10 +44,7 @@ def _scene(shape="square", R=10, walls="slip", collider=False, dim=2, eta=2.0):
         x = x[np.linalg.norm(x - c, axis=1) < R * DX]
     cols = ()
     if collider:
-        s = DX / 2
-        ax = [np.arange(0.0, (grid.shape[a] - 1) * DX + s / 2, s) for a in range(dim)]
-        X = np.stack(np.meshgrid(*ax, indexing="ij"), -1)
-        cols = (Collider(X[..., -1] - floor, (0.0,) * dim, s, boundary="slip", name="table"),)
+        cols = (flat_collider(grid, floor, DX / 2, name="table"),)
         walls = None if walls == "slip" else walls
     model = Model(grid, materials=(Material(bulk=1e5, viscosity=eta),), gravity=(0.0,) * dim, walls=walls,
                   colliders=cols, dt_max=2e-3)

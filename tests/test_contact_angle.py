@@ -1,0 +1,345 @@
+"""Contact angles (issue 11): the wetted liquid–solid interface carries k_w = −k cos θ (Young).
+
+``solver.surface.surface_step.wetting_facets`` (facets on the support where the ghosted level set is
+inside the liquid, ``solver.surface.wetting``) and the linear wetting term ``solver.terms.Wetting``
+(``solver.terms.energy_contact``); ``docs/validation/contact.md`` has the measurements.
+"""
+import dataclasses
+import math
+import types
+
+import numpy as np
+import pytest
+
+from conftest import flat_collider, lattice
+from solver import Collider, GridSpec, Material, Model, Particles
+from solver.errors import InputError
+from solver.integrators import driver
+from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
+from solver import terms as T
+from solver.surface.surface_step import (SurfaceOptions, SurfaceStage, _surface_with_ghosts, capillary_dt,
+                                         contact_ghosts, make_surface, make_surfaces)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+DX = 1.0e-3
+K = 1.0
+
+
+def cap_volume(theta, Rc, dim):
+    """Area (2D) / volume (3D) of a circular/spherical cap of radius Rc and contact angle θ [rad]."""
+    if dim == 2:
+        return Rc * Rc * (theta - math.sin(theta) * math.cos(theta))
+    return math.pi / 3 * Rc ** 3 * (2 - 3 * math.cos(theta) + math.cos(theta) ** 3)
+
+
+def cap_scene(theta, theta0, R=10, eta=1.0, dim=2, collider=False, k=K, walls="slip", **kw):
+    """A liquid cap of contact angle θ0 [deg] on the floor (slip box wall, or a flat slip collider 3
+    cells above it with the walls off) whose area/volume is that of the 90° cap of radius R cells,
+    on the particle lattice (h = dx/2, lowest layer ¼ dx above the support); the support's contact
+    angle is θ [deg]; zero gravity, k = 1 N/m, ρ = 1000, λ = 1e5 Pa."""
+    A = cap_volume(math.pi / 2, R, dim)
+    t0, th = math.radians(theta0), math.radians(theta)
+    Rc = (A / cap_volume(t0, 1.0, dim)) ** (1 / dim)
+    Rf = (A / cap_volume(th, 1.0, dim)) ** (1 / dim)
+    half = max(Rc * (math.sin(t0) if theta0 < 90 else 1), Rf * (math.sin(th) if theta < 90 else 1))
+    n = int(math.ceil(2 * half + 16))
+    ny = int(math.ceil(max(Rc * (1 - math.cos(t0)), Rf * (1 - math.cos(th))) + 12)) + (3 if collider else 0)
+    grid = GridSpec((0.0,) * dim, DX, (n,) * (dim - 1) + (ny,))
+    floor = grid.walls_bounds()[0][-1] + (3 * DX if collider else 0.0)
+    c = np.array([n * DX / 2] * (dim - 1) + [floor - Rc * DX * math.cos(t0)])
+    h = DX / 2
+    lo = np.r_[c[:-1] - Rc * DX, floor]
+    hi = np.r_[c[:-1] + Rc * DX, floor + Rc * DX * (1 - math.cos(t0))]
+    x = lattice(np.floor(lo / h) * h, np.ceil(hi / h) * h, h)
+    x = x[np.linalg.norm(x - c, axis=1) < Rc * DX]
+    cols = ()
+    if collider:
+        cols = (flat_collider(grid, floor, DX / 2, name="table", contact_angle=theta),)
+    model = Model(grid, materials=(Material(bulk=1e5, viscosity=eta),), gravity=(0.0,) * dim,
+                  walls=None if collider else walls, colliders=cols, dt_max=kw.pop("dt_max", 2e-3),
+                  contact_angle=90.0 if collider else theta, **kw)
+    return model, Particles.create(x, 1000.0, vol0=h ** dim), floor
+
+
+def cap_angle(model, p, floor):
+    """(θ_ha, θ_fit) [deg]: tan(θ/2) = h/a from the particles (padded by half their spacing), and a
+    least-squares circle/sphere through the free-surface facets more than 2 dx above the support."""
+    sp = DX / 2
+    x = p.x
+    cen = (p.mass[:, None] * x).sum(0) / p.mass.sum()
+    ht = x[:, -1].max() - floor + sp / 2
+    bot = x[:, -1] < max(floor, x[:, -1].min()) + 1.01 * sp
+    a = np.linalg.norm(x[bot, :-1] - cen[:-1], axis=1).max() + sp / 2
+    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+    s = surf.s[surf.s[:, -1] > floor + 2 * DX]
+    sol = np.linalg.lstsq(np.c_[2 * s, np.ones(len(s))], (s * s).sum(1), rcond=None)[0]
+    cc = sol[:-1]
+    Rc = math.sqrt(sol[-1] + cc @ cc)
+    return 2 * math.degrees(math.atan(ht / a)), math.degrees(math.acos(-(cc[-1] - floor) / Rc))
+
+
+# ------------------------------------------------------------------------------------------------
+# the wetted interface
+
+
+@pytest.mark.parametrize("dim,collider", [(2, False), (2, True), (3, False)])
+def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collider):
+    """A 90° cap (half-disc R = 10 cells, hemisphere R = 6) on a support of θ = 60°: the wetted facets'
+    area is the footprint 2R / πR² (within 3 %), on the support, with the support's normal and
+    k_w = −k cos θ; their balance particles lie on the liquid's side. The free surface's facets
+    beyond the support (dropped, but for the band) are not the wetted interface: the ghosts are only
+    the particles within the kernel reach of the support, so they are the contour of a mirrored strip,
+    footprint plus the strip's ends, whose area grows with the reach (measured 2D: 21.9 / 23.9 mm at a
+    reach of 2 / 3 dx for a 20 mm footprint)."""
+    R = 10 if dim == 2 else 6
+    model, p, floor = cap_scene(60.0, 90.0, R=R, dim=dim, collider=collider)
+    free, wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())
+    Rr = R * DX
+    foot = 2 * Rr if dim == 2 else math.pi * Rr * Rr
+    assert wet.dA.sum() == pytest.approx(foot, rel=0.03)
+    assert np.abs(wet.s[:, -1] - floor).max() < (1e-12 if not collider else 0.01 * DX)
+    assert np.abs(np.abs(wet.n[:, -1]) - 1).max() < 1e-9
+    np.testing.assert_allclose(wet.k, -K * math.cos(math.radians(60.0)), rtol=1e-12)
+    b = 2 * p.x[wet.parent] - wet.s
+    assert b[:, -1].min() > floor
+    # the mirrored side of the ghosted level set, for two ghost reaches
+    g = model.grid
+    area = []
+    for reach in (2 * DX, 3 * DX):
+        ghosts = contact_ghosts(model, p.x, reach, 0.0)
+        raw, _, _ = _surface_with_ghosts(p.x, ghosts, DX, K, 0.0, DX / 2, DX / 2, "smooth", 2 * DX,
+                                         np.asarray(g.origin), dim == 3)
+        area.append(raw.dA[raw.s[:, -1] < floor - DX / 2].sum())
+    print(f"footprint {foot:.4g}, wetted {wet.dA.sum():.4g}, mirrored side at reach 2 / 3 dx: {area[0]:.4g} / {area[1]:.4g}")
+    perim = 2.0 if dim == 2 else 2 * math.pi * Rr
+    assert area[0] > foot and area[1] - area[0] > 0.5 * perim * DX
+    # at 90° (the default) no wetted facet: the neutral wall's surface, bit for bit
+    neutral, wet90 = make_surfaces(Model(g, materials=model.materials, gravity=model.gravity, walls=model.walls,
+                                         colliders=tuple(c.__class__(c.sdf, c.origin, c.spacing, boundary=c.boundary)
+                                                         for c in model.colliders)),
+                                   p, K, 0.0, SurfaceOptions())
+    assert wet90.n_surface == 0
+    assert neutral.n_surface == free.n_surface
+    np.testing.assert_array_equal(neutral.s, free.s)
+
+
+def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
+    """Per-face angles: 30° on the ceiling and the side walls, 90° on the floor; the drop touches only
+    the floor, so the step is the neutral one, bit for bit."""
+    model, p, floor = cap_scene(90.0, 90.0, R=6)
+    faces = Model(model.grid, materials=model.materials, gravity=model.gravity, walls="slip", dt_max=2e-3,
+                  contact_angle=(30.0, 30.0, 90.0, 30.0))
+    assert faces.contact_angle == (30.0, 30.0, 90.0, 30.0)
+    q = p.copy()
+    driver.advance(model, p, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(K)])
+    driver.advance(faces, q, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(K)])
+    np.testing.assert_array_equal(p.x, q.x)
+    np.testing.assert_array_equal(p.v, q.v)
+
+
+# ------------------------------------------------------------------------------------------------
+# the energy term
+
+
+def _wetting_problem(theta, dim, seed=0):
+    R = 8 if dim == 2 else 4
+    model, p, floor = cap_scene(theta, 90.0, R=R, dim=dim)
+    stage = SurfaceStage(K)
+    stage.begin(model, p, 0.0, 1.0)
+    dt = 2e-3
+    ws = ImplicitWorkspace(model, p.n)
+    q, terms, ctx = stage.before(model, p, dt, 0.0, ws, "implicit")
+    wet = [t for t in terms if t.name == "wetting"]
+    assert len(wet) == 1 and ctx[2].n_surface > 0
+    prob = Problem(model, q, dt, 0.0, ws, T.material_terms(model) + terms)
+    rng = np.random.default_rng(seed)
+    v = prob.vstar + 0.05 * rng.normal(size=prob.vstar.shape)
+    return prob, v, rng, wet[0], ctx[2]
+
+
+@pytest.mark.parametrize("theta", [30.0, 150.0])
+def test_wetting_gradient_and_hessian_product_match_finite_differences(dim, theta):
+    """Ψ_w = Σ k_w dA [1 + dt tr((I − n nᵀ) ∇v̂)]: its gradient against central differences of the
+    incremental potential; it is linear, so its Hessian product is zero and the gradient's central
+    difference along any direction vanishes; at v̂ = 0 its value is k_w times the wetted area."""
+    prob, v, rng, term, wet = _wetting_problem(theta, dim)
+    g = np.zeros_like(v)
+    term.add_gradient(prob, v, g)
+    assert np.abs(g).max() > 0
+    for _ in range(3):
+        dv = rng.normal(size=v.shape)
+        h = 1e-4
+        fd = (term.value(prob, v + h * dv) - term.value(prob, v - h * dv)) / (2 * h)
+        an = float((g * dv).sum())
+        assert abs(fd - an) <= 1e-8 * np.abs(g).sum() * np.abs(dv).max(), (fd, an)
+        g1, g2 = np.zeros_like(v), np.zeros_like(v)
+        term.add_gradient(prob, v + h * dv, g1)
+        term.add_gradient(prob, v - h * dv, g2)
+        np.testing.assert_allclose(g1, g2, rtol=0, atol=1e-12 * np.abs(g).max())
+        hv = np.zeros_like(v)
+        term.add_hessp(prob, dv, hv)
+        assert not hv.any()
+    assert term.value(prob, np.zeros_like(v)) == pytest.approx(float((wet.k * wet.dA).sum()), rel=1e-12)
+    # the whole problem with the term: gradient against central differences of E
+    gt = prob.gradient(v)
+    dv = rng.normal(size=v.shape)
+    h = 1e-6
+    fd = (prob.energy(v + h * dv) - prob.energy(v - h * dv)) / (2 * h)
+    assert abs(fd - float((gt * dv).sum())) <= 1e-7 * np.abs(gt).sum() * np.abs(dv).max()
+
+
+@pytest.mark.parametrize("theta", [30.0, 150.0])
+def test_the_implicit_step_energy_never_rises_at_100x_the_capillary_limit(theta):
+    """One implicit step at 100 × the capillary limit sqrt(ρ dx³/(2π k)) with the wetting term: E at
+    every accepted Newton iterate never rises."""
+    dt = 100 * capillary_dt(1000.0, DX, K)
+    model, p, floor = cap_scene(theta, 90.0, R=8, dt_max=dt)
+    stage = SurfaceStage(K)
+    stage.begin(model, p, 0.0, 1.0)
+    ws = ImplicitWorkspace(model, p.n)
+    q, terms, ctx = stage.before(model, p, dt, 0.0, ws, "implicit")
+    prob = Problem(model, q, dt, 0.0, ws, T.material_terms(model) + terms)
+    trace = []
+    solve(prob, trace)
+    assert len(trace) >= 2
+    assert np.all(np.diff(trace) <= 1e-12 * abs(trace[0]))
+
+
+@pytest.mark.parametrize("theta", [30.0, 150.0])
+def test_momentum_along_the_wall(theta):
+    """Translation invariance: the wetting force (like Ψ_σ's) sums to zero over the nodes, so the
+    wall-parallel momentum Σ m v_x of a drop on a slip floor is conserved to round-off per explicit
+    step, and to the Newton tolerance per implicit step (newton_tol = 1e-8 cells: measured 5e-7 of
+    Σ m |v_x|; the implicit solve's exact translation is applied only without walls)."""
+    model, p, floor = cap_scene(theta, 90.0, R=6, newton_tol=1e-8)
+    P0 = float(p.mass @ p.v[:, 0])
+    q = p.copy()
+    dtc = 0.5 * capillary_dt(1000.0, DX, K)
+    for i in range(10):
+        before = float(p.mass @ p.v[:, 0])
+        driver.advance(model, p, i * dtc, (i + 1) * dtc, integrator="explicit", stages=[SurfaceStage(K)])
+        after = float(p.mass @ p.v[:, 0])
+        assert abs(after - before) <= 1e-12 * float(p.mass @ np.abs(p.v).sum(1))
+    assert np.abs(p.v).max() > 1e-5       # the wetting force moves the liquid
+    driver.advance(model, q, 0.0, 0.02, integrator="implicit", stages=[SurfaceStage(K)])
+    assert abs(float(q.mass @ q.v[:, 0]) - P0) <= 1e-5 * float(q.mass @ np.abs(q.v[:, 0]))
+
+
+@pytest.mark.parametrize("theta,lo,hi", [(60.0, 55.0, 70.0), (120.0, 100.0, 125.0)])
+def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi):
+    """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
+    spreads it, a non-wetting one beads it, to the stated band around θ (the discrete bias at this
+    resolution: measured 66.1° / 64.2° (h/a, fit) for 60°, 120.6° / 111.0° for 120°); the area within 1 %; the lowest layer stays on
+    the floor."""
+    model, p, floor = cap_scene(theta, 90.0, R=6)
+    A0 = float((p.vol0 * p.J).sum())
+    driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
+    th_ha, th_fit = cap_angle(model, p, floor)
+    print(f"theta {theta}: h/a {th_ha:.1f}, fit {th_fit:.1f}")
+    assert lo < th_ha < hi and lo < th_fit < hi
+    assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
+    assert p.x[:, -1].min() < floor + DX / 2
+
+
+# ------------------------------------------------------------------------------------------------
+# bad input
+
+
+def test_bad_contact_angles_are_refused_with_the_reason():
+    g = GridSpec((0.0, 0.0), DX, (20, 20))
+    for bad in (0.0, 180.0, -5.0, 200.0, float("nan")):
+        with pytest.raises(InputError, match="strictly between 0 and 180"):
+            Model(g, walls="slip", contact_angle=bad)
+    with pytest.raises(InputError, match="one number or 4"):
+        Model(g, walls="slip", contact_angle=(60.0, 60.0))
+    with pytest.raises(InputError, match="sticky support holds the liquid"):
+        Model(g, walls="sticky", contact_angle=60.0)
+    with pytest.raises(InputError, match="no liquid material"):
+        Model(g, walls="slip", materials=(Material(kind="solid", mu=1e4),), contact_angle=60.0)
+    sdf = np.ones((4, 4))
+    with pytest.raises(InputError, match="collider 'c'.*sticky"):
+        Collider(sdf, (0.0, 0.0), DX, boundary="sticky", name="c", contact_angle=45.0)
+    with pytest.raises(InputError, match="collider 'c': contact_angle"):
+        Collider(sdf, (0.0, 0.0), DX, boundary="slip", name="c", contact_angle=180.0)
+    assert Model(g, walls="sticky", contact_angle=90.0).contact_angle == (90.0,) * 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [10.0, 170.0])
+def test_stability_at_100x_the_capillary_limit(theta):
+    """θ = 10° spreading and 170° beading at dt = 100 × the capillary limit (k = 1 N/m, dx = 1 mm,
+    2D R = 8 cells, 30 steps): finite, the area within 1 %, the drop moving the right way."""
+    dt = 100 * capillary_dt(1000.0, DX, K)
+    model, p, floor = cap_scene(theta, 90.0, R=8, dt_max=dt)
+    A0 = float((p.vol0 * p.J).sum())
+    a0 = np.ptp(p.x[p.x[:, -1] < floor + DX / 2, 0])
+    driver.advance(model, p, 0.0, 30 * dt, integrator="implicit", stages=[SurfaceStage(K)])
+    assert np.isfinite(p.x).all() and np.isfinite(p.v).all()
+    assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
+    bot = p.x[:, -1] < floor + DX / 2
+    a1 = np.ptp(p.x[bot, 0]) if bot.any() else 0.0
+    assert (a1 > a0) if theta < 90 else (a1 < a0)
+
+
+def _toml(tmp_path, domain="", collider="", material='surface_tension = 0.07'):
+    text = f"""
+[domain]
+lo = [0, 0, 0]
+hi = [0.02, 0.02, 0.02]
+dx = 0.001
+{domain}
+
+[[material]]
+name = "water"
+{material}
+
+[[emitter]]
+box = [0.005, 0.005, 0.0, 0.015, 0.015, 0.01]
+{collider}
+"""
+    path = tmp_path / "drop.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_scene_contact_angles_parse_and_reach_the_model(tmp_path):
+    """[domain] contact_angle: one number, 6 numbers or a table of faces; into the solver's Model."""
+    from pipeline.scene import load_scene
+    from pipeline import simulate
+
+    sc = load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 60'))
+    assert sc.domain.contact_angle == (60.0,) * 6
+    sc = load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = [90, 90, 90, 90, 30, 120]'))
+    assert sc.domain.contact_angle == (90.0,) * 4 + (30.0, 120.0)
+    sc = load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = { "-z" = 45, default = 100 }'))
+    assert sc.domain.contact_angle == (100.0,) * 4 + (45.0, 100.0)
+    assert load_scene(_toml(tmp_path)).domain.contact_angle is None
+
+    desc = types.SimpleNamespace(lo=np.zeros(3), hi=np.full(3, 0.02), dx=0.001)   # what build_model reads
+    sc = dataclasses.replace(sc, domain=dataclasses.replace(sc.domain, walls="slip"))
+    assert simulate.build_model(sc, desc, ()).contact_angle == (100.0,) * 4 + (45.0, 100.0)
+
+
+@pytest.mark.parametrize("domain,collider,material,match", [
+    ('walls = "slip"\ncontact_angle = 0', "", "surface_tension = 0.07", r"domain.contact_angle \(-x\) must lie strictly between 0 and 180"),
+    ('walls = "slip"\ncontact_angle = [60, 60]', "", "surface_tension = 0.07", r"domain.contact_angle: expected one number or 6"),
+    ('walls = "slip"\ncontact_angle = { "bottom" = 60 }', "", "surface_tension = 0.07", r"unknown key 'domain.contact_angle.bottom'"),
+    ('walls = "sticky"\ncontact_angle = 60', "", "surface_tension = 0.07", "sticky support holds the liquid"),
+    ('walls = "separate"\ncontact_angle = 60', "", "surface_tension = 0.07", r'set domain.walls = "slip"'),
+    ('walls = "none"\ncontact_angle = 60', "", "surface_tension = 0.07", "no wall to wet"),
+    ('walls = "slip"\ncontact_angle = 60', "", 'kind = "solid"\nmu = 1e4', "the scene has no liquid"),
+    ('walls = "slip"\ncontact_angle = 60', "", "", "no liquid has surface tension"),
+    ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "sticky"\ncontact_angle = 30',
+     "surface_tension = 0.07", r"collider\[0\].contact_angle = 30 on a sticky collider"),
+    ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "slip"\ncontact_angle = 180',
+     "surface_tension = 0.07", r"collider\[0\].contact_angle must lie strictly between"),
+])
+def test_bad_scene_contact_angles_name_the_file_key_and_fix(tmp_path, domain, collider, material, match):
+    from pipeline.errors import SceneError
+    from pipeline.scene import load_scene
+
+    path = _toml(tmp_path, domain, collider, material)
+    with pytest.raises(SceneError, match=match) as e:
+        load_scene(path)
+    assert str(e.value).startswith(path)
