@@ -32,9 +32,9 @@ def _disc(viscosity=0.5, n=28, R_cells=6):
 def test_unknown_duplicate_and_missing_terms_are_named():
     model, p, _ = _disc()
     ws = ImplicitWorkspace(model, p.n)
-    with pytest.raises(InputError, match=r"unknown energy term 'wetting'; the terms are elastic, "
-                                         r"pressure_geometric, surface, viscous"):
-        terms.make("wetting")
+    with pytest.raises(InputError, match=r"unknown energy term 'adhesion'; the terms are elastic, "
+                                         r"pressure_geometric, surface, viscous, wetting"):
+        terms.make("adhesion")
     with pytest.raises(InputError, match=r"needs the 'elastic' term"):
         Problem(model, p, 1e-3, 0.0, ws, [terms.Viscous()])
     with pytest.raises(InputError, match=r"'viscous' term exactly when a material has a viscosity"):
