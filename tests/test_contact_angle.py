@@ -243,6 +243,57 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi):
 
 
 # ------------------------------------------------------------------------------------------------
+# the sessile drop (slow tier)
+
+SESSILE = {}
+
+
+def _sessile(theta):
+    """The 2D drop of R = 10 cells (area of the 90° cap), η = 1 Pa s, from the cap of θ ∓ 15° (the side
+    of 90°; 105° for 90°), 1.2 s: (θ_ha, θ_fit, relative area change), computed once per θ."""
+    if theta not in SESSILE:
+        th0 = theta + 15.0 if theta <= 90 else theta - 15.0
+        model, p, floor = cap_scene(theta, th0, R=10, eta=1.0)
+        A0 = float((p.vol0 * p.J).sum())
+        driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
+        assert np.isfinite(p.x).all()
+        SESSILE[theta] = cap_angle(model, p, floor) + (float((p.vol0 * p.J).sum()) / A0 - 1,)
+    return SESSILE[theta]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta,lo,hi", [
+    pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
+        "thin-wedge instability: the tip's particles run ahead and the drop breaks up (0.3 m/s at 0.6 s, "
+        "docs/validation/contact.md)"))),
+    (60.0, 58.0, 67.0), (90.0, 87.0, 92.0), (120.0, 104.0, 118.0), (150.0, 122.0, 140.0)])
+def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
+    """Zero gravity, slip floor, the drop relaxes from θ ∓ 15° to the measured band around θ (the
+    discrete equilibrium is biased towards 90°: measured 63° for 60°, 88° for 90°, 108–111° for
+    120°, 127–131° for 150°, docs/validation/contact.md), the area within 1 % (the Laplace
+    compression k/(Rλ) only)."""
+    th_ha, th_fit, dA = _sessile(theta)
+    print(f"theta {theta}: h/a {th_ha:.2f}, fit {th_fit:.2f}, area {dA:+.4f}")
+    assert lo < th_ha < hi and lo < th_fit < hi
+    assert abs(dA) < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [
+    pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
+    pytest.param(60.0, marks=pytest.mark.xfail(strict=True, reason="settles at 63°")),
+    90.0,
+    pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason="settles at 108–111°")),
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 127–131°"))])
+def test_sessile_drop_2d_within_2_degrees(theta):
+    """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
+    (and the circle fit likewise). Met at 90° only (strict xfails elsewhere: what falls short)."""
+    th_ha, th_fit, dA = _sessile(theta)
+    assert abs(th_ha - theta) < 2 and abs(th_fit - theta) < 2
+    assert abs(dA) < 0.01
+
+
+# ------------------------------------------------------------------------------------------------
 # bad input
 
 

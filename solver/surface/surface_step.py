@@ -6,6 +6,8 @@ the integrator's solve, the merge after it (Chen et al. 2021, Alg. 1).
 1. surface particles from the particle level set (:func:`solver.surface.surface_particles.sample_surface`);
    k_r from the parent particle (its ``surface_tension`` field when it has one, else its material's
    law, :mod:`solver.surface.surface_law`), without the facets on a wall or collider (:func:`drop_contact`);
+   where a support's contact angle θ is not 90°, the wetted interface's surface particles on it
+   (:func:`wetting_facets`, k_w = −k cos θ) for the wetting term (:class:`solver.terms.Wetting`);
 2. conservative split (:func:`solver.surface.resample.split`; or Hyde 2020's massless surface particles);
 3. the integrator's step on the split state with the terms this stage hands it: explicit, the grid
    force f_σ,i = −Σ_r k_r dA_r (I − n_r n_rᵀ) ∇N_i(s_r) (:class:`solver.terms.SurfaceTension`);
@@ -261,8 +263,9 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     dipole on the grid nodes around each facet, pulls the wall nodes towards the liquid with nothing
     to balance it (the mirrored half would): measured +3–5° on the settled cap (2D, R = 10 cells),
     89.6° with it (``docs/validation/contact.md``). Its energy is a constant per contact point (its
-    length is set by the band), so it leaves the equilibrium angle alone. Other contact angles are
-    not built.
+    length is set by the band), so it leaves the equilibrium angle alone. Other contact angles add
+    the wetted interface's energy (:func:`wetting_facets`) and turn the band along the support's
+    normal (:func:`_band_along_support`).
     """
     if surf.n_surface == 0 or (model.walls is None and not model.colliders):
         return surf
