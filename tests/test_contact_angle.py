@@ -394,3 +394,35 @@ def test_bad_scene_contact_angles_name_the_file_key_and_fix(tmp_path, domain, co
     with pytest.raises(SceneError, match=match) as e:
         load_scene(path)
     assert str(e.value).startswith(path)
+
+
+def test_usd_contact_angle_is_checked_and_imported(tmp_path):
+    """marangoni:contactAngle on a collider prim: out of (0, 180) or on a non-slip collider, an error
+    naming the stage, the prim and the attribute; on a slip collider, imported."""
+    from pxr import Sdf, UsdGeom, UsdPhysics
+    from pipeline.assets import import_scene
+    from pipeline.errors import AssetError
+    from test_pipeline_import import _scene_with, cube, emitter, make_stage
+
+    path = tmp_path / "wet.usda"
+    stage = make_stage(path)
+    UsdGeom.Xform.Define(stage, "/World")
+    c = cube(stage, "/World/table")
+    UsdPhysics.CollisionAPI.Apply(c.GetPrim())
+    angle = c.GetPrim().CreateAttribute("marangoni:contactAngle", Sdf.ValueTypeNames.Float)
+    e = cube(stage, "/World/drop", size=0.2)
+    emitter(e.GetPrim())
+    for value, boundary, match in ((200.0, "slip", "marangoni:contactAngle must lie strictly between 0 and 180"),
+                                   (60.0, "separate", "marangoni:contactAngle = 60 on a separate collider"),
+                                   (60.0, "sticky", "sticky support holds the liquid")):
+        angle.Set(value)
+        c.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set(boundary)
+        stage.GetRootLayer().Save()
+        with pytest.raises(AssetError, match=match) as err:
+            import_scene(_scene_with(tmp_path, path))
+        assert "wet.usda: prim '/World/table'" in str(err.value)
+    angle.Set(60.0)
+    c.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set("slip")
+    stage.GetRootLayer().Save()
+    (col,) = import_scene(_scene_with(tmp_path, path)).colliders
+    assert col.attrs["contact_angle"] == 60.0 and col.attrs["boundary"] == "slip"
