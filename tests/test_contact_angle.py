@@ -226,13 +226,14 @@ def test_momentum_along_the_wall(theta):
     assert abs(float(q.mass @ q.v[:, 0]) - P0) <= 1e-5 * float(q.mass @ np.abs(q.v[:, 0]))
 
 
-@pytest.mark.parametrize("theta,lo,hi", [(60.0, 55.0, 70.0), (120.0, 100.0, 125.0)])
-def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi):
+@pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 55.0, 70.0, False), (120.0, 100.0, 125.0, False),
+                                                   (60.0, 55.0, 70.0, True)])
+def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
     spreads it, a non-wetting one beads it, to the stated band around θ (the discrete bias at this
     resolution: measured 66.1° / 64.2° (h/a, fit) for 60°, 120.6° / 111.0° for 120°); the area within 1 %; the lowest layer stays on
-    the floor."""
-    model, p, floor = cap_scene(theta, 90.0, R=6)
+    the floor. The same on a flat slip collider (walls off): measured 66.0° / 64.1° at 60°."""
+    model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
     th_ha, th_fit = cap_angle(model, p, floor)
