@@ -298,6 +298,12 @@ class Material:
         the surface stage when a material has one (:func:`solver.integrators.driver.scene_stages`)
     surface_tension_gradient : () or (d,) [N/m²], k's gradient over world position
     surface_tension_rate : [N/(m s)], k's rate over time (k = k₀ + g·x + β t, :mod:`solver.surface.surface_law`)
+    surface_tension_law : None or a :class:`solver.surface.surface_law.FieldDependence`: k over the
+        parent particle's temperature and concentration (linear in T, linear or Szyszkowski in c)
+    heat_capacity : c_p [J/(kg K)]; 0 (default): the material takes no part in heat diffusion (its
+        particles carry their temperature unchanged), :mod:`solver.heat`
+    conductivity : κ [W/(m K)] (needs a heat capacity)
+    diffusivity : D [m²/s] of the ``concentration`` field; 0 (default): no diffusion of c
     """
 
     name: str = "water"
@@ -309,6 +315,10 @@ class Material:
     surface_tension: float = 0.0
     surface_tension_gradient: tuple = ()
     surface_tension_rate: float = 0.0
+    surface_tension_law: object = None
+    heat_capacity: float = 0.0
+    conductivity: float = 0.0
+    diffusivity: float = 0.0
 
     def __post_init__(self):
         for k in ("density", "bulk"):
@@ -332,9 +342,22 @@ class Material:
                              f"[N/m²], got {self.surface_tension_gradient}")
         if not np.isfinite(self.surface_tension_rate):
             raise InputError(f"material '{self.name}': surface_tension_rate must be finite [N/(m s)]")
-        if self.kind == "solid" and (k > 0 or g.any() or self.surface_tension_rate):
+        if self.kind == "solid" and (k > 0 or g.any() or self.surface_tension_rate or self.surface_tension_law):
             raise InputError(f"material '{self.name}': a solid has no surface tension (it acts on liquid "
                              "surfaces); remove surface_tension from this material or make it kind = \"liquid\"")
+        for key, unit in (("heat_capacity", "J/(kg K)"), ("conductivity", "W/(m K)"), ("diffusivity", "m²/s")):
+            val = getattr(self, key)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not (np.isfinite(val) and val >= 0):
+                raise InputError(f"material '{self.name}': {key} must be a non-negative finite number [{unit}], "
+                                 f"got {val!r}")
+        if self.conductivity > 0 and self.heat_capacity <= 0:
+            raise InputError(f"material '{self.name}': conductivity = {self.conductivity} W/(m K) needs a positive "
+                             "heat_capacity [J/(kg K)] (a material without one takes no part in heat diffusion)")
+        if self.surface_tension_law is not None:
+            from solver.surface.surface_law import FieldDependence
+            if not isinstance(self.surface_tension_law, FieldDependence):
+                raise InputError(f"material '{self.name}': surface_tension_law must be a "
+                                 f"solver.surface.surface_law.FieldDependence, got {self.surface_tension_law!r}")
 
     @property
     def sound_speed(self) -> float:
@@ -429,6 +452,8 @@ class Model:
         first bound (round-off)
     newton_max_iter, cg_max_iter : iteration caps of the implicit solve (Newton; CG per Newton step)
     cg_forcing : largest inexact-Newton forcing term (CG relative tolerance), in (0, 1)
+    heat : None or a :class:`solver.heat.settings.HeatSettings`: the boundary conditions and sources
+        of the heat and concentration diffusion (None: insulated, no sources; :mod:`solver.heat`)
     warm_start : implicit only: start each Newton solve from v* plus the previous step's velocity
         correction carried by the particles (within one ``advance`` call, so runs stay reproducible
         from frame checkpoints)
@@ -453,9 +478,17 @@ class Model:
     cg_forcing: float = 0.5
     warm_start: bool = True
     max_retries: int = 8
+    heat: object = None
 
     def __post_init__(self):
         d = self.grid.dim
+        if self.heat is not None:
+            from solver.heat.settings import HeatSettings
+            if not isinstance(self.heat, HeatSettings):
+                raise InputError(f"model.heat must be a solver.heat.settings.HeatSettings or None, got {self.heat!r}")
+            if len(self.heat.collider_transfer) > len(self.colliders):
+                raise InputError(f"model.heat has {len(self.heat.collider_transfer)} collider temperature entries "
+                                 f"but the model has {len(self.colliders)} collider(s); give one per collider")
         if self.gravity is None:
             g = [0.0] * d
             g[1 if d == 2 else 2] = -9.81

@@ -32,6 +32,7 @@ from solver.state import Model, Particles, StepStats
 from solver.integrators.stepping import copy_into, substeps
 from solver.surface.surface_law import SurfaceTensionLaw, from_materials
 from solver.surface.surface_step import SurfaceStage
+from solver.heat.heat_stage import scene_heat_stage
 
 log = logging.getLogger(__name__)
 
@@ -41,12 +42,15 @@ INTEGRATORS = ("explicit", "implicit")
 def scene_stages(model: Model, p: Particles | None = None) -> list:
     """The step stages the scene needs: surface tension where a material has k > 0 (the law of
     :func:`solver.surface.surface_law.from_materials`) or the particles carry a ``surface_tension`` field with
-    a positive value (an emitter's override of its material's coefficient)."""
+    a positive value (an emitter's override of its material's coefficient); before it, heat and
+    concentration diffusion where the particles carry a ``temperature`` / ``concentration`` field that
+    a material diffuses or a k(T, c) law reads (:func:`solver.heat.heat_stage.scene_heat_stage`)."""
     law = from_materials(model.materials)
     own = None if p is None else p.fields.get("surface_tension")
     if law is None and own is not None and own.size and float(own.max()) > 0.0:
         law = SurfaceTensionLaw(k=(0.0,) * len(model.materials))   # every k from the field
-    return [] if law is None else [SurfaceStage(law)]
+    heat, law = scene_heat_stage(model, p, law, law is not None)
+    return ([] if heat is None else [heat]) + ([] if law is None else [SurfaceStage(law)])
 
 
 def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, stages=(),
@@ -62,6 +66,10 @@ def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, s
             q, extra, ctx = st.before(model, q, dt, t, ws, integrator)
             terms += extra
             ctxs.append(ctx)
+        surf = next((ctx[1] for st, ctx in zip(stages, ctxs) if st.name == "surface"), None)
+        for ctx in ctxs:   # a stage context with surface = None gets the step's surface particles (heat)
+            if getattr(ctx, "surface", False) is None:
+                ctx.surface = surf
         if integrator == "implicit":
             implicit.core(model, q, implicit._check_dt(dt), t, ws, terms, report)
         else:
@@ -73,7 +81,6 @@ def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, s
             ws.warm_dv = warm0          # a failed step leaves the warm start as it was
         raise
     vmax = explicit.finish(model, q, dt, t, ws, speed_from_grid=not stages)
-    surf = next((ctx[1] for st, ctx in zip(stages, ctxs) if st.name == "surface"), None)
     return q, {"max_speed": vmax, "surface": surf}
 
 
@@ -112,7 +119,8 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     def bound(vmax):
         return min(base(model, vmax), cap)
 
-    name = integrator + (" surface-tension" if stages else "")
+    surface = any(st.name == "surface" for st in stages)
+    name = integrator + (" surface-tension" if surface else "")
 
     def one(q, dt, t):
         rep: dict = {}
@@ -120,9 +128,14 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
         if r is not q:
             copy_into(q, r)
         ev = None
-        if stages:
+        if surface:
             surf = info["surface"]
             ev = {"event": "surface_step", "t": t, "dt": dt, "surface_particles": 0 if surf is None else surf.n_surface}
+        for st in stages:
+            extra = st.report() if hasattr(st, "report") else {}
+            if extra:
+                ev = ev or {"event": integrator + "_step", "t": t, "dt": dt}
+                ev.update(extra)
         if integrator == "implicit":
             log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
                       rep["newton"], rep["cg"], rep["residual"], rep["tol"])
@@ -131,7 +144,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
         return info["max_speed"], ev
 
     def too_small(dt, t, vmax):
-        if stages and integrator == "explicit" and cap <= base(model, vmax):
+        if surface and integrator == "explicit" and cap <= base(model, vmax):
             return (f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = "
                     f"{t:.6g} s (dx = {model.grid.dx:.4g} m, capillary bound {cap:.3g} s); use the implicit "
                     "integrator or lower dt_min")

@@ -1,0 +1,80 @@
+"""What a scene sets for heat and concentration beyond the materials (no numerics here).
+
+The materials carry the bulk properties (:class:`solver.state.Material`: ``heat_capacity`` c_p
+[J/(kg K)], ``conductivity`` κ [W/(m K)], ``diffusivity`` D [m²/s] of the solute); this record holds
+the boundary conditions and sources of :mod:`solver.heat.heat_stage`, as ``Model.heat``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from solver.errors import InputError
+
+
+def _finite(name, v, lo=None, strict=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise InputError(f"heat settings: {name} must be a finite number, got {v!r}")
+    if lo is not None and (float(v) < lo or (strict and float(v) <= lo)):
+        raise InputError(f"heat settings: {name} must be {'>' if strict else '>='} {lo}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class HeatSettings:
+    """Boundary conditions and sources of the heat and concentration diffusion (SI units).
+
+    Free surface (the liquid–air interface, by surface-particle quadrature):
+    ambient_temperature T∞ [K]; surface_transfer h [W/(m² K)] (Robin, q = h (T∞ − T) into the liquid;
+    0: insulated); surface_flux q [W/m²] a prescribed flux into the liquid (Neumann, added to the
+    Robin flux).
+
+    Box walls and colliders (by the particles within dx/2 of the wall, see
+    :func:`solver.heat.heat_stage.contact_points`): wall_temperature [K] and wall_transfer [W/(m² K)]
+    of the box walls (0: insulated); collider_temperature, collider_transfer: one entry per
+    ``Model.colliders`` (empty: all insulated). A fixed wall temperature is a large coefficient
+    (h ≫ κ / dx).
+
+    source : volumetric heat source [W/m³] per material index (empty: none).
+
+    Concentration: ambient_concentration c∞ [1], concentration_transfer k_m [kg/(m² s)] (flux
+    k_m (c∞ − c) into the liquid per area; 0: closed surface), concentration_flux j [kg/(m² s)].
+
+    Numerics: subgrid_relaxation c (the particles' sub-grid part relaxes at the rate c α / dx²,
+    equation (3) of :mod:`solver.heat.diffusion`; π²: that of the finest grid mode); rtol, max_iter
+    of the CG solve (rtol relative to the residual of the start value).
+    """
+
+    ambient_temperature: float = 293.15
+    surface_transfer: float = 0.0
+    surface_flux: float = 0.0
+    wall_temperature: float = 293.15
+    wall_transfer: float = 0.0
+    collider_temperature: tuple = ()
+    collider_transfer: tuple = ()
+    source: tuple = ()
+    ambient_concentration: float = 0.0
+    concentration_transfer: float = 0.0
+    concentration_flux: float = 0.0
+    subgrid_relaxation: float = math.pi ** 2
+    rtol: float = 1.0e-8
+    max_iter: int = 2000
+
+    def __post_init__(self):
+        for k in ("ambient_temperature", "wall_temperature"):
+            _finite(k, getattr(self, k), 0.0, strict=True)
+        for k in ("surface_transfer", "wall_transfer", "concentration_transfer", "subgrid_relaxation"):
+            _finite(k, getattr(self, k), 0.0)
+        for k in ("surface_flux", "concentration_flux"):
+            _finite(k, getattr(self, k))
+        _finite("ambient_concentration", self.ambient_concentration, 0.0)
+        if len(self.collider_temperature) != len(self.collider_transfer):
+            raise InputError("heat settings: collider_temperature and collider_transfer need one entry per "
+                             f"collider each, got {len(self.collider_temperature)} and {len(self.collider_transfer)}")
+        for i, (tc, hc) in enumerate(zip(self.collider_temperature, self.collider_transfer)):
+            _finite(f"collider_temperature[{i}]", tc, 0.0, strict=True)
+            _finite(f"collider_transfer[{i}]", hc, 0.0)
+        for i, s in enumerate(self.source):
+            _finite(f"source[{i}]", s)
+        _finite("rtol", self.rtol, 0.0, strict=True)
+        if int(self.max_iter) < 1:
+            raise InputError(f"heat settings: max_iter must be at least 1, got {self.max_iter}")
