@@ -85,6 +85,28 @@ def test_lumped_robin_cooling_of_a_still_disc():
     assert abs(err) < 0.01
 
 
+def test_heat_uses_the_surface_stage_s_surface_particles():
+    """With surface tension the heat stage takes the surface stage's surface particles of the step
+    (the driver hands them over): a still, round drop cools as it does without surface tension
+    (the heat stage's own surface particles), to 1e-3 of the drop."""
+    out = []
+    for k in (0.0, 0.05):
+        grid, p, c, R = _disc()
+        p.set_field("temperature", 350.0)
+        model = Model(grid, materials=(Material(bulk=1e3, viscosity=1.0, surface_tension=k, heat_capacity=4000.0,
+                                                conductivity=2000.0),),
+                      gravity=(0.0, 0.0), walls=None, heat=HeatSettings(ambient_temperature=300.0,
+                                                                         surface_transfer=1e5))
+        stages = driver.scene_stages(model, p)
+        assert [s.name for s in stages] == (["heat", "surface"] if k else ["heat"])
+        assert stages[0].own_surface == (k == 0.0)
+        driver.advance(model, p, 0.0, 0.2, integrator="implicit")
+        out.append(float((p.mass * p.field("temperature")).sum() / p.mass.sum()))
+    print(f"mean T after 0.2 s: {out[0]:.5f} K (own surface), {out[1]:.5f} K (the surface stage's)")
+    assert 350.0 - out[0] > 2.0
+    assert abs(out[1] - out[0]) < 1e-3 * (350.0 - out[0])
+
+
 def _slab_theta(Fo, Bi, xi=0.0, terms=30):
     """Analytic slab |x| ≤ L with Robin faces: θ/θ₀ = Σ C_n exp(−λ_n² Fo) cos(λ_n x/L), λ tan λ = Bi."""
     out = 0.0
