@@ -325,3 +325,46 @@ def test_surface_tension_laws_over_temperature_and_concentration():
         FieldDependence(szyszkowski_a=0.0)
     with pytest.raises(InputError, match="surface_tension_law"):
         Material(surface_tension_law={"beta": 1e-4})
+
+
+def test_evaporation_sink_and_its_latent_heat():
+    """A still disc, c₀ = 0.2 well mixed (D high), evaporating into c∞ = 0 with k_m [kg/(m² s)]:
+    the mean c follows c₀ exp(−k_m A t/(ρ V)) within 1 % of the drop, and with a latent heat L the
+    liquid loses exactly L Σ m Δc of heat (round-off)."""
+    grid, p, c, R = _disc()
+    km, L, cp = 0.02, 2.0e5, 4000.0
+    V = float(p.vol0.sum())
+    tau = 1000.0 * V / (km * 2.0 * math.pi * math.sqrt(V / math.pi))
+    st = HeatSettings(concentration_transfer=km, ambient_concentration=0.0, latent_heat=L)
+    model = Model(grid, materials=(Material(bulk=1e3, diffusivity=1e-3, heat_capacity=cp, conductivity=1e3),),
+                  gravity=(0.0, 0.0), walls=None, heat=st, dt_max=tau / 100, dt_min=1e-6)
+    p.set_field("concentration", 0.2)
+    p.set_field("temperature", 300.0)
+    E0, S0 = _energy(model, p), float((p.mass * p.field("concentration")).sum())
+    driver.advance(model, p, 0.0, tau, integrator="implicit")
+    cm = float((p.mass * p.field("concentration")).sum() / p.mass.sum())
+    exact = 0.2 * math.exp(-1.0)
+    dE, dS = _energy(model, p) - E0, float((p.mass * p.field("concentration")).sum()) - S0
+    print(f"c(τ) = {cm:.5f}, lumped {exact:.5f} ({100 * (cm - exact) / (0.2 - exact):.2f} % of the drop); "
+          f"heat {dE:.6e} J, L Σ m Δc = {L * dS:.6e} J")
+    assert abs(cm - exact) < 0.01 * (0.2 - exact)
+    assert abs(dE - L * dS) < 1e-10 * abs(E0)
+
+
+def test_evaporation_only_near_the_contact_line():
+    """evaporation_band: a layer between slip side walls loses c only within the band of the walls."""
+    dx = 1.0 / 64
+    grid = GridSpec((0.0, 0.0), dx, (40, 20))
+    lo, hi = grid.walls_bounds()
+    p = Particles.create(lattice((lo[0], lo[1]), (hi[0], lo[1] + 6 * dx), dx / 2), 1000.0, vol0=(dx / 2) ** 2)
+    p.set_field("concentration", 0.2)
+    st = HeatSettings(concentration_transfer=0.5, evaporation_band=3 * dx)
+    model = Model(grid, materials=(Material(bulk=1e3, diffusivity=1e-7),), gravity=(0.0, 0.0), walls="slip",
+                  heat=st, dt_max=0.5, dt_min=1e-6)
+    driver.advance(model, p, 0.0, 5.0, integrator="implicit")
+    cc = p.field("concentration")
+    top = p.x[:, 1] > lo[1] + 5.5 * dx
+    edge = top & (np.minimum(p.x[:, 0] - lo[0], hi[0] - p.x[:, 0]) < 2 * dx)
+    mid = top & (np.abs(p.x[:, 0] - 0.5 * (lo[0] + hi[0])) < 4 * dx)
+    print(f"top layer c: near the walls {cc[edge].mean():.5f}, middle {cc[mid].mean():.5f}")
+    assert cc[edge].mean() < 0.19 and abs(cc[mid].mean() - 0.2) < 1e-4

@@ -279,7 +279,9 @@ def diffuse(grid, x, weight, cond, u, dt, points=None, beta=None, load=None, sou
     phi : the sub-grid relaxation φ_p of equation (3), a number or (N,); rtol, maxit : the CG stopping
     rule (relative to the residual of the initial guess ũ).
 
-    Returns {"cg": iterations, "residual": relative CG residual, "nodes": active nodes}.
+    Returns {"cg": iterations, "residual": relative CG residual, "nodes": active nodes, "point_flux":
+    (B,) each boundary point's exchange β_r (u∞_r − u(y_r)) + q_r dA_r with the solved u (into the
+    liquid; W for heat, kg/s for c: the terms of equation (2))}.
     """
     x = np.ascontiguousarray(x, np.float64)
     n, d = x.shape
@@ -358,4 +360,5 @@ def diffuse(grid, x, weight, cond, u, dt, points=None, beta=None, load=None, sou
             # capacity-weighted mean is taken out, so Σ_p w_p u_p stays exact
             relax = np.where(active, relax - float((w_eff * relax).sum()) / float(w_eff.sum()), 0.0)
     g2p(unew, u0, idx, w, relax, active, u)
-    return {"cg": int(it), "residual": float(rel), "nodes": nn}
+    at_points = (rw * np.where(ridx >= 0, unew[np.maximum(ridx, 0)], 0.0)).sum(axis=1)
+    return {"cg": int(it), "residual": float(rel), "nodes": nn, "point_flux": load - beta * at_points}

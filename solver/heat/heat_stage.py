@@ -22,7 +22,10 @@ Boundary points (:class:`solver.heat.settings.HeatSettings`, ``Model.heat``):
   wall plane (of a collider's surface, φ ∈ [0, δ)) gives one point on the wall, its projection, with
   area V_p / δ (exact for the emitters' lattice of 2 particles per cell per axis: the first layer's
   V_p / (dx/2) is its share of the wall), β = h_w area with the wall's temperature;
-* volumetric sources V_p s_p [W] per material.
+* volumetric sources V_p s_p [W] per material;
+* evaporation: the concentration's exchange (c∞, k_m, a flux) optionally only near the contact line
+  (:func:`near_support`, ``evaporation_band``), and its latent heat L j dA as a heat load at the same
+  points (c is diffused first; ``latent_heat``).
 
 The diffusion uses the start-of-step configuration but runs in :meth:`HeatStage.after` (on the
 step's result, whose rows are those of the start state): T and c do not enter the momentum solve of
@@ -93,6 +96,21 @@ def surface_points(model: Model, surf, t: float) -> tuple:
             phi, _ = _sdf_sample(c, s, t)
             keep &= phi >= 0.0
     return np.flatnonzero(keep)
+
+
+def near_support(model: Model, s: np.ndarray, band: float, t: float) -> np.ndarray:
+    """(B,) bool: the points s (B, d) [m] within ``band`` [m] of a box wall plane or a collider's
+    surface (the contact-line region of :attr:`HeatSettings.evaporation_band`)."""
+    near = np.zeros(s.shape[0], bool)
+    if model.walls is not None:
+        lo, hi = model.grid.walls_bounds()
+        near |= (np.minimum(s - lo, hi - s) < band).any(axis=1)
+    if model.colliders and s.shape[0]:
+        from solver.surface.surface_step import _sdf_sample
+        for c in model.colliders:
+            phi, _ = _sdf_sample(c, s, t)
+            near |= np.abs(phi) < band
+    return near
 
 
 def contact_points(model: Model, x: np.ndarray, vol: np.ndarray, part: np.ndarray, t: float) -> list:
@@ -194,12 +212,19 @@ class HeatStage:
                     fields[k] = a
             r = Particles(**{a: getattr(q, a) for a in Particles.ARRAYS}, fields=fields)
         self.last = {}
-        for name in self.fields:
-            self.last[name] = self.diffuse_field(model, r, ctx, name)
+        latent = None
+        for name in sorted(self.fields):        # concentration first: its surface flux carries latent heat
+            info = self.diffuse_field(model, r, ctx, name, latent)
+            if name == "concentration":
+                latent = info.pop("latent", None)
+            info.pop("point_flux", None)
+            self.last[name] = info
         return r
 
-    def diffuse_field(self, model: Model, r: Particles, ctx: HeatContext, name: str) -> dict:
-        """One backward-Euler step of field ``name`` of ``r`` in place (module docstring)."""
+    def diffuse_field(self, model: Model, r: Particles, ctx: HeatContext, name: str, latent=None) -> dict:
+        """One backward-Euler step of field ``name`` of ``r`` in place (module docstring). ``latent``:
+        (points (B, d), heat loads (B,) [W]) the concentration step's latent heat, added to the
+        temperature's right side; the concentration step returns its own under "latent"."""
         st = self._settings(model)
         mat = r.material
         dx = model.grid.dx
@@ -223,6 +248,8 @@ class HeatStage:
         if surf is not None and surf.n_surface and (h_s or q_s):
             keep = surface_points(model, surf, ctx.t)
             keep = keep[part[surf.parent[keep]]]
+            if name == "concentration" and st.evaporation_band > 0.0:
+                keep = keep[near_support(model, surf.s[keep], st.evaporation_band, ctx.t)]
             dA = surf.dA[keep]
             pts.append(surf.s[keep])
             beta.append(h_s * dA)
@@ -239,6 +266,10 @@ class HeatStage:
                     pts.append(y)
                     beta.append(h * area)
                     load.append(h * area * tw)
+        if name == "temperature" and latent is not None and latent[0].shape[0]:
+            pts.append(latent[0])
+            beta.append(np.zeros(latent[0].shape[0]))
+            load.append(latent[1])
         source = None
         if name == "temperature" and st.source and any(st.source):
             s = np.zeros(len(model.materials))
@@ -253,6 +284,8 @@ class HeatStage:
         info = diffusion.diffuse(model.grid, ctx.x, weight, cond, u, ctx.dt, P, B, L, source, phi, st.rtol,
                                  st.max_iter)
         info["points"] = int(P.shape[0])
+        if name == "concentration" and st.latent_heat > 0.0 and P.shape[0]:
+            info["latent"] = (P, st.latent_heat * info["point_flux"])   # kg/s in -> L kg/s W in
         return info
 
     def report(self) -> dict:

@@ -38,6 +38,11 @@ class HeatSettings:
 
     Concentration: ambient_concentration c∞ [1], concentration_transfer k_m [kg/(m² s)] (flux
     k_m (c∞ − c) into the liquid per area; 0: closed surface), concentration_flux j [kg/(m² s)].
+    Evaporation is c∞ = 0 with k_m > 0 (a sink ∝ c) or a negative flux; evaporation_band [m] > 0
+    limits the concentration exchange to the free surface within that distance of a box wall or a
+    collider (near the contact line; 0: the whole free surface); latent_heat L [J/kg]: every kg of
+    solute through the surface takes L J with it (a heat load L j dA at the same points, j the
+    step's solved flux, so Σ c_p m ΔT = L Σ m Δc exactly when nothing else exchanges).
 
     Numerics: subgrid_relaxation c (the particles' sub-grid part relaxes at the rate c α / dx²,
     equation (3) of :mod:`solver.heat.diffusion`; π²: that of the finest grid mode); rtol, max_iter
@@ -55,6 +60,8 @@ class HeatSettings:
     ambient_concentration: float = 0.0
     concentration_transfer: float = 0.0
     concentration_flux: float = 0.0
+    evaporation_band: float = 0.0
+    latent_heat: float = 0.0
     subgrid_relaxation: float = math.pi ** 2
     rtol: float = 1.0e-8
     max_iter: int = 2000
@@ -62,7 +69,8 @@ class HeatSettings:
     def __post_init__(self):
         for k in ("ambient_temperature", "wall_temperature"):
             _finite(k, getattr(self, k), 0.0, strict=True)
-        for k in ("surface_transfer", "wall_transfer", "concentration_transfer", "subgrid_relaxation"):
+        for k in ("surface_transfer", "wall_transfer", "concentration_transfer", "subgrid_relaxation",
+                  "evaporation_band", "latent_heat"):
             _finite(k, getattr(self, k), 0.0)
         for k in ("surface_flux", "concentration_flux"):
             _finite(k, getattr(self, k))
