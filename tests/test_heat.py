@@ -368,3 +368,17 @@ def test_evaporation_only_near_the_contact_line():
     mid = top & (np.abs(p.x[:, 0] - 0.5 * (lo[0] + hi[0])) < 4 * dx)
     print(f"top layer c: near the walls {cc[edge].mean():.5f}, middle {cc[mid].mean():.5f}")
     assert cc[edge].mean() < 0.19 and abs(cc[mid].mean() - 0.2) < 1e-4
+
+
+def test_thermocapillary_flow_in_a_shallow_closed_layer():
+    """k = k₀ − β (T − T₀), T linear along a 2D layer h = 8 dx (L/h = 6.4) on a sticky floor between
+    sticky end walls, free flat top (k₀ = 50 N/m holds it flat), gravity off: after 4 viscous times
+    the top particle layer at mid-length moves from hot to cold at the lubrication value
+    u(ζ) = τh/(4μ) (3ζ² − 2ζ) within 5 %, over a return flow below (validation/thermocapillary_layer.py)."""
+    from validation.thermocapillary_layer import run
+
+    u, u_th, u_low, U = run(cells=8, mu=10.0, k0=50.0, periods=8, verbose=False)
+    print(f"top layer {u:.4e} m/s, lubrication {u_th:.4e} m/s ({100 * (u - u_th) / u_th:+.1f} %); bottom half "
+          f"{u_low:.3e} m/s; U = {U:.4e} m/s")
+    assert abs(u - u_th) < 0.05 * u_th and u > 0.0      # toward +x: T falls, k rises
+    assert u_low < -0.1 * U
