@@ -13,7 +13,10 @@ through :func:`pipeline.scene.parse_scene` unchanged, and returns them as a :cla
   ``ambient_concentration``, ``concentration_transfer`` [kg/(m² s)], ``concentration_flux``
   [kg/(m² s)], ``subgrid_relaxation``, ``rtol``, ``max_iter`` (:class:`solver.heat.settings.
   HeatSettings`), ``source = { <material> = W/m³ }`` and ``collider = { <collider name> =
-  { temperature = K, transfer = W/(m² K) } }``.
+  { temperature = K, transfer = W/(m² K) } }``;
+* ``[[heat_source]]`` entries: ``name``, ``box = [x0, y0, z0, x1, y1, z1]`` [m] and exactly one of
+  ``power`` [W] and ``temperature`` [K] (with ``transfer`` H [W/(m³ K)], default 1e7)
+  (:class:`solver.heat.settings.HeatSource`; OBJ and USD-prim sources are not built).
 
 Emitter ``temperature`` / ``concentration`` are parsed by :mod:`pipeline.scene` already. Every error
 is a :class:`pipeline.errors.SceneError` naming the file, the dotted key and the fix. The solver side:
@@ -65,16 +68,17 @@ class HeatScene:
     materials : ((name, {key: value}, law or None), ...) per [[material]] with heat keys (law: a
     :class:`solver.surface.surface_law.FieldDependence`); settings : sorted ((key, value), ...) of
     [heat]; sources : ((material name, W/m³), ...); colliders : ((name, temperature [K], transfer
-    [W/(m² K)]), ...)."""
+    [W/(m² K)]), ...); regions : the [[heat_source]] entries (:class:`solver.heat.settings.HeatSource`)."""
 
     materials: tuple = ()
     settings: tuple = ()
     sources: tuple = ()
     colliders: tuple = ()
+    regions: tuple = ()
 
     @property
     def empty(self) -> bool:
-        return not (self.materials or self.settings or self.sources or self.colliders)
+        return not (self.materials or self.settings or self.sources or self.colliders or self.regions)
 
 
 def _number(v, key: str, file: str, unit: str) -> float:
@@ -183,12 +187,48 @@ def take_heat_keys(data: dict, file: str) -> tuple:
             T = _checked(t["temperature"], f"{where}.temperature", "wall_temperature", file, "K")
             h = _checked(t["transfer"], f"{where}.transfer", "wall_transfer", file, "W/(m² K)")
             colliders.append((name, T, h))
+    regions = _heat_sources(data.pop("heat_source", []), file)
     names = [t.get("name", "water") for t in data.get("material", []) if isinstance(t, dict)]
     for m, _ in sources:
         if m not in names:
             raise SceneError(f"{file}: heat.source.{m}: no [[material]] named {m!r} (have {names})")
     return data, HeatScene(materials=tuple(mats), settings=tuple(settings), sources=tuple(sources),
-                           colliders=tuple(colliders))
+                           colliders=tuple(colliders), regions=regions)
+
+
+def _heat_sources(entries, file: str) -> tuple:
+    """The [[heat_source]] tables as :class:`solver.heat.settings.HeatSource` boxes."""
+    from solver.errors import InputError
+    from solver.heat.settings import HeatSource
+
+    if isinstance(entries, dict):
+        entries = [entries]
+    if not isinstance(entries, list):
+        raise SceneError(f"{file}: 'heat_source' must be an array of tables ([[heat_source]])")
+    out = []
+    for i, t in enumerate(entries):
+        where = f"heat_source[{i}]"
+        if not isinstance(t, dict):
+            raise SceneError(f"{file}: {where} must be a table")
+        _unknown(t, ("name", "box", "power", "temperature", "transfer"), where, file)
+        box = t.get("box")
+        if not (isinstance(box, list) and len(box) == 6):
+            raise SceneError(f"{file}: {where}.box must be 6 numbers [x0, y0, z0, x1, y1, z1] [m], got {box!r}")
+        box = [_number(v, f"{where}.box", file, "m") for v in box]
+        if ("power" in t) == ("temperature" in t):
+            raise SceneError(f"{file}: {where} needs exactly one of power [W] and temperature [K] (e.g. power = 50.0)")
+        kw = {"name": str(t.get("name", where))}
+        if "power" in t:
+            kw["power"] = _number(t["power"], f"{where}.power", file, "W")
+        else:
+            kw["temperature"] = _checked(t["temperature"], f"{where}.temperature", "wall_temperature", file, "K")
+        if "transfer" in t:
+            kw["transfer"] = _number(t["transfer"], f"{where}.transfer", file, "W/(m³ K)")
+        try:
+            out.append(HeatSource(lo=tuple(box[:3]), hi=tuple(box[3:]), **kw))
+        except InputError as exc:
+            raise SceneError(f"{file}: {where}: {exc}") from None
+    return tuple(out)
 
 
 def solver_materials(heat: HeatScene, materials: tuple) -> tuple:
@@ -208,13 +248,15 @@ def solver_materials(heat: HeatScene, materials: tuple) -> tuple:
 def heat_settings(heat: HeatScene, materials: tuple, colliders: tuple, file: str = "scene"):
     """``Model.heat`` (:class:`solver.heat.settings.HeatSettings`) for the solver's ``materials`` and
     ``colliders`` (their ``name`` matches ``heat.collider`` entries), or None when the scene sets no
-    [heat] table."""
+    [heat] table and no [[heat_source]]."""
     from solver.errors import InputError
     from solver.heat.settings import HeatSettings
 
-    if not (heat.settings or heat.sources or heat.colliders):
+    if not (heat.settings or heat.sources or heat.colliders or heat.regions):
         return None
     kw = dict(heat.settings)
+    if heat.regions:
+        kw["regions"] = heat.regions
     if "max_iter" in kw:
         kw["max_iter"] = int(kw["max_iter"])
     names = [m.name for m in materials]

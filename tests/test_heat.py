@@ -192,16 +192,22 @@ def test_walls_at_a_temperature_heat_a_liquid_that_fills_the_box():
     assert abs(Tm - exact) < 0.02 * (exact - 300.0)
 
 
+def _heated_water(grid, p, heat, T0=300.0, t1=5.0):
+    """Water-like liquid (c_p 4000, κ 0.6) at rest at T0 in zero gravity with ``heat`` settings, advanced
+    to t1 [s] implicitly with dt ≤ 0.5 s; returns (model, energy gain Σ c_p m ΔT [J], E0 [J])."""
+    model = Model(grid, materials=(Material(bulk=1e3, heat_capacity=4000.0, conductivity=0.6),),
+                  gravity=(0.0, 0.0), walls=None, heat=heat, dt_max=0.5, dt_min=1e-6)
+    p.set_field("temperature", T0)
+    E0 = _energy(model, p)
+    driver.advance(model, p, 0.0, t1, integrator="implicit")
+    return model, _energy(model, p) - E0, E0
+
+
 def test_volumetric_source_adds_exactly_its_power():
     """Insulated disc with a source s [W/m³]: Σ c_p m T grows by s V t to round-off."""
     grid, p, c, R = _disc(n=32, R_cells=6)
     s = 2.0e5
-    model = Model(grid, materials=(Material(bulk=1e3, heat_capacity=4000.0, conductivity=0.6),),
-                  gravity=(0.0, 0.0), walls=None, heat=HeatSettings(source=(s,)), dt_max=0.5, dt_min=1e-6)
-    p.set_field("temperature", 300.0)
-    E0 = _energy(model, p)
-    driver.advance(model, p, 0.0, 5.0, integrator="implicit")
-    gain = _energy(model, p) - E0
+    model, gain, E0 = _heated_water(grid, p, HeatSettings(source=(s,)))
     expect = s * float((p.J * p.vol0).sum()) * 5.0
     print(f"energy gain {gain:.6e} J, s V t = {expect:.6e} J")
     assert abs(gain - expect) < 1e-10 * E0
@@ -382,3 +388,27 @@ def test_thermocapillary_flow_in_a_shallow_closed_layer():
           f"{u_low:.3e} m/s; U = {U:.4e} m/s")
     assert abs(u - u_th) < 0.05 * u_th and u > 0.0      # toward +x: T falls, k rises
     assert u_low < -0.1 * U
+
+
+def test_placed_heat_sources_by_power_and_by_temperature():
+    """A box source of power P inside an insulated still disc adds exactly P t; a box held at T_s
+    heats the disc towards T_s (bounded by it) and the disc's mean rises."""
+    from solver.heat.settings import HeatSource
+
+    grid, p, c, R = _disc(n=32, R_cells=6)
+    P = 50.0
+    box = HeatSource(lo=tuple(c - 2 * grid.dx), hi=tuple(c + 2 * grid.dx), power=P, name="heater")
+    model, gain, E0 = _heated_water(grid, p, HeatSettings(regions=(box,)))
+    T = p.field("temperature")
+    inside = box.inside(p.x)
+    print(f"power source: gain {gain:.6e} J, P t = {P * 5.0:.6e} J; inside {T[inside].mean():.3f} K, outside "
+          f"{T[~inside].mean():.3f} K")
+    assert abs(gain - P * 5.0) < 1e-10 * E0
+    assert T[inside].mean() > T[~inside].mean()
+    hot = HeatSource(lo=tuple(c - 2 * grid.dx), hi=tuple(c + 2 * grid.dx), temperature=400.0, name="plate")
+    _heated_water(grid, p, HeatSettings(regions=(hot,)))
+    T = p.field("temperature")
+    print(f"temperature source: inside {T[inside].mean():.3f} K, max {T.max():.3f} K, mean {T.mean():.3f} K")
+    assert T[inside].mean() > 390.0 and T.max() < 400.1 and T.mean() > 300.5   # measured max 400.02 K
+    with pytest.raises(InputError, match="exactly one of power"):
+        HeatSource(lo=(0.0, 0.0), hi=(1.0, 1.0))

@@ -36,6 +36,15 @@ wall_transfer = 50.0
 wall_temperature = 280.0
 source = { water = 1000.0 }
 collider = { glass = { temperature = 330.0, transfer = 500.0 } }
+
+[[heat_source]]
+name = "hotplate"
+box = [0.0, 0.0, 0.0, 0.1, 0.1, 0.01]
+temperature = 360.0
+
+[[heat_source]]
+box = [0.2, 0.2, 0.2, 0.3, 0.3, 0.3]
+power = 25.0
 """
 
 
@@ -62,6 +71,9 @@ def test_heat_keys_become_solver_materials_and_settings():
                                                                                                   280.0, 50.0)
     assert st.source == (1000.0, 0.0)
     assert st.collider_temperature == (293.15, 330.0) and st.collider_transfer == (0.0, 500.0)
+    a, b = st.regions
+    assert (a.name, a.lo, a.hi, a.temperature, a.power) == ("hotplate", (0.0, 0.0, 0.0), (0.1, 0.1, 0.01), 360.0, None)
+    assert (b.name, b.power, b.temperature) == ("heat_source[1]", 25.0, None)
 
 
 def test_a_scene_without_heat_keys_is_unchanged():
@@ -85,6 +97,9 @@ def test_a_scene_without_heat_keys_is_unchanged():
     ('[heat]\nsource = { oil = 5.0 }\n', r"heat.source.oil: no \[\[material\]\] named 'oil'"),
     ('[[material]]\nsurface_tension = { value = 0.07, reference_temperature = -3 }\n',
      r"reference_temperature = -3.0 K is below absolute zero"),
+    ('[[heat_source]]\nbox = [0, 0, 0, 1, 1, 1]\n', r"heat_source\[0\] needs exactly one of power \[W\] and temperature"),
+    ('[[heat_source]]\nbox = [0, 0, 0, 1, 1, 1]\ntemperature = -4.0\n', r"heat_source\[0\].temperature = -4.0 K"),
+    ('[[heat_source]]\nbox = [0, 0, 0, 1, 1]\npower = 1.0\n', r"heat_source\[0\].box must be 6 numbers"),
 ])
 def test_bad_heat_keys_name_file_key_and_fix(text, match):
     with pytest.raises(SceneError, match=match):

@@ -22,7 +22,10 @@ Boundary points (:class:`solver.heat.settings.HeatSettings`, ``Model.heat``):
   wall plane (of a collider's surface, φ ∈ [0, δ)) gives one point on the wall, its projection, with
   area V_p / δ (exact for the emitters' lattice of 2 particles per cell per axis: the first layer's
   V_p / (dx/2) is its share of the wall), β = h_w area with the wall's temperature;
-* volumetric sources V_p s_p [W] per material;
+* volumetric sources V_p s_p [W] per material, and placed sources (:class:`solver.heat.settings.
+  HeatSource`: a box with a power shared by the particles inside, or a temperature they are held
+  towards by a volumetric exchange H V_p (T_s − T), backward Euler per particle before the
+  diffusion: bounded by T_s);
 * evaporation: the concentration's exchange (c∞, k_m, a flux) optionally only near the contact line
   (:func:`near_support`, ``evaporation_band``), and its latent heat L j dA as a heat load at the same
   points (c is diffused first; ``latent_heat``).
@@ -171,8 +174,14 @@ class HeatStage:
         return s if s is not None else HeatSettings()
 
     def begin(self, model: Model, p: Particles, t0: float, t1: float) -> None:
-        """Once per advance: which fields are diffused (:func:`heat_fields`)."""
+        """Once per advance: which fields are diffused (:func:`heat_fields`); placed sources must have
+        the model's dimension."""
         self.fields = heat_fields(model, p)
+        for reg in self._settings(model).regions:
+            if len(reg.lo) != model.dim:
+                from solver.errors import InputError
+                raise InputError(f"heat source '{reg.name}' has {len(reg.lo)} coordinates per corner but the "
+                                 f"grid is {model.dim}D")
 
     def bound(self, model: Model, integrator: str) -> float:
         """No step limit: backward Euler is unconditionally stable."""
@@ -275,6 +284,18 @@ class HeatStage:
             s = np.zeros(len(model.materials))
             s[:len(st.source)] = st.source[:len(model.materials)]
             source = vol * s[mat]
+        if name == "temperature":
+            for reg in st.regions:
+                inside = np.flatnonzero(part & reg.inside(ctx.x))
+                if not inside.size:
+                    continue
+                if reg.power is not None:      # P shared by volume: V_p P / Σ V
+                    source = np.zeros(r.n) if source is None else source
+                    source[inside] += vol[inside] * (reg.power / float(vol[inside].sum()))
+                else:   # held towards T_s: H V_p (T_s − T) per particle, backward Euler (bounded by T_s)
+                    a = ctx.dt * reg.transfer * vol[inside] / weight[inside]
+                    u = r.fields[name]
+                    u[inside] = (u[inside] + a * reg.temperature) / (1.0 + a)
         d = model.dim
         P = np.concatenate(pts) if pts else np.zeros((0, d))
         B = np.concatenate(beta) if beta else np.zeros(0)
@@ -325,8 +346,10 @@ def scene_heat_stage(model: Model, p: Particles | None, law, surface: bool):
         st = model.heat if model.heat is not None else HeatSettings()
         kw = {}
         T = p.fields.get("temperature")
-        if T is not None and not (st.source and any(st.source)) and not st.surface_flux:
+        powered = any(r.power for r in st.regions)
+        if T is not None and not (st.source and any(st.source)) and not st.surface_flux and not powered:
             ext = [st.ambient_temperature] if st.surface_transfer else []
+            ext += [r.temperature for r in st.regions if r.temperature is not None]
             ext += [st.wall_temperature] if st.wall_transfer else []
             ext += [tc for tc, hc in zip(st.collider_temperature, st.collider_transfer) if hc]
             lo, hi = _field_range(T, ext)

@@ -20,6 +20,44 @@ def _finite(name, v, lo=None, strict=False):
 
 
 @dataclass(frozen=True)
+class HeatSource:
+    """A heat source placed in the scene: the liquid inside the box lo..hi [m] ((d,) each) receives
+    ``power`` P [W] (shared by volume among the particles inside, each step), or is held towards
+    ``temperature`` T_s [K] by a volumetric exchange H (T_s − T) with ``transfer`` H [W/(m³ K)]
+    (backward Euler per particle, before the step's diffusion; on the grid, as Robin points or lumped,
+    FLIP's increments overshot a box held at 400 K by 17–28 K). Exactly one of power and
+    temperature; name: for messages."""
+
+    lo: tuple
+    hi: tuple
+    power: float | None = None
+    temperature: float | None = None
+    transfer: float = 1.0e7
+    name: str = "heat_source"
+
+    def __post_init__(self):
+        if len(self.lo) != len(self.hi) or len(self.lo) not in (2, 3):
+            raise InputError(f"heat source '{self.name}': lo and hi need 2 or 3 numbers each, got {self.lo}, {self.hi}")
+        for i, (a, b) in enumerate(zip(self.lo, self.hi)):
+            _finite(f"heat source '{self.name}' lo[{i}]", a)
+            _finite(f"heat source '{self.name}' hi[{i}]", b)
+            if not b > a:
+                raise InputError(f"heat source '{self.name}': hi must exceed lo on every axis, got {self.lo}, {self.hi}")
+        if (self.power is None) == (self.temperature is None):
+            raise InputError(f"heat source '{self.name}': give exactly one of power [W] and temperature [K]")
+        if self.power is not None:
+            _finite(f"heat source '{self.name}' power", self.power)
+        else:
+            _finite(f"heat source '{self.name}' temperature", self.temperature, 0.0, strict=True)
+        _finite(f"heat source '{self.name}' transfer", self.transfer, 0.0, strict=True)
+
+    def inside(self, x):
+        """(N,) bool: the points x (N, d) [m] inside the box."""
+        import numpy as np
+        return ((x >= np.asarray(self.lo)) & (x <= np.asarray(self.hi))).all(axis=1)
+
+
+@dataclass(frozen=True)
 class HeatSettings:
     """Boundary conditions and sources of the heat and concentration diffusion (SI units).
 
@@ -34,7 +72,8 @@ class HeatSettings:
     ``Model.colliders`` (empty: all insulated). A fixed wall temperature is a large coefficient
     (h ≫ κ / dx).
 
-    source : volumetric heat source [W/m³] per material index (empty: none).
+    source : volumetric heat source [W/m³] per material index (empty: none); regions : placed
+    :class:`HeatSource` boxes (a power or a temperature).
 
     Concentration: ambient_concentration c∞ [1], concentration_transfer k_m [kg/(m² s)] (flux
     k_m (c∞ − c) into the liquid per area; 0: closed surface), concentration_flux j [kg/(m² s)].
@@ -57,6 +96,7 @@ class HeatSettings:
     collider_temperature: tuple = ()
     collider_transfer: tuple = ()
     source: tuple = ()
+    regions: tuple = ()
     ambient_concentration: float = 0.0
     concentration_transfer: float = 0.0
     concentration_flux: float = 0.0
@@ -83,6 +123,9 @@ class HeatSettings:
             _finite(f"collider_transfer[{i}]", hc, 0.0)
         for i, s in enumerate(self.source):
             _finite(f"source[{i}]", s)
+        for r in self.regions:
+            if not isinstance(r, HeatSource):
+                raise InputError(f"heat settings: regions must be HeatSource entries, got {r!r}")
         _finite("rtol", self.rtol, 0.0, strict=True)
         if int(self.max_iter) < 1:
             raise InputError(f"heat settings: max_iter must be at least 1, got {self.max_iter}")
