@@ -25,12 +25,7 @@ from solver import GridSpec, Material, Model, Particles
 from solver.integrators import driver
 from solver.state import StepStats
 from solver.surface.surface_law import FieldDependence
-
-
-def lattice(lo, hi, spacing):
-    """Cell-centred lattice filling the box [lo, hi]."""
-    axes = [lo[a] + (np.arange(int(round((hi[a] - lo[a]) / spacing))) + 0.5) * spacing for a in range(len(lo))]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+from validation.drop import lattice
 
 
 def run(cells=8, mu=10.0, integrator="implicit", k0=50.0, law="temperature", periods=8, verbose=True):
