@@ -25,6 +25,7 @@ import typing
 from dataclasses import dataclass, field
 
 from .errors import SceneError
+from .scene_heat import HeatScene, take_heat_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 BOUNDARIES = ("sticky", "slip", "separate")
@@ -281,6 +282,7 @@ class Scene:
     emit: EmitConfig = field(default_factory=EmitConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    heat: HeatScene = field(default_factory=HeatScene)   # [heat], [[heat_source]], material heat keys
     source: str = "<default>"
 
     @property
@@ -491,11 +493,13 @@ def _vec(values, n, where, file, allow_empty=True):
 def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene:
     """Build a validated :class:`Scene` from a parsed TOML dict (``file`` is used in messages,
     ``base_dir`` resolves relative asset paths)."""
-    top = {f.name for f in dataclasses.fields(Scene) if f.name != "source"}
-    kw = {}
+    data, heat = take_heat_keys(data, file)     # pipeline.scene_heat: heat and concentration keys
+    top = {f.name for f in dataclasses.fields(Scene) if f.name not in ("source", "heat")}
+    kw = {"heat": heat}
     for key, value in data.items():
         if key not in top:
-            raise SceneError(f"{file}: unknown table or key '{key}' (known: {', '.join(sorted(top))})")
+            known = ", ".join(sorted(top | {"heat", "heat_source"}))
+            raise SceneError(f"{file}: unknown table or key '{key}' (known: {known})")
         if key in _ARRAY_TABLES:
             if isinstance(value, dict):
                 value = [value]

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
-from . import usd_import, vdb as vdbio, voxelize
+from . import scene_heat, usd_import, vdb as vdbio, voxelize
 from .cache import StageDir, sha256_file
 from .errors import InternalError, SceneError, SimulationError, is_bug
 from .scene import FrameRange, Scene
@@ -60,11 +60,13 @@ def _versions() -> dict:
             "usd": ".".join(map(str, Usd.GetVersion())), "solver": solver.__version__}
 
 
-def _solver_modules(integrator: str = "", surface_tension: bool = False):
+def _solver_modules(integrator: str = "", surface_tension: bool = False, heat: bool = False):
     """The solver modules a simulation runs: :mod:`solver.integrators.driver` (the one advance, for either
     integrator, with the step stages the materials need) and everything it imports from the
     ``solver`` package, transitively (so work on unrelated modules such as tools' references does not
-    invalidate bakes). The arguments are kept for callers; every scene runs the same driver."""
+    invalidate bakes), without :mod:`solver.heat` unless ``heat`` (the scene sets heat or
+    concentration keys: other scenes never run it, so its edits leave their keys alone). The first
+    two arguments are kept for callers; every scene runs the same driver."""
     import importlib
     import inspect
 
@@ -80,7 +82,8 @@ def _solver_modules(integrator: str = "", surface_tension: bool = False):
         mod = todo.pop()
         for v in vars(mod).values():
             m = v if inspect.ismodule(v) else sys.modules.get(getattr(v, "__module__", None) or "")
-            if m is not None and m.__name__.split(".")[0] == "solver" and m.__name__ not in seen:
+            if (m is not None and m.__name__.split(".")[0] == "solver" and m.__name__ not in seen
+                    and (heat or not m.__name__.startswith("solver.heat"))):
                 seen[m.__name__] = m
                 todo.append(m)
     return [seen[k] for k in sorted(seen)]
@@ -410,8 +413,9 @@ def _simulate_code(scene: Scene) -> list:
     # the simulate stage's logic lives entirely in pipeline.simulate (plus the solver), so this module
     # is not among its code modules; an edit here still reaches the simulate key through the keys of
     # import, voxelize and emit (its upstream), which list this module
-    return [simulate, emit, voxelize, vdbio, geometry] + _solver_modules(scene.scene.integrator,
-                                                                         scenemod.surface_tension(scene) > 0)
+    heat = not scene.heat.empty
+    return ([simulate, emit, voxelize, vdbio, geometry] + ([scene_heat] if heat else [])
+            + _solver_modules(scene.scene.integrator, scenemod.surface_tension(scene) > 0, heat))
 
 
 PIPELINE = (
@@ -424,7 +428,7 @@ PIPELINE = (
     Stage("simulate", ("import", "voxelize", "emit"),
           lambda sc: {"solver": sc.section("solver"), "material": sc.section("material"),
                       "integrator": sc.scene.integrator, "fps": sc.scene.fps, "first_frame": sc.frames.start,
-                      "domain": sc.section("domain")},
+                      "domain": sc.section("domain"), **({} if sc.heat.empty else {"heat": sc.section("heat")})},
           _simulate_code, None, per_frame=True),
     Stage("surface", ("simulate", "import"), lambda sc: sc.section("surface"), lambda sc: [_ME, surface, vdbio],
           surface_frame, per_frame=True, output=surface_name, enabled=lambda sc: sc.surface.enabled),
