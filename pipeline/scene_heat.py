@@ -138,7 +138,8 @@ def _material(table: dict, i: int, file: str):
         out["surface_tension"] = st
     elif isinstance(st, dict):
         from .scene import SURFACE_TENSION_TABLE
-        _unknown(st, set(SURFACE_TENSION_TABLE) | set(LAW_KEYS), f"{where}.surface_tension", file)
+        _unknown(st, set(SURFACE_TENSION_TABLE) | set(LAW_KEYS), f"{where}.surface_tension", file,
+                 "; write e.g. surface_tension = { value = 0.07, gradient = [0, 0, -0.5], rate = 0 }")
     if not vals and law is None:
         return out, None
     return out, (name, vals, law)

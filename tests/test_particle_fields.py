@@ -258,8 +258,8 @@ def test_surface_tension_table_is_the_flat_keys(tmp_path):
 
 @pytest.mark.parametrize("text, message", [
     ("surface_tension = { value = 0.07, grad = [0, 0, 1] }",
-     r"bad.toml: unknown key 'material\[0\].surface_tension.grad' \(the surface_tension table takes value, "
-     r"gradient, rate\); write e.g. surface_tension = \{ value = 0.07"),
+     r"bad.toml: unknown key 'material\[0\].surface_tension.grad' \(known keys in \[material\[0\].surface_tension\]: "
+     r".*gradient, rate, .*; write e.g. surface_tension = \{ value = 0.07"),
     ("surface_tension = { value = -0.1 }",
      r"bad.toml: material\[0\].surface_tension.value must be a finite number >= 0 N/m"),
     ("surface_tension = { gradient = [0, 0, 1] }", r"bad.toml: material\[0\].surface_tension: the table needs 'value'"),
