@@ -75,12 +75,14 @@ def test_repeated_failures_at_the_large_step_back_off(monkeypatch):
 
 def test_newton_that_cannot_reach_its_tolerance_in_time_is_called_hopeless():
     tol, cap = 1e-6, 30
-    halving_every_5 = [1e-2 * 0.5 ** (i / 5) for i in range(12)]     # needs ~66 more iterations
+    halving_every_5 = [1e-2 * 0.5 ** (i / 5) for i in range(17)]     # needs ~60 more iterations
     assert implicit._hopeless(halving_every_5, tol, cap)
-    quadratic = [1e-2, 3e-3, 1e-3, 4e-4, 2e-4, 1e-4, 6e-5, 4e-5, 3e-5, 1e-5]   # 3x per iteration
+    assert not implicit._hopeless(halving_every_5[:15], tol, cap)     # too early to say: half the cap
+    quadratic = [1e-2 * 0.6 ** i for i in range(17)]                 # reaches 1e-6 by iteration 18
     assert not implicit._hopeless(quadratic, tol, cap)
-    assert not implicit._hopeless(halving_every_5[:implicit.STALL_WINDOW], tol, cap)   # too early to say
-    assert implicit._hopeless([1e-3] * 10, tol, cap)                                 # no progress at all
+    assert implicit._hopeless([1e-3] * 17, tol, cap)                  # no progress at all
+    slow_start = [1e-2 * 0.9 ** i for i in range(9)]                 # damped steps first (cap 100):
+    assert not implicit._hopeless(slow_start, tol, 100)              # not judged before iteration 51
 
 
 def _cube_3d():

@@ -160,6 +160,8 @@ def main():
     ap.add_argument("--quick", action="store_true", help="two resolutions, one dt each (smoke run)")
     ap.add_argument("--big", action="store_true", help=f"R = {', '.join(map(str, BIG_RESOLUTIONS))} cells "
                     "instead (about 40 minutes), into docs/validation/surface_tension_big.md")
+    ap.add_argument("--resolutions", type=int, nargs="+", default=None,
+                    help="drop radii in cells to run instead of the sweep's (e.g. --big --resolutions 8 12)")
     ap.add_argument("--out", default=None, help="markdown to write (default docs/validation/surface_tension.md, "
                     "with --big surface_tension_big.md)")
     ap.add_argument("--from-dump", help="rewrite the markdown and plot from a REPORT_DUMP pickle of an earlier run")
@@ -182,6 +184,8 @@ def main():
     drop3d(3, "explicit", explicit_dt(3), periods=0.01)
 
     resolutions = (4, 6) if args.quick else BIG_RESOLUTIONS if args.big else RESOLUTIONS
+    if args.resolutions:
+        resolutions = tuple(args.resolutions)
     runs = []
     failures = []
     log(f"3D l=2 drop: R = {R_DROP} m, k = {K} N/m, rho = {RHO}, lambda = {LAMBDA:.1f} Pa, omega0 = {OMEGA0:.4f} rad/s")

@@ -453,9 +453,13 @@ def _hopeless(errs: list, tol: float, cap: int) -> bool:
     before the iteration cap ``cap``. Problems with surface-point terms only: a step whose Newton
     crawls (measured on a 3 mm water drop released as a jittered cube at 16 × the capillary limit: the
     error halving every ~5 iterations, 400 CG iterations each, 30 iterations and 40–60 s to the cap)
-    then fails at iteration ~12 and is retried at dt/2 (:mod:`solver.integrators.stepping`) sooner."""
+    then fails at iteration ~16 instead of 30 and is retried at dt/2 (:mod:`solver.integrators.stepping`)
+    sooner. Only after half the iteration cap (and 2 windows)."""
     n = len(errs)
-    if n <= STALL_WINDOW:
+    if n <= max(2 * STALL_WINDOW, cap // 2):
+        # judge only in the second half of the budget: hard solves often crawl through damped steps
+        # before Newton's quadratic phase (the report's l = 2 drop at R = 12 cells: 1e-3 m/s after 9
+        # iterations, then converging), and a guard at the 9th iteration failed them
         return False
     ratio = errs[-1] / errs[-1 - STALL_WINDOW]
     if not (ratio > 0.0):
