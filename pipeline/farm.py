@@ -268,9 +268,12 @@ def scene_data(scene) -> dict:
     """The scene as a TOML-shaped dict (every key, paths absolute); ``parse_scene`` of it gives back
     an equal :class:`pipeline.scene.Scene`."""
     from .scene import to_dict
+    from .scene_heat import toml_keys
 
     d = to_dict(scene)
     d.pop("source", None)
+    d.pop("heat", None)
+    toml_keys(scene.heat, d)       # the heat keys in their TOML form
     dom = d.get("domain")
     if isinstance(dom, dict) and "from_prim" in dom:   # the TOML key is 'from' (a Python keyword)
         prim = dom.pop("from_prim")
@@ -292,18 +295,23 @@ def toml_text(data: dict) -> str:
             return json.dumps(v)
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):        # an inline table (e.g. surface_tension = { value, ... })
+            return "{ " + ", ".join(f"{tkey(k)} = {val(x)}" for k, x in v.items()) + " }"
         raise TypeError(f"cannot write {v!r} as TOML")  # pragma: no cover
+
+    def tkey(k):
+        return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
 
     lines = ["# written by marangoni farm: the full scene of this variant", ""]
     for key, value in data.items():
         if isinstance(value, dict):
             lines.append(f"[{key}]")
-            lines += [f"{k} = {val(v)}" for k, v in value.items()]
+            lines += [f"{tkey(k)} = {val(v)}" for k, v in value.items()]
             lines.append("")
         elif isinstance(value, list) and value and all(isinstance(e, dict) for e in value):
             for e in value:
                 lines.append(f"[[{key}]]")
-                lines += [f"{k} = {val(v)}" for k, v in e.items()]
+                lines += [f"{tkey(k)} = {val(v)}" for k, v in e.items()]
                 lines.append("")
         # an empty array of tables is the default (and cannot follow a table in TOML): left out
     return "\n".join(lines)

@@ -276,3 +276,44 @@ def heat_settings(heat: HeatScene, materials: tuple, colliders: tuple, file: str
         return HeatSettings(**kw)
     except InputError as exc:
         raise SceneError(f"{file}: [heat]: {exc}") from None
+
+
+def toml_keys(heat: HeatScene, data: dict) -> dict:
+    """The TOML form of ``heat`` put back into a scene's TOML-shaped dict ``data`` (the inverse of
+    :func:`take_heat_keys`, for :func:`pipeline.farm.scene_data`): the material keys into their
+    ``[[material]]`` tables (a k(T, c) law turns the material's ``surface_tension`` into the table form,
+    with its gradient and rate), ``[heat]`` with its ``source`` and ``collider`` tables, and the
+    ``[[heat_source]]`` entries. Returns ``data`` (changed in place)."""
+    if heat.empty:
+        return data
+    mats = {t.get("name"): t for t in data.get("material", []) if isinstance(t, dict)}
+    for name, vals, law in heat.materials:
+        t = mats.get(name)
+        if t is None:
+            continue
+        t.update(vals)
+        if law is not None:
+            st = {"value": t.pop("surface_tension", 0.0)}
+            grad = t.pop("surface_tension_gradient", None)
+            rate = t.pop("surface_tension_rate", None)
+            if grad:
+                st["gradient"] = list(grad)
+            if rate:
+                st["rate"] = rate
+            st.update({k: getattr(law, k) for k in LAW_KEYS})
+            t["surface_tension"] = st
+    table = dict(heat.settings)
+    if heat.sources:
+        table["source"] = dict(heat.sources)
+    if heat.colliders:
+        table["collider"] = {n: {"temperature": T, "transfer": h} for n, T, h in heat.colliders}
+    if table:
+        data["heat"] = table
+    if heat.regions:
+        out = []
+        for r in heat.regions:
+            e = {"name": r.name, "box": list(r.lo) + list(r.hi), "transfer": r.transfer}
+            e.update({"power": r.power} if r.power is not None else {"temperature": r.temperature})
+            out.append(e)
+        data["heat_source"] = out
+    return data

@@ -96,6 +96,25 @@ def test_variant_scene_file_round_trips(tmp_path):
         assert parse_scene(tomllib.loads(text), file=s.source) == s
 
 
+def test_a_variant_of_a_heat_scene_keeps_its_heat_keys(tmp_path):
+    """The farm writes each variant's full scene back as TOML: the heat keys (material keys, a k(T) law,
+    [heat] with its tables, [[heat_source]]) survive that round trip."""
+    import tomllib
+
+    text = open(tiny_scene(str(tmp_path))).read()
+    text += ('\n[[material]]\nname = "water"\nheat_capacity = 4181.0\nconductivity = 0.6\n'
+             'surface_tension = { value = 0.07, gradient = [0, 0, -0.05], temperature_coefficient = 1.5e-4, '
+             'reference_temperature = 293.15 }\n'
+             '\n[heat]\nambient_temperature = 293.15\nsurface_transfer = 20.0\nsource = { water = 1e3 }\n'
+             '\n[[heat_source]]\nname = "flame"\nbox = [0.1, 0.1, 0.1, 0.2, 0.2, 0.2]\npower = 5.0\n')
+    path = tmp_path / "heat.toml"
+    path.write_text(text)
+    s = load_scene(str(path))
+    assert not s.heat.empty and s.heat.regions and s.heat.materials[0][2] is not None
+    back = parse_scene(tomllib.loads(farm.toml_text(farm.scene_data(s))), file=s.source)
+    assert back == s
+
+
 @pytest.mark.parametrize("wedge, needles", [
     ("emit.seeed=0,1", ["--wedge emit.seeed=0,1", "unknown key 'emit.seeed'",
                         "emit.jitter, emit.particles_per_cell, emit.seed"]),
