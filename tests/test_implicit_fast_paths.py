@@ -191,7 +191,7 @@ def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_
     p = prob.p
     a = np.zeros_like(dv)
     hessp_fused(dv, prob.idx, prob.gw, prob.F, p.vol0, p.J, p.material, prob.table, prob.dt, prob.U, prob.V,
-                prob.Hs, prob.pair, prob.c, *prob.sort, np.zeros(0), a)
+                prob.Hs, prob.pair, prob.c, *prob.sort, np.zeros(0), False, a)
     b = np.zeros_like(dv)
     liquid_hvp(dv, p.x, prob.ws.origin, prob.model.grid.dx, prob.idx32, prob.c, *prob.sort, b)
     np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13 * np.abs(a).max())
@@ -199,9 +199,10 @@ def test_liquid_product_recomputing_the_weights_equals_the_stored_table_bit_for_
 
 def test_fused_product_adds_the_deviatoric_term_of_geo(dim):
     """hessp_fused with per-particle ``geo``: + Σ_p geo_p (dev sym δL_p) ∇w_ip, the PSD Hessian of the
-    surface step's pressure term (solver.integrators.implicit_surface), equal to gather / dev sym / scatter."""
+    surface step's pressure term (solver.integrators.implicit_surface), equal to gather / dev sym / scatter;
+    with ``geo_exact`` the exact Hessian at L̂ = 0, + Σ_p geo_p (δL_pᵀ − tr δL_p I) ∇w_ip (geo signed)."""
     from solver.grid.implicit_grid import gather_grad, scatter_stress
-    for viscous in (False, True):
+    for viscous, exact in ((False, False), (True, False), (False, True), (True, True)):
         rng = np.random.default_rng(6)
         prob, v, rng = _liquid_problem(dim, seed=6)
         if viscous:
@@ -209,14 +210,18 @@ def test_fused_product_adds_the_deviatoric_term_of_geo(dim):
         prob.gradient(v, hessian=True)
         dv = rng.normal(size=v.shape)
         base = prob.hessp(dv)
-        prob.geo = rng.uniform(0.0, 2.0, prob.p.n) * np.abs(base).max() / np.abs(dv).max()
+        prob.geo = rng.uniform(-1.0 if exact else 0.0, 2.0, prob.p.n) * np.abs(base).max() / np.abs(dv).max()
         prob.geo[::3] = 0.0                     # particles without the term keep the fast path
+        prob.geo_exact = exact
         L = np.empty((prob.p.n, dim, dim))
         gather_grad(dv, prob.idx, prob.gw, L)
-        sym = 0.5 * (L + L.transpose(0, 2, 1))
-        sym -= np.trace(sym, axis1=1, axis2=2)[:, None, None] / dim * np.eye(dim)
+        if exact:
+            form = L.transpose(0, 2, 1) - np.trace(L, axis1=1, axis2=2)[:, None, None] * np.eye(dim)
+        else:
+            form = 0.5 * (L + L.transpose(0, 2, 1))
+            form -= np.trace(form, axis1=1, axis2=2)[:, None, None] / dim * np.eye(dim)
         ref = base.copy()
-        scatter_stress(np.ascontiguousarray(prob.geo[:, None, None] * sym), prob.idx, prob.gw, *prob.sort, ref)
+        scatter_stress(np.ascontiguousarray(prob.geo[:, None, None] * form), prob.idx, prob.gw, *prob.sort, ref)
         got = prob.hessp(dv)
         assert np.abs(got - base).max() > 1e-3 * np.abs(base).max()
         np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-12 * np.abs(ref).max())

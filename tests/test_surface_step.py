@@ -483,6 +483,43 @@ def test_pressure_geometric_term_gives_the_mode_its_incremental_stiffness():
 
 
 @pytest.mark.parametrize("d", [2, 3])
+def test_pressure_geometric_exact_hessian_is_the_finite_difference_of_its_gradient(d):
+    """PressureGeometric(exact_hessian=True): the Hessian product of the compiled CG's bulk kernel at
+    L̂ = 0 (v̂ a uniform translation) equals the central difference of the gradient to round-off (Ψ_p
+    is a cubic in v̂, its gradient a quadratic: the central difference has no truncation error), and
+    the default PSD form differs from it (the rotational and volumetric parts it drops)."""
+    from solver.integrators.implicit import ImplicitWorkspace, Problem
+    from solver import terms
+
+    dx, R, lam = 1.0 / 32, 5.0 / 32, 1e4
+    n = 20
+    grid = GridSpec((0.0,) * d, dx, (n,) * d)
+    c = np.full(d, n * dx / 2)
+    x = lattice(c - R, c + R, dx / 2)
+    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** d)
+    rng = np.random.default_rng(4)
+    p.J[:] = 1.0 - rng.uniform(0.5e-3, 2e-3, p.n)          # positive pressures of varied size
+    model = Model(grid, materials=(Material(bulk=lam, viscosity=0.0),), gravity=(0.0,) * d, walls=None)
+    dt = 0.02
+    out = {}
+    for exact in (True, False):
+        ws = ImplicitWorkspace(model, p.n)
+        prob = Problem(model, p, dt, 0.0, ws,
+                       terms.material_terms(model) + [terms.PressureGeometric(exact_hessian=exact)])
+        v0 = np.zeros_like(prob.vstar) + rng.normal(size=d)[None, :]     # L̂ = 0
+        prob.gradient(v0, hessian=True)
+        dv = rng.normal(size=v0.shape)
+        Hdv = prob.hessp(dv)
+        eps = 1e-2
+        fd = (prob.gradient(v0 + eps * dv) - prob.gradient(v0 - eps * dv)) / (2 * eps)
+        geo_part = Hdv - prob.m[:, None] * dv
+        out[exact] = np.abs(Hdv - fd).max() / np.abs(geo_part).max()
+    print(f"d = {d}: |H dv − FD| / |H dv − m dv|: exact {out[True]:.2e}, PSD {out[False]:.2e}")
+    assert out[True] < 1e-9
+    assert out[False] > 1e-6
+
+
+@pytest.mark.parametrize("d", [2, 3])
 def test_pressure_geometric_kernel_equals_the_determinant_formula(d):
     """Ψ_p and its stress from the compiled kernel against NumPy's det and cofactor (adjugate)."""
     from solver.terms import pressure_geometric_eval

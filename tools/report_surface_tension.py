@@ -164,14 +164,24 @@ def main():
                     help="drop radii in cells to run instead of the sweep's (e.g. --big --resolutions 8 12)")
     ap.add_argument("--out", default=None, help="markdown to write (default docs/validation/surface_tension.md, "
                     "with --big surface_tension_big.md)")
-    ap.add_argument("--from-dump", help="rewrite the markdown and plot from a REPORT_DUMP pickle of an earlier run")
+    ap.add_argument("--from-dump", nargs="+", help="rewrite the markdown and plot from the REPORT_DUMP pickles of "
+                    "earlier runs (several: their runs merged, e.g. R = 8 and 12 in one process and 16 in another)")
     args = ap.parse_args()
     if args.out is None:
         args.out = str(ROOT / "docs" / "validation" / ("surface_tension_big.md" if args.big else "surface_tension.md"))
     if args.from_dump:
         import pickle
-        with open(args.from_dump, "rb") as fh:
-            runs, v2, total, resolutions, failures, extra = pickle.load(fh)
+        runs, v2, total, resolutions, failures, extra = [], None, 0.0, set(), [], []
+        for name in args.from_dump:
+            with open(name, "rb") as fh:
+                r, v, tot, res, fail, ex = pickle.load(fh)
+            runs += r
+            v2 = v if v2 is None else v2
+            total += tot
+            resolutions |= set(res)
+            failures += fail
+            extra += ex
+        resolutions = tuple(sorted(resolutions))
         worst, checks = write_report(Path(args.out), runs, v2, total, resolutions, failures, extra)
         print(f"worst_relative_error: {worst:.4g}")
         return
@@ -258,19 +268,20 @@ def plot(path, runs):
         return False
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     markers = {4: "o", 5: "v", 6: "s", 8: "^", 10: "D", 12: "P", 16: "*"}
+    tkey = "cpu" if all("cpu" in r for r in runs) else "wall"      # CPU time: steadier on a shared machine
     for integ, col in (("implicit", "tab:blue"), ("explicit", "tab:red")):
         for nc in sorted({r["nc"] for r in runs}):
             rr = [r for r in runs if r["integrator"] == integ and r["nc"] == nc]
             if not rr:
                 continue
-            ax[0].loglog([r["wall"] for r in rr], [max(abs(r["err"]), 1e-5) for r in rr], "-" + markers.get(nc, "x"),
+            ax[0].loglog([r[tkey] for r in rr], [max(abs(r["err"]), 1e-5) for r in rr], "-" + markers.get(nc, "x"),
                          color=col, label=f"{integ}, R = {nc} dx")
-            ax[1].loglog([r["wall"] for r in rr], [max(abs(r["err_vs_omega0"]), 1e-5) for r in rr],
+            ax[1].loglog([r[tkey] for r in rr], [max(abs(r["err_vs_omega0"]), 1e-5) for r in rr],
                          "-" + markers.get(nc, "x"), color=col, label=f"{integ}, R = {nc} dx")
     ax[0].set_title("error against the integrator's own reference\n(implicit: atan(ω₀dt)/dt, explicit: ω₀)")
     ax[1].set_title("error against the continuum ω₀ (no BE correction)")
     for a in ax:
-        a.set_xlabel("wall time [s] (1 Numba thread)")
+        a.set_xlabel(("CPU" if tkey == "cpu" else "wall") + " time [s] (1 Numba thread)")
         a.set_ylabel("|relative frequency error|")
         a.axhline(0.02, color="gray", ls=":", lw=1)
         a.grid(True, which="both", alpha=0.3)
@@ -349,16 +360,18 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       "against the implicit run at ω₀dt = 0.125, both against the continuum ω₀ (the error a user sees), "
       "and their wall times:")
     w("")
-    w("| R [cells] | explicit: error vs ω₀, wall [s] | implicit ω₀dt = 0.125: error vs ω₀, wall [s] | explicit wall / implicit wall |")
-    w("|---|---|---|---|")
+    w("| R [cells] | explicit: error vs ω₀, wall [s], CPU [s] | implicit ω₀dt = 0.125: error vs ω₀, wall [s], CPU [s] "
+      "| explicit wall / implicit wall | explicit CPU / implicit CPU |")
+    w("|---|---|---|---|---|")
     for nc in resolutions:
         ex = [r for r in runs if r["nc"] == nc and r["integrator"] == "explicit"]
         im = [r for r in runs if r["nc"] == nc and r["integrator"] == "implicit" and abs(OMEGA0 * r["dt"] - 0.125) < 1e-6]
         if ex and im:
             e = min(ex, key=lambda r: r["wall"])
             i = im[0]
-            w(f"| {nc} | {e['err_vs_omega0']:+.2%}, {e['wall']:.1f} | {i['err_vs_omega0']:+.2%}, {i['wall']:.1f} | "
-              f"{e['wall'] / i['wall']:.2f} |")
+            ec, ic = e.get("cpu", math.nan), i.get("cpu", math.nan)
+            w(f"| {nc} | {e['err_vs_omega0']:+.2%}, {e['wall']:.1f}, {ec:.1f} | {i['err_vs_omega0']:+.2%}, {i['wall']:.1f}, "
+              f"{ic:.1f} | {e['wall'] / i['wall']:.2f} | {ec / ic:.2f} |")
     w("")
     for r in extra:
         same = [q for q in runs if q["integrator"] == r["integrator"] and q["nc"] == r["nc"]

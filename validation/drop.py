@@ -167,6 +167,7 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     ts, qs = [0.0], [0.0]
     t = 0.0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     # one workspace for the run, as solver.integrators.driver.advance keeps within a frame (warm starts)
     ws = ImplicitWorkspace(model, p.n) if (integrator == "implicit" and warm) else None
     with timers.active():
@@ -182,18 +183,19 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
             ts.append(t)
             qs.append(float((p.mass * (2 * r[:, 2] ** 2 - r[:, 0] ** 2 - r[:, 1] ** 2)).sum() / p.mass.sum()))
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0          # CPU time of this process (steadier than wall on a shared machine)
     ts, qs = np.array(ts), np.array(qs)
     om, gamma, fit_res = fit_frequency(ts, qs, om_ref)
     out = {"nc": nc, "integrator": integrator, "dt": dt, "dt_cap": capillary_dt(RHO, dx, K), "steps": steps,
            "particles": p.n, "surface": info["surface"].n_surface, "R": R, "omega0": om0, "omega_ref": om_ref,
            "omega": om, "gamma": gamma, "fit_res": fit_res, "err": om / om_ref - 1.0, "err_vs_omega0": om / om0 - 1.0,
-           "wall": wall, "timers": dict(timers.t), "resample": timers.total(),
+           "wall": wall, "cpu": cpu, "timers": dict(timers.t), "resample": timers.total(),
            "newton_mean": float(np.mean(newton)) if newton else 0.0, "ts": ts, "qs": qs,
            "newton_tol": newton_tol, "newton_rtol": newton_rtol, "newton_vtol": newton_tol * dx / dt,
            "v_amp": v_amp}
     if log:
         log(f"  3D {integrator:8s} R={nc} cells dt={dt:.4g} s ({dt / out['dt_cap']:.2f} x cap): "
-            f"{steps} steps, omega {om:.4f} vs {om_ref:.4f} ({out['err']:+.2%}), wall {wall:.1f} s, "
+            f"{steps} steps, omega {om:.4f} vs {om_ref:.4f} ({out['err']:+.2%}), wall {wall:.1f} s, CPU {cpu:.1f} s, "
             f"resampling {out['resample'] / wall:.0%}" + (f", Newton {out['newton_mean']:.1f}/step" if newton else ""))
     return out
 

@@ -163,7 +163,8 @@ class Problem:
         self._S = np.empty((p.n, d, d))
         self._psi_e = np.empty(p.n)
         self._psi_v = np.zeros(p.n)
-        self.geo = np.zeros(0)     # per-particle PSD coefficient of the pressure geometric term (hessp_fused)
+        self.geo = np.zeros(0)     # per-particle coefficient of the pressure geometric term (hessp_fused)
+        self.geo_exact = False     # its form: the PSD part (False) or the exact Hessian at L̂ = 0
         self._diag = None
         self.mass_total = float(self.m.sum())
         self.terms = _terms.material_terms(model) if terms is None else list(terms)
@@ -333,7 +334,7 @@ class Problem:
         p = self.p
         out = self.m[:, None] * dv
         _el.hessp_fused(dv, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
-                        self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.geo, out)
+                        self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.geo, self.geo_exact, out)
         for term in self.point_terms:
             term.add_hessp(self, dv, out)
         return out
@@ -387,7 +388,7 @@ class Problem:
             np.ascontiguousarray(g), self.m, Minv, self.cnode, self.cP, float(tol), int(maxit),
             self.mass_total, self.idx, self.gw, self.F, p.vol0, p.J, p.material, self.table, self.dt,
             self.U, self.V, self.Hs, self.pair, self.c, *self.sort, self.liquid_only, p.x, self.ws.origin,
-            float(self.model.grid.dx), self.idx32, self.geo, s_idx, s_gw, s_n, s_H)
+            float(self.model.grid.dx), self.idx32, self.geo, self.geo_exact, s_idx, s_gw, s_n, s_H)
         return x, it, err
 
     def velocity_norm(self, z: np.ndarray) -> float:

@@ -54,7 +54,8 @@ def surface_problem(model: Model, p: Particles, dt: float, t: float, ws: Implici
     if surface_fix == "auto":
         rho = float((p.mass / p.vol0).min()) if p.n else 1.0
         surface_fix = auto_surface_fix(model.grid.dim, dt, model.grid.dx, float(np.max(surf.k, initial=0.0)), rho)
-    extra = ([_terms.PressureGeometric(convex=surface_fix == "convex")] if pressure_geometric else [])
+    geo = _terms.PressureGeometric(convex=surface_fix == "convex", exact_hessian=surface_fix == "none")
+    extra = [geo] if pressure_geometric else []
     extra.append(_terms.SurfaceTension(surf, surface_fix))
     return Problem(model, p, dt, t, ws, _terms.material_terms(model) + extra, project)
 

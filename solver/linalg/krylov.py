@@ -88,7 +88,7 @@ def _precondition(Minv, r, z):
 
 @njit(cache=True)
 def _apply(p, m, cnode, cP, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-           blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, s_idx, s_gw, s_n, s_H, Ls, dS, tmp, Ap):
+           blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, geo_exact, s_idx, s_gw, s_n, s_H, Ls, dS, tmp, Ap):
     """Ap = P H P p (module docstring)."""
     n, d = p.shape
     for i in range(n):
@@ -98,7 +98,7 @@ def _apply(p, m, cnode, cP, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, 
         liquid_hvp(p, xp, origin, dx, idx32, c, order, starts, blocks, color_ptr, Ap)
     else:
         hessp_fused(p, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-                    blocks, color_ptr, geo, Ap)
+                    blocks, color_ptr, geo, geo_exact, Ap)
     if s_idx.shape[0] > 0:
         gather_grad(p, s_idx, s_gw, Ls)
         dS[:] = 0.0
@@ -118,15 +118,16 @@ def _apply(p, m, cnode, cP, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, 
 @njit(cache=True)
 def pcg(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, material, table, dt,
         U, V, Hs, pair, c, order, starts, blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo,
-        s_idx, s_gw, s_n, s_H):
+        geo_exact, s_idx, s_gw, s_n, s_H):
     """Block-Jacobi preconditioned CG for (P H P) x = −P g, compiled end to end.
 
     g : (n_act, d) projected gradient [kg m/s]; m : (n_act,) node masses [kg]; Minv : (n_act, d, d) the
     projected block-Jacobi inverse; cnode (nc,) int64 / cP (nc, d, d) the constrained nodes and their
     projectors. Bulk product: the particle stencil idx/gw, deformation and material arrays, the solid
     Hessian cache U, V, Hs, pair, the liquid coefficient c (N,), the coloured block sort, ``geo`` (N,)
-    [J s²] (shape (0,): no pressure geometric term); ``liquid_only`` with the positions xp (N, d) [m],
-    grid ``origin``/``dx`` and the int32 table ``idx32`` selects :func:`liquid_hvp`. Surface-point
+    [J s²] (shape (0,): no pressure geometric term) and ``geo_exact`` its form (:func:`hessp_fused`);
+    ``liquid_only`` with the positions xp (N, d) [m], grid ``origin``/``dx`` and the int32 table
+    ``idx32`` selects :func:`liquid_hvp`. Surface-point
     product: s_idx (R, 3^d), s_gw (R, 3^d, d), normals s_n (R, d), Hessian blocks s_H (R, m, m)
     (R = 0: none). Stops when the mass-weighted RMS of the preconditioned residual,
     sqrt(Σ m_i |z_i|² / Σ m) [m/s], is ≤ tol, after ``maxit`` iterations, or on a non-positive
@@ -153,7 +154,7 @@ def pcg(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, mate
         if znorm <= tol or it >= maxit:
             break
         _apply(p, m, cnode, cP, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-               blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, s_idx, s_gw, s_n, s_H, Ls, dS, tmp, Ap)
+               blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, geo_exact, s_idx, s_gw, s_n, s_H, Ls, dS, tmp, Ap)
         pAp = _dot(p, Ap, comp)
         if not (pAp > 0.0 and np.isfinite(pAp)):
             break
@@ -166,8 +167,8 @@ def pcg(g, m, Minv, cnode, cP, tol, maxit, mass_total, idx, gw, F, vol0, J, mate
         if comp and it % REPLACE_EVERY == 0:
             # residual replacement: the recurrence's r drifts from −P g − P H P x on long solves
             _apply(x, m, cnode, cP, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts,
-                   blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, s_idx, s_gw, s_n, s_H, Ls, dS, tmp,
-                   Ap)
+                   blocks, color_ptr, liquid_only, xp, origin, dx, idx32, geo, geo_exact, s_idx, s_gw, s_n, s_H, Ls,
+                   dS, tmp, Ap)
             for i in range(n):
                 for a in range(d):
                     r[i, a] = -g[i, a] - Ap[i, a]

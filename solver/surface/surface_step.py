@@ -456,7 +456,8 @@ class SurfaceStage:
                     np.max(surf.k, initial=0.0))
                 rho = self.rho_min if self.k_max is not None else min(m.density for m in model.materials)
                 fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
-            terms = ([_terms.PressureGeometric(convex=fix == "convex")] if self.pressure_geometric else []) + [
+            geo = _terms.PressureGeometric(convex=fix == "convex", exact_hessian=fix == "none")
+            terms = ([geo] if self.pressure_geometric else []) + [
                 _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet)
         return q, terms, (smap, surf, wet)
 

@@ -191,25 +191,40 @@ class PressureGeometric(Term):
 
         Ψ_p(v̂) = −Σ_p V_p p_p [det(I + dt L̂_p) − 1 − dt tr L̂_p],  V_p = V⁰_p J_p, p_p = −λ (J_p − 1),
 
-    pressure frozen at the start of the step. Its Hessian product is the PSD part V p⁺ dt² dev sym dL,
-    applied inside the fused bulk product (``prob.geo``). ``convex``: the convex quadratic form
-    Ψ_p⁺ = ½ Σ_p V_p max(p_p, 0) dt² |dev sym L̂_p|², whose Hessian that product is exactly (used with
-    the convex surface surrogate at large steps: the full Ψ_p is cubic in dt L̂ and unbounded below)."""
+    pressure frozen at the start of the step. Its Hessian product, applied inside the fused bulk
+    product (``prob.geo``, ``prob.geo_exact``), is one of two forms:
+
+    * default, the PSD part V p⁺ dt² dev sym dL;
+    * ``exact_hessian``: the exact Hessian at L̂ = 0, V p dt² (dLᵀ − tr dL I), from
+      ∂²det(I + A)[X, X] = (tr X)² − tr(X X) at A = 0. It adds to the PSD form the rotational part
+      −V p dt² |skew dL|², the volumetric part −V p dt² (1 − 1/d) (tr dL)² and the sign of p. It is
+      not definite by itself, and is used only with the exact surface forms (surface fix "none"),
+      where the node masses dominate every negative curvature (k dt² ≤ ρ dx³ bounds p dt² / (ρ dx²)
+      by 2 dx / R). Against the PSD form, Newton on the report's l = 2 drop at R = 8 cells
+      converges quadratically instead of linearly, at ~3 % per iteration: 3.14 → 2.0 Newton
+      iterations per step. What remains inexact is the Hessian's change with L̂, which is O(dt |L̂|).
+
+    ``convex``: the convex quadratic form Ψ_p⁺ = ½ Σ_p V_p max(p_p, 0) dt² |dev sym L̂_p|², whose
+    Hessian the default product is exactly (used with the convex surface surrogate at large steps:
+    the full Ψ_p is cubic in dt L̂ and unbounded below)."""
 
     name = "pressure_geometric"
     bulk = True
     quadratic = False
 
-    def __init__(self, convex: bool = False):
+    def __init__(self, convex: bool = False, exact_hessian: bool = False):
         self.convex = bool(convex)
         self.quadratic = self.convex
+        self.exact_hessian = bool(exact_hessian) and not self.convex
 
     def prepare(self, prob) -> None:
         p, tab = prob.p, prob.table
         liquid = tab[p.material, 3] < 0.5
         self.w = np.where(liquid, p.vol0 * p.J * (-tab[p.material, 1] * (p.J - 1.0)), 0.0)
-        self.wpos = np.ascontiguousarray(np.maximum(self.w, 0.0) * prob.dt * prob.dt)
+        w = self.w if self.exact_hessian else np.maximum(self.w, 0.0)
+        self.wpos = np.ascontiguousarray(w * prob.dt * prob.dt)
         prob.geo = self.wpos            # the fused bulk product (and the compiled CG) apply it
+        prob.geo_exact = self.exact_hessian
         self._S = np.empty((p.n, prob.d, prob.d))
 
     def _dev_sym(self, prob, L):
@@ -233,8 +248,15 @@ class PressureGeometric(Term):
         return e
 
     def hessp_stress(self, prob, dL):
-        """V p⁺ dt² dev sym dL (N, d, d): the PSD Hessian as a stress (reference for the tests; the
-        solver applies it inside the fused product)."""
+        """The Hessian's product as a stress (N, d, d): V p⁺ dt² dev sym dL, or with ``exact_hessian``
+        V p dt² (dLᵀ − tr dL I) (reference for the tests; the solver applies it inside the fused
+        product)."""
+        if self.exact_hessian:
+            out = dL.transpose(0, 2, 1).copy()
+            tr = np.trace(dL, axis1=1, axis2=2)
+            for a in range(prob.d):
+                out[:, a, a] -= tr
+            return np.ascontiguousarray(self.wpos[:, None, None] * out)
         return np.ascontiguousarray(self.wpos[:, None, None] * self._dev_sym(prob, dL))
 
     def add_hessp_stress(self, prob, dL, dS) -> None:

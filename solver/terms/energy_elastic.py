@@ -273,7 +273,7 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
 
 @njit(parallel=True, cache=True)
 def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c, order, starts, blocks,
-                color_ptr, geo, out):
+                color_ptr, geo, geo_exact, out):
     """out[i] += Σ_p (∂²e_p/∂L²: δL_p) ∇w_ip with δL_p = Σ_i dv_i ∇w_ipᵀ, in one coloured pass.
 
     The Hessian-vector product of the elastic energy (liquid and solid, as :func:`elastic_hvp`) plus
@@ -281,7 +281,10 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
     repeated here so the fused kernel stays self-contained), plus, when ``geo`` (N,) [J s²] is given
     (shape (0,): none), a deviatoric term δS = geo_p dev sym δL (the PSD Hessian of the pressure's
     second-order volume term of :mod:`solver.integrators.implicit_surface`), without the (N, d, d) intermediate
-    arrays. Gathering is race-free because ``dv`` is only read; the scatter writes nodes of blocks of
+    arrays. With ``geo_exact`` (liquid rows) the term is instead that volume term's exact Hessian at
+    L̂ = 0, δS = geo_p (δLᵀ − tr δL I) with geo_p = V p dt² signed (:class:`solver.terms.PressureGeometric`
+    with ``exact_hessian``: the PSD part drops its rotational and volumetric parts, and Newton then
+    converges only linearly, at ~3 % per iteration on the report's drop). Gathering is race-free because ``dv`` is only read; the scatter writes nodes of blocks of
     one colour only. out : (n_act, d) accumulated into.
     """
     ns = idx.shape[1]
@@ -312,7 +315,8 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                     continue
                 if table[mat, 3] < 0.5:
                     # viscous liquid (and/or the geo term): δS = c tr δL I + kv (δL + δLᵀ) + geo dev sym δL,
-                    # the d = 2 / 3 sums written out (2.5× the generic loop below, measured in 3D)
+                    # or with geo_exact + geo (δLᵀ − tr δL I) (not symmetric in δL); the d = 2 / 3 sums
+                    # written out (2.5× the generic loop below, measured in 3D)
                     kv = dt * table[mat, 4] * vol0[p] * J[p]
                     sk = 2.0 * kv + gp
                     hs = 0.5 * sk
@@ -337,13 +341,22 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                                 l21 += v2 * g1
                                 l22 += v2 * g2
                         tr = l00 + l11 + l22
-                        dg = c[p] * tr - gp * tr / 3.0
+                        if geo_exact:
+                            dg = (c[p] - gp) * tr
+                            s01 = kv * (l01 + l10) + gp * l10
+                            s10 = kv * (l01 + l10) + gp * l01
+                            s02 = kv * (l02 + l20) + gp * l20
+                            s20 = kv * (l02 + l20) + gp * l02
+                            s12 = kv * (l12 + l21) + gp * l21
+                            s21 = kv * (l12 + l21) + gp * l12
+                        else:
+                            dg = c[p] * tr - gp * tr / 3.0
+                            s01 = s10 = hs * (l01 + l10)
+                            s02 = s20 = hs * (l02 + l20)
+                            s12 = s21 = hs * (l12 + l21)
                         s00 = dg + sk * l00
                         s11 = dg + sk * l11
                         s22 = dg + sk * l22
-                        s01 = hs * (l01 + l10)
-                        s02 = hs * (l02 + l20)
-                        s12 = hs * (l12 + l21)
                         for s in range(ns):
                             i = idx[p, s]
                             if i >= 0:
@@ -351,8 +364,8 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                                 g1 = gw[p, s, 1]
                                 g2 = gw[p, s, 2]
                                 out[i, 0] += s00 * g0 + s01 * g1 + s02 * g2
-                                out[i, 1] += s01 * g0 + s11 * g1 + s12 * g2
-                                out[i, 2] += s02 * g0 + s12 * g1 + s22 * g2
+                                out[i, 1] += s10 * g0 + s11 * g1 + s12 * g2
+                                out[i, 2] += s20 * g0 + s21 * g1 + s22 * g2
                     else:
                         l00 = l01 = l10 = l11 = 0.0
                         for s in range(ns):
@@ -367,17 +380,22 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                                 l10 += v1 * g0
                                 l11 += v1 * g1
                         tr = l00 + l11
-                        dg = c[p] * tr - gp * tr / 2.0
+                        if geo_exact:
+                            dg = (c[p] - gp) * tr
+                            s01 = kv * (l01 + l10) + gp * l10
+                            s10 = kv * (l01 + l10) + gp * l01
+                        else:
+                            dg = c[p] * tr - gp * tr / 2.0
+                            s01 = s10 = hs * (l01 + l10)
                         s00 = dg + sk * l00
                         s11 = dg + sk * l11
-                        s01 = hs * (l01 + l10)
                         for s in range(ns):
                             i = idx[p, s]
                             if i >= 0:
                                 g0 = gw[p, s, 0]
                                 g1 = gw[p, s, 1]
                                 out[i, 0] += s00 * g0 + s01 * g1
-                                out[i, 1] += s01 * g0 + s11 * g1
+                                out[i, 1] += s10 * g0 + s11 * g1
                     continue
                 for a in range(d):
                     for b in range(d):
