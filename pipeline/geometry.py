@@ -47,6 +47,10 @@ class MeshDesc:
     matrices : (T, 4, 4) float64 row-vector local-to-world matrices (metres, Z up)
     attrs : collider keys boundary/friction/contact_angle; emitter keys material/velocity [m/s, Z up]/
         temperature [K]/mode/start_frame/end_frame
+    angles : a collider's contact angle over its surface, or None: (corners (F', 3, 3) float64 local-space
+        triangle corners [m], values (F', 3) float64 θ at each corner [degrees]) as imported from the
+        primvar ``primvars:marangoni:contactAngle``, before any mesh repair (so the repair cannot
+        reorder it); the voxelize stage samples it at the collider's grid nodes
     """
 
     name: str
@@ -57,6 +61,7 @@ class MeshDesc:
     frames: np.ndarray
     matrices: np.ndarray
     attrs: dict = field(default_factory=dict)
+    angles: tuple | None = None
 
     @property
     def animated(self) -> bool:
@@ -121,6 +126,8 @@ class SceneDesc:
         for i, m in enumerate(self.meshes):
             for k in ("points", "triangles", "frames", "matrices"):
                 arrays[f"m{i}_{k}"] = getattr(m, k)
+            if m.angles is not None:
+                arrays[f"m{i}_angle_corners"], arrays[f"m{i}_angle_values"] = m.angles
             meta.append({"name": m.name, "source": m.source, "role": m.role, "attrs": m.attrs})
         atomic_write_bytes(os.path.join(folder, "meshes.npz"), npz_bytes(arrays))
         doc = {"lo": list(self.lo), "hi": list(self.hi), "dx": self.dx, "meshes": meta}
@@ -137,6 +144,8 @@ class SceneDesc:
             doc = json.load(f)
         with np.load(os.path.join(folder, "meshes.npz")) as z:
             meshes = [MeshDesc(name=m["name"], source=m["source"], role=m["role"], attrs=m["attrs"],
+                               angles=((z[f"m{i}_angle_corners"], z[f"m{i}_angle_values"])
+                                       if f"m{i}_angle_corners" in z.files else None),
                                **{k: z[f"m{i}_{k}"] for k in ("points", "triangles", "frames", "matrices")})
                       for i, m in enumerate(doc["meshes"])]
         return cls(meshes=meshes, lo=tuple(doc["lo"]), hi=tuple(doc["hi"]), dx=float(doc["dx"]))
@@ -147,15 +156,23 @@ def fan_triangulate(counts: np.ndarray, indices: np.ndarray, holes=(), left_hand
     """Triangles (F, 3) from polygon faces (``faceVertexCounts``, ``faceVertexIndices``) by fans
     (v0, vi, vi+1). Faces in ``holes`` are skipped; ``left_handed`` flips the winding. Faces with fewer
     than 3 vertices raise :class:`AssetError`."""
-    counts = np.asarray(counts, np.int64)
     indices = np.asarray(indices, np.int64)
+    return np.ascontiguousarray(indices[fan_corners(counts, indices.size, holes, left_handed, where)])
+
+
+def fan_corners(counts: np.ndarray, n_indices: int, holes=(), left_handed: bool = False,
+                where: str = "mesh") -> np.ndarray:
+    """The face-vertex slots (F, 3) int64 of :func:`fan_triangulate`'s triangles: positions in
+    ``faceVertexIndices`` (so a faceVarying primvar is ``values[slots]``, a vertex primvar
+    ``values[indices[slots]]``); the face of each triangle is ``face_of_slot(counts)[slots[:, 0]]``."""
+    counts = np.asarray(counts, np.int64)
     if counts.size and counts.min() < 3:
         f = int(np.flatnonzero(counts < 3)[0])
         raise AssetError(f"{where}: face {f} has {int(counts[f])} vertices; every face needs at least 3")
-    if counts.sum() != indices.size:
+    if counts.sum() != n_indices:
         raise AssetError(f"{where}: faceVertexCounts sum to {int(counts.sum())} but there are "
-                         f"{indices.size} faceVertexIndices")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+                         f"{n_indices} faceVertexIndices")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     keep = np.ones(counts.size, bool)
     if len(holes):
         keep[np.asarray(holes, np.int64)] = False
@@ -163,11 +180,17 @@ def fan_triangulate(counts: np.ndarray, indices: np.ndarray, holes=(), left_hand
     face_of_tri = np.repeat(np.arange(counts.size), ntri)
     k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)  # fan index within its face
     s = starts[face_of_tri]
-    tris = np.stack([indices[s], indices[s + k + 1], indices[s + k + 2]], axis=1)
-    tris = tris[keep[face_of_tri]]
+    slots = np.stack([s, s + k + 1, s + k + 2], axis=1)
+    slots = slots[keep[face_of_tri]]
     if left_handed:
-        tris = tris[:, ::-1]
-    return np.ascontiguousarray(tris)
+        slots = slots[:, ::-1]
+    return np.ascontiguousarray(slots)
+
+
+def face_of_slot(counts: np.ndarray) -> np.ndarray:
+    """(Σ counts,) int64: the face index of every face-vertex slot."""
+    counts = np.asarray(counts, np.int64)
+    return np.repeat(np.arange(counts.size), counts)
 
 
 def check_mesh(mesh: MeshDesc) -> None:

@@ -29,7 +29,7 @@ from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
 from .geometry import SceneDesc
 from .scene import Scene
-from .voxelize import collider_velocity, crop_box, dense_sdf
+from .voxelize import ANGLE_GRID, collider_velocity, crop_box, dense_sdf
 
 log = logging.getLogger(__name__)
 
@@ -88,31 +88,39 @@ class ColliderSet:
         self._static = None
         self._pose = {}
 
-    def _grid(self, fname: str):
+    def _grid(self, fname: str, name: str = "surface"):
         grids, _ = vdbio.read(f"{self.dir}/{fname}")
-        return grids["surface"]
+        return grids.get(name) if name != "surface" else grids["surface"]
 
-    def _cropped(self, e, grids):
+    def _cropped(self, e, grids, angle_file: str | None = None):
+        """(dense SDF, origin, θ) of the union of ``grids`` over their cropped box; θ: None, or with
+        ``angle_file`` (a collider whose angle varies over it) the dense ``contact_angle`` grid of that
+        file on the same samples."""
         ijk0, shape = crop_box(grids, tuple(e["shape"]), self.PAD)
         sdf = dense_sdf(grids[0], shape, ijk0)
         for g in grids[1:]:
             sdf = np.minimum(sdf, dense_sdf(g, shape, ijk0))
         origin = np.asarray(e["origin"]) + np.asarray(ijk0) * e["voxel"]
-        return sdf, origin
+        ga = self._grid(angle_file, ANGLE_GRID) if angle_file else None
+        th = None if ga is None else vdbio.to_dense(ga, ijk0, shape).astype(np.float64)
+        return sdf, origin, th
 
     def _static_colliders(self) -> list:
         if self._static is None:
             groups = {}
             for e in self.entries:
                 if not self.meshes[e["name"]].animated:
-                    groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0)),
+                    # a collider whose contact angle varies over it keeps its own SDF and angle grid
+                    own = e["name"] if e.get("angle_pattern") else None
+                    groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own),
                                       []).append(e)
             self._static = []
-            for (boundary, friction, voxel, angle), es in groups.items():
-                sdf, origin = self._cropped(es[0], [self._grid(e["files"][0]) for e in es])
+            for (boundary, friction, voxel, angle, own), es in groups.items():
+                sdf, origin, th = self._cropped(es[0], [self._grid(e["files"][0]) for e in es],
+                                                angle_file=es[0]["files"][0] if own else None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
                                              boundary=boundary, friction=friction, contact_angle=angle,
-                                             name=" + ".join(e["name"] for e in es)))
+                                             contact_angle_grid=th, name=" + ".join(e["name"] for e in es)))
         return self._static
 
     def at(self, frame: int) -> tuple:
@@ -127,12 +135,13 @@ class ColliderSet:
             if fname not in self._pose:
                 if len(self._pose) > 8:  # many poses: keep memory bounded
                     self._pose.clear()
-                self._pose[fname] = self._cropped(e, [self._grid(fname)])
-            sdf, origin = self._pose[fname]
+                self._pose[fname] = self._cropped(e, [self._grid(fname)],
+                                                  angle_file=fname if e.get("angle_pattern") else None)
+            sdf, origin, th = self._pose[fname]
             offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
             out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],
                                 boundary=e["boundary"], friction=e["friction"],
-                                contact_angle=e.get("contact_angle", 90.0),
+                                contact_angle=e.get("contact_angle", 90.0), contact_angle_grid=th,
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"]))
         return tuple(out)

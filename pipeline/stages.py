@@ -193,12 +193,14 @@ def run_voxelize(sd: StageDir, ctx: StageInputs):
             g = voxelize.mesh_level_set(m, f, origin, voxel, cfg.half_width)
             if f == poses[0]:
                 voxelize.check_resolved(g, m, shape)
-            vdbio.write(sd.file(name), [g], {"frame": f, "dx": voxel, "cache_key": key[:12],
-                                             "source": m.source, "prim": m.name})
+            ga = voxelize.contact_angle_grid(m, f, g, m.attrs["contact_angle"])
+            vdbio.write(sd.file(name), [g] + ([ga] if ga is not None else []),
+                        {"frame": f, "dx": voxel, "cache_key": key[:12], "source": m.source, "prim": m.name})
         files += names
         entries.append({"name": m.name, "files": names, "offsets": offsets, "origin": origin.tolist(),
                         "voxel": voxel, "shape": list(shape), "boundary": m.attrs["boundary"],
-                        "friction": m.attrs["friction"], "contact_angle": m.attrs["contact_angle"]})
+                        "friction": m.attrs["friction"], "contact_angle": m.attrs["contact_angle"],
+                        "angle_pattern": m.angles is not None})
     cache.atomic_write_bytes(sd.file("colliders.json"),
                              (json.dumps({"colliders": entries}, indent=1, sort_keys=True) + "\n").encode())
     sd.set_complete(_file_hashes(sd, files + ["colliders.json"]))

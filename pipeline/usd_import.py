@@ -4,7 +4,9 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
 
 * a **collider** is a ``UsdGeom.Mesh`` with ``UsdPhysics.CollisionAPI`` applied (and
   ``physics:collisionEnabled`` not false); optional ``marangoni:boundary`` (token slip/sticky/separate),
-  ``marangoni:friction`` (float), ``marangoni:contactAngle`` (float, degrees);
+  ``marangoni:friction`` (float), ``marangoni:contactAngle`` (float, degrees) and, for an angle that
+  varies over the mesh, the primvar ``primvars:marangoni:contactAngle`` (float degrees, uniform /
+  vertex / faceVarying; it replaces the attribute);
 * an **emitter** is a ``UsdGeom.Mesh`` with bool ``marangoni:emitter = true``; optional
   ``marangoni:material`` (token), ``marangoni:velocity`` (float3, stage units per second, world axes),
   ``marangoni:mode`` (token fill/inflow), ``marangoni:startFrame``, ``marangoni:endFrame``, and the
@@ -28,7 +30,7 @@ import re
 import numpy as np
 
 from .errors import AssetError, a_role
-from .geometry import MeshDesc, conversion_matrix, convert_vector, fan_triangulate
+from .geometry import MeshDesc, conversion_matrix, convert_vector, face_of_slot, fan_corners, fan_triangulate
 
 ATTR_PREFIX = "marangoni:"
 log = logging.getLogger(__name__)
@@ -272,12 +274,12 @@ def _instancer(prim, path, role, frames, codes, conv, up, mpu, overrides) -> lis
                 for i in sel:
                     out.append(MeshDesc(name=f"{label}[{int(i)}]", source=path, role=r, points=md.points,
                                         triangles=md.triangles, frames=fr, matrices=rel @ per_frame[:, i],
-                                        attrs=dict(md.attrs)))
+                                        attrs=dict(md.attrs), angles=md.angles))
             else:
                 mats = rel @ per_frame[0, sel]
                 attrs = dict(md.attrs, instances=mats.tolist(), instance_ids=[int(i) for i in sel])
                 out.append(MeshDesc(name=label, source=path, role=r, points=md.points, triangles=md.triangles,
-                                    frames=fr[:1], matrices=mats[:1], attrs=attrs))
+                                    frames=fr[:1], matrices=mats[:1], attrs=attrs, angles=md.angles))
             log.info("%s: prototype '%s': %d instance(s)%s", where, p.GetPath(), len(sel),
                      ", animated" if animated else "")
     return out
@@ -313,8 +315,64 @@ def _mesh(prim, path, role, frames, codes, caches, conv, up, mpu, overrides) -> 
         mats, fr = mats[:1], fr[:1]
     attrs = _attrs(prim, role, where, up, mpu)
     _apply_overrides(attrs, overrides)
+    angles = _angle_primvar(prim, role, where, t0, points, counts, indices, holes, left, attrs)
     return MeshDesc(name=name, source=path, role=role, points=points, triangles=tris, frames=fr,
-                    matrices=mats, attrs=attrs)
+                    matrices=mats, attrs=attrs, angles=angles)
+
+
+ANGLE_PRIMVAR = "marangoni:contactAngle"
+"""The collider primvar of a contact angle that varies over the mesh (``primvars:marangoni:contactAngle``,
+float degrees, interpolation uniform (one per face), vertex or faceVarying; constant = the attribute)."""
+
+
+def _angle_primvar(prim, role, where, t0, points, counts, indices, holes, left, attrs):
+    """The collider's ``primvars:marangoni:contactAngle`` as :attr:`MeshDesc.angles` (corners (F, 3, 3)
+    local [m], θ (F, 3) [degrees] per fan-triangle corner), or None when the prim has none (or a constant
+    one, which sets ``attrs["contact_angle"]``). Bad values or lengths raise :class:`AssetError` naming
+    the prim, the primvar and the fix."""
+    from pxr import UsdGeom
+
+    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(ANGLE_PRIMVAR)
+    if not pv or not pv.HasValue():
+        return None
+    name = f"primvars:{ANGLE_PRIMVAR}"
+    if role != "collider":
+        log.warning("%s: %s is read on colliders only; ignored on this %s", where, name, role)
+        return None
+    vals = pv.ComputeFlattened(t0)
+    vals = np.asarray(vals if vals is not None else [], np.float64).reshape(-1)
+    interp = pv.GetInterpolation()
+    n_need = {"constant": 1, "uniform": counts.size, "vertex": points.shape[0], "varying": points.shape[0],
+              "faceVarying": indices.size}.get(interp)
+    if n_need is None:
+        raise AssetError(f"{where}: {name} has interpolation {interp!r}; use uniform (one value per face), "
+                         "vertex or faceVarying")
+    if vals.size != n_need:
+        raise AssetError(f"{where}: {name} ({interp}) has {vals.size} value(s) but the mesh needs {n_need}; "
+                         "write one angle [degrees] per " + {"constant": "prim", "uniform": "face",
+                                                             "faceVarying": "face-vertex"}.get(interp, "point"))
+    bad = ~(np.isfinite(vals) & (vals > 0.0) & (vals < 180.0))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise AssetError(f"{where}: {name}[{i}] = {vals[i]:g}; contact angles must lie strictly between 0 and "
+                         "180 degrees (90 = neutral); fix the primvar")
+    if (vals != 90.0).any() and attrs["boundary"] != "slip":
+        from solver.state import STICKY_WHY
+        why = STICKY_WHY if attrs["boundary"] == "sticky" else (
+            "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
+        raise AssetError(f"{where}: {name} holds angles other than 90° on a {attrs['boundary']} collider: {why}")
+    if interp == "constant":
+        attrs["contact_angle"] = float(vals[0])
+        return None
+    slots = fan_corners(counts, indices.size, holes, left, where)
+    if interp == "uniform":
+        corner_vals = vals[face_of_slot(counts)[slots]]
+    elif interp == "faceVarying":
+        corner_vals = vals[slots]
+    else:
+        corner_vals = vals[indices[slots]]
+    corners = points[indices[slots]]
+    return np.ascontiguousarray(corners), np.ascontiguousarray(corner_vals)
 
 
 def _attrs(prim, role, where, up, mpu) -> dict:

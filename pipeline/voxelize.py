@@ -252,3 +252,43 @@ def check_resolved(grid, mesh: MeshDesc, shape) -> int:
                     t / dx, t, dx, SAFE_CELLS, delta / dx, SAFE_CELLS)
     lo, hi = vdbio.active_bbox(grid) or ((0, 0, 0), (0, 0, 0))
     return int((vdbio.to_dense(grid, lo, np.asarray(hi) - lo + 1) < 0).sum())
+
+
+ANGLE_GRID = "contact_angle"
+"""Name of the ``FloatGrid`` [degrees] beside a collider's level set when its contact angle varies over it."""
+
+
+def contact_angle_grid(mesh: MeshDesc, frame: int | None, level_set, default: float):
+    """``FloatGrid`` ``contact_angle`` [degrees] on ``level_set``'s voxels (same transform) from the
+    collider's angle pattern :attr:`MeshDesc.angles` (``primvars:marangoni:contactAngle``), or None when
+    it has none: at every narrow-band voxel the angle of the closest point on the mesh (barycentric
+    between the triangle's corner values, so uniform primvars give each face's angle up to its edges
+    and vertex primvars vary linearly), elsewhere the background ``default`` (the collider's scalar
+    ``contact_angle``). The solver reads it multilinearly at each wetted facet
+    (:attr:`solver.state.Collider.contact_angle_grid`)."""
+    if mesh.angles is None:
+        return None
+    import trimesh
+
+    box = vdbio.active_bbox(level_set)
+    if box is None:
+        return None
+    lo, hi = np.asarray(box[0]), np.asarray(box[1])
+    shape = tuple(int(c) for c in hi - lo + 1)
+    phi = vdbio.to_dense(level_set, lo, shape)
+    band = np.abs(phi) < float(level_set.background) * (1 - 1e-6)
+    pts = vdbio.transform_origin(level_set) + (np.argwhere(band) + lo) * vdbio.voxel_size(level_set)
+    corners, vals = (np.asarray(a, np.float64) for a in mesh.angles)
+    if mesh.attrs.get("instances"):
+        mats = mesh.instance_matrices()
+    else:
+        mats = [mesh.matrices[0 if frame is None else mesh.pose_index(frame)]]
+    cw = np.concatenate([corners @ m[:3, :3] + m[3, :3] for m in mats])
+    vw = np.concatenate([vals] * len(mats))
+    soup = trimesh.Trimesh(vertices=cw.reshape(-1, 3), faces=np.arange(cw.shape[0] * 3).reshape(-1, 3),
+                           process=False)
+    cp, _dist, tri = trimesh.proximity.closest_point(soup, pts)
+    bary = trimesh.triangles.points_to_barycentric(cw[tri], cp)
+    dense = np.full(shape, float(default), np.float64)
+    dense[band] = np.clip((bary * vw[tri]).sum(axis=1), vw.min(), vw.max())
+    return vdbio.scalar_grid(dense, level_set, tuple(int(c) for c in lo), name=ANGLE_GRID, background=float(default))

@@ -402,6 +402,9 @@ class Collider:
     name : label used in error messages (file or prim path)
     contact_angle : Young's contact angle θ of a liquid on it [degrees], in (0, 180); 90 is neutral (the
         wetted interface carries k_w = −k cos θ, :func:`solver.surface.surface_step.wetting_facets`)
+    contact_angle_grid : None, or θ [degrees] varying over the collider's surface: an array of the SDF's
+        shape on the same samples (multilinear between them, read at each wetted facet); it replaces
+        ``contact_angle``. Every value in (0, 180).
     """
 
     sdf: np.ndarray
@@ -413,6 +416,7 @@ class Collider:
     time0: float = 0.0
     name: str = "collider"
     contact_angle: float = 90.0
+    contact_angle_grid: np.ndarray | None = None
 
     def __post_init__(self):
         sdf = np.asarray(self.sdf)
@@ -441,6 +445,26 @@ class Collider:
             raise InputError(f"collider '{self.name}': contact_angle = {th:g}° on a sticky boundary; " + STICKY_WHY)
         object.__setattr__(self, "contact_angle", th)
         object.__setattr__(self, "sdf", np.ascontiguousarray(sdf, dtype=np.float64))
+        if self.contact_angle_grid is not None:
+            ga = np.asarray(self.contact_angle_grid, dtype=np.float64)
+            if ga.shape != sdf.shape:
+                raise InputError(f"collider '{self.name}': contact_angle_grid has shape {ga.shape} but the SDF "
+                                 f"{sdf.shape}; give θ on the SDF's samples")
+            bad = ~(np.isfinite(ga) & (ga > 0.0) & (ga < 180.0))
+            if bad.any():
+                i = np.unravel_index(int(np.flatnonzero(bad)[0]), ga.shape)
+                raise InputError(f"collider '{self.name}': contact_angle_grid{list(i)} = {ga[i]:g}; contact angles "
+                                 "must lie strictly between 0 and 180 degrees (90 = neutral)")
+            if self.boundary == "sticky" and (ga != 90.0).any():
+                raise InputError(f"collider '{self.name}': a contact angle pattern on a sticky boundary; " + STICKY_WHY)
+            object.__setattr__(self, "contact_angle_grid", np.ascontiguousarray(ga))
+
+    @property
+    def wets(self) -> bool:
+        """True when some part of it has a contact angle other than 90° (it carries a wetting term)."""
+        if self.contact_angle_grid is not None:
+            return bool((self.contact_angle_grid != 90.0).any())
+        return self.contact_angle != 90.0
 
     @property
     def dim(self) -> int:
@@ -544,7 +568,7 @@ class Model:
             if c.dim != d:
                 raise InputError(f"collider '{c.name}' is {c.dim}D but the grid is {d}D")
         if not any(m.kind == "liquid" for m in self.materials) and (
-                any(v != 90.0 for v in ca) or any(c.contact_angle != 90.0 for c in self.colliders)):
+                any(v != 90.0 for v in ca) or any(c.wets for c in self.colliders)):
             raise InputError("contact angles other than 90° act on a liquid's surface (k_w = −k cos θ), but the "
                              "scene has no liquid material; remove the contact angles or add a liquid")
         for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):

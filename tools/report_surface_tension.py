@@ -214,10 +214,13 @@ def main():
                 return r
             return None
 
+    # --big: the solver's own choice of surface forms (what a bake uses), exact below 2.5 × the capillary
+    # limit and convex above; the sweep keeps its exact / clamped rule (validation.drop.drop3d)
+    fix = {"surface_fix": "auto"} if args.big else {}
     for nc in resolutions:
         omdts = (0.5,) if args.quick else IMPLICIT_OMEGA_DT_BIG if args.big else IMPLICIT_OMEGA_DT
         for w in omdts:
-            r = attempt(nc, "implicit", w / OMEGA0)
+            r = attempt(nc, "implicit", w / OMEGA0, **fix)
             if r:
                 runs.append(r)
         for f in ((1.0,) if args.quick or args.big else EXPLICIT_FRACTIONS[nc]):

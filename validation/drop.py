@@ -137,6 +137,9 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     dx = R_DROP / nc
     if surface_fix is None:
         surface_fix = "none" if K * dt * dt <= RHO * dx ** 3 else "clamp"
+    elif surface_fix == "auto":                 # the solver's choice (exact, or convex at large steps)
+        from solver.surface.surface_step import auto_surface_fix
+        surface_fix = auto_surface_fix(3, dt, dx, K, RHO)
     n = 2 * nc + 8
     grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
     c = np.full(3, n * dx / 2)
@@ -189,14 +192,15 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     out = {"nc": nc, "integrator": integrator, "dt": dt, "dt_cap": capillary_dt(RHO, dx, K), "steps": steps,
            "particles": p.n, "surface": info["surface"].n_surface, "R": R, "omega0": om0, "omega_ref": om_ref,
            "omega": om, "gamma": gamma, "fit_res": fit_res, "err": om / om_ref - 1.0, "err_vs_omega0": om / om0 - 1.0,
-           "wall": wall, "cpu": cpu, "timers": dict(timers.t), "resample": timers.total(),
+           "wall": wall, "cpu": cpu, "surface_fix": surface_fix, "timers": dict(timers.t), "resample": timers.total(),
            "newton_mean": float(np.mean(newton)) if newton else 0.0, "ts": ts, "qs": qs,
            "newton_tol": newton_tol, "newton_rtol": newton_rtol, "newton_vtol": newton_tol * dx / dt,
            "v_amp": v_amp}
     if log:
         log(f"  3D {integrator:8s} R={nc} cells dt={dt:.4g} s ({dt / out['dt_cap']:.2f} x cap): "
             f"{steps} steps, omega {om:.4f} vs {om_ref:.4f} ({out['err']:+.2%}), wall {wall:.1f} s, CPU {cpu:.1f} s, "
-            f"resampling {out['resample'] / wall:.0%}" + (f", Newton {out['newton_mean']:.1f}/step" if newton else ""))
+            f"resampling {out['resample'] / wall:.0%}" + (f", Newton {out['newton_mean']:.1f}/step, surface forms "
+            f"{surface_fix}" if newton else ""))
     return out
 
 

@@ -128,7 +128,8 @@ def _coefficient(p: Particles, k, t: float, s, parent, base):
 def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: float, cell: float,
                    per_cell: bool) -> SurfaceParticles:
     """The wetted liquid–solid interface as surface particles (:mod:`solver.surface.wetting`): on each
-    box wall face (slip, :data:`HELD`) and collider whose contact angle θ is not 90°, the facets of the
+    box wall face (slip, :data:`HELD`) and collider whose contact angle θ is not 90° (or varies over it,
+    ``Collider.contact_angle_grid``, read at each facet), the facets of the
     support where the ghosted level set φ (nx, ...) [m] at ``origin + i h`` is inside the liquid, with
     the support's normal and k_r = k_w = −k_parent cos θ [N/m] (Young; negative for θ < 90°). Parents
     are the nearest real particles (``cell`` [m] the search cell); facets whose balance particle would
@@ -145,21 +146,29 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
                     parts.append(wall_facets(phi, origin, h, a, float(plane), out, lo, hi) + (th,))
     nodes = None
     for c in model.colliders:
-        if c.boundary not in HELD or c.contact_angle == 90.0:
+        if c.boundary not in HELD or not c.wets:
             continue
         if nodes is None:
             ax = [origin[a] + h * np.arange(phi.shape[a]) for a in range(d)]
             nodes = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, d)
         psi = _sdf_sample(c, nodes, t)[0]
         psi = np.where(np.isfinite(psi), psi, 4.0 * h).reshape(phi.shape)   # outside its grid: no support
-        parts.append(collider_facets(phi, origin, h, psi, per_cell) + (c.contact_angle,))
+        fs, fn, fa = collider_facets(phi, origin, h, psi, per_cell)
+        if c.contact_angle_grid is not None and fs.shape[0]:
+            # θ over the collider's surface: multilinear on its SDF samples at the facet centroids
+            val, _, ok = multilinear(c.contact_angle_grid, c.origin, c.spacing, fs, shift=c.offset(t))
+            th = np.where(ok, val, c.contact_angle)
+        else:
+            th = c.contact_angle
+        parts.append((fs, fn, fa, th))
     parts = [q for q in parts if q[0].shape[0]]
     if not parts:
         return _empty(d)
     s = np.ascontiguousarray(np.concatenate([q[0] for q in parts]))
     n = np.ascontiguousarray(np.concatenate([q[1] for q in parts]))
     dA = np.ascontiguousarray(np.concatenate([q[2] for q in parts]))
-    cos = np.concatenate([np.full(q[0].shape[0], math.cos(math.radians(q[3]))) for q in parts])
+    cos = np.concatenate([np.cos(np.radians(np.broadcast_to(np.asarray(q[3], np.float64), q[0].shape[:1])))
+                          for q in parts])
     parent = nearest_particle(p.x, s, cell)
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
@@ -311,7 +320,7 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
                     new = n.copy() if new is None else new
                     new[sel, a] = 0.0
     for c in model.colliders:
-        if c.boundary in HELD and c.contact_angle != 90.0:
+        if c.boundary in HELD and c.wets:
             phi, g = _sdf_sample(c, surf.s, t)
             sel = phi < 0.0
             if sel.any():
