@@ -26,6 +26,8 @@ name                unit     dtype    default   merge          meaning
 ``phase``           label    int32    0         parent         phase label (0 = liquid; melting, solidifying)
 ``surface_tension`` N/m      float64  none      mass_average   per-particle surface tension coefficient k,
                                                                replacing the material's constant value
+``melt``            1        float64  0.0       mass_average   melt fraction f of a melting material
+                                                               (0 solid, 1 liquid; :mod:`solver.phase`)
 ==================  =======  =======  ========  =============  ================================================
 
 ``surface_tension`` has no default (``default=None``): a particle set that lacks it cannot be joined to
@@ -198,6 +200,7 @@ FIELDS = FieldRegistry([
     FieldSpec("phase", "-", np.int32, 0, PARENT, "phase label (0 = liquid)"),
     FieldSpec("surface_tension", "N/m", np.float64, None, MASS_AVERAGE,
               "per-particle surface tension coefficient k, replacing the material's constant value"),
+    FieldSpec("melt", "1", np.float64, 0.0, MASS_AVERAGE, "melt fraction f of a melting material (0 solid, 1 liquid)"),
 ])
 """The registry every particle container consults."""
 

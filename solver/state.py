@@ -482,6 +482,8 @@ class Model:
     cg_forcing : largest inexact-Newton forcing term (CG relative tolerance), in (0, 1)
     heat : None or a :class:`solver.heat.settings.HeatSettings`: the boundary conditions and sources
         of the heat and concentration diffusion (None: insulated, no sources; :mod:`solver.heat`)
+    phase : None or a :class:`solver.phase.settings.PhaseSettings`: the melting materials (pairs of a
+        solid and a liquid row of ``materials`` with T_m and L; :mod:`solver.phase`)
     warm_start : implicit only: start each Newton solve from v* plus the previous step's velocity
         correction carried by the particles (within one ``advance`` call, so runs stay reproducible
         from frame checkpoints)
@@ -511,6 +513,7 @@ class Model:
     max_retries: int = 8
     contact_angle: float | tuple = 90.0
     heat: object = None
+    phase: object = None
 
     def __post_init__(self):
         d = self.grid.dim
@@ -530,6 +533,11 @@ class Model:
             if len(self.heat.collider_transfer) > len(self.colliders):
                 raise InputError(f"model.heat has {len(self.heat.collider_transfer)} collider temperature entries "
                                  f"but the model has {len(self.colliders)} collider(s); give one per collider")
+        if self.phase is not None:
+            from solver.phase.settings import PhaseSettings
+            if not isinstance(self.phase, PhaseSettings):
+                raise InputError(f"model.phase must be a solver.phase.settings.PhaseSettings or None, got {self.phase!r}")
+            self.phase.check(self.materials)
         if self.gravity is None:
             g = [0.0] * d
             g[1 if d == 2 else 2] = -9.81

@@ -2,7 +2,7 @@
 
 :func:`advance` steps a particle state from t0 to exactly t1 with one integrator ("explicit" or
 "implicit") and the step stages the scene needs (today :class:`solver.surface.surface_step.SurfaceStage` when
-a material has surface tension; heat, concentration and phase change are the coming ones):
+a material has surface tension; heat and concentration, melting and solidification: :func:`scene_stages`):
 
     for each substep of [t0, t1] (equal substeps under the bound, :func:`solver.integrators.stepping.substeps`):
         q, terms ← each stage's ``before`` (e.g. surface particles + conservative split)
@@ -35,6 +35,7 @@ from solver.integrators.stepping import copy_into, substeps
 from solver.surface.surface_law import SurfaceTensionLaw, from_materials
 from solver.surface.surface_step import SurfaceStage, auto_surface_fix
 from solver.heat.heat_stage import scene_heat_stage
+from solver.phase.phase_stage import scene_phase_stage
 
 log = logging.getLogger(__name__)
 
@@ -46,13 +47,18 @@ def scene_stages(model: Model, p: Particles | None = None) -> list:
     :func:`solver.surface.surface_law.from_materials`) or the particles carry a ``surface_tension`` field with
     a positive value (an emitter's override of its material's coefficient); before it, heat and
     concentration diffusion where the particles carry a ``temperature`` / ``concentration`` field that
-    a material diffuses or a k(T, c) law reads (:func:`solver.heat.heat_stage.scene_heat_stage`)."""
+    a material diffuses or a k(T, c) law reads (:func:`solver.heat.heat_stage.scene_heat_stage`); first of
+    all the phase stage where ``Model.phase`` has a melting material and the particles carry a
+    temperature (:func:`solver.phase.phase_stage.scene_phase_stage`: listed first, its ``after`` runs
+    last, right after the heat diffusion)."""
     law = from_materials(model.materials)
     own = None if p is None else p.fields.get("surface_tension")
     if law is None and own is not None and own.size and float(own.max()) > 0.0:
         law = SurfaceTensionLaw(k=(0.0,) * len(model.materials))   # every k from the field
     heat, law = scene_heat_stage(model, p, law, law is not None)
-    return ([] if heat is None else [heat]) + ([] if law is None else [SurfaceStage(law)])
+    phase = scene_phase_stage(model, p)
+    return ([] if phase is None else [phase]) + ([] if heat is None else [heat]) + (
+        [] if law is None else [SurfaceStage(law)])
 
 
 def convex_fallback(model: Model, stages, dt: float):
