@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 from .errors import SceneError
 from .scene_heat import HeatScene, take_heat_keys
+from .scene_phase import PhaseScene, check_scene as check_phase, take_phase_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 BOUNDARIES = ("sticky", "slip", "separate")
@@ -283,6 +284,7 @@ class Scene:
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
     heat: HeatScene = field(default_factory=HeatScene)   # [heat], [[heat_source]], material heat keys
+    phase: PhaseScene = field(default_factory=PhaseScene)   # material melting_point / latent_heat (scene_phase)
     source: str = "<default>"
 
     @property
@@ -494,8 +496,9 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene
     """Build a validated :class:`Scene` from a parsed TOML dict (``file`` is used in messages,
     ``base_dir`` resolves relative asset paths)."""
     data, heat = take_heat_keys(data, file)     # pipeline.scene_heat: heat and concentration keys
-    top = {f.name for f in dataclasses.fields(Scene) if f.name not in ("source", "heat")}
-    kw = {"heat": heat}
+    data, phase = take_phase_keys(data, file)   # pipeline.scene_phase: melting keys
+    top = {f.name for f in dataclasses.fields(Scene) if f.name not in ("source", "heat", "phase")}
+    kw = {"heat": heat, "phase": phase}
     for key, value in data.items():
         if key not in top:
             known = ", ".join(sorted(top | {"heat", "heat_source"}))
@@ -691,6 +694,7 @@ def validate(scene: Scene, file: str) -> Scene:
         raise SceneError(f"{file}: solver.newton_rtol must be in (0, 1), got {scene.solver.newton_rtol}")
     out = dataclasses.replace(scene, domain=dom, emitter=emitters, collider=colliders, material=tuple(mats))
     _contact_angles_usable(out, file)
+    check_phase(out, file)
     return out
 
 

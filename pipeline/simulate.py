@@ -24,6 +24,7 @@ from solver.state import Collider, GridSpec, Material, Model, Particles, StepSta
 
 from . import emit as emitlib
 from . import scene_heat
+from . import scene_phase
 from . import vdb as vdbio
 from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
@@ -57,11 +58,12 @@ def grid_spec(desc: SceneDesc) -> GridSpec:
 
 def materials(scene: Scene) -> tuple:
     """The solver's materials (each owns its surface tension law, :class:`solver.state.Material`), with
-    their heat keys and k(T, c) laws (:func:`pipeline.scene_heat.solver_materials`)."""
-    return scene_heat.solver_materials(scene.heat, tuple(Material(name=m.name, density=m.density, bulk=m.bulk, kind=m.kind, mu=m.mu,
+    their heat keys and k(T, c) laws (:func:`pipeline.scene_heat.solver_materials`) and the second
+    phase of each melting material appended (:func:`pipeline.scene_phase.solver_materials`)."""
+    return scene_phase.solver_materials(scene.phase, scene_heat.solver_materials(scene.heat, tuple(Material(name=m.name, density=m.density, bulk=m.bulk, kind=m.kind, mu=m.mu,
                           viscosity=m.viscosity, surface_tension=m.surface_tension,
                           surface_tension_gradient=tuple(m.surface_tension_gradient),
-                          surface_tension_rate=m.surface_tension_rate) for m in scene.material))
+                          surface_tension_rate=m.surface_tension_rate) for m in scene.material)))
 
 
 def material_index(scene: Scene, name: str) -> int:
@@ -147,7 +149,8 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
                      colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
                      newton_tol=s.newton_tol, newton_rtol=s.newton_rtol,
                      contact_angle=d.contact_angle if d.contact_angle else 90.0,
-                     heat=scene_heat.heat_settings(scene.heat, mats, colliders, scene.source))
+                     heat=scene_heat.heat_settings(scene.heat, mats, colliders, scene.source),
+                     phase=scene_phase.phase_settings(scene.phase, scene.material))
     except InputError as exc:
         raise SceneError(f"{scene.source}: {exc}") from None
 

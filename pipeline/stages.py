@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import assets, cache, emit, geometry, obj_import, scene as scenemod, simulate, surface, usd_export
-from . import scene_heat, usd_import, vdb as vdbio, voxelize
+from . import scene_heat, scene_phase, usd_import, vdb as vdbio, voxelize
 from .cache import StageDir, sha256_file
 from .errors import InternalError, SceneError, SimulationError, is_bug
 from .scene import FrameRange, Scene
@@ -215,7 +215,7 @@ def run_emit(sd: StageDir, ctx: StageInputs):
     wlo, whi = np.maximum(wlo, ilo), np.minimum(whi, ihi)
     cols = simulate.ColliderSet(vox_dir, desc, scene.scene.fps, scene.frames.start)
     sdfs = [(c.sdf, c.origin, c.spacing) for c in cols.at(scene.frames.start)]
-    with_F = any(m.kind == "solid" for m in scene.material)
+    with_F = any(m.kind == "solid" for m in scene.material) or not scene.phase.empty   # melting: a solid row
     p = emit.empty_particles(with_F)
     next_id = 0
     inflow, templates = [], {}
@@ -310,7 +310,8 @@ def export_frame(job: FrameJob) -> str:
     """The export stage's frame: one checkpoint's particles as a USD points file."""
     p, _, _, _ = simulate.load_checkpoint_file(job.checkpoint, job.checkpoint_sha, job.frame)
     usd_export.write_points(job.out, job.frame, job.scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
-                            {"J": p.J, "material": p.material, **particle_scalars(p)})
+                            {"J": p.J, "material": p.material, **particle_scalars(p),
+                             **({"phase": p.fields["phase"]} if "phase" in p.fields else {})})
     return f"{os.path.basename(job.out)}, {p.n} points"
 
 
@@ -415,6 +416,7 @@ def _simulate_code(scene: Scene) -> list:
     # import, voxelize and emit (its upstream), which list this module
     heat = not scene.heat.empty
     return ([simulate, emit, voxelize, vdbio, geometry] + ([scene_heat] if heat else [])
+            + ([scene_phase] if not scene.phase.empty else [])
             + _solver_modules(scene.scene.integrator, scenemod.surface_tension(scene) > 0, heat))
 
 
@@ -423,12 +425,14 @@ PIPELINE = (
           reads_files=True),
     Stage("voxelize", ("import",), lambda sc: sc.section("voxelize"),
           lambda sc: [_ME, voxelize, vdbio, geometry], run_voxelize),
-    Stage("emit", ("import", "voxelize"), lambda sc: {"emit": sc.section("emit"), "material": sc.section("material")},
+    Stage("emit", ("import", "voxelize"), lambda sc: {"emit": sc.section("emit"), "material": sc.section("material"),
+                                                   **({} if sc.phase.empty else {"phase": sc.section("phase")})},
           lambda sc: [_ME, emit, geometry], run_emit),
     Stage("simulate", ("import", "voxelize", "emit"),
           lambda sc: {"solver": sc.section("solver"), "material": sc.section("material"),
                       "integrator": sc.scene.integrator, "fps": sc.scene.fps, "first_frame": sc.frames.start,
-                      "domain": sc.section("domain"), **({} if sc.heat.empty else {"heat": sc.section("heat")})},
+                      "domain": sc.section("domain"), **({} if sc.heat.empty else {"heat": sc.section("heat")}),
+                      **({} if sc.phase.empty else {"phase": sc.section("phase")})},
           _simulate_code, None, per_frame=True),
     Stage("surface", ("simulate", "import"), lambda sc: sc.section("surface"), lambda sc: [_ME, surface, vdbio],
           surface_frame, per_frame=True, output=surface_name, enabled=lambda sc: sc.surface.enabled),

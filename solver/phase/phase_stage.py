@@ -90,12 +90,14 @@ class PhaseStage:
 
     def begin(self, model: Model, p: Particles, t0: float, t1: float) -> None:
         """Once per advance: the kernels' tables; particles without a ``melt`` field get
-        :func:`initial_melt`; the ``phase`` label, where carried, is set from the rows."""
+        :func:`initial_melt`, without a ``phase`` label one (1 on a change's solid row, 0 elsewhere)."""
         st = self._settings(model)
         st.check(model.materials)
         self.tables = phase_tables(model, st)
         if "melt" not in p.fields:
             p.set_field("melt", initial_melt(model, p.material, st))
+        if "phase" not in p.fields:
+            p.set_field("phase", LIQUID_LABEL)
         self._label(p)
 
     def _label(self, p: Particles) -> None:

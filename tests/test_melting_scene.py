@@ -1,0 +1,142 @@
+"""Scene keys of melting (pipeline/scene_phase.py): parsing, the solver rows, errors and warnings, and a
+tiny bake whose outputs carry the melt fraction (USD primvars ``melt`` and ``phase``, VDB grid ``melt``)."""
+import logging
+import os
+import tomllib
+
+import numpy as np
+import pytest
+
+from pipeline import cli, simulate, vdb
+from pipeline.errors import SceneError
+from pipeline.scene import load_scene, parse_scene
+
+SCENE = """
+[scene]
+name = "candle"
+frames = "1001-1003"
+integrator = "implicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.4, 0.4, 0.4]
+dx = 0.04
+
+[solver]
+dt_max = 0.02
+
+[[material]]
+name = "wax"
+kind = "solid"
+density = 900.0
+bulk = 1.0e5
+mu = 1.0e5
+viscosity = 0.5
+surface_tension = 0.03
+heat_capacity = 2000.0
+conductivity = 0.2
+melting_point = 330.0
+latent_heat = 2.0e4
+
+[[material]]
+name = "water"
+
+[[emitter]]
+name = "cold"
+box = [0.06, 0.06, 0.06, 0.18, 0.18, 0.18]
+material = "wax"
+temperature = 300.0
+
+[[emitter]]
+name = "hot"
+box = [0.22, 0.22, 0.06, 0.34, 0.34, 0.18]
+material = "wax"
+temperature = 350.0
+"""
+
+
+def _parse(text, file="candle.toml"):
+    return parse_scene(tomllib.loads(text), file=file, base_dir=".")
+
+
+def test_melting_keys_become_two_solver_rows_and_the_phase_settings():
+    scene = _parse(SCENE)
+    assert [m.name for m in scene.material] == ["wax", "water"]
+    assert scene.material[0].kind == "liquid"                 # the schema sees the liquid phase
+    assert scene.phase.materials == (("wax", 330.0, 2.0e4, "solid"),)
+    mats = simulate.materials(scene)
+    assert [(m.name, m.kind) for m in mats] == [("wax", "solid"), ("water", "liquid"), ("wax", "liquid")]
+    s, l = mats[0], mats[2]
+    assert (s.mu, s.bulk, s.viscosity, s.surface_tension) == (1.0e5, 1.0e5, 0.0, 0.0)
+    assert (l.viscosity, l.surface_tension, l.heat_capacity, l.conductivity) == (0.5, 0.03, 2000.0, 0.2)
+    from pipeline.scene_phase import phase_settings
+    ph = phase_settings(scene.phase, scene.material)
+    (c,) = ph.changes
+    assert (c.solid, c.liquid, c.melting_point, c.latent_heat, c.name) == (0, 2, 330.0, 2.0e4, "wax")
+    liquid = _parse(SCENE.replace('kind = "solid"\n', ""))
+    assert [m.kind for m in simulate.materials(liquid)] == ["liquid", "liquid", "solid"]
+    assert phase_settings(liquid.phase, liquid.material).changes[0].liquid == 0
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ("latent_heat = 2.0e4\n", "", r"candle.toml: material\[0\].melting_point needs material\[0\].latent_heat"),
+    ("melting_point = 330.0\n", "", r"material\[0\].latent_heat needs material\[0\].melting_point"),
+    ("latent_heat = 2.0e4", "latent_heat = -5.0", r"material\[0\].latent_heat = -5.0 must be > 0 \[J/kg\]"),
+    ("melting_point = 330.0", "melting_point = 0.0", r"material\[0\].melting_point = 0.0 must be > 0 \[K\]"),
+    ("mu = 1.0e5\n", "", r"material\[0\].mu: a melting material needs the shear modulus"),
+    ("heat_capacity = 2000.0\nconductivity = 0.2\n", "", r"material\[0\].latent_heat needs material\[0\].heat_capacity"),
+    ('kind = "solid"', 'kind = "glass"', r"material\[0\].kind must be 'liquid' or 'solid'"),
+    ("temperature = 350.0\n", "", r"emitter\[1\] \('hot'\) emits the melting material 'wax' but sets no temperature"),
+])
+def test_bad_melting_keys_name_file_key_and_fix(old, new, match):
+    assert old in SCENE
+    with pytest.raises(SceneError, match=match):
+        _parse(SCENE.replace(old, new, 1))
+
+
+def test_a_melting_point_above_every_temperature_warns_that_nothing_will_melt(caplog):
+    text = SCENE.replace("temperature = 350.0", "temperature = 310.0").replace("melting_point = 330.0",
+                                                                                 "melting_point = 400.0")
+    with caplog.at_level(logging.WARNING, logger="pipeline.scene_phase"):
+        _parse(text)
+    assert any("material[0].melting_point = 400 K is above every temperature" in r.getMessage()
+               and "nothing will melt" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="pipeline.scene_phase"):
+        _parse(SCENE)
+    assert not caplog.records
+
+
+def test_a_scene_without_melting_keys_keeps_its_materials():
+    text = SCENE.replace("melting_point = 330.0\n", "").replace("latent_heat = 2.0e4\n", "").replace(
+        'kind = "solid"\n', "")
+    scene = _parse(text)
+    assert scene.phase.empty and len(simulate.materials(scene)) == 2
+
+
+def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
+    """Two wax blocks, one below and one above T_m + L/c_p: the hot one is liquid from the first step,
+    the cold one stays solid; the points carry ``melt`` and ``phase`` primvars and the surface VDB a
+    ``melt`` FloatGrid."""
+    from pxr import Usd, UsdGeom
+    from pipeline import usd_export
+
+    path = tmp_path / "candle.toml"
+    path.write_text(SCENE)
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", str(path), "--cache", cache, "-q"]) == 0
+    pts = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "points.1003.usdc"]
+    vdbs = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "surface.1003.vdb"]
+    assert len(pts) == 1 and len(vdbs) == 1
+    stage = Usd.Stage.Open(pts[0])
+    api = UsdGeom.PrimvarsAPI(UsdGeom.Points(stage.GetPrimAtPath(usd_export.POINTS)))
+    melt = np.asarray(api.GetPrimvar("melt").Get(1003))
+    phase = np.asarray(api.GetPrimvar("phase").Get(1003))
+    mat = np.asarray(api.GetPrimvar("material").Get(1003))
+    x = np.asarray(UsdGeom.Points(stage.GetPrimAtPath(usd_export.POINTS)).GetPointsAttr().Get(1003))
+    hot = x[:, 0] > 0.2
+    print(f"{len(x)} points; hot block melt {melt[hot].min()}..{melt[hot].max()}, cold {melt[~hot].max()}")
+    assert (melt[hot] == 1.0).all() and (phase[hot] == 0).all() and (mat[hot] == 2).all()
+    assert (melt[~hot] == 0.0).all() and (phase[~hot] == 1).all() and (mat[~hot] == 0).all()
+    grids, _ = vdb.read(vdbs[0])
+    assert "melt" in grids and isinstance(grids["melt"], vdb.vdb.FloatGrid)
