@@ -45,7 +45,7 @@ def test_registry_has_the_builtins_and_names_unknown_fields():
     assert (ph.dtype, ph.default, ph.merge) == (np.int32, 0, "parent")
     st = fieldreg.spec("surface_tension")
     assert st.unit == "N/m" and st.default is None
-    with pytest.raises(InputError, match=r"unknown particle field 'temprature'; known fields: concentration, "
+    with pytest.raises(InputError, match=r"unknown particle field 'temprature'; known fields: concentration, melt, "
                                          r"phase, surface_tension, temperature"):
         fieldreg.spec("temprature")
 
