@@ -269,11 +269,14 @@ def scene_data(scene) -> dict:
     an equal :class:`pipeline.scene.Scene`."""
     from .scene import to_dict
     from .scene_heat import toml_keys
+    from .scene_phase import toml_keys as phase_toml_keys
 
     d = to_dict(scene)
     d.pop("source", None)
     d.pop("heat", None)
+    d.pop("phase", None)
     toml_keys(scene.heat, d)       # the heat keys in their TOML form
+    phase_toml_keys(scene.phase, d)   # the melting keys (pipeline.scene_phase)
     dom = d.get("domain")
     if isinstance(dom, dict) and "from_prim" in dom:   # the TOML key is 'from' (a Python keyword)
         prim = dom.pop("from_prim")

@@ -172,3 +172,15 @@ def phase_settings(phase: PhaseScene, materials: tuple):
         s, l = (i, o) if kind == "solid" else (o, i)
         changes.append(PhaseChange(solid=s, liquid=l, melting_point=tm, latent_heat=lat, name=name))
     return PhaseSettings(changes=tuple(changes))
+
+
+def toml_keys(phase: PhaseScene, data: dict) -> dict:
+    """The TOML form of ``phase`` put back into a scene's TOML-shaped dict ``data`` (the inverse of
+    :func:`take_phase_keys`, for :func:`pipeline.farm.scene_data`): ``melting_point``, ``latent_heat``
+    and the emitted phase ``kind`` into their ``[[material]]`` tables. Returns ``data`` (changed in place)."""
+    mats = {t.get("name"): t for t in data.get("material", []) if isinstance(t, dict)}
+    for name, tm, lat, kind in phase.materials:
+        t = mats.get(name)
+        if t is not None:
+            t.update(melting_point=tm, latent_heat=lat, kind=kind)
+    return data

@@ -134,11 +134,12 @@ def stefan_lambda(St):
     return brentq(lambda v: v * math.exp(v * v) * math.erf(v) - St / math.sqrt(math.pi), 1e-9, 3.0)
 
 
-def stefan_run(cells=40, steps=400, St=0.1, verbose=True):
+def stefan_run(cells=40, steps=400, St=0.1, verbose=True, **switch):
     """One-phase Stefan problem: a still column of solid at T_m between slip side walls (insulated),
     its bottom face on a plate (collider) held at T_m + ΔT (h = 1e5 W/(m² K) ≫ κ/dx), no gravity;
-    returns [(t/t_end, s [m], 2 λ √(α t) [m])] at t/t_end = 0.1, 0.25, 0.5, 1 with s = Σ m f / (ρ W)
-    the melted thickness (t_end: the front at 0.6 of the column). ``steps``: equal steps to t_end."""
+    returns [(t/t_end, s [m], 2 λ √(α t) [m], e [m])] at t/t_end = 0.1, 0.25, 0.5, 1 with s = Σ m f / (ρ W)
+    the melted thickness and e the liquid rows' edge (the highest liquid-row particle + dx/4) (t_end: the
+    front at 0.6 of the column). ``steps``: equal steps to t_end; ``switch``: melt_at, freeze_at."""
     lam = stefan_lambda(St)
     layer = 2
     grid = GridSpec((0.0, 0.0), DX, (10, cells + 8 + layer))
@@ -150,8 +151,8 @@ def stefan_run(cells=40, steps=400, St=0.1, verbose=True):
     alpha = kap / (rho * cp)
     t_end = (0.6 * cells * DX / (2 * lam)) ** 2 / alpha
     model = Model(grid, materials=_wax(rho, cp, kap), gravity=(0.0, 0.0), walls="slip", colliders=(_plate(grid, yb),),
-                  heat=HeatSettings(collider_temperature=(Tm + dT,), collider_transfer=(1.0e5,)), phase=_phase(Tm, L),
-                  dt_max=t_end / steps, dt_min=1e-9)
+                  heat=HeatSettings(collider_temperature=(Tm + dT,), collider_transfer=(1.0e5,)),
+                  phase=_phase(Tm, L, **switch), dt_max=t_end / steps, dt_min=1e-9)
     p = Particles.create(x, rho, vol0=(DX / 2) ** 2, with_F=True)
     p.set_field("temperature", Tm)
     W = hi[0] - lo[0]
@@ -161,9 +162,12 @@ def stefan_run(cells=40, steps=400, St=0.1, verbose=True):
         t = frac * t_end
         s = float((p.mass * p.field("melt")).sum() / (rho * W))
         ex = 2 * lam * math.sqrt(alpha * t)
-        out.append((frac, s, ex))
+        liq = p.material == 1
+        e = float(p.x[liq, 1].max() + DX / 4 - yb) if liq.any() else 0.0
+        out.append((frac, s, ex, e))
         if verbose:
-            print(f"t/t_end = {frac}: s = {s / DX:.3f} dx, Neumann {ex / DX:.3f} dx, {100 * (s - ex) / ex:+.2f} %")
+            print(f"t/t_end = {frac}: s = {s / DX:.3f} dx, Neumann {ex / DX:.3f} dx, {100 * (s - ex) / ex:+.2f} %; "
+                  f"liquid rows to {e / DX:.2f} dx")
     assert np.abs(p.v).max() == 0.0
     return out
 
@@ -172,15 +176,17 @@ def test_one_phase_stefan_front_follows_the_neumann_solution():
     """St = 0.1: the melted thickness s(t) against 2 λ √(α t) within 3 % once the front is 10 dx in
     (t ≥ t_end/4; at t_end/10, s ≈ 7 dx, the splitting lag of one step is −6 %)."""
     out = stefan_run()
-    for frac, s, ex in out[1:]:
+    for frac, s, ex, e in out[1:]:
         assert abs(s - ex) < 0.03 * ex
+        assert abs(e - s) < 1.5 * DX          # the rows switch at f = ½: the liquid's edge at the front
     assert out[-1][1] > out[-2][1] > out[-3][1]
 
 
 def test_melted_mass_under_a_known_heat_flux():
     """A block of mass M at T_m − ΔT, κ high (lumped), a heater layer at its bottom face putting in
-    q A: between warm-up and melt-through the melted mass is (q A t − M c_p ΔT)/L within 0.5 % of M,
-    and the block is all liquid within 2 % of t = M (L + c_p ΔT)/(q A) (melted mass q A t/(L + c_p ΔT))."""
+    q A: between warm-up and melt-through the melted mass is (q A t − M c_p ΔT)/L within 0.5 % of M
+    (the rows switch when f passes ½), and the melt is complete (f = 1) within 2 % of
+    t* = M (L + c_p ΔT)/(q A), i.e. the melted mass is q A t/(L + c_p ΔT) there."""
     H = 16
     grid = GridSpec((0.0, 0.0), DX, (12, H + 8))
     lo, hi = grid.walls_bounds()
@@ -196,20 +202,21 @@ def test_melted_mass_under_a_known_heat_flux():
     p.set_field("temperature", Tm - dT)
     tw = M * cp * dT / (q * W)
     t = 0.0
-    for t1 in (0.5 * (tw + t_melt), 0.25 * tw + 0.75 * t_melt):
+    for frac, row in ((0.45, 0), (0.75, 1)):
+        t1 = tw + frac * (t_melt - tw)
         driver.advance(model, p, t, t1, integrator="implicit")
         t = t1
         Mm = float((p.mass * p.field("melt")).sum())
         ex = (q * W * t - M * cp * dT) / L
-        print(f"t = {t:.2f} s: melted {Mm:.5f} kg/m, (q A t − M c_p ΔT)/L = {ex:.5f} ({100 * (Mm - ex) / M:+.3f} % of M)")
+        print(f"t = {t:.2f} s: melted {Mm:.5f} kg/m, (q A t − M c_p ΔT)/L = {ex:.5f} ({100 * (Mm - ex) / M:+.3f} % "
+              f"of M); liquid rows {(p.material == 1).mean():.3f}")
         assert abs(Mm - ex) < 0.005 * M
+        assert (p.material == row).any() and (row == 0 or (p.material == 1).all())
     driver.advance(model, p, t, 0.98 * t_melt, integrator="implicit")
-    t = 0.98 * t_melt
-    print(f"t = 0.98 t_melt: liquid rows {(p.material == 1).mean():.3f}")
-    assert (p.material == 0).any()
-    driver.advance(model, p, t, 1.02 * t_melt, integrator="implicit")
-    print(f"t = 1.02 t_melt: liquid rows {(p.material == 1).mean():.3f}")
-    assert (p.material == 1).all() and (p.field("melt") == 1.0).all()
+    f98 = float((p.mass * p.field("melt")).sum()) / M
+    driver.advance(model, p, 0.98 * t_melt, 1.02 * t_melt, integrator="implicit")
+    print(f"melted fraction at 0.98 t*: {f98:.4f}; at 1.02 t*: min f = {p.field('melt').min()}")
+    assert 0.95 < f98 < 1.0 and (p.field("melt") == 1.0).all()
 
 
 def _floor_block(T, Tm=330.0, L=2.0e4, mu=1.0e6, cells=8):

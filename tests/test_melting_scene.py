@@ -140,3 +140,12 @@ def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
     assert (melt[~hot] == 0.0).all() and (phase[~hot] == 1).all() and (mat[~hot] == 0).all()
     grids, _ = vdb.read(vdbs[0])
     assert "melt" in grids and isinstance(grids["melt"], vdb.vdb.FloatGrid)
+
+
+def test_a_farm_variant_keeps_the_melting_keys():
+    """pipeline.farm writes a variant's scene file from the Scene: the melting keys come back."""
+    from pipeline import farm
+
+    scene = _parse(SCENE)
+    back = parse_scene(tomllib.loads(farm.toml_text(farm.scene_data(scene))), file="candle.toml")
+    assert back.phase == scene.phase and simulate.materials(back) == simulate.materials(scene)

@@ -17,10 +17,10 @@ and T drops accordingly, and the reverse when freezing. (2) keeps e of every par
 Σ_p m_p (c_p T_p + L f_p) is conserved exactly by the update (to round-off, ~1e-16 relative per
 particle); with the diffusion's own conservation of Σ m c_p T the total is conserved step by step.
 
-Phase switch (:func:`switch_phase`): a solid-row particle whose f reached ``melt_at`` takes its
+Phase switch (:func:`switch_phase`): a solid-row particle whose f reached ``melt_at`` (default ½) takes its
 liquid row, with J ← det F and F ← J^(1/d) I (the elastic memory dropped, the volume kept: the liquid
 pressure −λ (J − 1) continues from the solid's volume); a liquid-row particle whose f fell to
-``freeze_at`` takes its solid row with F ← J^(1/d) I, so its current shape becomes the rest shape
+``freeze_at`` (default ½, and below ``melt_at``) takes its solid row with F ← J^(1/d) I, so its current shape becomes the rest shape
 (a refrozen drip keeps its form) while its volume change stays elastic.
 """
 from __future__ import annotations
@@ -67,7 +67,9 @@ def switch_phase(f, material, J, F, other, solid, melt_at, freeze_at, flag):
     """The phase switch of the module docstring, in place. f (N,) melt fraction; material (N,) int32;
     J (N,) volume ratio; F (N, d, d) deformation gradient; per material row: other (n_mat,) int32 the
     partner row (−1: no phase change), solid (n_mat,) int32 1 for a solid row; melt_at, freeze_at the
-    switching fractions. flag (N,) int32 out: +1 melted, −1 frozen, 0 unchanged this call."""
+    switching fractions (freeze_at ≤ melt_at): a solid row melts at f ≥ melt_at, a liquid row freezes
+    at f ≤ freeze_at and f < melt_at (so with freeze_at = melt_at a particle whose f does not change
+    never switches back). flag (N,) int32 out: +1 melted, −1 frozen, 0 unchanged this call."""
     n = f.shape[0]
     d = F.shape[1]
     for p in prange(n):
@@ -82,7 +84,7 @@ def switch_phase(f, material, J, F, other, solid, melt_at, freeze_at, flag):
             J[p] = _det(F, p, d)
             flag[p] = 1
         else:
-            if f[p] > freeze_at:
+            if f[p] > freeze_at or f[p] >= melt_at:
                 continue
             flag[p] = -1
         material[p] = o

@@ -53,16 +53,17 @@ class PhaseSettings:
     """The melting materials of a scene (``Model.phase``).
 
     changes : tuple of :class:`PhaseChange` (a material row in at most one);
-    melt_at : a solid particle becomes liquid when its melt fraction reaches this value (default 1:
-        only once all its latent heat is absorbed);
-    freeze_at : a liquid particle becomes solid when its melt fraction falls to this value (default 0:
-        once all its latent heat is released). 0 ≤ freeze_at ≤ melt_at ≤ 1; between them a particle
-        keeps its phase (hysteresis: no chatter of a particle at T_m).
+    melt_at : a solid particle becomes liquid when its melt fraction reaches this value;
+    freeze_at : a liquid particle becomes solid when its melt fraction falls to this value (and below
+        melt_at). 0 ≤ freeze_at ≤ melt_at ≤ 1; between them a particle keeps its phase (hysteresis).
+        Default ½ and ½: the rows then follow the thermal front Σ m f (in the one-phase Stefan run
+        the switch at f = 1 put the liquid's edge 2.9 dx behind it, at ½ within 1 dx;
+        docs/validation/melting.md); 1 and 0 switch only once all the latent heat is in or out.
     """
 
     changes: tuple = ()
-    melt_at: float = 1.0
-    freeze_at: float = 0.0
+    melt_at: float = 0.5
+    freeze_at: float = 0.5
 
     def __post_init__(self):
         if not isinstance(self.changes, tuple) or not all(isinstance(c, PhaseChange) for c in self.changes):
