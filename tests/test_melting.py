@@ -258,18 +258,20 @@ def test_a_solid_block_keeps_its_shape_and_the_same_block_above_the_melting_poin
 
 
 @pytest.mark.slow
-def test_refreeze_on_a_cold_floor_keeps_the_shape():
-    """A liquid block just above T_m on a floor held at T_m − 30 K spreads while it freezes from the
-    floor up; once every particle is solid, its shape holds: 0.5 s later every particle is within
-    1 % of the block's size of where it was."""
+def test_refreeze_of_a_drop_landing_on_a_cold_collider_keeps_the_shape():
+    """A liquid block just above T_m falls 3 dx onto a plate (a slip collider) held at T_m − 30 K, spreads
+    while it freezes from the plate up; once every particle is solid its shape holds: 0.5 s later
+    every particle is within 1 % of the block's size of where it was."""
     Tm, L = 330.0, 2.0e3
-    grid = GridSpec((0.0, 0.0), DX, (36, 20))
+    grid = GridSpec((0.0, 0.0), DX, (36, 24))
     lo, hi = grid.walls_bounds()
     c = 0.5 * (lo[0] + hi[0])
-    x = lattice((c - 4 * DX, lo[1]), (c + 4 * DX, lo[1] + 8 * DX), DX / 2)
-    model = Model(grid, materials=_wax(cp=2000.0, kappa=200.0, mu=1.0e6, bulk=1.0e6, viscosity=0.5), walls="slip",
-                  heat=HeatSettings(wall_temperature=Tm - 30.0, wall_transfer=2.0e4), phase=_phase(Tm, L),
-                  dt_max=0.01)
+    yp = lo[1] + 2 * DX
+    x = lattice((c - 4 * DX, yp + 3 * DX), (c + 4 * DX, yp + 11 * DX), DX / 2)
+    model = Model(grid, materials=_wax(cp=2000.0, kappa=1000.0, mu=1.0e6, bulk=1.0e6, viscosity=50.0), walls="slip",
+                  colliders=(_plate(grid, yp),),
+                  heat=HeatSettings(collider_temperature=(Tm - 30.0,), collider_transfer=(1.0e5,)),
+                  phase=_phase(Tm, L), dt_max=0.01)
     p = Particles.create(x, 1000.0, vol0=(DX / 2) ** 2, with_F=True)
     p.material[:] = 1
     p.set_field("temperature", Tm + 1.0)
@@ -284,9 +286,11 @@ def test_refreeze_on_a_cold_floor_keeps_the_shape():
     driver.advance(model, p, t, t + 0.5, integrator="implicit")
     x1 = p.x[np.argsort(p.ids)]
     dev = np.abs((x1 - x1.mean(0)) - (x0 - x0.mean(0))).max() / h1
-    print(f"frozen at t = {t} s: width {w0 / DX:.2f} -> {w1 / DX:.2f} dx, height {h0 / DX:.2f} -> {h1 / DX:.2f} dx; "
-          f"then max shape change {100 * dev:.3f} % in 0.5 s")
+    print(f"frozen at t = {t} s: width {w0 / DX:.2f} -> {w1 / DX:.2f} dx, height {h0 / DX:.2f} -> {h1 / DX:.2f} dx, "
+          f"lowest particle {(p.x[:, 1].min() - yp) / DX:.2f} dx above the plate; then max shape change "
+          f"{100 * dev:.3f} % in 0.5 s")
     assert w1 > 1.05 * w0          # it flowed before it froze
+    assert 0.0 < p.x[:, 1].min() - yp < 0.5 * DX    # it landed on the plate
     assert dev < 0.01 and (p.material == 0).all()
 
 
