@@ -140,6 +140,12 @@ def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
     assert (melt[~hot] == 0.0).all() and (phase[~hot] == 1).all() and (mat[~hot] == 0).all()
     grids, _ = vdb.read(vdbs[0])
     assert "melt" in grids and isinstance(grids["melt"], vdb.vdb.FloatGrid)
+    ckpt = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n.startswith("state.") and n.endswith(".npz")]
+    before = {c: open(c, "rb").read() for c in ckpt}
+    assert cli.main(["bake", str(path), "--cache", cache, "--frames", "1002-1003", "--resim", "-q"]) == 0
+    assert {c: open(c, "rb").read() for c in ckpt} == before     # re-simulated frames: the same bits
+    with np.load(sorted(ckpt)[-1]) as z:
+        assert {"melt", "phase", "temperature", "F"} <= set(z.files)
 
 
 def test_a_farm_variant_keeps_the_melting_keys():
