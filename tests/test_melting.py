@@ -91,10 +91,11 @@ def test_phase_switch_drops_the_elastic_memory_and_keeps_the_volume():
         np.testing.assert_array_equal(F[2], A)
 
 
-def test_insulated_block_melting_under_a_source_conserves_enthalpy():
+@pytest.mark.parametrize("integrator", ["implicit", "explicit"])
+def test_insulated_block_melting_under_a_source_conserves_enthalpy(integrator):
     """A solid block on a floor under gravity (insulated walls), a placed source of power P inside:
     the interior melts (some particles switch to the liquid row and flow) and
-    Σ m (c_p T + L f) − P t is conserved to round-off."""
+    Σ m (c_p T + L f) − P t is conserved to round-off, with either integrator."""
     grid = GridSpec((0.0, 0.0), DX, (28, 24))
     lo, hi = grid.walls_bounds()
     c = 0.5 * (lo + hi)
@@ -109,11 +110,11 @@ def test_insulated_block_melting_under_a_source_conserves_enthalpy():
     assert [s.name for s in driver.scene_stages(model, p)] == ["phase", "heat"]
     E0 = enthalpy(model, p)
     stats = StepStats()
-    driver.advance(model, p, 0.0, t1, stats=stats, integrator="implicit")
+    driver.advance(model, p, 0.0, t1, stats=stats, integrator=integrator)
     E1 = enthalpy(model, p)
     melted = float((p.mass * p.field("melt")).sum() / p.mass.sum())
     liquid = int((p.material == 1).sum())
-    print(f"{stats.steps} steps; melted mass fraction {melted:.4f}, {liquid} liquid particles; "
+    print(f"{integrator}: {stats.steps} steps; melted mass fraction {melted:.4f}, {liquid} liquid particles; "
           f"(E1 − E0 − P t)/E0 = {(E1 - E0 - P * t1) / E0:.1e}")
     assert liquid > 50 and 0.1 < melted < 0.9
     assert abs(E1 - E0 - P * t1) < 1e-13 * E0
