@@ -155,3 +155,21 @@ def test_a_farm_variant_keeps_the_melting_keys():
     scene = _parse(SCENE)
     back = parse_scene(tomllib.loads(farm.toml_text(farm.scene_data(scene))), file="candle.toml")
     assert back.phase == scene.phase and simulate.materials(back) == simulate.materials(scene)
+
+
+@pytest.mark.slow
+def test_the_candle_scene_melts_under_its_flame(tmp_path):
+    """assets/scenes/candle.toml, its first 4 frames: the wax at the flame melts (liquid rows, f = 1,
+    hotter than T_m), the foot of the candle stays solid at its start temperature."""
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", os.path.join(repo, "assets", "scenes", "candle.toml"), "--cache", cache,
+                     "--frames", "1001-1004", "-q"]) == 0
+    ckpt = sorted(os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "state.1004.npz")
+    with np.load(ckpt[0]) as z:
+        mat, f, T, x = z["material"], z["melt"], z["temperature"], z["x"]
+    liquid = mat == 1
+    print(f"frame 1004: {int(liquid.sum())} of {mat.size} particles liquid, T max {T.max():.1f} K")
+    assert liquid.sum() > 20 and (f[liquid] >= 0.5).all() and (T[liquid] >= 330.0).all()
+    foot = x[:, 2] < 0.03
+    assert (mat[foot] == 0).all() and np.abs(T[foot] - 300.0).max() < 5.0
