@@ -91,30 +91,31 @@ def test_phase_switch_drops_the_elastic_memory_and_keeps_the_volume():
         np.testing.assert_array_equal(F[2], A)
 
 
-@pytest.mark.parametrize("integrator", ["implicit", "explicit"])
-def test_insulated_block_melting_under_a_source_conserves_enthalpy(integrator):
+@pytest.mark.parametrize("integrator, k", [("implicit", 0.0), ("explicit", 0.0), ("implicit", 0.05)])
+def test_insulated_block_melting_under_a_source_conserves_enthalpy(integrator, k):
     """A solid block on a floor under gravity (insulated walls), a placed source of power P inside:
     the interior melts (some particles switch to the liquid row and flow) and
-    Σ m (c_p T + L f) − P t is conserved to round-off, with either integrator."""
+    Σ m (c_p T + L f) − P t is conserved to round-off, with either integrator, and with surface tension
+    k on the liquid row (the surface stage's split and merge of T and f every step)."""
     grid = GridSpec((0.0, 0.0), DX, (28, 24))
     lo, hi = grid.walls_bounds()
     c = 0.5 * (lo + hi)
     x = lattice((c[0] - 6 * DX, lo[1]), (c[0] + 6 * DX, lo[1] + 12 * DX), DX / 2)
     Tm, L, P, t1 = 330.0, 2.0e4, 1.0e6, 0.5
     src = HeatSource(lo=(c[0] - 3 * DX, lo[1] + 6 * DX), hi=(c[0] + 3 * DX, lo[1] + 12 * DX), power=P, name="heater")
-    model = Model(grid, materials=_wax(cp=2000.0, kappa=50.0, viscosity=1.0), walls="slip",
+    model = Model(grid, materials=_wax(cp=2000.0, kappa=50.0, viscosity=1.0, k=k), walls="slip",
                   heat=HeatSettings(regions=(src,)), phase=_phase(Tm, L), dt_max=0.01)
     p = Particles.create(x, 1000.0, vol0=(DX / 2) ** 2, with_F=True)
     p.set_field("temperature", 325.0)
     p.set_field("phase", 1)
-    assert [s.name for s in driver.scene_stages(model, p)] == ["phase", "heat"]
+    assert [s.name for s in driver.scene_stages(model, p)] == ["phase", "heat"] + (["surface"] if k else [])
     E0 = enthalpy(model, p)
     stats = StepStats()
     driver.advance(model, p, 0.0, t1, stats=stats, integrator=integrator)
     E1 = enthalpy(model, p)
     melted = float((p.mass * p.field("melt")).sum() / p.mass.sum())
     liquid = int((p.material == 1).sum())
-    print(f"{integrator}: {stats.steps} steps; melted mass fraction {melted:.4f}, {liquid} liquid particles; "
+    print(f"{integrator}, k = {k}: {stats.steps} steps; melted mass fraction {melted:.4f}, {liquid} liquid particles; "
           f"(E1 − E0 − P t)/E0 = {(E1 - E0 - P * t1) / E0:.1e}")
     assert liquid > 50 and 0.1 < melted < 0.9
     assert abs(E1 - E0 - P * t1) < 1e-13 * E0
