@@ -146,6 +146,12 @@ def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
     assert {c: open(c, "rb").read() for c in ckpt} == before     # re-simulated frames: the same bits
     with np.load(sorted(ckpt)[-1]) as z:
         assert {"melt", "phase", "temperature", "F"} <= set(z.files)
+    # bad input afterwards: exit 2 naming file and key, nothing cached is lost
+    files = {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns}
+    path.write_text(SCENE.replace("latent_heat = 2.0e4", "latent_heat = -2.0e4"))
+    assert cli.main(["bake", str(path), "--cache", cache, "-q"]) == 2
+    assert {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns
+            if not n.startswith("crash")} == files
 
 
 def test_a_farm_variant_keeps_the_melting_keys():
