@@ -3,13 +3,14 @@ tiny bake whose outputs carry the melt fraction (USD primvars ``melt`` and ``pha
 import logging
 import os
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import cli, simulate, vdb
 from pipeline.errors import SceneError
-from pipeline.scene import load_scene, parse_scene
+from pipeline.scene import parse_scene
 
 SCENE = """
 [scene]
@@ -84,7 +85,8 @@ def test_melting_keys_become_two_solver_rows_and_the_phase_settings():
     ("latent_heat = 2.0e4", "latent_heat = -5.0", r"material\[0\].latent_heat = -5.0 must be > 0 \[J/kg\]"),
     ("melting_point = 330.0", "melting_point = 0.0", r"material\[0\].melting_point = 0.0 must be > 0 \[K\]"),
     ("mu = 1.0e5\n", "", r"material\[0\].mu: a melting material needs the shear modulus"),
-    ("heat_capacity = 2000.0\nconductivity = 0.2\n", "", r"material\[0\].latent_heat needs material\[0\].heat_capacity"),
+    ("heat_capacity = 2000.0\nconductivity = 0.2\n", "",
+     r"material\[0\].latent_heat needs material\[0\].heat_capacity"),
     ('kind = "solid"', 'kind = "glass"', r"material\[0\].kind must be 'liquid' or 'solid'"),
     ("temperature = 350.0\n", "", r"emitter\[1\] \('hot'\) emits the melting material 'wax' but sets no temperature"),
 ])
@@ -140,11 +142,12 @@ def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
     assert (melt[~hot] == 0.0).all() and (phase[~hot] == 1).all() and (mat[~hot] == 0).all()
     grids, _ = vdb.read(vdbs[0])
     assert "melt" in grids and isinstance(grids["melt"], vdb.vdb.FloatGrid)
-    ckpt = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n.startswith("state.") and n.endswith(".npz")]
-    before = {c: open(c, "rb").read() for c in ckpt}
+    ckpt = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns
+            if n.startswith("state.") and n.endswith(".npz")]
+    before = {c: Path(c).read_bytes() for c in ckpt}
     assert cli.main(["bake", str(path), "--cache", cache, "--frames", "1002-1003", "--resim", "-q"]) == 0
-    assert {c: open(c, "rb").read() for c in ckpt} == before     # re-simulated frames: the same bits
-    with np.load(sorted(ckpt)[-1]) as z:
+    assert {c: Path(c).read_bytes() for c in ckpt} == before     # re-simulated frames: the same bits
+    with np.load(max(ckpt)) as z:
         assert {"melt", "phase", "temperature", "F"} <= set(z.files)
     # bad input afterwards: exit 2 naming file and key, nothing cached is lost
     files = {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns}

@@ -17,15 +17,15 @@ and T drops accordingly, and the reverse when freezing. (2) keeps e of every par
 Σ_p m_p (c_p T_p + L f_p) is conserved exactly by the update (to round-off, ~1e-16 relative per
 particle); with the diffusion's own conservation of Σ m c_p T the total is conserved step by step.
 
-Phase switch (:func:`switch_phase`): a solid-row particle whose f reached ``melt_at`` (default ½) takes its
-liquid row, with J ← det F and F ← J^(1/d) I (the elastic memory dropped, the volume kept: the liquid
-pressure −λ (J − 1) continues from the solid's volume); a liquid-row particle whose f fell to
-``freeze_at`` (default ½, and below ``melt_at``) takes its solid row with F ← J^(1/d) I, so its current shape becomes the rest shape
-(a refrozen drip keeps its form) while its volume change stays elastic.
+Phase switch (:func:`switch_phase`): a solid-row particle whose f reached ``melt_at`` (default ½)
+takes its liquid row, with J ← det F and F ← J^(1/d) I (the elastic memory dropped, the volume kept:
+the liquid pressure −λ (J − 1) continues from the solid's volume); a liquid-row particle whose f fell
+to ``freeze_at`` (default ½, and below ``melt_at``) takes its solid row with F ← J^(1/d) I, so its
+current shape becomes the rest shape (a refrozen drip keeps its form) while its volume change stays
+elastic.
 """
 from __future__ import annotations
 
-import numpy as np
 from numba import njit, prange
 
 
