@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 from .errors import SceneError
 from .scene_heat import HeatScene, take_heat_keys
+from .scene_heat import stage_heat as scene_heat_stage
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 BOUNDARIES = ("sticky", "slip", "separate")
@@ -525,6 +526,7 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: str = ".") -> Scene
         st = _stage_info(scene.usd[0].path)  # a TOML scene over one USD shot: its frame range and rate
         keep = {k: v for k, v in st.items() if k not in info}
         scene = dataclasses.replace(scene, scene=dataclasses.replace(scene.scene, **keep))
+    scene = scene_heat_stage(scene, data, base_dir)   # mesh heat sources, the stages' heat tags
     return validate(scene, file)
 
 
@@ -801,7 +803,7 @@ def scene_from_usd(path: str) -> Scene:
     mats = tuple(stage_materials(path)) or (MaterialConfig(),)
     scene = Scene(scene=info, usd=(UsdAssetConfig(path=os.path.abspath(path)),), source=path,
                   domain=DomainConfig(margin=0.0), material=mats)
-    return validate(scene, path)
+    return validate(scene_heat_stage(scene, {}, os.path.dirname(os.path.abspath(path))), path)
 
 
 def default_scene() -> Scene:

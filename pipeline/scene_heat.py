@@ -14,13 +14,26 @@ through :func:`pipeline.scene.parse_scene` unchanged, and returns them as a :cla
   [kg/(m² s)], ``subgrid_relaxation``, ``rtol``, ``max_iter`` (:class:`solver.heat.settings.
   HeatSettings`), ``source = { <material> = W/m³ }`` and ``collider = { <collider name> =
   { temperature = K, transfer = W/(m² K) } }``;
-* ``[[heat_source]]`` entries: ``name``, ``box = [x0, y0, z0, x1, y1, z1]`` [m] and exactly one of
-  ``power`` [W] and ``temperature`` [K] (with ``transfer`` H [W/(m³ K)], default 1e7)
-  (:class:`solver.heat.settings.HeatSource`; OBJ and USD-prim sources are not built).
+* ``[[heat_source]]`` entries: ``name``, exactly one of ``box = [x0, y0, z0, x1, y1, z1]`` [m],
+  ``obj = "heater.obj"`` (a closed mesh; ``up_axis``, ``meters_per_unit``, ``translate`` as for a
+  collider) and ``usd = "shot.usda"`` + ``prim = "/World/heater"`` (the meshes below the prim), and
+  exactly one of ``power`` [W] and ``temperature`` [K] (with ``transfer`` H [W/(m³ K)], default 1e7)
+  (:class:`solver.heat.settings.HeatSource`: a box, or for a mesh its bounds narrowed by its SDF);
+* per ``[[collider]]``: ``temperature`` [K] and ``heat_transfer`` h [W/(m² K)] (default
+  :data:`COLLIDER_TRANSFER`, about a fixed temperature): the collider exchanges heat with the liquid
+  touching it (the same as a ``[heat] collider`` entry, which wins when both are given).
+
+On the scene's USD stages (:func:`stage_heat`, after the paths are resolved): prims tagged
+``bool marangoni:heatSource = true`` are heat sources (``float marangoni:power`` [W] or
+``float marangoni:temperature`` [K], optional ``marangoni:heatTransfer`` [W/(m³ K)]); a collider prim
+with ``float marangoni:temperature`` [K] (optional ``marangoni:heatTransfer`` [W/(m² K)]) exchanges
+heat; a material prim (``marangoni:density``) may carry ``marangoni:heatCapacity``,
+``marangoni:conductivity``, ``marangoni:diffusivity``. Scene-file values win over the stage's.
 
 Emitter ``temperature`` / ``concentration`` are parsed by :mod:`pipeline.scene` already. Every error
-is a :class:`pipeline.errors.SceneError` naming the file, the dotted key and the fix. The solver side:
-:func:`solver_materials` (the materials with their heat keys) and :func:`heat_settings` (``Model.heat``).
+is a :class:`pipeline.errors.SceneError` naming the file (or stage and prim), the dotted key and the
+fix. The solver side: :func:`solver_materials` (the materials with their heat keys) and
+:func:`heat_settings` (``Model.heat``; a mesh source's SDF is built there, once per process).
 
 Example::
 
@@ -60,6 +73,38 @@ TEMPERATURES = ("ambient_temperature", "wall_temperature", "reference_temperatur
 NON_NEGATIVE = ("surface_transfer", "wall_transfer", "ambient_concentration", "concentration_transfer",
                 "subgrid_relaxation")
 
+COLLIDER_TRANSFER = 1.0e4
+"""Default ``heat_transfer`` h [W/(m² K)] of a collider with a ``temperature``: h dx / κ = 17 for water
+at dx = 1 mm, so the liquid at the wall sits near the collider's temperature."""
+
+SOURCE_KEYS = ("name", "box", "obj", "usd", "prim", "up_axis", "meters_per_unit", "translate", "power",
+               "temperature", "transfer")
+"""Keys of a [[heat_source]] entry."""
+
+
+@dataclass(frozen=True)
+class MeshHeatSource:
+    """A heat source whose region is a closed mesh: an OBJ file (``obj``, read with ``up_axis``,
+    ``meters_per_unit``, ``translate``) or the meshes below a USD prim (``usd``, ``prim``, at its pose
+    of the scene's first frame ``frame``, ``fps``); ``power`` [W] or ``temperature`` [K] with ``transfer``
+    [W/(m³ K)]. ``sha256``: of the file (and, for USD, its layers), so the simulate key follows the
+    mesh; ``where``: what messages name."""
+
+    name: str
+    obj: str = ""
+    usd: str = ""
+    prim: str = ""
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+    translate: tuple = (0.0, 0.0, 0.0)
+    power: float | None = None
+    temperature: float | None = None
+    transfer: float = 1.0e7
+    frame: int = 0
+    fps: float = 24.0
+    sha256: str = ""
+    where: str = ""
+
 
 @dataclass(frozen=True)
 class HeatScene:
@@ -68,17 +113,21 @@ class HeatScene:
     materials : ((name, {key: value}, law or None), ...) per [[material]] with heat keys (law: a
     :class:`solver.surface.surface_law.FieldDependence`); settings : sorted ((key, value), ...) of
     [heat]; sources : ((material name, W/m³), ...); colliders : ((name, temperature [K], transfer
-    [W/(m² K)]), ...); regions : the [[heat_source]] entries (:class:`solver.heat.settings.HeatSource`)."""
+    [W/(m² K)]), ...), a name starting with "/" also covering the colliders below that prim; regions :
+    the box [[heat_source]] entries (:class:`solver.heat.settings.HeatSource`); meshes : the OBJ and USD
+    ones (:class:`MeshHeatSource`)."""
 
     materials: tuple = ()
     settings: tuple = ()
     sources: tuple = ()
     colliders: tuple = ()
     regions: tuple = ()
+    meshes: tuple | None = None     # MeshHeatSource entries (None when there are none: keeps old keys)
 
     @property
     def empty(self) -> bool:
-        return not (self.materials or self.settings or self.sources or self.colliders or self.regions)
+        return not (self.materials or self.settings or self.sources or self.colliders or self.regions
+                    or self.meshes)
 
 
 def _number(v, key: str, file: str, unit: str) -> float:
@@ -159,6 +208,16 @@ def take_heat_keys(data: dict, file: str) -> tuple:
                     mats.append(got)
             tables.append(t)
         data["material"] = tables
+    entry_cols = {}
+    if isinstance(data.get("collider"), list):
+        tables = []
+        for i, t in enumerate(data["collider"]):
+            if isinstance(t, dict):
+                t, got = _collider(t, i, file)
+                if got is not None:
+                    entry_cols[got[0]] = got
+            tables.append(t)
+        data["collider"] = tables
     heat = data.pop("heat", None)
     settings, sources, colliders = [], [], []
     if heat is not None:
@@ -188,17 +247,65 @@ def take_heat_keys(data: dict, file: str) -> tuple:
             T = _checked(t["temperature"], f"{where}.temperature", "wall_temperature", file, "K")
             h = _checked(t["transfer"], f"{where}.transfer", "wall_transfer", file, "W/(m² K)")
             colliders.append((name, T, h))
-    regions = _heat_sources(data.pop("heat_source", []), file)
+    for name, got in sorted(entry_cols.items()):     # a [heat] collider entry wins over the collider's keys
+        if name not in {c[0] for c in colliders}:
+            colliders.append(got)
+    colliders.sort()
+    regions, meshes = _heat_sources(data.pop("heat_source", []), file)
     names = [t.get("name", "water") for t in data.get("material", []) if isinstance(t, dict)]
     for m, _ in sources:
         if m not in names:
             raise SceneError(f"{file}: heat.source.{m}: no [[material]] named {m!r} (have {names})")
     return data, HeatScene(materials=tuple(mats), settings=tuple(settings), sources=tuple(sources),
-                           colliders=tuple(colliders), regions=regions)
+                           colliders=tuple(colliders), regions=regions, meshes=meshes or None)
+
+
+def _collider(table: dict, i: int, file: str):
+    """(table without ``temperature`` / ``heat_transfer``, (solver collider name, T [K], h [W/(m² K)]) or
+    None) for [[collider]] number i; the name is the one the import gives the collider (the entry's
+    ``name``, else the OBJ's base name or ``collider<i>``; for a USD entry its prim path, which covers
+    every mesh below it)."""
+    import os
+
+    where = f"collider[{i}]"
+    if "temperature" not in table and "heat_transfer" not in table:
+        return table, None
+    out = dict(table)
+    if "temperature" not in out:
+        raise SceneError(f"{file}: {where}.heat_transfer needs {where}.temperature [K], the collider's temperature "
+                         "(e.g. temperature = 330.0)")
+    T = _checked(out.pop("temperature"), f"{where}.temperature", "wall_temperature", file, "K")
+    h = COLLIDER_TRANSFER
+    if "heat_transfer" in out:
+        h = _checked(out.pop("heat_transfer"), f"{where}.heat_transfer", "wall_transfer", file, "W/(m² K)")
+    if out.get("usd"):
+        name = str(out.get("prim", ""))
+    else:
+        name = str(out.get("name", "") or (os.path.splitext(os.path.basename(str(out["obj"])))[0] if out.get("obj")
+                                           else f"collider{i}"))
+    return out, (name, T, h)
+
+
+def _source_power(t: dict, where: str, file: str) -> dict:
+    """{"power": W} or {"temperature": K} (+ "transfer") of a [[heat_source]] table."""
+    if ("power" in t) == ("temperature" in t):
+        raise SceneError(f"{file}: {where} needs exactly one of power [W] and temperature [K] (e.g. power = 50.0)")
+    kw = {}
+    if "power" in t:
+        kw["power"] = _number(t["power"], f"{where}.power", file, "W")
+    else:
+        kw["temperature"] = _checked(t["temperature"], f"{where}.temperature", "wall_temperature", file, "K")
+    if "transfer" in t:
+        kw["transfer"] = _number(t["transfer"], f"{where}.transfer", file, "W/(m³ K)")
+        if not kw["transfer"] > 0.0:
+            raise SceneError(f"{file}: {where}.transfer = {kw['transfer']} must be > 0 [W/(m³ K)] (leave it out "
+                             "for the default 1e7)")
+    return kw
 
 
 def _heat_sources(entries, file: str) -> tuple:
-    """The [[heat_source]] tables as :class:`solver.heat.settings.HeatSource` boxes."""
+    """(the box [[heat_source]] tables as :class:`solver.heat.settings.HeatSource`, the OBJ / USD ones
+    as :class:`MeshHeatSource` with their paths as written)."""
     from solver.errors import InputError
     from solver.heat.settings import HeatSource
 
@@ -206,30 +313,62 @@ def _heat_sources(entries, file: str) -> tuple:
         entries = [entries]
     if not isinstance(entries, list):
         raise SceneError(f"{file}: 'heat_source' must be an array of tables ([[heat_source]])")
-    out = []
+    out, meshes = [], []
     for i, t in enumerate(entries):
         where = f"heat_source[{i}]"
         if not isinstance(t, dict):
             raise SceneError(f"{file}: {where} must be a table")
-        _unknown(t, ("name", "box", "power", "temperature", "transfer"), where, file)
-        box = t.get("box")
-        if not (isinstance(box, list) and len(box) == 6):
-            raise SceneError(f"{file}: {where}.box must be 6 numbers [x0, y0, z0, x1, y1, z1] [m], got {box!r}")
-        box = [_number(v, f"{where}.box", file, "m") for v in box]
-        if ("power" in t) == ("temperature" in t):
-            raise SceneError(f"{file}: {where} needs exactly one of power [W] and temperature [K] (e.g. power = 50.0)")
-        kw = {"name": str(t.get("name", where))}
-        if "power" in t:
-            kw["power"] = _number(t["power"], f"{where}.power", file, "W")
+        _unknown(t, SOURCE_KEYS, where, file)
+        kinds = [k for k in ("box", "obj", "usd") if k in t]
+        if len(kinds) != 1:
+            raise SceneError(f"{file}: {where} needs exactly one of box = [x0, y0, z0, x1, y1, z1] [m], obj = "
+                             f"\"mesh.obj\" and usd = \"shot.usda\" (+ prim = \"/World/heater\"), got {kinds or 'none'}")
+        kw = _source_power(t, where, file)
+        name = str(t.get("name", where))
+        if "box" in t:
+            box = t.get("box")
+            if not (isinstance(box, list) and len(box) == 6):
+                raise SceneError(f"{file}: {where}.box must be 6 numbers [x0, y0, z0, x1, y1, z1] [m], got {box!r}")
+            box = [_number(v, f"{where}.box", file, "m") for v in box]
+            extra = sorted(set(t) & {"prim", "up_axis", "meters_per_unit", "translate"})
+            if extra:
+                raise SceneError(f"{file}: {where}.{extra[0]} is for obj / usd heat sources; remove it from the box")
+            try:
+                out.append(HeatSource(lo=tuple(box[:3]), hi=tuple(box[3:]), name=name, **kw))
+            except InputError as exc:
+                raise SceneError(f"{file}: {where}: {exc}") from None
+            continue
+        mk = dict(kw, name=name, where=f"{file}: {where}")
+        if "obj" in t:
+            if not isinstance(t["obj"], str) or not t["obj"]:
+                raise SceneError(f"{file}: {where}.obj must be the path of an OBJ file, got {t['obj']!r}")
+            if "prim" in t:
+                raise SceneError(f"{file}: {where}.prim is for usd heat sources; remove it or use usd = \"...\"")
+            up = t.get("up_axis", "Y")
+            if up not in ("Y", "Z"):
+                raise SceneError(f"{file}: {where}.up_axis must be 'Y' or 'Z', got {up!r}")
+            mpu = _number(t.get("meters_per_unit", 1.0), f"{where}.meters_per_unit", file, "m")
+            if not mpu > 0.0:
+                raise SceneError(f"{file}: {where}.meters_per_unit must be > 0 (0.01: the OBJ is in centimetres)")
+            tr = t.get("translate", [0.0, 0.0, 0.0])
+            if not (isinstance(tr, list) and len(tr) == 3):
+                raise SceneError(f"{file}: {where}.translate must be 3 numbers [m], got {tr!r}")
+            mk.update(obj=t["obj"], up_axis=up, meters_per_unit=mpu,
+                      translate=tuple(_number(v, f"{where}.translate", file, "m") for v in tr))
         else:
-            kw["temperature"] = _checked(t["temperature"], f"{where}.temperature", "wall_temperature", file, "K")
-        if "transfer" in t:
-            kw["transfer"] = _number(t["transfer"], f"{where}.transfer", file, "W/(m³ K)")
-        try:
-            out.append(HeatSource(lo=tuple(box[:3]), hi=tuple(box[3:]), **kw))
-        except InputError as exc:
-            raise SceneError(f"{file}: {where}: {exc}") from None
-    return tuple(out)
+            prim = t.get("prim", "")
+            if not isinstance(t["usd"], str) or not t["usd"]:
+                raise SceneError(f"{file}: {where}.usd must be the path of a USD stage, got {t['usd']!r}")
+            if not (isinstance(prim, str) and prim.startswith("/")):
+                raise SceneError(f"{file}: {where}.prim must be an absolute prim path like '/World/heater' when "
+                                 f"'usd' is given, got {prim!r}")
+            extra = sorted(set(t) & {"up_axis", "meters_per_unit", "translate"})
+            if extra:
+                raise SceneError(f"{file}: {where}.{extra[0]} is for OBJ heat sources (a USD stage has its own "
+                                 "metersPerUnit and upAxis); remove it")
+            mk.update(usd=t["usd"], prim=prim)
+        meshes.append(MeshHeatSource(**mk))
+    return tuple(out), tuple(meshes)
 
 
 def solver_materials(heat: HeatScene, materials: tuple) -> tuple:
@@ -253,11 +392,11 @@ def heat_settings(heat: HeatScene, materials: tuple, colliders: tuple, file: str
     from solver.errors import InputError
     from solver.heat.settings import HeatSettings
 
-    if not (heat.settings or heat.sources or heat.colliders or heat.regions):
+    if not (heat.settings or heat.sources or heat.colliders or heat.regions or heat.meshes):
         return None
     kw = dict(heat.settings)
-    if heat.regions:
-        kw["regions"] = heat.regions
+    if heat.regions or heat.meshes:
+        kw["regions"] = tuple(heat.regions) + tuple(mesh_region(m) for m in heat.meshes or ())
     if "max_iter" in kw:
         kw["max_iter"] = int(kw["max_iter"])
     names = [m.name for m in materials]
@@ -266,16 +405,252 @@ def heat_settings(heat: HeatScene, materials: tuple, colliders: tuple, file: str
         kw["source"] = tuple(src.get(n, 0.0) for n in names)
     if heat.colliders:
         cnames = [c.name for c in colliders]
+        used, temps, transfers = set(), [], []
+        for cn in cnames:
+            # a static collider can be several merged into one (pipeline.simulate.ColliderSet: " + ")
+            got = [(part, _collider_heat(heat.colliders, part)) for part in cn.split(" + ")]
+            used.update(rec[0] for _, rec in got if rec is not None)
+            vals = {None if rec is None else rec[1:] for _, rec in got}
+            if len(vals) > 1:
+                raise SceneError(f"{file}: colliders {[part for part, _ in got]} share their boundary, friction and "
+                                 "contact angle, so the simulation merges them into one, but their temperature or "
+                                 "heat_transfer differ; give them the same heat keys, or a slightly different "
+                                 "friction to keep them apart")
+            T, h = vals.pop() or (293.15, 0.0)
+            temps.append(T)
+            transfers.append(h)
         for name, _, _ in heat.colliders:
-            if name not in cnames:
+            if name not in used:
                 raise SceneError(f"{file}: heat.collider.{name}: no collider named {name!r} (have {cnames})")
-        got = {name: (T, h) for name, T, h in heat.colliders}
-        kw["collider_temperature"] = tuple(got.get(n, (293.15, 0.0))[0] for n in cnames)
-        kw["collider_transfer"] = tuple(got.get(n, (293.15, 0.0))[1] for n in cnames)
+        kw["collider_temperature"] = tuple(temps)
+        kw["collider_transfer"] = tuple(transfers)
     try:
         return HeatSettings(**kw)
     except InputError as exc:
         raise SceneError(f"{file}: [heat]: {exc}") from None
+
+
+def _collider_heat(records, name: str):
+    """The (name, T, h) record of ``records`` for the collider ``name``: the one of that name, else the
+    one of the nearest prim above it (a record named "/World/glass" covers "/World/glass/mesh")."""
+    best = None
+    for rec in records:
+        if rec[0] == name:
+            return rec
+        if rec[0].startswith("/") and name.startswith(rec[0].rstrip("/") + "/"):
+            if best is None or len(rec[0]) > len(best[0]):
+                best = rec
+    return best
+
+
+_REGIONS: dict = {}
+"""Built mesh regions by what determines them (the SDF is made once per process)."""
+
+
+def mesh_region(src: MeshHeatSource):
+    """The :class:`solver.heat.settings.HeatSource` of a mesh heat source: its mesh (OBJ, or the USD
+    meshes below its prim at the first frame's pose, in metres, Z up; repaired and checked by
+    :func:`pipeline.geometry.prepare_mesh`, which must find it closed) as a dense signed distance
+    (OpenVDB level set, interior flood-filled) at a voxel of 1/48 of its largest side (at most 1/6 of
+    its smallest), over its bounds plus 4 voxels. Raises :class:`pipeline.errors.AssetError`."""
+    from solver.errors import InputError
+    from solver.heat.settings import HeatSource
+
+    from . import vdb as vdbio
+    from .errors import AssetError
+    from .geometry import prepare_mesh
+
+    key = (src.sha256, src.obj, src.usd, src.prim, src.up_axis, src.meters_per_unit, tuple(src.translate),
+           src.frame, src.fps)
+    if key not in _REGIONS:
+        import numpy as np
+        if src.obj:
+            from .obj_import import import_obj
+            found = [import_obj(src.obj, src.name, "heat source", {}, src.up_axis, src.meters_per_unit,
+                                src.translate)]
+        else:
+            from .usd_import import import_usd
+            found = import_usd(src.usd, [src.frame], roots=(src.prim,), role="collider", fps=src.fps)
+            if not found:
+                raise AssetError(f"{src.where}: prim '{src.prim}' of {src.usd} has no UsdGeom.Mesh below it to use "
+                                 f"as the region of heat source '{src.name}'; point it at a closed mesh")
+        pts, tris, n = [], [], 0
+        for m in found:
+            m.role = "heat source"
+            prepare_mesh(m)
+            if m.attrs.get("topology") != "closed":
+                raise AssetError(f"{src.where}: heat source '{src.name}': the mesh '{m.name}' ({m.source}) is not "
+                                 f"closed (read as {m.attrs.get('topology')}); a heat source heats the liquid "
+                                 "inside its volume, so close the mesh (fill its holes) in the modelling tool")
+            p, t = m.world_mesh()
+            pts.append(p)
+            tris.append(np.asarray(t, np.int64) + n)
+            n += len(p)
+        pts, tris = np.concatenate(pts), np.concatenate(tris)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        ext = hi - lo
+        voxel = float(min(ext.max() / 48.0, ext.min() / 6.0)) if ext.min() > 0 else float(ext.max() / 48.0)
+        voxel = max(voxel, float(ext.max()) / 400.0)
+        g = vdbio.level_set_from_mesh(pts, tris, lo, voxel, half_width=3.0)
+        ilo = np.full(3, -4)
+        shape = np.ceil(ext / voxel).astype(int) + 9
+        phi = vdbio.to_dense(g, ilo, shape).astype(np.float64)
+        if not (phi < 0).any():
+            raise AssetError(f"{src.where}: heat source '{src.name}' encloses no volume at a voxel of {voxel:.3g} m "
+                             "(the mesh is flat or inside out); give it a closed volume")
+        _REGIONS[key] = (tuple(lo.tolist()), tuple(hi.tolist()), phi, tuple((lo + ilo * voxel).tolist()), voxel)
+    lo, hi, phi, origin, voxel = _REGIONS[key]
+    kw = {"power": src.power} if src.power is not None else {"temperature": src.temperature}
+    try:
+        return HeatSource(lo=lo, hi=hi, name=src.name, transfer=src.transfer, sdf=phi, origin=origin, spacing=voxel,
+                          region=src.sha256 or src.obj or f"{src.usd}:{src.prim}", **kw)
+    except InputError as exc:
+        raise SceneError(f"{src.where}: {exc}") from None
+
+
+def _toml_materials(data: dict) -> set:
+    mats = data.get("material", [])
+    mats = [mats] if isinstance(mats, dict) else mats if isinstance(mats, list) else []
+    return {t.get("name", "water") for t in mats if isinstance(t, dict)}
+
+
+USD_MATERIAL_KEYS = {"heatCapacity": "heat_capacity", "conductivity": "conductivity", "diffusivity": "diffusivity"}
+"""Heat attributes of a USD material prim (``marangoni:<name>``) and their [[material]] keys."""
+USD_LAW_KEYS = {"temperatureCoefficient": "temperature_coefficient", "referenceTemperature": "reference_temperature",
+                "concentrationCoefficient": "concentration_coefficient", "szyszkowskiB": "szyszkowski_b",
+                "szyszkowskiA": "szyszkowski_a"}
+"""k(T, c) law attributes of a USD material prim and their ``surface_tension`` table keys."""
+
+
+def _stage_materials(path: str, skip: set, file: str) -> list:
+    """(name, {key: value}, law) of the material prims (``marangoni:density``) on the stage at ``path``
+    that carry heat attributes, except those named in ``skip`` (a [[material]] of the scene file wins)."""
+    from pxr import Usd
+
+    from solver.errors import InputError
+    from solver.surface.surface_law import FieldDependence
+
+    from .errors import AssetError
+    from .usd_import import open_stage
+
+    out = []
+    stage = open_stage(path)
+    for p in stage.Traverse(Usd.TraverseInstanceProxies()):
+        a = p.GetAttribute("marangoni:density")
+        if not a or not a.HasAuthoredValue():
+            continue
+        nm = p.GetAttribute("marangoni:materialName")
+        name = str(nm.Get()) if nm and nm.HasAuthoredValue() else p.GetName()
+        if name in skip:
+            continue
+        where = f"{path}: prim '{p.GetPath()}'"
+        vals, law = {}, {}
+        for table, into in ((USD_MATERIAL_KEYS, vals), (USD_LAW_KEYS, law)):
+            for usd_name, key in table.items():
+                at = p.GetAttribute("marangoni:" + usd_name)
+                if not (at and at.HasAuthoredValue()):
+                    continue
+                v = at.Get()
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+                    raise AssetError(f"{where}: marangoni:{usd_name} must be a finite float, got {v!r}; fix the "
+                                     "attribute")
+                v = float(v)
+                if into is vals and not v > 0.0:
+                    raise AssetError(f"{where}: marangoni:{usd_name} = {v:g} must be > 0 [{MATERIAL_KEYS[key]}]; "
+                                     "remove the attribute for a material without it")
+                if key in TEMPERATURES and not v > 0.0:
+                    raise AssetError(f"{where}: marangoni:{usd_name} = {v:g} K is below absolute zero or zero; "
+                                     "give a temperature in kelvin")
+                into[key] = v
+        if "conductivity" in vals and "heat_capacity" not in vals:
+            raise AssetError(f"{where}: marangoni:conductivity needs marangoni:heatCapacity [J/(kg K)] (e.g. 4181 "
+                             "for water); author it")
+        f = None
+        if law:
+            try:
+                f = FieldDependence(**law)
+            except InputError as exc:
+                raise AssetError(f"{where}: the surface tension law: {exc}") from None
+        if vals or f is not None:
+            out.append((name, vals, f))
+    return out
+
+
+def stage_heat(scene, data: dict, base_dir: str):
+    """``scene`` (a :class:`pipeline.scene.Scene` with resolved asset paths) with its heat keys
+    completed (module docstring): the mesh heat sources' paths resolved against ``base_dir``, checked
+    and hashed, and the heat tags of its USD stages added (heat sources, collider temperatures, material
+    heat attributes; the scene file's values win). ``data``: the scene file's TOML (its [[material]]
+    names win over the stage's). Called by :func:`pipeline.scene.parse_scene`."""
+    import os
+
+    from .cache import sha256_bytes, sha256_file
+    from .errors import AssetError
+    from .usd_import import heat_prims
+
+    heat = scene.heat
+    file = scene.source
+    first, fps = _first_frame(scene), float(scene.scene.fps)
+
+    def digest(paths):
+        return sha256_bytes("".join(sha256_file(q) for q in paths).encode()) if paths else ""
+
+    def layers(path):
+        try:
+            from pxr import UsdUtils
+            got, _, _ = UsdUtils.ComputeAllDependencies(path)
+            return sorted({os.path.abspath(lyr.realPath) for lyr in got if lyr.realPath} | {os.path.abspath(path)})
+        except Exception:   # an unreadable stage is reported when it is opened
+            return [path]
+
+    meshes = []
+    for m in heat.meshes or ():
+        key = "obj" if m.obj else "usd"
+        path = os.path.expanduser(getattr(m, key))
+        path = path if os.path.isabs(path) else os.path.normpath(os.path.join(base_dir, path))
+        if not os.path.isfile(path):
+            raise SceneError(f"{m.where}.{key}: file not found: {path} (paths are relative to the scene file)")
+        meshes.append(dataclasses.replace(m, frame=first, fps=fps, **{key: path},
+                                          sha256=digest([path] if m.obj else layers(path))))
+    have = {m.usd and (m.usd, m.prim) for m in meshes}
+    colliders = {c[0]: c for c in heat.colliders}
+    stage_mats = []
+    toml_mats = _toml_materials(data) | {name for name, _, _ in heat.materials}
+    stages = [(u.path, tuple(u.prims), False) for u in scene.usd]
+    stages += [(c.usd, (c.prim,), True) for c in scene.collider if c.usd]
+    for path, roots, below in stages:
+        if not os.path.isfile(path):
+            continue    # validate() names the missing file
+        try:
+            found, cols = heat_prims(path, roots, colliders_below=below)
+        except AssetError as exc:
+            raise SceneError(str(exc)) from None
+        for prim, kw in found:
+            if (path, prim) in have:
+                continue
+            have.add((path, prim))
+            meshes.append(MeshHeatSource(name=prim, usd=path, prim=prim, frame=first, fps=fps, sha256=digest(layers(path)),
+                                         where=f"{path}: prim '{prim}'", **kw))
+        for name, T, h in cols:
+            if _collider_heat(list(colliders.values()), name) is not None:
+                continue    # the scene file's [heat] collider table or [[collider]] keys win
+            colliders[name] = (name, T, COLLIDER_TRANSFER if h is None else h)
+        if not below:
+            try:
+                stage_mats += [m for m in _stage_materials(path, toml_mats, file)
+                               if m[0] not in {x[0] for x in stage_mats}]
+            except AssetError as exc:
+                raise SceneError(str(exc)) from None
+    new = dataclasses.replace(heat, meshes=tuple(meshes) or None, colliders=tuple(sorted(colliders.values())),
+                              materials=tuple(heat.materials) + tuple(stage_mats))
+    return dataclasses.replace(scene, heat=new) if new != heat else scene
+
+
+def _first_frame(scene) -> int:
+    try:
+        return int(scene.frames.start)
+    except Exception:   # a bad frame range is reported by validate()
+        return 0
 
 
 def toml_keys(heat: HeatScene, data: dict) -> dict:
@@ -309,11 +684,19 @@ def toml_keys(heat: HeatScene, data: dict) -> dict:
         table["collider"] = {n: {"temperature": T, "transfer": h} for n, T, h in heat.colliders}
     if table:
         data["heat"] = table
-    if heat.regions:
+    if heat.regions or heat.meshes:
         out = []
         for r in heat.regions:
             e = {"name": r.name, "box": list(r.lo) + list(r.hi), "transfer": r.transfer}
             e.update({"power": r.power} if r.power is not None else {"temperature": r.temperature})
+            out.append(e)
+        for m in heat.meshes or ():
+            e = {"name": m.name, "transfer": m.transfer}
+            if m.obj:
+                e.update(obj=m.obj, up_axis=m.up_axis, meters_per_unit=m.meters_per_unit, translate=list(m.translate))
+            else:
+                e.update(usd=m.usd, prim=m.prim)
+            e.update({"power": m.power} if m.power is not None else {"temperature": m.temperature})
             out.append(e)
         data["heat_source"] = out
     return data

@@ -350,17 +350,7 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         if attrs["mode"] not in ("fill", "inflow"):
             raise AssetError(f"{where}: marangoni:mode must be fill or inflow, got {attrs['mode']!r}")
         for key, rule, ok in EMITTER_FIELD_ATTRS:
-            v = _get(prim, _USD_NAMES.get(key, key), None)
-            if v is not None:
-                try:
-                    v = float(v)
-                except (TypeError, ValueError):
-                    raise AssetError(f"{where}: marangoni:{_USD_NAMES.get(key, key)} must be a float, got {v!r}; "
-                                     "author it as 'float' or 'double'") from None
-                if not (np.isfinite(v) and ok(v)):
-                    raise AssetError(f"{where}: marangoni:{_USD_NAMES.get(key, key)} must be a finite number "
-                                     f"{rule}, got {v}; fix the attribute")
-            attrs[key] = v
+            attrs[key] = _float_attr(prim, _USD_NAMES.get(key, key), where, rule, ok)
     return attrs
 
 
@@ -406,3 +396,67 @@ def domain_bounds(path: str, prim_path: str, frame=None, key: str = "marangoni:d
     conv = conversion_matrix(str(UsdGeom.GetStageUpAxis(stage)), float(UsdGeom.GetStageMetersPerUnit(stage)))
     c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) @ conv[:3, :3]
     return c.min(axis=0), c.max(axis=0)
+
+
+def _float_attr(prim, name, where, rule, ok):
+    """The float ``marangoni:<name>`` of ``prim`` (None when not authored); :class:`AssetError` naming
+    ``where`` when it is not a finite float with ``ok(v)`` (``rule`` says which, for the message)."""
+    v = _get(prim, name, None)
+    if v is None:
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise AssetError(f"{where}: marangoni:{name} must be a float, got {v!r}; author it as 'float' or "
+                         "'double'") from None
+    if not (np.isfinite(v) and ok(v)):
+        raise AssetError(f"{where}: marangoni:{name} must be a finite number {rule}, got {v}; fix the attribute")
+    return v
+
+
+def heat_prims(path: str, roots=(), colliders_below: bool = False) -> tuple:
+    """Heat tags on the stage at ``path`` below ``roots`` (the whole stage when empty), read by
+    :func:`pipeline.scene_heat.stage_heat`:
+
+    * heat sources: [(prim path, {"power": W} or {"temperature": K}, + "transfer": W/(m³ K))] for every
+      prim with ``bool marangoni:heatSource = true`` (its region: the meshes below it), attributes
+      ``marangoni:power``, ``marangoni:temperature`` (exactly one), ``marangoni:heatTransfer``;
+    * colliders: [(mesh prim path, T [K], h [W/(m² K)] or None)] for every collider mesh
+      (``UsdPhysics.CollisionAPI``, or every mesh when ``colliders_below``) with ``float
+      marangoni:temperature``, optional ``marangoni:heatTransfer``.
+
+    Bad values raise :class:`AssetError` naming the stage, the prim, the attribute and the fix."""
+    from pxr import Usd, UsdGeom
+
+    stage = open_stage(path)
+    if not roots:
+        roots = [p.GetPath().pathString for p in stage.GetPseudoRoot().GetChildren()]
+    sources, cols = [], []
+    for root in roots:
+        top = stage.GetPrimAtPath(root)
+        if not top or not top.IsValid():
+            continue    # the import stage names a missing root
+        for p in Usd.PrimRange(top, Usd.TraverseInstanceProxies()):
+            where = f"{path}: prim '{p.GetPath()}'"
+            if bool(_get(p, "heatSource", False)):
+                power = _float_attr(p, "power", where, "[W]", lambda v: True)
+                temp = _float_attr(p, "temperature", where, "> 0 K", lambda v: v > 0)
+                if (power is None) == (temp is None):
+                    raise AssetError(f"{where}: a heat source (marangoni:heatSource = true) needs exactly one of "
+                                     "'float marangoni:power' [W] and 'float marangoni:temperature' [K]; author one")
+                kw = {"power": power} if power is not None else {"temperature": temp}
+                h = _float_attr(p, "heatTransfer", where, "> 0 W/(m³ K)", lambda v: v > 0)
+                if h is not None:
+                    kw["transfer"] = h
+                sources.append((p.GetPath().pathString, kw))
+                continue
+            if not p.IsA(UsdGeom.Mesh) or not (colliders_below or _tagged_role(p) == "collider"):
+                continue
+            temp = _float_attr(p, "temperature", where, "> 0 K", lambda v: v > 0)
+            h = _float_attr(p, "heatTransfer", where, ">= 0 W/(m² K)", lambda v: v >= 0)
+            if temp is None and h is not None:
+                raise AssetError(f"{where}: marangoni:heatTransfer on a collider needs 'float marangoni:temperature' "
+                                 "[K], the collider's temperature; author it")
+            if temp is not None:
+                cols.append((p.GetPath().pathString, temp, h))
+    return sources, cols

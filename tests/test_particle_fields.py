@@ -282,8 +282,8 @@ def test_bad_surface_tension_tables_name_the_file_key_and_fix(tmp_path, text, me
     ("[[emitter]]\nbox = [0, 0, 0, 1, 1, 1]\nsurface_tension = -0.01",
      r"emitter\[0\].surface_tension must be a finite number >= 0 N/m"),
     ("[[emitter]]\nbox = [0, 0, 0, 1, 1, 1]\nconcentration = \"salty\"", r"emitter\[0\].concentration: expected a number"),
-    ("[[emitter]]\nbox = [0, 0, 0, 1, 1, 1]\n[[collider]]\nbox = [0, 0, 0, 1, 1, 1]\ntemperature = 300.0",
-     r"collider\[0\].temperature is for emitters"),
+    ("[[emitter]]\nbox = [0, 0, 0, 1, 1, 1]\n[[collider]]\nbox = [0, 0, 0, 1, 1, 1]\nconcentration = 0.1",
+     r"collider\[0\].concentration is for emitters"),   # (a collider's temperature is a heat key)
 ])
 def test_bad_emitter_field_values_are_scene_errors(tmp_path, entry, message):
     from pipeline.errors import SceneError

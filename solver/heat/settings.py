@@ -7,7 +7,7 @@ the boundary conditions and sources of :mod:`solver.heat.heat_stage`, as ``Model
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from solver.errors import InputError
 
@@ -26,7 +26,18 @@ class HeatSource:
     ``temperature`` T_s [K] by a volumetric exchange H (T_s − T) with ``transfer`` H [W/(m³ K)]
     (backward Euler per particle, before the step's diffusion; on the grid, as Robin points or lumped,
     FLIP's increments overshot a box held at 400 K by 17–28 K). Exactly one of power and
-    temperature; name: for messages."""
+    temperature; name: for messages.
+
+    A region other than a box (a mesh volume, :mod:`pipeline.scene_heat`) narrows the box lo..hi (its
+    bounds) by either or both of:
+
+    * ``sdf``: a dense signed distance [m] (shape (n_0, ..., n_{d-1}), negative inside) with its
+      node ``origin`` (d,) [m] and ``spacing`` [m]; a point is inside where the multilinear value is
+      <= 0 (points off the grid are outside);
+    * ``predicate``: a callable, points (M, d) -> (M,) bool, asked only for the points in the box.
+
+    ``region`` names such a region in comparisons (e.g. the mesh file's sha256): ``sdf`` and
+    ``predicate`` take no part in ``==``. Without them, :meth:`inside` is the plain box test."""
 
     lo: tuple
     hi: tuple
@@ -34,6 +45,11 @@ class HeatSource:
     temperature: float | None = None
     transfer: float = 1.0e7
     name: str = "heat_source"
+    sdf: object = field(default=None, compare=False, repr=False)
+    origin: tuple = ()
+    spacing: float = 0.0
+    predicate: object = field(default=None, compare=False, repr=False)
+    region: str = ""
 
     def __post_init__(self):
         if len(self.lo) != len(self.hi) or len(self.lo) not in (2, 3):
@@ -50,11 +66,62 @@ class HeatSource:
         else:
             _finite(f"heat source '{self.name}' temperature", self.temperature, 0.0, strict=True)
         _finite(f"heat source '{self.name}' transfer", self.transfer, 0.0, strict=True)
+        if self.sdf is not None:
+            import numpy as np
+            a = np.asarray(self.sdf)
+            d = len(self.lo)
+            if a.ndim != d or min(a.shape) < 2 or a.dtype.kind != "f" or not np.isfinite(a).all():
+                raise InputError(f"heat source '{self.name}': sdf must be a finite float array of {d} axes with at "
+                                 f"least 2 nodes each, got shape {a.shape} ({a.dtype})")
+            if len(self.origin) != d:
+                raise InputError(f"heat source '{self.name}': origin needs {d} numbers, got {self.origin}")
+            for i, o in enumerate(self.origin):
+                _finite(f"heat source '{self.name}' origin[{i}]", o)
+            _finite(f"heat source '{self.name}' spacing", self.spacing, 0.0, strict=True)
+        if self.predicate is not None and not callable(self.predicate):
+            raise InputError(f"heat source '{self.name}': predicate must be callable (points -> bool), "
+                             f"got {self.predicate!r}")
 
     def inside(self, x):
-        """(N,) bool: the points x (N, d) [m] inside the box."""
+        """(N,) bool: the points x (N, d) [m] inside the region: the box, narrowed by the SDF and the
+        predicate when given (class docstring)."""
         import numpy as np
-        return ((x >= np.asarray(self.lo)) & (x <= np.asarray(self.hi))).all(axis=1)
+        box = ((x >= np.asarray(self.lo)) & (x <= np.asarray(self.hi))).all(axis=1)
+        if self.sdf is None and self.predicate is None:
+            return box
+        idx = np.flatnonzero(box)
+        keep = np.ones(idx.size, bool)
+        if self.sdf is not None and idx.size:
+            keep &= sdf_value(self.sdf, self.origin, self.spacing, x[idx]) <= 0.0
+        if self.predicate is not None and idx.size:
+            keep &= np.asarray(self.predicate(x[idx]), bool).reshape(-1)
+        box[idx] = keep
+        return box
+
+
+def sdf_value(sdf, origin, spacing: float, x):
+    """(M,) multilinear value of the dense grid ``sdf`` (nodes at origin + i spacing) at points x
+    (M, d) [m]; +inf off the grid."""
+    import itertools
+
+    import numpy as np
+    a = np.asarray(sdf, np.float64)
+    d = a.ndim
+    g = (np.asarray(x, np.float64).reshape(-1, d) - np.asarray(origin, np.float64)) / float(spacing)
+    n = np.asarray(a.shape)
+    out = np.full(g.shape[0], np.inf)
+    ok = ((g >= 0.0) & (g <= n - 1)).all(axis=1)
+    g = g[ok]
+    i = np.minimum(np.floor(g).astype(np.int64), n - 2)
+    t = g - i
+    val = np.zeros(g.shape[0])
+    for corner in itertools.product((0, 1), repeat=d):
+        w = np.ones(g.shape[0])
+        for ax, c in enumerate(corner):
+            w *= t[:, ax] if c else 1.0 - t[:, ax]
+        val += w * a[tuple(i[:, ax] + c for ax, c in enumerate(corner))]
+    out[ok] = val
+    return out
 
 
 @dataclass(frozen=True)
@@ -73,7 +140,8 @@ class HeatSettings:
     (h ≫ κ / dx).
 
     source : volumetric heat source [W/m³] per material index (empty: none); regions : placed
-    :class:`HeatSource` boxes (a power or a temperature).
+    :class:`HeatSource` regions (a box, or a box narrowed by an SDF or a predicate; a power or a
+    temperature).
 
     Concentration: ambient_concentration c∞ [1], concentration_transfer k_m [kg/(m² s)] (flux
     k_m (c∞ − c) into the liquid per area; 0: closed surface), concentration_flux j [kg/(m² s)].
