@@ -291,3 +291,55 @@ def test_an_open_mesh_is_refused_as_a_heat_source(tmp_path):
     from pipeline.errors import AssetError
     with pytest.raises(AssetError, match=r"heat_source\[0\]: heat source 'heat_source\[0\]': the mesh .* is not closed"):
         mesh_region(scene.heat.meshes[0])
+
+
+BAKED = """
+[scene]
+name = "hot"
+frames = "1001-1003"
+integrator = "explicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.2, 0.2, 0.2]
+dx = 0.02
+
+[[material]]
+name = "water"
+heat_capacity = 4181.0
+conductivity = 0.6
+
+[[emitter]]
+box = [0.04, 0.04, 0.02, 0.16, 0.16, 0.1]
+temperature = 300.0
+
+[[heat_source]]
+name = "ball"
+obj = "heater.obj"
+up_axis = "Z"
+power = 500.0
+
+[surface]
+enabled = false
+"""
+
+
+def test_a_bake_with_an_obj_heat_source_gains_p_t_in_its_checkpoints(tmp_path):
+    """``marangoni bake`` end to end: the simulate stage builds the OBJ region (once) and every
+    checkpoint's Σ c_p m T has grown by P t since the first frame, to round-off (insulated water,
+    moving under gravity through the heater's volume)."""
+    import glob
+
+    from pipeline import cli
+    _sphere_obj(tmp_path, centre=np.array([0.1, 0.1, 0.06]), radius=0.04)
+    (tmp_path / "hot.toml").write_text(BAKED)
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", str(tmp_path / "hot.toml"), "--cache", cache, "--threads", "1", "-q"]) == 0
+    E, t = [], []
+    for f in sorted(glob.glob(f"{cache}/simulate/*/state.*.npz")):
+        with np.load(f) as z:
+            E.append(float((4181.0 * z["mass"] * z["temperature"]).sum()))
+            t.append(float(z["time"]))
+    gain, expect = np.array(E) - E[0], 500.0 * np.array(t)
+    print(f"bake with an OBJ heater: gains {gain} J, P t {expect} J")
+    assert len(E) == 3 and np.abs(gain - expect).max() < 1e-12 * E[0]
