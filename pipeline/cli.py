@@ -3,7 +3,7 @@
     marangoni bake SCENE|default [--frames 1001-1100] [--cache DIR] [--resim] [--threads N]
                    [--jobs N] [--force STAGE] [-v|-q]
     marangoni info [CACHE] [--verify]
-    marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH]
+    marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH] [--color temperature|concentration|speed]
     marangoni clean [CACHE] [--dry-run]
     marangoni farm SCENE [SCENE ...] --cache DIR [--wedge KEY=V1,V2,...] [--scheduler ADDR | --workers N]
 
@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_frames_args(pr, "frames to render (default: all baked)")
     pr.add_argument("--out", "-o", default=None, metavar="DIR", help="output folder (default: CACHE/preview)")
     pr.add_argument("--size", default="640x480", metavar="WxH", help="image size in pixels")
+    pr.add_argument("--color", default=None, choices=("temperature", "concentration", "speed"),
+                    help="paint the surface by this field of the surface VDB (a colour scale over the frames)")
     add_logging_args(pr)
     c = sub.add_parser("clean", help="delete stage outputs the latest bake does not use ('old' in info)")
     add_cache_arg(c, positional=True)
@@ -217,7 +219,7 @@ def cmd_preview(args) -> int:
         raise SceneError(f"--size: expected WIDTHxHEIGHT like 640x480, got {args.size!r}") from None
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     out = args.out or os.path.join(args.cache, "preview")
-    pngs = render(os.path.abspath(args.cache), out, frames, (w, h))
+    pngs = render(os.path.abspath(args.cache), out, frames, (w, h), color=args.color)
     for p in pngs:
         log.info("wrote %s", p)
     return EXIT_OK

@@ -1,5 +1,10 @@
 """Off-screen previews of a baked cache: one PNG per frame of the ``surface`` level set plus a
-contact sheet (pyvista ``Plotter(off_screen=True)``; EGL or OSMesa, no display needed)."""
+contact sheet (pyvista ``Plotter(off_screen=True)``; EGL or OSMesa, no display needed).
+
+``color`` (``marangoni preview --color``) paints the surface by a field of the surface VDB instead of
+one blue (:data:`COLOR_FIELDS`): ``temperature`` [K] and ``concentration`` (the FloatGrids of those
+names) or ``speed`` [m/s] (the length of ``vel``), sampled at the isosurface's vertices (multilinear
+over the narrow band's voxels), one colour range over all rendered frames with a scale bar."""
 from __future__ import annotations
 
 import json
@@ -73,8 +78,52 @@ def surface_mesh(path: str):
     return pv.PolyData(np.asarray(pts, np.float64), np.concatenate(faces).astype(np.int64))
 
 
-def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
-    """Render ``surface.<frame>.png`` per frame and ``contact_sheet.png`` into ``out_dir``; returns paths."""
+COLOR_FIELDS = {"temperature": ("temperature", "temperature [K]", "coolwarm"),
+                "concentration": ("concentration", "concentration", "viridis"),
+                "speed": ("vel", "speed [m/s]", "plasma")}
+"""``--color`` choices: (VDB grid, scale bar title, colour map)."""
+
+
+def field_at(grids: dict, color: str, pts: np.ndarray, path: str = "surface VDB") -> np.ndarray:
+    """(N,) the ``color`` field (:data:`COLOR_FIELDS`) of a surface VDB's ``grids`` at the world
+    points ``pts`` (N, 3) [m]: multilinear over the voxels of the level set's narrow band (where the
+    field is defined); NaN where no band voxel is near. :class:`CacheError` naming ``path`` when the
+    grid is missing."""
+    grid, _, _ = COLOR_FIELDS[color]
+    if grid not in grids:
+        why = ("the scene has no such particle field (an emitter 'temperature' or 'concentration' key "
+               "makes one)" if color != "speed" else "the surface stage wrote no velocity ([surface] velocity = true)")
+        raise CacheError(f"{path}: no '{grid}' grid to colour by {color}: {why}; bake with it, or preview "
+                         f"without --color")
+    ls, g = grids["surface"], grids[grid]
+    box = vdbio.active_bbox(ls)
+    out = np.full(len(pts), np.nan)
+    if box is None or not len(pts):
+        return out
+    lo = np.asarray(box[0]) - 1
+    shape = np.asarray(box[1]) - lo + 2
+    band = np.abs(vdbio.to_dense(ls, lo, shape)) < ls.background * (1 - 1e-6)
+    val = vdbio.to_dense(g, lo, shape).astype(np.float64)
+    if val.ndim == 4:
+        val = np.linalg.norm(val, axis=-1)
+    u = (np.asarray(pts, np.float64) - vdbio.transform_origin(ls)) / vdbio.voxel_size(ls) - lo
+    i0 = np.clip(np.floor(u).astype(np.int64), 0, shape - 2)
+    t = np.clip(u - i0, 0.0, 1.0)
+    num, den = np.zeros(len(pts)), np.zeros(len(pts))
+    for corner in np.ndindex(2, 2, 2):
+        w = np.prod(np.where(np.asarray(corner, bool), t, 1.0 - t), axis=1)
+        idx = tuple(i0[:, a] + corner[a] for a in range(3))
+        m = w * band[idx]
+        num += m * val[idx]
+        den += m
+    ok = den > 0
+    out[ok] = num[ok] / den[ok]
+    return out
+
+
+def render(cache_root: str, out_dir: str, frames=None, size=(640, 480), color: str | None = None) -> list:
+    """Render ``surface.<frame>.png`` per frame and ``contact_sheet.png`` into ``out_dir``; returns paths.
+    ``color``: a key of :data:`COLOR_FIELDS` to paint the surface by (module docstring), or None."""
     if not os.environ.get("DISPLAY"):  # headless: go straight to EGL instead of failing on X first
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
@@ -92,6 +141,21 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
     written = []
     vdir, colliders = collider_meshes(cache_root)
     first = min(files)
+    if color is not None and color not in COLOR_FIELDS:
+        raise SceneError(f"--color: expected one of {', '.join(COLOR_FIELDS)}, got {color!r}")
+    meshes = {}
+    for f, path in files.items():
+        mesh = surface_mesh(path)
+        if mesh is not None and color is not None:
+            mesh[color] = field_at(vdbio.read(path)[0], color, np.asarray(mesh.points), path)
+        meshes[f] = mesh
+    clim = None
+    if color is not None:
+        vals = np.concatenate([np.asarray(m[color]) for m in meshes.values() if m is not None] or [np.zeros(0)])
+        vals = vals[np.isfinite(vals)]
+        lo_v, hi_v = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
+        pad = 1e-6 * max(abs(lo_v), abs(hi_v), 1e-12) if hi_v - lo_v <= 1e-9 * max(abs(hi_v), 1e-12) else 0.0
+        clim = (lo_v - pad, hi_v + pad)
     pl = pv.Plotter(off_screen=True, window_size=list(size), lighting="three lights")
     pl.set_background("white")
     for f, path in files.items():
@@ -107,8 +171,16 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480)) -> list:
                 k = min(max(f - first, 0), len(e["offsets"]) - 1)
                 mesh = mesh.translate(e["offsets"][k], inplace=False)
             pl.add_mesh(mesh, color=(0.6, 0.6, 0.6), opacity=0.5)
-        mesh = surface_mesh(path)
-        if mesh is not None:
+        mesh = meshes[f]
+        if mesh is not None and color is not None:
+            _, title, cmap = COLOR_FIELDS[color]
+            pl.add_mesh(mesh.compute_normals(split_vertices=False), scalars=color, cmap=cmap, clim=clim,
+                        nan_color=(0.6, 0.6, 0.6), smooth_shading=True, specular=0.3, specular_power=30,
+                        ambient=0.25, diffuse=0.75,
+                        scalar_bar_args={"title": title, "color": "black", "vertical": False,
+                                         "position_x": 0.25, "position_y": 0.02, "height": 0.08, "width": 0.5,
+                                         "fmt": "%.4g", "n_labels": 3})
+        elif mesh is not None:
             pl.add_mesh(mesh.compute_normals(split_vertices=False), color=(0.25, 0.5, 0.9), smooth_shading=True,
                         specular=0.5, specular_power=30, ambient=0.15, diffuse=0.8)
         pl.add_text(f"frame {f}", font_size=10, color="black")
