@@ -11,7 +11,9 @@ through :func:`pipeline.scene.parse_scene` unchanged, and returns them as a :cla
 * a ``[heat]`` table: ``ambient_temperature`` [K], ``surface_transfer`` h [W/(m² K)],
   ``surface_flux`` [W/m²], ``wall_temperature`` [K], ``wall_transfer`` [W/(m² K)],
   ``ambient_concentration``, ``concentration_transfer`` [kg/(m² s)], ``concentration_flux``
-  [kg/(m² s)], ``subgrid_relaxation``, ``rtol``, ``max_iter`` (:class:`solver.heat.settings.
+  [kg/(m² s)], ``evaporation_band`` [m] (the concentration exchange only within that distance of a
+  wall or collider: evaporation near the contact line), ``latent_heat`` [J/kg],
+  ``subgrid_relaxation``, ``rtol``, ``max_iter`` (:class:`solver.heat.settings.
   HeatSettings`), ``source = { <material> = W/m³ }`` and ``collider = { <collider name> =
   { temperature = K, transfer = W/(m² K) } }``;
 * ``[[heat_source]]`` entries: ``name``, exactly one of ``box = [x0, y0, z0, x1, y1, z1]`` [m],
@@ -66,12 +68,13 @@ LAW_KEYS = {"temperature_coefficient": "N/(m K)", "reference_temperature": "K", 
 HEAT_KEYS = {"ambient_temperature": "K", "surface_transfer": "W/(m² K)", "surface_flux": "W/m²",
              "wall_temperature": "K", "wall_transfer": "W/(m² K)", "ambient_concentration": "1",
              "concentration_transfer": "kg/(m² s)", "concentration_flux": "kg/(m² s)",
+             "evaporation_band": "m", "latent_heat": "J/kg",
              "subgrid_relaxation": "1", "rtol": "1", "max_iter": "1"}
 """Plain keys of the [heat] table (besides the ``source`` and ``collider`` tables)."""
 
 TEMPERATURES = ("ambient_temperature", "wall_temperature", "reference_temperature")
 NON_NEGATIVE = ("surface_transfer", "wall_transfer", "ambient_concentration", "concentration_transfer",
-                "subgrid_relaxation")
+                "subgrid_relaxation", "evaporation_band", "latent_heat")
 
 COLLIDER_TRANSFER = 1.0e4
 """Default ``heat_transfer`` h [W/(m² K)] of a collider with a ``temperature``: h dx / κ = 17 for water
