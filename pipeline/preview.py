@@ -160,6 +160,8 @@ def render(cache_root: str, out_dir: str, frames=None, size=(640, 480), color: s
     pl.set_background("white")
     for f, path in files.items():
         pl.clear_actors()  # (clear() would also remove the lights)
+        for bar in list(pl.scalar_bars.keys()):     # each frame adds its own (same range)
+            pl.remove_scalar_bar(bar)
         pl.add_mesh(box, style="wireframe", color="gray")
         for mesh, e in colliders:
             if len(e["files"]) > 1:  # per-pose files: show the pose of this frame
