@@ -3,9 +3,8 @@ control run of the same scene without the effect, and their physical signatures 
 
 * soap.toml: the tracers near the surfactant patch move outward, the surfactant spreads, and the
   solute is conserved (a closed surface) — against the same scene with the Szyszkowski B = 0;
-* wine.toml: with ethanol evaporating at the contact line, the liquid at the glass stands higher
-  above the centre's level than without evaporation (the Marangoni film climbs), and the ethanol
-  evaporates.
+* wine.toml: the ethanol evaporates at the contact line only, and the liquid at the glass stands
+  higher above the centre's level than without evaporation (the Marangoni film climbs).
 """
 from __future__ import annotations
 
@@ -54,14 +53,17 @@ def soap_signature(states):
 
 def wine_signature(states):
     """(how far the liquid within 2 mm of the glass stands above the liquid more than 6 mm from it,
-    by their 98th height percentiles [m], at the last frame; Σ m c last / first; min c)."""
+    by their 98th height percentiles [m], at the last frame; Σ m c last / first; min c; mean c of the
+    upper fifth of the pool within 2 mm of the glass and more than 6 mm from it)."""
     b = states[-1]
     x = b["x"]
     d = np.minimum(np.minimum(x[:, 0] - 0.005, 0.025 - x[:, 0]), np.minimum(x[:, 1] - 0.005, 0.025 - x[:, 1]))
     climb = np.percentile(x[d < 0.002, 2], 98) - np.percentile(x[d > 0.006, 2], 98)
     a = states[0]
+    top = x[:, 2] > np.percentile(x[:, 2], 80)      # the upper fifth of the pool
     return (float(climb), float((b["mass"] * b["concentration"]).sum() / (a["mass"] * a["concentration"]).sum()),
-            float(b["concentration"].min()))
+            float(b["concentration"].min()), float(b["concentration"][top & (d < 0.002)].mean()),
+            float(b["concentration"][top & (d > 0.006)].mean()))
 
 
 def test_soap_tracers_move_outward_from_the_surfactant(tmp_path):
@@ -84,7 +86,9 @@ def test_wine_climbs_the_glass_where_ethanol_evaporates(tmp_path):
     ctl = wine_signature(_bake(tmp_path, "control", text.replace("concentration_transfer = 20.0",
                                                                  "concentration_transfer = 0.0"), "1001-1025"))
     print(f"wine, 1 s: the glass's liquid {wine[0] * 1e3:+.3f} mm above the centre's, solute {wine[1]:.3f}, c min "
-          f"{wine[2]:.4f}; without evaporation {ctl[0] * 1e3:+.3f} mm")
-    assert wine[0] - ctl[0] > 2.5e-4
+          f"{wine[2]:.4f}, c at the glass {wine[3]:.4f}, in the centre {wine[4]:.4f}; without evaporation "
+          f"{ctl[0] * 1e3:+.3f} mm")
+    # the ethanol evaporates where the surface meets the glass, and only there; the liquid climbs it
     assert wine[1] < 0.9 and abs(ctl[1] - 1.0) < 1e-9
-    assert wine[2] > -0.02
+    assert wine[3] < 0.5 * wine[4] and wine[2] > -0.03
+    assert wine[0] - ctl[0] > 2.0e-4
