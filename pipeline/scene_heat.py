@@ -615,7 +615,7 @@ def stage_heat(scene, data: dict, base_dir: str):
             raise SceneError(f"{m.where}.{key}: file not found: {path} (paths are relative to the scene file)")
         meshes.append(dataclasses.replace(m, frame=first, fps=fps, **{key: path},
                                           sha256=digest([path] if m.obj else layers(path))))
-    have = {m.usd and (m.usd, m.prim) for m in meshes}
+    have = {(m.usd, m.prim) for m in meshes if m.usd}
     colliders = {c[0]: c for c in heat.colliders}
     stage_mats = []
     toml_mats = _toml_materials(data) | {name for name, _, _ in heat.materials}
