@@ -60,6 +60,12 @@ def test_the_surface_field_sampled_at_its_vertices(baked):
           f"{np.isnan(T).sum()} of {len(T)} without a band voxel")
     assert np.isfinite(T).all()
     assert abs(np.median(T[x < 0.2]) - 300.0) < 1.0 and abs(np.median(T[x > 0.2]) - 360.0) < 1.0
+    speed = field_at(grids, "speed", np.asarray(mesh.points))
+    assert np.isfinite(speed).all() and speed.min() >= 0.0
+    box = vdb.active_bbox(grids["vel"])     # (zero vectors stay inactive: None when all is still)
+    vmax = 0.0 if box is None else float(np.linalg.norm(vdb.to_dense(grids["vel"], box[0], np.subtract(box[1], box[0]) + 1),
+                                                        axis=-1).max())
+    assert speed.max() <= vmax * (1 + 1e-6)     # a blend of the band's |vel|
     with pytest.raises(CacheError, match=r"no 'concentration' grid to colour by concentration"):
         field_at(grids, "concentration", np.asarray(mesh.points), files[1002])
 
