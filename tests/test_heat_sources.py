@@ -125,7 +125,7 @@ def test_a_temperature_source_heats_only_the_liquid_inside_its_mesh(tmp_path):
     assert np.abs(T[~inside] - 300.0).max() < 1e-3
 
 
-def _usd_heater(path, tag_attrs, collider_attrs=None, mpu=0.01):
+def _usd_heater(path, tag_attrs, collider_attrs=None, mpu=0.01, plate=((0, 0, 0), (10, 10, 0.5))):
     """A stage in centimetres, Z up: a sphere mesh at C (the heater, tagged with ``tag_attrs``) and,
     when ``collider_attrs``, a collider cube with those attributes; an emitter block."""
     stage = Usd.Stage.CreateNew(str(path))
@@ -141,7 +141,7 @@ def _usd_heater(path, tag_attrs, collider_attrs=None, mpu=0.01):
     for name, (typ, v) in tag_attrs.items():
         heater.GetPrim().CreateAttribute("marangoni:" + name, typ).Set(v)
     if collider_attrs is not None:
-        b = trimesh.creation.box(bounds=[[0, 0, 0], [10, 10, 0.5]])
+        b = trimesh.creation.box(bounds=plate)
         cube = UsdGeom.Mesh.Define(stage, "/World/plate")
         cube.CreatePointsAttr([Gf.Vec3f(*v) for v in b.vertices])
         cube.CreateFaceVertexCountsAttr([3] * len(b.faces))
@@ -343,3 +343,65 @@ def test_a_bake_with_an_obj_heat_source_gains_p_t_in_its_checkpoints(tmp_path):
     gain, expect = np.array(E) - E[0], 500.0 * np.array(t)
     print(f"bake with an OBJ heater: gains {gain} J, P t {expect} J")
     assert len(E) == 3 and np.abs(gain - expect).max() < 1e-12 * E[0]
+
+
+PLATE = """
+[scene]
+name = "plate"
+frames = "1001-1004"
+integrator = "explicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.12, 0.12, 0.12]
+dx = 0.01
+
+[[material]]
+name = "water"
+heat_capacity = 4181.0
+conductivity = 0.6
+
+[[emitter]]
+box = [0.03, 0.03, 0.035, 0.09, 0.09, 0.06]
+temperature = 300.0
+
+[[usd]]
+path = "plate.usda"
+prims = ["/World/plate"]
+
+[[collider]]
+name = "post"
+box = [0.095, 0.095, 0.02, 0.1, 0.1, 0.06]
+temperature = 360.0
+heat_transfer = 2000.0
+
+[surface]
+enabled = false
+"""
+
+
+def test_a_bake_with_a_hot_usd_collider_warms_the_liquid_on_it(tmp_path):
+    """``marangoni bake`` end to end with a collider prim carrying ``marangoni:temperature`` (and a
+    scene-file collider with the same heat keys and boundary, which the simulation merges with it):
+    the prim's temperature reaches the heat stage by its name, the liquid on the plate warms and none
+    cools."""
+    import glob
+
+    from pxr import Sdf
+
+    from pipeline import cli
+    _usd_heater(tmp_path / "plate.usda", {}, {"temperature": (Sdf.ValueTypeNames.Float, 360.0),
+                                               "heatTransfer": (Sdf.ValueTypeNames.Float, 2000.0)},
+                plate=((2, 2, 2), (10, 10, 3)))
+    (tmp_path / "plate.toml").write_text(PLATE)
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", str(tmp_path / "plate.toml"), "--cache", cache, "--threads", "1", "-q"]) == 0
+    states = []
+    for f in sorted(glob.glob(f"{cache}/simulate/*/state.*.npz")):
+        with np.load(f) as z:
+            states.append((z["x"].copy(), z["temperature"].copy()))
+    (x0, T0), (x1, T1) = states[0], states[-1]
+    low = x1[:, 2] < 0.04
+    print(f"hot USD plate: T near it {T1[low].mean():.3f} K (max {T1.max():.3f}), above {T1[~low].mean():.4f} K")
+    assert np.all(T0 == 300.0) and T1.min() > 300.0 - 1e-4     # (the scheme undershoots by 2e-6 K)
+    assert T1[low].mean() > 300.2 and T1[low].mean() > T1[~low].mean()
