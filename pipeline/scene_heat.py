@@ -613,6 +613,15 @@ def stage_heat(scene, data: dict, base_dir: str):
         path = path if os.path.isabs(path) else os.path.normpath(os.path.join(base_dir, path))
         if not os.path.isfile(path):
             raise SceneError(f"{m.where}.{key}: file not found: {path} (paths are relative to the scene file)")
+        if m.usd:
+            from .usd_import import open_stage
+            try:
+                stage = open_stage(path)     # kept alive while its prim is tested
+            except AssetError as exc:
+                raise SceneError(f"{m.where}.usd: {exc}") from None
+            prim = stage.GetPrimAtPath(m.prim)
+            if not prim or not prim.IsValid():
+                raise SceneError(f"{m.where}.prim: prim '{m.prim}' is not on the stage {path}; check the prim path")
         meshes.append(dataclasses.replace(m, frame=first, fps=fps, **{key: path},
                                           sha256=digest([path] if m.obj else layers(path))))
     have = {(m.usd, m.prim) for m in meshes if m.usd}

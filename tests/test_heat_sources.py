@@ -269,6 +269,9 @@ def test_bad_heat_source_and_collider_keys_name_file_key_and_fix(tmp_path, extra
 
 def test_bad_usd_heat_tags_name_stage_prim_and_attribute(tmp_path):
     from pxr import Sdf
+    _usd_heater(tmp_path / "ok.usda", {})
+    with pytest.raises(SceneError, match=r"heated.toml: heat_source\[0\].prim: prim '/World/heatr' is not on the stage"):
+        _scene(tmp_path, '[[heat_source]]\nusd = "ok.usda"\nprim = "/World/heatr"\npower = 1.0\n')
     _usd_heater(tmp_path / "a.usda", {"heatSource": (Sdf.ValueTypeNames.Bool, True)})
     with pytest.raises(SceneError, match=r"a.usda: prim '/World/heater': a heat source .* needs exactly one of"):
         _scene(tmp_path, '[[usd]]\npath = "a.usda"\n')
