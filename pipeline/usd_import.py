@@ -11,6 +11,10 @@ Conventions (issue 5, ecosystem-notes 2.1/2.2):
   particle fields ``marangoni:temperature`` (float, K), ``marangoni:concentration`` (float, 1) and
   ``marangoni:surfaceTension`` (float, N/m: this emitter's coefficient, replacing its material's);
   a field that is not authored is not set (``attrs[key] = None``, see :mod:`pipeline.emit`);
+* heat tags (:func:`heat_prims`, read when the scene loads by :mod:`pipeline.scene_heat`): a prim with
+  ``bool marangoni:heatSource = true`` is a heat source (``marangoni:power`` [W] or
+  ``marangoni:temperature`` [K]); a collider's ``marangoni:temperature`` [K] and
+  ``marangoni:heatTransfer`` [W/(m² K)] are its heat exchange;
 * ``metersPerUnit`` (fallback 0.01) and ``upAxis`` (fallback Y) are honoured: everything comes out in
   metres, Z up; world transforms come from ``UsdGeom.XformCache``; instance proxies are traversed;
   n-gons are fan-triangulated, ``holeIndices`` skipped, ``orientation = leftHanded`` flips the winding;
