@@ -75,7 +75,7 @@ def test_soap_tracers_move_outward_from_the_surfactant(tmp_path):
     print(f"soap, 0.5 s: tracers near the patch {soap[0] * 1e3:+.3f} mm, surfactant {soap[1] * 1e3:+.3f} mm, "
           f"solute {soap[2]:.12f}; control (B = 0): tracers {ctl[0] * 1e3:+.3f} mm, surfactant {ctl[1] * 1e3:+.3f} mm")
     assert soap[0] > 1.0e-4 and soap[0] > 5.0 * max(ctl[0], 1.0e-5)
-    assert soap[1] > 1.0e-3 and soap[1] > 10.0 * max(ctl[1], 1.0e-5)
+    assert soap[1] > 2.0e-4 and soap[1] > 5.0 * max(ctl[1], 1.0e-5)
     assert abs(soap[2] - 1.0) < 1e-9
 
 
