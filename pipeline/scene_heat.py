@@ -525,7 +525,7 @@ USD_LAW_KEYS = {"temperatureCoefficient": "temperature_coefficient", "referenceT
 """k(T, c) law attributes of a USD material prim and their ``surface_tension`` table keys."""
 
 
-def _stage_materials(path: str, skip: set, file: str) -> list:
+def _stage_materials(path: str, skip: set) -> list:
     """(name, {key: value}, law) of the material prims (``marangoni:density``) on the stage at ``path``
     that carry heat attributes, except those named in ``skip`` (a [[material]] of the scene file wins)."""
     from pxr import Usd
@@ -649,7 +649,7 @@ def stage_heat(scene, data: dict, base_dir: str):
             colliders[name] = (name, T, COLLIDER_TRANSFER if h is None else h)
         if not below:
             try:
-                stage_mats += [m for m in _stage_materials(path, toml_mats, file)
+                stage_mats += [m for m in _stage_materials(path, toml_mats)
                                if m[0] not in {x[0] for x in stage_mats}]
             except AssetError as exc:
                 raise SceneError(str(exc)) from None
