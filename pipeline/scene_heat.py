@@ -440,9 +440,9 @@ def _collider_heat(records, name: str):
     for rec in records:
         if rec[0] == name:
             return rec
-        if rec[0].startswith("/") and name.startswith(rec[0].rstrip("/") + "/"):
-            if best is None or len(rec[0]) > len(best[0]):
-                best = rec
+        if (rec[0].startswith("/") and name.startswith(rec[0].rstrip("/") + "/")
+                and (best is None or len(rec[0]) > len(best[0]))):
+            best = rec
     return best
 
 
@@ -592,7 +592,6 @@ def stage_heat(scene, data: dict, base_dir: str):
     from .usd_import import heat_prims
 
     heat = scene.heat
-    file = scene.source
     first, fps = _first_frame(scene), float(scene.scene.fps)
 
     def digest(paths):
@@ -603,7 +602,7 @@ def stage_heat(scene, data: dict, base_dir: str):
             from pxr import UsdUtils
             got, _, _ = UsdUtils.ComputeAllDependencies(path)
             return sorted({os.path.abspath(lyr.realPath) for lyr in got if lyr.realPath} | {os.path.abspath(path)})
-        except Exception:   # an unreadable stage is reported when it is opened
+        except Exception:  # noqa: BLE001 (an unreadable stage is reported when it is opened)
             return [path]
 
     meshes = []
@@ -661,7 +660,7 @@ def stage_heat(scene, data: dict, base_dir: str):
 def _first_frame(scene) -> int:
     try:
         return int(scene.frames.start)
-    except Exception:   # a bad frame range is reported by validate()
+    except (SceneError, ValueError):   # a bad frame range is reported by validate()
         return 0
 
 

@@ -5,9 +5,9 @@ read back through the scene loader, and the regions are checked physically with 
 import numpy as np
 import pytest
 import trimesh
+from conftest import lattice
 from pxr import Gf, Usd, UsdGeom, UsdPhysics
 
-from conftest import lattice
 from pipeline.errors import SceneError
 from pipeline.scene import load_scene
 from pipeline.scene_heat import COLLIDER_TRANSFER, heat_settings, mesh_region, toml_keys
@@ -403,7 +403,7 @@ def test_a_bake_with_a_hot_usd_collider_warms_the_liquid_on_it(tmp_path):
     for f in sorted(glob.glob(f"{cache}/simulate/*/state.*.npz")):
         with np.load(f) as z:
             states.append((z["x"].copy(), z["temperature"].copy()))
-    (x0, T0), (x1, T1) = states[0], states[-1]
+    (_, T0), (x1, T1) = states[0], states[-1]
     low = x1[:, 2] < 0.04
     print(f"hot USD plate: T near it {T1[low].mean():.3f} K (max {T1.max():.3f}), above {T1[~low].mean():.4f} K")
     assert np.all(T0 == 300.0) and T1.min() > 300.0 - 1e-4     # (the scheme undershoots by 2e-6 K)

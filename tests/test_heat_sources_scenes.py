@@ -41,7 +41,7 @@ def soap_signature(states):
     """(outward displacement [m] of the tracers that start within 12 mm of the centre, of the
     surfactant particles, Σ m c at the end / at the start), by particle id, first to last frame."""
     a, b = states[0], states[-1]
-    common, i0, i1 = np.intersect1d(a["ids"], b["ids"], return_indices=True)
+    _, i0, i1 = np.intersect1d(a["ids"], b["ids"], return_indices=True)
     c = np.array([0.025, 0.025])
     r0 = np.linalg.norm(a["x"][i0, :2] - c, axis=1)
     r1 = np.linalg.norm(b["x"][i1, :2] - c, axis=1)

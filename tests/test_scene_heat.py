@@ -113,7 +113,7 @@ def test_a_heat_collider_entry_must_name_a_collider():
 
 
 def test_evaporation_keys_reach_the_heat_settings():
-    data, heat = _take('[heat]\nconcentration_transfer = 2.0\nevaporation_band = 0.004\nlatent_heat = 8.5e5\n')
+    _, heat = _take('[heat]\nconcentration_transfer = 2.0\nevaporation_band = 0.004\nlatent_heat = 8.5e5\n')
     st = heat_settings(heat, (Material(),), ())
     assert (st.concentration_transfer, st.evaporation_band, st.latent_heat) == (2.0, 0.004, 8.5e5)
     with pytest.raises(SceneError, match=r"heat.evaporation_band = -1.0 must be >= 0"):

@@ -14,11 +14,11 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline import simulate  # noqa: E402
-from pipeline.geometry import SceneDesc  # noqa: E402
-from pipeline.scene import load_scene  # noqa: E402
-from solver.heat.heat_stage import HeatStage  # noqa: E402
-from solver.integrators import driver  # noqa: E402
+from pipeline import simulate
+from pipeline.geometry import SceneDesc
+from pipeline.scene import load_scene
+from solver.heat.heat_stage import HeatStage
+from solver.integrators import driver
 
 name, cache, frame = sys.argv[1], sys.argv[2], int(sys.argv[3])
 scene = load_scene(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets", "scenes",
@@ -32,7 +32,7 @@ def after(self, *a, **k):
     t = time.process_time(); r = a0(self, *a, **k); acc["after"] += time.process_time() - t; acc["n"] += 1
     acc["cg"].append({f: v["cg"] for f, v in self.last.items()}); return r
 HeatStage.before, HeatStage.after = before, after
-a = dict(np.load(sorted(glob.glob(f"{cache}/simulate/*/state.{frame:04d}.npz"))[0]))
+a = dict(np.load(min(glob.glob(f"{cache}/simulate/*/state.{frame:04d}.npz"))))
 p, f, t, nid = simulate.particles_from(a)
 model = simulate.build_model(scene, desc, ())
 t0 = time.process_time()
