@@ -433,6 +433,19 @@ def heat_settings(heat: HeatScene, materials: tuple, colliders: tuple, file: str
         raise SceneError(f"{file}: [heat]: {exc}") from None
 
 
+def collider_heat_key(heat: HeatScene):
+    """For :class:`pipeline.simulate.ColliderSet`: None without collider heat keys, else a function of a
+    collider's name giving its (T, h) (None without keys), so that colliders with different heat keys
+    are simulated apart."""
+    if not heat.colliders:
+        return None
+
+    def key(name: str):
+        rec = _collider_heat(heat.colliders, name)
+        return None if rec is None else tuple(rec[1:])
+    return key
+
+
 def _collider_heat(records, name: str):
     """The (name, T, h) record of ``records`` for the collider ``name``: the one of that name, else the
     one of the nearest prim above it (a record named "/World/glass" covers "/World/glass/mesh")."""

@@ -74,19 +74,23 @@ class ColliderSet:
     """Solver colliders per frame from the voxelize stage's ``colliders.json`` and ``.vdb`` files.
 
     Each collider's dense SDF covers only its band's bounding box plus a margin (the solver treats
-    points outside an SDF grid as far outside). Static colliders with the same boundary condition and
-    friction are merged into one (union = pointwise min on their common box), computed once.
+    points outside an SDF grid as far outside). Static colliders with the same boundary condition,
+    friction, contact angle and heat keys are merged into one (union = pointwise min on their common
+    box), computed once; a collider whose contact angle varies over it keeps its own.
     """
 
     PAD = 6  # voxels beyond the band kept in the dense SDF
 
-    def __init__(self, vox_dir: str, desc: SceneDesc, fps: float, first: int):
+    def __init__(self, vox_dir: str, desc: SceneDesc, fps: float, first: int, heat_key=None):
+        """``heat_key``: None, or a function of a collider's name giving its heat keys (hashable; e.g.
+        (T, h)), so that colliders with different heat keys are never merged into one."""
         with open(f"{vox_dir}/colliders.json") as f:
             self.entries = json.load(f)["colliders"]
         self.dir = vox_dir
         self.meshes = {m.name: m for m in desc.colliders}
         self.fps = fps
         self.first = first
+        self.heat_key = heat_key
         self._static = None
         self._pose = {}
 
@@ -114,10 +118,11 @@ class ColliderSet:
                 if not self.meshes[e["name"]].animated:
                     # a collider whose contact angle varies over it keeps its own SDF and angle grid
                     own = e["name"] if e.get("angle_pattern") else None
-                    groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own),
-                                      []).append(e)
+                    heat = self.heat_key(e["name"]) if self.heat_key else None
+                    groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own,
+                                       heat), []).append(e)
             self._static = []
-            for (boundary, friction, voxel, angle, own), es in groups.items():
+            for (boundary, friction, voxel, angle, own, _heat), es in groups.items():
                 sdf, origin, th = self._cropped(es[0], [self._grid(e["files"][0]) for e in es],
                                                 angle_file=es[0]["files"][0] if own else None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
@@ -266,7 +271,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
     if done == last:
         return []
     advance = get_advance(scene.scene.integrator)
-    colliders = ColliderSet(vox_dir, desc, fps, first)
+    colliders = ColliderSet(vox_dir, desc, fps, first, heat_key=scene_heat.collider_heat_key(scene.heat))
     inflow = Inflow(emit_dir, scene, desc)
     if done < first:
         with np.load(f"{emit_dir}/particles.npz") as z:

@@ -408,3 +408,35 @@ def test_a_bake_with_a_hot_usd_collider_warms_the_liquid_on_it(tmp_path):
     print(f"hot USD plate: T near it {T1[low].mean():.3f} K (max {T1.max():.3f}), above {T1[~low].mean():.4f} K")
     assert np.all(T0 == 300.0) and T1.min() > 300.0 - 1e-4     # (the scheme undershoots by 2e-6 K)
     assert T1[low].mean() > 300.2 and T1[low].mean() > T1[~low].mean()
+
+
+def test_colliders_with_different_heat_keys_are_simulated_apart(tmp_path):
+    """Two static slip colliders with the same boundary, friction and contact angle: the ColliderSet
+    merges them into one (SDF = pointwise min) unless their heat keys differ (``heat_key``,
+    :func:`pipeline.scene_heat.collider_heat_key`), then each keeps its own SDF and name."""
+    import json
+    from pipeline import vdb as vdbio
+    from pipeline.geometry import MeshDesc, SceneDesc
+    from pipeline.scene_heat import HeatScene, collider_heat_key
+    from pipeline.simulate import ColliderSet
+
+    n, h = 20, 0.05
+    X = np.indices((n, n, n)).transpose(1, 2, 3, 0) * h
+    entries = []
+    for name, cx in (("/World/a", 0.3), ("/World/b", 0.7)):
+        phi = np.linalg.norm(X - [cx, 0.5, 0.5], axis=-1) - 0.15
+        fname = name.strip("/").replace("/", "_") + ".vdb"
+        vdbio.write(str(tmp_path / fname), [vdbio.level_set_from_dense(phi, (0.0, 0.0, 0.0), h)], {"frame": 1001})
+        entries.append({"name": name, "files": [fname], "offsets": [], "origin": [0.0, 0.0, 0.0], "voxel": h,
+                        "shape": [n, n, n], "boundary": "slip", "friction": 0.0, "contact_angle": 90.0})
+    (tmp_path / "colliders.json").write_text(json.dumps({"colliders": entries}))
+    desc = SceneDesc(meshes=[MeshDesc(e["name"], "t.usda", "collider", np.eye(3), np.array([[0, 1, 2]]),
+                                      np.array([1001]), np.eye(4)[None]) for e in entries],
+                     lo=(0, 0, 0), hi=(1, 1, 1), dx=h)
+    merged = ColliderSet(str(tmp_path), desc, 24.0, 1001).at(1001)
+    assert [c.name for c in merged] == ["/World/a + /World/b"]
+    hot = HeatScene(colliders=(("/World/a", 350.0, 1e4), ("/World/b", 290.0, 1e4)))
+    apart = ColliderSet(str(tmp_path), desc, 24.0, 1001, heat_key=collider_heat_key(hot)).at(1001)
+    assert sorted(c.name for c in apart) == ["/World/a", "/World/b"]
+    same = HeatScene(colliders=(("/World/a", 350.0, 1e4), ("/World/b", 350.0, 1e4)))
+    assert len(ColliderSet(str(tmp_path), desc, 24.0, 1001, heat_key=collider_heat_key(same)).at(1001)) == 1
