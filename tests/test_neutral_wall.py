@@ -159,3 +159,47 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     th_ha, th_fit, ht, a = cap_angle(model, p, floor)
     assert abs(th_ha - 90) < 5 and abs(th_fit - 90) < 5
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
+
+
+BIAS = ("the settled contact angles are biased towards 90° (docs/validation/contact.md); measured "
+        "60°: h +4.9 %, a −8.1 %; 120°: h −5.5 %, a +6.0 %")
+
+
+@pytest.mark.parametrize("theta", [90.0, pytest.param(60.0, marks=pytest.mark.xfail(reason=BIAS, strict=True)),
+                                   pytest.param(120.0, marks=pytest.mark.xfail(reason=BIAS, strict=True))])
+def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta):
+    """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
+    slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
+    settled height and base half-width against the 2D Young–Laplace drop of the same area and θ
+    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured 90°: h −0.4 %, a −0.5 %."""
+    import dataclasses
+    from validation.young_laplace import sessile_drop
+
+    model, p, floor = _scene("square")
+    model = dataclasses.replace(model, gravity=(0.0, -9.81), contact_angle=theta)
+    A0 = float((p.vol0 * p.J).sum())
+    _settle(model, p, 0.6)
+    _th_ha, _th_fit, ht, a = cap_angle(model, p, floor)
+    ref = sessile_drop(A0, theta, 1000.0, 9.81, K)
+    eh, ea = ht / ref["h"] - 1, a / ref["a"] - 1
+    print(f"theta {theta}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells: "
+          f"{eh:+.1%}, {ea:+.1%}")
+    assert abs(eh) < 0.05 and abs(ea) < 0.05
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_young_laplace_reference_is_the_cap_without_gravity_and_flattens_with_it(dim):
+    """validation.young_laplace: g = 0 gives the circular / spherical cap (h = R (1 − cos θ), a = R sin θ)
+    to 1e-6; with gravity the drop of the same size is lower and wider, more so at higher Bond number."""
+    from validation.young_laplace import sessile_drop
+    R = 1e-2
+    for th in (60.0, 90.0, 120.0):
+        t = math.radians(th)
+        size = (R * R * (t - math.sin(t) * math.cos(t)) if dim == 2
+                else math.pi / 3 * R ** 3 * (2 - 3 * math.cos(t) + math.cos(t) ** 3))
+        cap = sessile_drop(size, th, 1000.0, 0.0, 1.0, dim)
+        assert cap["h"] == pytest.approx(R * (1 - math.cos(t)), rel=1e-6)
+        assert cap["a"] == pytest.approx(R * math.sin(t), rel=1e-6)
+        lo = sessile_drop(size, th, 1000.0, 9.81, 1.0, dim)
+        lower = sessile_drop(size, th, 1000.0, 4 * 9.81, 1.0, dim)
+        assert lower["h"] < lo["h"] < cap["h"] and lower["a"] > lo["a"] > cap["a"]
