@@ -203,3 +203,21 @@ def test_the_young_laplace_reference_is_the_cap_without_gravity_and_flattens_wit
         lo = sessile_drop(size, th, 1000.0, 9.81, 1.0, dim)
         lower = sessile_drop(size, th, 1000.0, 4 * 9.81, 1.0, dim)
         assert lower["h"] < lo["h"] < cap["h"] and lower["a"] > lo["a"] > cap["a"]
+
+
+@pytest.mark.slow
+def test_3d_drop_under_gravity_against_the_young_laplace_profile():
+    """3D: the cube of the 90° cap's volume (R = 6 cells of 1 mm, 3375 particles, k = 1 N/m, Bond ≈ 0.35)
+    on a neutral slip floor under gravity, 0.4 s: height and base radius against the axisymmetric
+    Young–Laplace drop of the same volume within 5 % (measured +1.3 %, −0.9 %; ~60 s)."""
+    import dataclasses
+    from validation.young_laplace import sessile_drop
+
+    model, p, floor = _scene("square", R=6, dim=3)
+    model = dataclasses.replace(model, gravity=(0.0, 0.0, -9.81))
+    V0 = float((p.vol0 * p.J).sum())
+    _settle(model, p, 0.4)
+    _th_ha, _th_fit, ht, a = cap_angle(model, p, floor)
+    ref = sessile_drop(V0, 90.0, 1000.0, 9.81, K, dim=3)
+    print(f"3D: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells")
+    assert abs(ht / ref["h"] - 1) < 0.05 and abs(a / ref["a"] - 1) < 0.05
