@@ -86,7 +86,7 @@ def cap_angle(model, p, floor):
 @pytest.mark.parametrize("dim,collider", [(2, False), (2, True), (3, False)])
 def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collider):
     """A 90° cap (half-disc R = 10 cells, hemisphere R = 6) on a support of θ = 60°: the wetted facets'
-    area is the footprint 2R / πR² (within 3 %), on the support, with the support's normal and
+    area is the footprint 2R / πR² (within 4 %), on the support, with the support's normal and
     k_w = −k cos θ; their balance particles lie on the liquid's side. The free surface's facets
     beyond the support (dropped, but for the band) are not the wetted interface: the ghosts are only
     the particles within the kernel reach of the support, so they are the contour of a mirrored strip,
@@ -97,7 +97,9 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
     free, wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())
     Rr = R * DX
     foot = 2 * Rr if dim == 2 else math.pi * Rr * Rr
-    assert wet.dA.sum() == pytest.approx(foot, rel=0.03)
+    # (4 %: the box wall's sheared ghosts continue the support's 60°, not this 90° cap, so the wetted
+    # region reaches a little beyond the footprint: measured +3.3 % in 3D)
+    assert wet.dA.sum() == pytest.approx(foot, rel=0.04)
     assert np.abs(wet.s[:, -1] - floor).max() < (1e-12 if not collider else 0.01 * DX)
     assert np.abs(np.abs(wet.n[:, -1]) - 1).max() < 1e-9
     np.testing.assert_allclose(wet.k, -K * math.cos(math.radians(60.0)), rtol=1e-12)
@@ -120,8 +122,17 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
                                                          for c in model.colliders)),
                                    p, K, 0.0, SurfaceOptions())
     assert wet90.n_surface == 0
-    assert neutral.n_surface == free.n_surface
-    np.testing.assert_array_equal(neutral.s, free.s)
+    if collider:
+        # a collider's ghosts are mirrored straight at any angle: the same free surface, bit for bit
+        np.testing.assert_array_equal(neutral.s, free.s)
+    else:
+        # a box wall's ghosts are sheared by depth · cot θ (surface_step._shear_ghosts): the contour
+        # changes only within the ghosts' reach of the wall (elsewhere by < 1e-5 dx: 1e-17 m in 2D, 1e-9 m in 3D,
+        # where the smoothed level set carries a little of it further)
+        assert np.abs(neutral.s[:, :] if neutral.n_surface != free.n_surface else neutral.s - free.s).max() > 1e-6 * DX
+        far = 5 * DX     # the ghosts' reach (2 dx) + the kernel's support (2 dx) + a cell
+        np.testing.assert_allclose(neutral.s[neutral.s[:, -1] > floor + far], free.s[free.s[:, -1] > floor + far],
+                                   rtol=0, atol=1e-5 * DX)
 
 
 def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
@@ -226,13 +237,15 @@ def test_momentum_along_the_wall(theta):
     assert abs(float(q.mass @ q.v[:, 0]) - P0) <= 1e-5 * float(q.mass @ np.abs(q.v[:, 0]))
 
 
-@pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 55.0, 70.0, False), (120.0, 100.0, 125.0, False),
+@pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 57.0, 63.0, False), (120.0, 116.0, 124.0, False),
                                                    (60.0, 55.0, 70.0, True)])
 def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
-    spreads it, a non-wetting one beads it, to the stated band around θ (the discrete bias at this
-    resolution: measured 66.1° / 64.2° (h/a, fit) for 60°, 120.6° / 111.0° for 120°); the area within 1 %; the lowest layer stays on
-    the floor. The same on a flat slip collider (walls off): measured 66.0° / 64.1° at 60°."""
+    spreads it, a non-wetting one beads it, to within 3° of θ on a box wall (measured 58.1° / 59.2°
+    (h/a, fit) for 60°, 119.8° / 118.3° for 120°, with the sheared ghosts of surface_step._shear_ghosts;
+    straight ghosts gave 66.2° / 64.2° and 119.4° / 112.3°); the area within 1 %; the lowest layer stays
+    on the floor. On a flat slip collider (walls off, straight ghosts) the wider band: measured
+    66.3° / 64.3° at 60°."""
     model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])

@@ -161,17 +161,17 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
-BIAS = ("the settled contact angles are biased towards 90° (docs/validation/contact.md); measured "
-        "60°: h +4.9 %, a −8.1 %; 120°: h −5.5 %, a +6.0 %")
+BIAS = ("the 120° drop's base is 5.3 % wider than Young–Laplace's (h −2.9 %); straight-mirrored ghosts gave "
+        "−5.5 % / +6.0 % at 120° and +4.9 % / −8.1 % at 60° (docs/validation/contact.md)")
 
 
-@pytest.mark.parametrize("theta", [90.0, pytest.param(60.0, marks=pytest.mark.xfail(reason=BIAS, strict=True)),
-                                   pytest.param(120.0, marks=pytest.mark.xfail(reason=BIAS, strict=True))])
+@pytest.mark.parametrize("theta", [90.0, 60.0, pytest.param(120.0, marks=pytest.mark.xfail(reason=BIAS, strict=True))])
 def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
     slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
     settled height and base half-width against the 2D Young–Laplace drop of the same area and θ
-    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured 90°: h −0.4 %, a −0.5 %."""
+    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured 90°: h −0.4 %, a −0.5 %; 60°:
+    +1.6 %, −4.9 % (with the sheared ghosts of surface_step._shear_ghosts)."""
     import dataclasses
     from validation.young_laplace import sessile_drop
 

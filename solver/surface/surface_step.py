@@ -215,7 +215,9 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
     :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
-    x − 2 φ(x) ∇φ(x). Used only for the particle level set (:func:`make_surface`), so that its contour
+    x − 2 φ(x) ∇φ(x); on a box wall whose contact angle θ is not 90° the images are sheared along the
+    plane by depth · cot θ (:func:`_shear_ghosts`), so the contour continues at θ. Used only for the
+    particle level set (:func:`make_surface`), so that its contour
     runs on through the support and meets it at 90° (Young's neutral contact) instead of closing a
     rounded bottom just above it; the facets on or beyond the support are then dropped
     (:func:`drop_contact`). Without ghosts, particles at their volume-centred positions (the lowest
@@ -231,11 +233,14 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
         pts = x
         for a in range(d):
             add = []
-            for plane, side in ((lo[a], 1.0), (hi[a], -1.0)):
+            for plane, side, face in ((lo[a], 1.0, 2 * a), (hi[a], -1.0, 2 * a + 1)):
                 near = pts[side * (pts[:, a] - plane) < reach]
                 if near.shape[0]:
                     gph = near.copy()
                     gph[:, a] = 2.0 * plane - gph[:, a]
+                    th = model.contact_angle[face]
+                    if th != 90.0:
+                        _shear_ghosts(gph, near, a, side * (near[:, a] - plane), th, model.grid)
                     add.append(gph)
             if add:
                 pts = np.concatenate([pts] + add)
@@ -250,6 +255,37 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     if not out:
         return np.zeros((0, d))
     return np.ascontiguousarray(np.concatenate(out))
+
+
+def _shear_ghosts(g, near, a, depth, theta, grid) -> None:
+    """Shift the mirror images ``g`` (M, d) of the particles ``near`` (M, d) across a wall plane
+    normal to axis ``a`` (``depth`` (M,) [m], their distance to it) along the plane by depth · cot θ,
+    outwards, in place. Mirrored straight, the ghosted level set closes the liquid's contour at 90°
+    through the support whatever the wall's angle, and the smoothed contour near the contact line
+    bends towards 90° over the kernel's reach: a pull towards 90° on the settled angle (2D, R = 6 cells,
+    from the 90° cap, 0.4 s: 60° gave 66.2° / 64.2°, 120° gave 119.4° / 112.3°, h/a / fit). Sheared, the
+    ghosts continue the free surface at θ through the plane (docs/validation/contact.md; the full
+    continuation 2 depth · cot θ overshot at 60°). Outwards is down the in-plane density of the
+    particles near the wall (their counts per cell of the plane, box-filtered over 3 cells, minus the
+    gradient, normalised): at the contact line it points out of the liquid; where the gradient
+    vanishes (inside the footprint) the shift is scaled down with it. Deterministic."""
+    from scipy import ndimage
+
+    d = g.shape[1]
+    axes = [b for b in range(d) if b != a]
+    dx = grid.dx
+    o = np.asarray(grid.origin, np.float64)[axes]
+    n = np.asarray(grid.shape)[axes]
+    idx = np.clip(np.floor((near[:, axes] - o) / dx).astype(np.int64), 0, n - 1)
+    rho = np.zeros(tuple(int(c) for c in n))
+    np.add.at(rho, tuple(idx.T), 1.0)
+    rho = ndimage.uniform_filter(rho, size=3, mode="constant")
+    grads = np.gradient(rho, dx) if len(axes) > 1 else [np.gradient(rho, dx)]
+    gv = np.stack([gr[tuple(idx.T)] for gr in grads], axis=1)      # (M, d − 1)
+    gn = np.linalg.norm(gv, axis=1)
+    ref = max(float(rho.max()), 1e-30) / (3.0 * dx)                 # an edge's gradient scale
+    u = -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
+    g[:, axes] += (depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 CONTACT_BAND = 1.0   # level-set cells beyond a support in which the contour's continuation is kept
