@@ -280,12 +280,12 @@ def _sessile(theta):
     pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
         "thin-wedge instability: the tip's particles run ahead and the drop breaks up (0.3 m/s at 0.6 s, "
         "docs/validation/contact.md)"))),
-    (60.0, 58.0, 67.0), (90.0, 87.0, 92.0), (120.0, 104.0, 118.0), (150.0, 122.0, 140.0)])
+    (60.0, 58.0, 65.0), (90.0, 87.0, 92.0), (120.0, 116.0, 124.0), (150.0, 128.0, 140.0)])
 def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
-    """Zero gravity, slip floor, the drop relaxes from θ ∓ 15° to the measured band around θ (the
-    discrete equilibrium is biased towards 90°: measured 63° for 60°, 88° for 90°, 108–111° for
-    120°, 127–131° for 150°, docs/validation/contact.md), the area within 1 % (the Laplace
-    compression k/(Rλ) only)."""
+    """Zero gravity, slip floor, the drop relaxes from θ ∓ 15° to the measured band around θ (measured
+    with the sheared ghosts, h/a / fit: 62.2° / 61.2° for 60°, 88.4° / 88.4° for 90°, 121.7° / 117.7° for
+    120°, 132.1° / 135.6° for 150°; straight ghosts gave 63°, 88°, 108–111°, 127–131°,
+    docs/validation/contact.md), the area within 1 % (the Laplace compression k/(Rλ) only)."""
     th_ha, th_fit, dA = _sessile(theta)
     print(f"theta {theta}: h/a {th_ha:.2f}, fit {th_fit:.2f}, area {dA:+.4f}")
     assert lo < th_ha < hi and lo < th_fit < hi
@@ -295,10 +295,10 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
-    pytest.param(60.0, marks=pytest.mark.xfail(strict=True, reason="settles at 63°")),
+    pytest.param(60.0, marks=pytest.mark.xfail(strict=True, reason="settles at 62.2° / 61.2°")),
     90.0,
-    pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason="settles at 108–111°")),
-    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 127–131°"))])
+    pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason="settles at 121.7° / 117.7°")),
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 132.1° / 135.6°"))])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (and the circle fit likewise). Met at 90° only (strict xfails elsewhere: what falls short)."""
