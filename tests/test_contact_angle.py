@@ -122,17 +122,13 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
                                                          for c in model.colliders)),
                                    p, K, 0.0, SurfaceOptions())
     assert wet90.n_surface == 0
-    if collider:
-        # a collider's ghosts are mirrored straight at any angle: the same free surface, bit for bit
-        np.testing.assert_array_equal(neutral.s, free.s)
-    else:
-        # a box wall's ghosts are sheared by depth · cot θ (surface_step._shear_ghosts): the contour
-        # changes only within the ghosts' reach of the wall (elsewhere by < 1e-5 dx: 1e-17 m in 2D, 1e-9 m in 3D,
-        # where the smoothed level set carries a little of it further)
-        assert np.abs(neutral.s[:, :] if neutral.n_surface != free.n_surface else neutral.s - free.s).max() > 1e-6 * DX
-        far = 5 * DX     # the ghosts' reach (2 dx) + the kernel's support (2 dx) + a cell
-        np.testing.assert_allclose(neutral.s[neutral.s[:, -1] > floor + far], free.s[free.s[:, -1] > floor + far],
-                                   rtol=0, atol=1e-5 * DX)
+    # the ghosts are sheared by depth · cot θ (surface_step._shear_ghosts, _shear_collider_ghosts): the
+    # contour changes only within the ghosts' reach of the support (elsewhere by < 1e-5 dx: 1e-17 m in 2D,
+    # 1e-9 m in 3D, where the smoothed level set carries a little of it further)
+    assert neutral.n_surface != free.n_surface or np.abs(neutral.s - free.s).max() > 1e-6 * DX
+    far = 5 * DX     # the ghosts' reach (2 dx) + the kernel's support (2 dx) + a cell
+    np.testing.assert_allclose(neutral.s[neutral.s[:, -1] > floor + far], free.s[free.s[:, -1] > floor + far],
+                               rtol=0, atol=1e-5 * DX)
 
 
 def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
@@ -238,14 +234,14 @@ def test_momentum_along_the_wall(theta):
 
 
 @pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 57.0, 63.0, False), (120.0, 116.0, 124.0, False),
-                                                   (60.0, 55.0, 70.0, True)])
+                                                   (60.0, 57.0, 63.0, True)])
 def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
     spreads it, a non-wetting one beads it, to within 3° of θ on a box wall (measured 58.1° / 59.2°
     (h/a, fit) for 60°, 119.8° / 118.3° for 120°, with the sheared ghosts of surface_step._shear_ghosts;
     straight ghosts gave 66.2° / 64.2° and 119.4° / 112.3°); the area within 1 %; the lowest layer stays
-    on the floor. On a flat slip collider (walls off, straight ghosts) the wider band: measured
-    66.3° / 64.3° at 60°."""
+    on the floor. The same on a flat slip collider (walls off): measured 58.0° / 59.4° at 60° (straight
+    ghosts: 66.3° / 64.3°)."""
     model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])

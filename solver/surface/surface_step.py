@@ -251,7 +251,12 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
         phi, n = _sdf_sample(c, x, t)
         near = (phi >= 0.0) & (phi < reach)
         if near.any():
-            out.append(x[near] - 2.0 * phi[near, None] * n[near])
+            g = x[near] - 2.0 * phi[near, None] * n[near]
+            if c.wets and c.contact_angle_grid is None:
+                # (a collider whose angle varies over it keeps straight ghosts: sheared across its
+                # angle's jumps, the drop on a 120° | 60° border blew up, surface particles leaving the domain)
+                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid)
+            out.append(g)
     if not out:
         return np.zeros((0, d))
     return np.ascontiguousarray(np.concatenate(out))
@@ -286,6 +291,31 @@ def _shear_ghosts(g, near, a, depth, theta, grid) -> None:
     ref = max(float(rho.max()), 1e-30) / (3.0 * dx)                 # an edge's gradient scale
     u = -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
     g[:, axes] += (depth / math.tan(math.radians(theta)))[:, None] * u
+
+
+def _shear_collider_ghosts(g, near, depth, n, theta, grid) -> None:
+    """:func:`_shear_ghosts` for a collider: the images ``g`` (M, d) of the particles ``near`` at
+    distance ``depth`` (M,) [m] outside it, mirrored along its unit normal n (M, d), shifted by
+    depth · cot θ (θ [degrees]) along its tangent plane, outwards: down the density
+    of the near-collider particles on the MPM grid (counts per cell, box-filtered over 3 cells), its
+    gradient projected onto the tangent plane. Exact in direction for a flat collider; on a curved one
+    the tangent plane is the particle's own (2D, R = 6 cells, flat 60° collider: 66.3° / 64.3° with
+    straight ghosts)."""
+    from scipy import ndimage
+
+    dx = grid.dx
+    o = np.asarray(grid.origin, np.float64)
+    shape = np.asarray(grid.shape)
+    idx = np.clip(np.floor((near - o) / dx).astype(np.int64), 0, shape - 1)
+    rho = np.zeros(tuple(int(c) for c in shape))
+    np.add.at(rho, tuple(idx.T), 1.0)
+    rho = ndimage.uniform_filter(rho, size=3, mode="constant")
+    gv = np.stack([gr[tuple(idx.T)] for gr in np.gradient(rho, dx)], axis=1)
+    gv -= (gv * n).sum(axis=1)[:, None] * n
+    gn = np.linalg.norm(gv, axis=1)
+    ref = max(float(rho.max()), 1e-30) / (3.0 * dx)
+    u = -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
+    g += (depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 CONTACT_BAND = 1.0   # level-set cells beyond a support in which the contour's continuation is kept
