@@ -215,8 +215,9 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
     :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
-    x − 2 φ(x) ∇φ(x); on a box wall whose contact angle θ is not 90° the images are sheared along the
-    plane by depth · cot θ (:func:`_shear_ghosts`), so the contour continues at θ. Used only for the
+    x − 2 φ(x) ∇φ(x); on a box wall or collider whose contact angle θ is not 90° the images are sheared
+    along the support by depth · cot θ (:func:`_shear_ghosts`, :func:`_shear_collider_ghosts`), so the
+    contour continues at θ. Used only for the
     particle level set (:func:`make_surface`), so that its contour
     runs on through the support and meets it at 90° (Young's neutral contact) instead of closing a
     rounded bottom just above it; the facets on or beyond the support are then dropped
@@ -270,52 +271,42 @@ def _shear_ghosts(g, near, a, depth, theta, grid) -> None:
     bends towards 90° over the kernel's reach: a pull towards 90° on the settled angle (2D, R = 6 cells,
     from the 90° cap, 0.4 s: 60° gave 66.2° / 64.2°, 120° gave 119.4° / 112.3°, h/a / fit). Sheared, the
     ghosts continue the free surface at θ through the plane (docs/validation/contact.md; the full
-    continuation 2 depth · cot θ overshot at 60°). Outwards is down the in-plane density of the
-    particles near the wall (their counts per cell of the plane, box-filtered over 3 cells, minus the
-    gradient, normalised): at the contact line it points out of the liquid; where the gradient
-    vanishes (inside the footprint) the shift is scaled down with it. Deterministic."""
-    from scipy import ndimage
-
-    d = g.shape[1]
-    axes = [b for b in range(d) if b != a]
-    dx = grid.dx
-    o = np.asarray(grid.origin, np.float64)[axes]
-    n = np.asarray(grid.shape)[axes]
-    idx = np.clip(np.floor((near[:, axes] - o) / dx).astype(np.int64), 0, n - 1)
-    rho = np.zeros(tuple(int(c) for c in n))
-    np.add.at(rho, tuple(idx.T), 1.0)
-    rho = ndimage.uniform_filter(rho, size=3, mode="constant")
-    grads = np.gradient(rho, dx) if len(axes) > 1 else [np.gradient(rho, dx)]
-    gv = np.stack([gr[tuple(idx.T)] for gr in grads], axis=1)      # (M, d − 1)
-    gn = np.linalg.norm(gv, axis=1)
-    ref = max(float(rho.max()), 1e-30) / (3.0 * dx)                 # an edge's gradient scale
-    u = -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
+    continuation 2 depth · cot θ overshot at 60°). Outwards: :func:`_outwards` over the plane's cells."""
+    axes = [b for b in range(g.shape[1]) if b != a]
+    u = _outwards(near[:, axes], np.asarray(grid.origin, np.float64)[axes], np.asarray(grid.shape)[axes], grid.dx)
     g[:, axes] += (depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 def _shear_collider_ghosts(g, near, depth, n, theta, grid) -> None:
     """:func:`_shear_ghosts` for a collider: the images ``g`` (M, d) of the particles ``near`` at
     distance ``depth`` (M,) [m] outside it, mirrored along its unit normal n (M, d), shifted by
-    depth · cot θ (θ [degrees]) along its tangent plane, outwards: down the density
-    of the near-collider particles on the MPM grid (counts per cell, box-filtered over 3 cells), its
-    gradient projected onto the tangent plane. Exact in direction for a flat collider; on a curved one
+    depth · cot θ (θ [degrees]) along its tangent plane, outwards (:func:`_outwards` over the MPM grid's
+    cells, projected onto the tangent plane). Exact in direction for a flat collider; on a curved one
     the tangent plane is the particle's own (2D, R = 6 cells, flat 60° collider: 66.3° / 64.3° with
     straight ghosts)."""
+    u = _outwards(near, np.asarray(grid.origin, np.float64), np.asarray(grid.shape), grid.dx, n)
+    g += (depth / math.tan(math.radians(theta)))[:, None] * u
+
+
+def _outwards(x, origin, shape, dx: float, normals=None) -> np.ndarray:
+    """(M, k): the direction out of the liquid at the points x (M, k) [m] along a support: down their
+    density (counts per cell of the k-dimensional cells ``origin + i dx``, ``shape`` of them,
+    box-filtered over 3 cells), its gradient projected off ``normals`` (M, k) when given, normalised
+    and scaled down where it is weaker than an edge's (inside a footprint). Deterministic (NumPy
+    histogram, filter and gradient)."""
     from scipy import ndimage
 
-    dx = grid.dx
-    o = np.asarray(grid.origin, np.float64)
-    shape = np.asarray(grid.shape)
-    idx = np.clip(np.floor((near - o) / dx).astype(np.int64), 0, shape - 1)
+    idx = np.clip(np.floor((x - origin) / dx).astype(np.int64), 0, shape - 1)
     rho = np.zeros(tuple(int(c) for c in shape))
     np.add.at(rho, tuple(idx.T), 1.0)
     rho = ndimage.uniform_filter(rho, size=3, mode="constant")
-    gv = np.stack([gr[tuple(idx.T)] for gr in np.gradient(rho, dx)], axis=1)
-    gv -= (gv * n).sum(axis=1)[:, None] * n
+    grads = np.gradient(rho, dx) if len(shape) > 1 else [np.gradient(rho, dx)]
+    gv = np.stack([gr[tuple(idx.T)] for gr in grads], axis=1)
+    if normals is not None:
+        gv -= (gv * normals).sum(axis=1)[:, None] * normals
     gn = np.linalg.norm(gv, axis=1)
-    ref = max(float(rho.max()), 1e-30) / (3.0 * dx)
-    u = -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
-    g += (depth / math.tan(math.radians(theta)))[:, None] * u
+    ref = max(float(rho.max()), 1e-30) / (3.0 * dx)                 # an edge's gradient scale
+    return -gv / np.maximum(gn, 1e-300)[:, None] * np.minimum(1.0, gn / ref)[:, None]
 
 
 CONTACT_BAND = 1.0   # level-set cells beyond a support in which the contour's continuation is kept
