@@ -94,20 +94,22 @@ class ColliderSet:
         self._static = None
         self._pose = {}
 
-    def _grid(self, fname: str, name: str = "surface"):
-        grids, _ = vdbio.read(f"{self.dir}/{fname}")
-        return grids.get(name) if name != "surface" else grids["surface"]
+    def _grids(self, fname: str) -> dict:
+        """The grids of one voxelize ``.vdb`` by name (``surface``, and ``contact_angle`` when the
+        collider's angle varies over it)."""
+        return vdbio.read(f"{self.dir}/{fname}")[0]
 
-    def _cropped(self, e, grids, angle_file: str | None = None):
-        """(dense SDF, origin, θ) of the union of ``grids`` over their cropped box; θ: None, or with
-        ``angle_file`` (a collider whose angle varies over it) the dense ``contact_angle`` grid of that
-        file on the same samples."""
+    def _cropped(self, e, files: list, angles: bool = False):
+        """(dense SDF, origin, θ) of the union of the ``surface`` grids of ``files`` (grid dicts of
+        :meth:`_grids`) over their cropped box; θ: None, or with ``angles`` (one file, a collider whose
+        angle varies over it) its dense ``contact_angle`` grid on the same samples."""
+        grids = [f["surface"] for f in files]
         ijk0, shape = crop_box(grids, tuple(e["shape"]), self.PAD)
         sdf = dense_sdf(grids[0], shape, ijk0)
         for g in grids[1:]:
             sdf = np.minimum(sdf, dense_sdf(g, shape, ijk0))
         origin = np.asarray(e["origin"]) + np.asarray(ijk0) * e["voxel"]
-        ga = self._grid(angle_file, ANGLE_GRID) if angle_file else None
+        ga = files[0].get(ANGLE_GRID) if angles else None
         th = None if ga is None else vdbio.to_dense(ga, ijk0, shape).astype(np.float64)
         return sdf, origin, th
 
@@ -123,8 +125,7 @@ class ColliderSet:
                                        heat), []).append(e)
             self._static = []
             for (boundary, friction, voxel, angle, own, _heat), es in groups.items():
-                sdf, origin, th = self._cropped(es[0], [self._grid(e["files"][0]) for e in es],
-                                                angle_file=es[0]["files"][0] if own else None)
+                sdf, origin, th = self._cropped(es[0], [self._grids(e["files"][0]) for e in es], angles=own is not None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
                                              boundary=boundary, friction=friction, contact_angle=angle,
                                              contact_angle_grid=th, name=" + ".join(e["name"] for e in es)))
@@ -142,8 +143,7 @@ class ColliderSet:
             if fname not in self._pose:
                 if len(self._pose) > 8:  # many poses: keep memory bounded
                     self._pose.clear()
-                self._pose[fname] = self._cropped(e, [self._grid(fname)],
-                                                  angle_file=fname if e.get("angle_pattern") else None)
+                self._pose[fname] = self._cropped(e, [self._grids(fname)], angles=bool(e.get("angle_pattern")))
             sdf, origin, th = self._pose[fname]
             offset = np.asarray(e["offsets"][k] if e["offsets"] else (0.0, 0.0, 0.0))
             out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],

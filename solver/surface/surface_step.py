@@ -511,8 +511,10 @@ class SurfaceStage:
                 ws.warm_dv = None
         out = g.outside(q.x)
         if out.size:
+            lo, hi = g.interior_bounds()
             raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
-                              f"t = {t:.6g} s; enlarge the domain")
+                              f"t = {t:.6g} s, first at {q.x[int(out[0])].tolist()} m (interior {lo.tolist()} .. "
+                              f"{hi.tolist()}); enlarge the domain")
         if integrator == "explicit":
             terms = [_terms.SurfaceTension(surf)] + _terms.wetting_terms(wet)
         else:
