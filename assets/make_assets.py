@@ -6,6 +6,9 @@
   ``marangoni bake assets/usd/pour.usda`` bakes it directly.
 * ``obj/rock.obj`` — a closed, slightly irregular octahedron-ish rock (Y-up, metres), used as a
   collider by ``scenes/obj_rock.toml``.
+* ``obj/letter_H.obj``, ``letter_O.obj``, ``letter_T.obj`` — block letters (Z-up, metres, 6 mm pixels
+  of a 5 × 7 font, 12 mm deep, base at z = 0, centred on x = y = 0), closed and manifold (the boundary
+  faces of a voxel union), the emitters of ``scenes/candle_letters.toml``.
 """
 from __future__ import annotations
 
@@ -84,6 +87,59 @@ def rock():
             fh.write("f %d %d %d\n" % tuple(i + 1 for i in t))
 
 
+LETTERS = {  # 5 × 7 pixels, top row first; strokes meet edge to edge (no diagonal-only contacts)
+    "H": ["X...X", "X...X", "X...X", "XXXXX", "X...X", "X...X", "X...X"],
+    "O": ["XXXXX", "X...X", "X...X", "X...X", "X...X", "X...X", "XXXXX"],
+    "T": ["XXXXX", "..X..", "..X..", "..X..", "..X..", "..X..", "..X.."],
+}
+
+
+def voxel_mesh(filled: np.ndarray, spacing) -> tuple:
+    """Closed triangle mesh of the union of the voxels ``filled`` (nx, ny, nz) bool with sizes
+    ``spacing`` (3,) [m]: every voxel face whose neighbour is empty, two outward triangles each, on
+    shared integer-lattice vertices. Returns (vertices (V, 3) [m], faces (F, 3) int)."""
+    verts: dict = {}
+    faces = []
+    pad = np.pad(filled, 1)
+    corners = {  # axis, side -> the face's 4 corner offsets, counter-clockwise seen from outside
+        (0, 1): [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)], (0, 0): [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+        (1, 1): [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)], (1, 0): [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+        (2, 1): [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], (2, 0): [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+    }
+
+    def vid(key):
+        if key not in verts:
+            verts[key] = len(verts)
+        return verts[key]
+
+    for i, j, k in zip(*np.nonzero(filled)):
+        for (axis, side), quad in corners.items():
+            nb = [i + 1, j + 1, k + 1]
+            nb[axis] += 1 if side else -1
+            if pad[tuple(nb)]:
+                continue
+            q = [vid((i + a, j + b, k + c)) for a, b, c in quad]
+            faces += [(q[0], q[1], q[2]), (q[0], q[2], q[3])]
+    v = np.array(sorted(verts, key=verts.get), dtype=np.float64) * np.asarray(spacing, np.float64)
+    return v, np.array(faces, dtype=np.int64)
+
+
+def letters(pixel=0.006, depth=0.012):
+    for ch, rows in LETTERS.items():
+        img = np.array([[c == "X" for c in row] for row in rows])       # (7 rows, 5 cols), top first
+        filled = np.zeros((5, 1, 7), bool)                              # x = column, z = row from the base
+        filled[:, 0, :] = img[::-1].T
+        v, f = voxel_mesh(filled, (pixel, depth, pixel))
+        v -= [2.5 * pixel, 0.5 * depth, 0.0]
+        path = os.path.join(HERE, "obj", f"letter_{ch}.obj")
+        with open(path + ".tmp", "w") as out:
+            out.write(f"# block letter {ch}: Z-up, metres (assets/make_assets.py)\n")
+            out.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v)
+            out.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)
+        os.replace(path + ".tmp", path)
+
+
 if __name__ == "__main__":
     pour()
     rock()
+    letters()

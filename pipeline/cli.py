@@ -3,7 +3,7 @@
     marangoni bake SCENE|default [--frames 1001-1100] [--cache DIR] [--resim] [--threads N]
                    [--jobs N] [--force STAGE] [-v|-q]
     marangoni info [CACHE] [--verify]
-    marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH] [--color temperature|concentration|speed]
+    marangoni preview [CACHE] [--frames A-B] [--out DIR] [--size WxH] [--color temperature|concentration|speed|melt]
     marangoni clean [CACHE] [--dry-run]
     marangoni farm SCENE [SCENE ...] --cache DIR [--wedge KEY=V1,V2,...] [--scheduler ADDR | --workers N]
 
@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_frames_args(pr, "frames to render (default: all baked)")
     pr.add_argument("--out", "-o", default=None, metavar="DIR", help="output folder (default: CACHE/preview)")
     pr.add_argument("--size", default="640x480", metavar="WxH", help="image size in pixels")
-    pr.add_argument("--color", default=None, choices=("temperature", "concentration", "speed"),
+    pr.add_argument("--color", default=None, choices=("temperature", "concentration", "speed", "melt"),
                     help="paint the surface by this field of the surface VDB (a colour scale over the frames)")
     add_logging_args(pr)
     c = sub.add_parser("clean", help="delete stage outputs the latest bake does not use ('old' in info)")

@@ -80,7 +80,8 @@ def surface_mesh(path: str):
 
 COLOR_FIELDS = {"temperature": ("temperature", "temperature [K]", "coolwarm"),
                 "concentration": ("concentration", "concentration", "viridis"),
-                "speed": ("vel", "speed [m/s]", "plasma")}
+                "speed": ("vel", "speed [m/s]", "plasma"),
+                "melt": ("melt", "melt fraction", "cividis")}
 """``--color`` choices: (VDB grid, scale bar title, colour map)."""
 
 
@@ -91,8 +92,10 @@ def field_at(grids: dict, color: str, pts: np.ndarray, path: str = "surface VDB"
     grid is missing."""
     grid, _, _ = COLOR_FIELDS[color]
     if grid not in grids:
-        why = ("the scene has no such particle field (an emitter 'temperature' or 'concentration' key "
-               "makes one)" if color != "speed" else "the surface stage wrote no velocity ([surface] velocity = true)")
+        why = {"speed": "the surface stage wrote no velocity ([surface] velocity = true)",
+               "melt": "no material of the scene melts (a [[material]] 'melting_point' and 'latent_heat' make one)",
+               }.get(color, "the scene has no such particle field (an emitter 'temperature' or 'concentration' "
+                            "key makes one)")
         raise CacheError(f"{path}: no '{grid}' grid to colour by {color}: {why}; bake with it, or preview "
                          f"without --color")
     ls, g = grids["surface"], grids[grid]

@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from solver.errors import InputError, StepFailure
+from solver.phase.phase_stage import PhaseStage
 from solver.state import Collider, GridSpec, Material, Model, Particles, StepStats
 
 from . import emit as emitlib
@@ -278,6 +279,9 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
             a = {k: z[k] for k in z.files}
         p, _, _, next_id = particles_from(a, f"{emit_dir}/particles.npz")
         p, next_id = inflow.add(p, first, next_id)
+        model = build_model(scene, desc, ())
+        if model.phase is not None and "temperature" in p.fields:
+            PhaseStage().begin(model, p, 0.0, 0.0)   # melt and phase fields from the first frame on
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]

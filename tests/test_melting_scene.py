@@ -142,6 +142,17 @@ def test_tiny_melting_bake_exports_the_melt_fraction(tmp_path):
     assert (melt[~hot] == 0.0).all() and (phase[~hot] == 1).all() and (mat[~hot] == 0).all()
     grids, _ = vdb.read(vdbs[0])
     assert "melt" in grids and isinstance(grids["melt"], vdb.vdb.FloatGrid)
+    # the emitted frame has the fields already (the phase stage's initial values), so every frame of the
+    # cache can be previewed by melt fraction
+    first = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "surface.1001.vdb"]
+    g0, _ = vdb.read(first[0])
+    stage0 = Usd.Stage.Open(pts[0].replace("points.1003", "points.1001"))
+    f0 = np.asarray(UsdGeom.PrimvarsAPI(UsdGeom.Points(stage0.GetPrimAtPath(usd_export.POINTS))).GetPrimvar(
+        "melt").Get(1001))
+    assert "melt" in g0 and f0.size == len(x) and (f0 == 0.0).all()   # both emitted solid
+    out = str(tmp_path / "preview")
+    assert cli.main(["preview", cache, "--color", "melt", "--size", "160x120", "--out", out, "-q"]) == 0
+    assert len([n for n in os.listdir(out) if n.endswith(".png")]) >= 3
     ckpt = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns
             if n.startswith("state.") and n.endswith(".npz")]
     before = {c: Path(c).read_bytes() for c in ckpt}

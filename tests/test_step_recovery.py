@@ -124,7 +124,9 @@ def test_an_implicit_surface_step_that_fails_with_the_exact_forms_is_redone_conv
     q = p.copy()
     st = driver.advance(model, p, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(0.05)])
     steps = [e for e in st.events if e["event"] == "surface_step"]
-    assert st.retries == 0 and steps and all(e["fallback"].startswith("convex: injected") for e in steps)
+    # the first step falls back; the rest of the advance starts convex (and says so)
+    assert st.retries == 0 and steps and steps[0]["fallback"].startswith("convex: injected")
+    assert all(e["fallback"].startswith("convex: the exact forms failed at t = 0 s") for e in steps[1:])
     ref = driver.advance(model, q, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(0.05, surface_fix="convex")])
     assert ref.steps == st.steps
     np.testing.assert_array_equal(p.x, q.x)

@@ -13,7 +13,8 @@ a material has surface tension; heat and concentration, melting and solidificati
 The bound of a substep is the integrator's (advection CFL; explicit: also the acoustic and viscous
 limits) and every stage's (explicit surface tension: the capillary limit). Failures are retried at
 dt/2 from the restored state (:mod:`solver.integrators.stepping`; an implicit step whose surface stage chose the
-exact surface and pressure forms is first retried at the same dt with the convex ones, :func:`convex_fallback`),
+exact surface and pressure forms is first retried at the same dt with the convex ones, :func:`convex_fallback`,
+which then stay for the rest of the advance),
 empty particle sets and bad times are refused here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
 ``before(model, p, dt, t, ws, integrator) -> (q, terms, ctx)`` and ``after(model, q, ctx, ws) -> p``.
 """
@@ -153,19 +154,30 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     surface = any(st.name == "surface" for st in stages)
     name = integrator + (" surface-tension" if surface else "")
 
+    # after a step that needed the convex fallback, the rest of this advance (a frame) starts convex:
+    # the exact forms fail on the same liquid again, and every failed try costs a diverging Newton
+    # solve (the candle scene: 4 failed steps of one frame, 80 % of its time)
+    sticky: dict = {}
+
     def one(q, dt, t):
         rep: dict = {}
         try:
-            r, info = step(model, q, dt, t, ws, integrator, stages, rep)
-            fallback = None
+            if "stages" in sticky:
+                alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+                r, info = step(model, q, dt, t, ws, integrator, alt or stages, rep)
+                fallback = sticky["why"] if alt is not None else None
+            else:
+                r, info = step(model, q, dt, t, ws, integrator, stages, rep)
+                fallback = None
         except implicit.SolveFailure as exc:
             alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
-            if alt is None:
+            if alt is None or "stages" in sticky:
                 raise
             # the stages left q and the warm start as they were: the same step with the convex forms
             log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
-                     "surface and pressure terms", t, dt, exc)
+                     "surface and pressure terms, and taking them for the rest of the frame", t, dt, exc)
             fallback = str(exc)
+            sticky.update(stages=True, why=f"the exact forms failed at t = {t:.6g} s")
             rep = {}
             r, info = step(model, q, dt, t, ws, integrator, alt, rep)
         if r is not q:

@@ -79,6 +79,13 @@ remainder (its residual's excess over its CG residual, scaled quadratically) lea
 of ``tools/bench_surface_step.py`` 38.4 → 35.1 CG iterations a step at the same 3.14 Newton iterations
 (Q_end 4.50295e-4 → 4.50299e-4, inside the Newton tolerance)."""
 
+DIVERGED = 1.0e3
+"""With the exact (indefinite) surface and pressure forms (``Problem.geo_exact``), Newton is stopped as
+diverging once its residual exceeds this multiple of the first one. Measured (largest residual over
+the first, per solve): the 9 exact-form solves of ``tools/bench_surface_step.py --nc 8 --steps 6``
+never rise above the first (1.0); the candle scene's failing solves had reached 1.9e4 and 1.0e6 at
+their fifth iteration (and 1e116 m/s at the fifteenth before this guard)."""
+
 SURFACE_FORCING = 0.1
 """The largest inexact-Newton forcing term for problems with surface-point terms (``model.cg_forcing`` when
 smaller). Measured on the 3D l = 2 drop of ``tools/bench_surface_step.py`` (R = 8 cells, 2.5 × the
@@ -528,6 +535,12 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                                    f"tolerance {tol:.3g} m/s)")
             if err0 is None:
                 err0 = err
+            elif prob.geo_exact and err > DIVERGED * err0:
+                # the exact (indefinite) pressure and surface forms: E may fall without bound along a
+                # negative-curvature direction, and Newton then runs away (1e116 m/s after 15 iterations
+                # in the candle scene) instead of failing; stop early, the driver retries convex
+                raise SolveFailure(f"Newton diverges with the exact surface forms at iteration {newton} "
+                                   f"(residual {err:.3g} m/s, {err / err0:.3g} × the first)")
             if prob.quadratic:
                 cg_tol = 0.5 * tol
             else:

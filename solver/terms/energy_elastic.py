@@ -28,23 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from solver.grid.transfer import _weights  # the one quadratic B-spline (Numba's cache is keyed by the solver's sources)
-
-
-@njit(cache=True)
-def _svd_signed(A):
-    """A = U diag(s) Vᵀ with U, V proper rotations and s sorted by |s| descending (last may be < 0)."""
-    U, s, Vt = np.linalg.svd(A)
-    V = np.ascontiguousarray(Vt.T)
-    d = A.shape[0]
-    if np.linalg.det(U) < 0.0:
-        for r in range(d):
-            U[r, d - 1] = -U[r, d - 1]
-        s[d - 1] = -s[d - 1]
-    if np.linalg.det(V) < 0.0:
-        for r in range(d):
-            V[r, d - 1] = -V[r, d - 1]
-        s[d - 1] = -s[d - 1]
-    return U, s, V
+from solver.linalg.svd_small import jacobi_sym, svd_signed_into
 
 
 @njit(cache=True)
@@ -81,12 +65,14 @@ def _fcr_derivs(s, mu, lam, project, Hs, pair):
             else:
                 Hs[i, j] = lam * (_others(s, i, -1) * _others(s, j, -1) + (J - 1.0) * _others(s, i, j))
     if project == 1:
-        w, Q = np.linalg.eigh(Hs)
+        W = Hs.copy()
+        Q = np.empty((d, d))
+        jacobi_sym(W, Q)                   # Hs = Q diag(W) Qᵀ (no LAPACK call per particle)
         for i in range(d):
             for j in range(d):
                 acc = 0.0
                 for k in range(d):
-                    acc += Q[i, k] * max(w[k], 0.0) * Q[j, k]
+                    acc += Q[i, k] * max(W[k, k], 0.0) * Q[j, k]
                 Hs[i, j] = acc
     q = 0
     for i in range(d):
@@ -107,11 +93,10 @@ def _fcr_derivs(s, mu, lam, project, Hs, pair):
 
 
 @njit(cache=True)
-def _solid_dP(dF, U, V, Hs, pair):
-    """δP = ∂²ψ/∂F² : δF from the cached singular frame (U, V), σ-block Hs and pair eigenvalues."""
-    d = dF.shape[0]
-    E = U.T @ dF @ V
-    dPt = np.zeros((d, d))
+def _frame_dP(E, Hs, pair, dPt):
+    """dPt (d, d) = ∂²ψ/∂σ-frame applied to E = Uᵀ δF V (d, d): the σ-block Hs on E's diagonal and the
+    pair eigenvalues (λ_s, λ_a) on each (E_αβ, E_βα) (module docstring). dPt is written, not accumulated."""
+    d = E.shape[0]
     for i in range(d):
         acc = 0.0
         for j in range(d):
@@ -125,7 +110,49 @@ def _solid_dP(dF, U, V, Hs, pair):
             dPt[i, j] = pair[q, 0] * a + pair[q, 1] * b
             dPt[j, i] = pair[q, 0] * a - pair[q, 1] * b
             q += 1
-    return U @ dPt @ V.T
+
+
+@njit(cache=True)
+def _solid_dP_into(dF, U, V, Hs, pair, E, dPt, out):
+    """out (d, d) = δP = ∂²ψ/∂F² : δF = U [frame Hessian (Uᵀ δF V)] Vᵀ, with E, dPt (d, d) scratch.
+
+    No allocation (the kernels call it per particle and per stencil node); out is written.
+    """
+    d = dF.shape[0]
+    for a in range(d):                      # out ← δF V
+        for j in range(d):
+            acc = 0.0
+            for b in range(d):
+                acc += dF[a, b] * V[b, j]
+            out[a, j] = acc
+    for i in range(d):                      # E ← Uᵀ (δF V)
+        for j in range(d):
+            acc = 0.0
+            for a in range(d):
+                acc += U[a, i] * out[a, j]
+            E[i, j] = acc
+    _frame_dP(E, Hs, pair, dPt)
+    for a in range(d):                      # E ← U dPt
+        for n in range(d):
+            acc = 0.0
+            for m in range(d):
+                acc += U[a, m] * dPt[m, n]
+            E[a, n] = acc
+    for a in range(d):                      # out ← (U dPt) Vᵀ
+        for b in range(d):
+            acc = 0.0
+            for n in range(d):
+                acc += E[a, n] * V[b, n]
+            out[a, b] = acc
+
+
+@njit(cache=True)
+def _solid_dP(dF, U, V, Hs, pair):
+    """δP = ∂²ψ/∂F² : δF from the cached singular frame (U, V), σ-block Hs and pair eigenvalues."""
+    d = dF.shape[0]
+    out = np.empty((d, d))
+    _solid_dP_into(dF, U, V, Hs, pair, np.empty((d, d)), np.empty((d, d)), out)
+    return out
 
 
 @njit(parallel=True, cache=True)
@@ -164,7 +191,10 @@ def elastic_eval(L, J, F, vol0, material, table, dt, want, project, psi, S, U, V
                     for k in range(d):
                         acc += dt * L[p, a, k] * F[p, k, b]
                     Fh[a, b] = acc
-            Up, s, Vp = _svd_signed(Fh)
+            Up = np.empty((d, d))
+            s = np.empty(d)
+            Vp = np.empty((d, d))
+            svd_signed_into(Fh, Up, s, Vp, np.empty((d, d)))   # Jacobi, no LAPACK (svd_small docstring)
             Hp = np.empty((d, d))
             pp = np.empty((3, 2))
             e, ds = _fcr_derivs(s, mu, lam, project, Hp, pp)
@@ -240,6 +270,12 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
     for col in range(color_ptr.shape[0] - 1):
         for bb in prange(color_ptr[col], color_ptr[col + 1]):
             k = blocks[bb]
+            qv = np.empty(d)
+            qt = np.empty(d)
+            E = np.empty((d, d))
+            dPt = np.empty((d, d))
+            K = np.empty((d, d))
+            UK = np.empty((d, d))
             for j in range(starts[k], starts[k + 1]):
                 p = order[j]
                 mat = material[p]
@@ -254,20 +290,41 @@ def elastic_diag(idx, gw, F, vol0, material, table, dt, U, V, Hs, pair, c, order
                             for b in range(d):
                                 diag[i, a, b] += cp * gw[p, s, a] * gw[p, s, b]
                     else:
-                        q = np.zeros(d)
+                        # block = dt² V⁰ Σ_b (δP(e_b qᵀ) q) e_bᵀ, q = F_pᵀ ∇w; in the singular frame
+                        # (q̃ = Vᵀ q, E_b = u_b q̃ᵀ with u_b row b of U) it is U K Uᵀ with
+                        # K[:, j] = dPt(e_j q̃ᵀ) q̃: d frame products per node, no allocation
                         for a in range(d):
+                            acc = 0.0
                             for k2 in range(d):
-                                q[a] += F[p, k2, a] * gw[p, s, k2]
-                        sc = dt * dt * vol0[p]
-                        for b in range(d):
-                            dF = np.zeros((d, d))
+                                acc += F[p, k2, a] * gw[p, s, k2]
+                            qv[a] = acc
+                        for a in range(d):
+                            acc = 0.0
                             for k2 in range(d):
-                                dF[b, k2] = q[k2]
-                            dP = _solid_dP(dF, U[p], V[p], Hs[p], pair[p])
+                                acc += V[p, k2, a] * qv[k2]
+                            qt[a] = acc
+                        for j2 in range(d):
                             for a in range(d):
+                                for b in range(d):
+                                    E[a, b] = qt[b] if a == j2 else 0.0
+                            _frame_dP(E, Hs[p], pair[p], dPt)
+                            for m in range(d):
                                 acc = 0.0
-                                for k2 in range(d):
-                                    acc += dP[a, k2] * q[k2]
+                                for n in range(d):
+                                    acc += dPt[m, n] * qt[n]
+                                K[m, j2] = acc
+                        sc = dt * dt * vol0[p]
+                        for a in range(d):
+                            for m in range(d):
+                                acc = 0.0
+                                for j2 in range(d):
+                                    acc += K[m, j2] * U[p, a, j2]
+                                UK[a, m] = acc
+                        for a in range(d):
+                            for b in range(d):
+                                acc = 0.0
+                                for m in range(d):
+                                    acc += U[p, a, m] * UK[b, m]
                                 diag[i, a, b] += sc * acc
 
 
@@ -294,6 +351,10 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
             kb = blocks[bb]
             dL = np.empty((d, d))
             dS = np.empty((d, d))
+            dF = np.empty((d, d))    # solid scratch (no allocation per particle)
+            dP = np.empty((d, d))
+            E = np.empty((d, d))
+            dPt = np.empty((d, d))
             for j in range(starts[kb], starts[kb + 1]):
                 p = order[j]
                 mat = material[p]
@@ -409,14 +470,13 @@ def hessp_fused(dv, idx, gw, F, vol0, J, material, table, dt, U, V, Hs, pair, c,
                         for b in range(d):
                             dL[a, b] += va * gw[p, s, b]
                 # fixed-corotated solid (liquids took one of the paths above)
-                dF = np.empty((d, d))
                 for a in range(d):
                     for b in range(d):
                         acc = 0.0
                         for k in range(d):
                             acc += dt * dL[a, k] * F[p, k, b]
                         dF[a, b] = acc
-                dP = _solid_dP(dF, U[p], V[p], Hs[p], pair[p])
+                _solid_dP_into(dF, U[p], V[p], Hs[p], pair[p], E, dPt, dP)
                 sc = dt * vol0[p]
                 for a in range(d):
                     for b in range(d):

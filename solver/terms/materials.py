@@ -10,6 +10,7 @@ The material table is (n_materials, 5) float64 rows [density, λ, μ, kind, η] 
 """
 import numpy as np
 from numba import njit, prange
+from solver.linalg.svd_small import svd_signed_into
 
 LIQUID = 0
 SOLID = 1
@@ -49,7 +50,8 @@ def material_stress(J, F, C, vol0, material, table, out):
     energy gradient at v̂ = 0 is dt times this, see tests/test_implicit_energies.py).
 
     Liquid rows as :func:`liquid_stress`. Solid rows (kind 1): τ = P Fᵀ = 2 μ (F − R) Fᵀ + λ (J − 1) J I
-    with R the rotation of the polar decomposition of F (Stomakhin et al. 2012) and J = det F; plus
+    with R = U Vᵀ the rotation of the polar decomposition of F from its signed SVD
+    (:mod:`solver.linalg.svd_small`, so R is proper also for inverted F) and J = det F; plus
     η J (C + Cᵀ) for either kind. F : (N, d, d) (may have 0 rows when no particle is solid).
     """
     n = J.shape[0]
@@ -66,15 +68,27 @@ def material_stress(J, F, C, vol0, material, table, out):
         else:
             mu = table[mat, 2]
             Fp = np.ascontiguousarray(F[p])
-            U, sig, Vt = np.linalg.svd(Fp)
-            R = U @ Vt
-            Jf = np.linalg.det(Fp)
-            tau = 2.0 * mu * (Fp - R) @ Fp.T
+            U = np.empty((d, d))
+            sig = np.empty(d)
+            V = np.empty((d, d))
+            S = np.empty((d, d))
+            svd_signed_into(Fp, U, sig, V, S)       # U, V rotations, so R = U Vᵀ is proper
+            Jf = 1.0
             for a in range(d):
-                tau[a, a] += lam * (Jf - 1.0) * Jf
+                Jf *= sig[a]
+            for a in range(d):                      # S ← F − R
+                for b in range(d):
+                    acc = 0.0
+                    for k in range(d):
+                        acc += U[a, k] * V[b, k]
+                    S[a, b] = Fp[a, b] - acc
             for a in range(d):
                 for b in range(d):
-                    out[p, a, b] = vol0[p] * tau[a, b] + eta * (C[p, a, b] + C[p, b, a])
+                    acc = 0.0
+                    for k in range(d):
+                        acc += S[a, k] * Fp[b, k]
+                    tau_ab = 2.0 * mu * acc + (lam * (Jf - 1.0) * Jf if a == b else 0.0)
+                    out[p, a, b] = vol0[p] * tau_ab + eta * (C[p, a, b] + C[p, b, a])
 
 
 def solid_material(name: str = "solid", density: float = 1000.0, young: float = 1.0e5,
