@@ -82,9 +82,16 @@ of ``tools/bench_surface_step.py`` 38.4 → 35.1 CG iterations a step at the sam
 DIVERGED = 1.0e3
 """With the exact (indefinite) surface and pressure forms (``Problem.geo_exact``), Newton is stopped as
 diverging once its residual exceeds this multiple of the first one. Measured (largest residual over
-the first, per solve): the 9 exact-form solves of ``tools/bench_surface_step.py --nc 8 --steps 6``
-never rise above the first (1.0); the candle scene's failing solves had reached 1.9e4 and 1.0e6 at
-their fifth iteration (and 1e116 m/s at the fifteenth before this guard)."""
+the first, per solve): the 9 exact-form solves of ``tools/bench_surface_step.py --nc 8 --steps 6`` and
+the 41 converging ones of the candle scene's frames 1001–1020 never rise above their first residual;
+7 of the candle's 8 failing ones reached 4e3–9e6 × by their second to fifth iteration (1e116 m/s at
+the fifteenth before this guard), the eighth crawled (:data:`EXACT_NEWTON_MAX`)."""
+
+EXACT_NEWTON_MAX = 10
+"""Newton iteration cap of a solve with the exact surface and pressure forms (``Problem.geo_exact``):
+their solves take 2–4 iterations where they converge (``tools/bench_surface_step.py``: 2.29 a step; the
+candle scene: 3–4), and the candle's failing ones crawled to the stall guard at iteration 19 (2.5 min of
+a 4000-particle frame) before the convex retry that converges in 3."""
 
 SURFACE_FORCING = 0.1
 """The largest inexact-Newton forcing term for problems with surface-point terms (``model.cg_forcing`` when
@@ -511,6 +518,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     gfull = None
     errs = []                    # the error estimate at every Newton iteration (the slow-convergence guard)
     full_prev = None             # the CG residual estimate of the last Newton step when it was taken in full
+    # the exact (indefinite) forms get a short budget: they converge in 2–4 iterations where they work,
+    # and the driver's convex retry is cheaper than a crawl to the cap
+    cap = min(model.newton_max_iter, EXACT_NEWTON_MAX) if prob.geo_exact else model.newton_max_iter
     while True:
         while True:
             gfull = prob.gradient(v, hessian=True)
@@ -525,13 +535,14 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
                 tol = max(min(atol, model.newton_rtol * ref), 1e-6 * atol)
             if err <= tol:
                 break
-            if newton >= model.newton_max_iter:
+            if newton >= cap:
                 raise SolveFailure(f"Newton did not converge in {newton} iterations (residual "
-                                   f"{err:.3g} m/s > tolerance {tol:.3g} m/s)")
+                                   f"{err:.3g} m/s > tolerance {tol:.3g} m/s)" + (
+                                       " with the exact surface forms" if cap < model.newton_max_iter else ""))
             errs.append(err)
-            if stall_guard and _hopeless(errs, tol, model.newton_max_iter):
+            if stall_guard and _hopeless(errs, tol, cap):
                 raise SolveFailure(f"Newton converges too slowly to reach the tolerance in "
-                                   f"{model.newton_max_iter} iterations (residual {err:.3g} m/s after {newton}, "
+                                   f"{cap} iterations (residual {err:.3g} m/s after {newton}, "
                                    f"tolerance {tol:.3g} m/s)")
             if err0 is None:
                 err0 = err
