@@ -42,6 +42,12 @@ erf at particles next to it after diffusing over 8 dx); plain PIC (u_p ← Σ_i 
 smooths resolved modes like a numerical diffusivity dx²/(4 dt), far above any liquid's at the
 momentum solve's steps; the sharpening (2 iterations) leaves a resolved mode of wavenumber k only a
 part (k² dx²/4)³ of itself in r, so (3) does not smooth it (docs/validation/heat.md).
+With ``bounds`` (:func:`g2p`) each particle's new value is kept within the range of the old values
+and the boundary values (or at its PIC value Σ_i N_i(x_p) u_i where that lies beyond), the
+corrections taken off balanced so that Σ_p w_p u_p still changes by exactly (2): a discrete
+maximum principle (FLIP increments alone drove an evaporating c below 0 and a sourceless c above its
+initial maximum; bounds between a particle's old and PIC values instead limited half the particles
+of a cooling slab and put its centre 3.6 % off the series).
 
 Shapes: N particles, B boundary points, n active nodes, S = 3^d stencil slots; arrays float64.
 """
@@ -226,21 +232,82 @@ def pcg(b, mdt, idx, gw, g, order, starts, blocks, color_ptr, ridx, rw, beta, in
 
 
 @njit(parallel=True, cache=True)
-def g2p(u_new, u_old, idx, w, relax, active, vals):
-    """vals_p ← vals_p + Σ_s w_ps (u_new − u_old)_i − relax_p for the particles with active_p: the
-    FLIP update of the resolved part and the relaxation of the sub-grid part (relax_p = φ_p r_p,
-    equation (3)); idx/w (N, S) the particles' stencil nodes and weights."""
+def g2p(u_new, u_old, idx, w, relax, active, vals, cap, lo, hi):
+    """vals_p ← the particles' new values (equation (3)) for the particles with active_p; idx/w (N, S)
+    their stencil nodes and weights, relax_p = φ_p r_p, cap (N,) the capacity weights w_p.
+
+    The FLIP update u_p^F = u_p + Σ_s w_ps (u_new − u_old)_i − relax_p, bounded by [lo, hi] (the range
+    the exact solution keeps: the particles' old values and the boundary values; ±inf: unbounded,
+    then this is plain FLIP). Bounded, the update is split as u_p^F = u_p^P + d_p, u_p^P = Σ_s w_ps
+    u_new_i the PIC value and d_p the correction (Σ_p w_p d_p = 0 up to round-off: both conserve
+    Σ_p w_p u_p, equation (2)), and the particle takes u_p^P + θ_p d_p with the largest θ_p ∈ [0, 1]
+    that keeps it within [min(lo, u_p^P), max(hi, u_p^P)]. The limited particles' share of
+    Σ_p w_p θ_p d_p is then balanced by scaling the corrections
+    of the other sign by one factor s ∈ [0, 1] (also moving them towards their PIC values only), so that
+    Σ_p w_p θ_p d_p = Σ_p w_p d_p: Σ_p w_p u_p changes by exactly Σ_i M_ii (u_new − u_old)_i, the
+    exchange of equation (2). Particles not limited keep the FLIP value's bits when nothing is limited.
+
+    Returns (particles limited, the factor s) (0, 1.0 when none). Serial sums: deterministic."""
+    n = idx.shape[0]
     ns = idx.shape[1]
-    for p in prange(idx.shape[0]):
+    uf = np.empty(n)
+    up = np.empty(n)
+    theta = np.ones(n)
+    for p in prange(n):
         if not active[p]:
             continue
         du = 0.0
+        pic = 0.0
         for s in range(ns):
             i = idx[p, s]
             if i < 0:
                 continue
             du += w[p, s] * (u_new[i] - u_old[i])
-        vals[p] += du - relax[p]
+            pic += w[p, s] * u_new[i]
+        f = vals[p] + du - relax[p]
+        uf[p] = f
+        up[p] = pic
+        a = min(lo, pic)
+        b = max(hi, pic)
+        if f > b:
+            theta[p] = (b - pic) / (f - pic)
+        elif f < a:
+            theta[p] = (a - pic) / (f - pic)
+    limited = 0
+    if lo > -np.inf or hi < np.inf:
+        for p in range(n):
+            if active[p] and theta[p] < 1.0:
+                limited += 1
+    if limited == 0:
+        for p in prange(n):
+            if active[p]:
+                vals[p] = uf[p]
+        return 0, 1.0
+    qp = 0.0
+    qm = 0.0
+    target = 0.0
+    for p in range(n):
+        if not active[p]:
+            continue
+        d = uf[p] - up[p]
+        target += cap[p] * d
+        if d > 0.0:
+            qp += cap[p] * theta[p] * d
+        else:
+            qm -= cap[p] * theta[p] * d
+    sp = 1.0
+    sm = 1.0
+    if qp - qm > target:
+        sp = min(max((qm + target) / qp, 0.0), 1.0) if qp > 0.0 else 1.0
+    elif qm > 0.0:
+        sm = min(max((qp - target) / qm, 0.0), 1.0)
+    for p in prange(n):
+        if not active[p]:
+            continue
+        d = uf[p] - up[p]
+        t = theta[p] * (sp if d > 0.0 else sm)
+        vals[p] = uf[p] if t == 1.0 else up[p] + t * d
+    return limited, sp * sm
 
 
 SHARPEN = 2
@@ -269,7 +336,7 @@ def subgrid_part(u, w_eff, has_m, M, ut, idx, w, order, starts, blocks, color_pt
 
 
 def diffuse(grid, x, weight, cond, u, dt, points=None, beta=None, load=None, source=None, phi=0.0,
-            rtol=1.0e-8, maxit=2000) -> dict:
+            rtol=1.0e-8, maxit=2000, bounds=None) -> dict:
     """One backward-Euler step of equation (1) for the particle values u (N,), in place.
 
     grid : :class:`solver.state.GridSpec`; x (N, d) [m] the particles' positions; weight (N,) w_p
@@ -277,11 +344,16 @@ def diffuse(grid, x, weight, cond, u, dt, points=None, beta=None, load=None, sou
     = V_p κ_p; dt [s]; points (B, d) boundary points y_r [m] with beta (B,) β_r = h_r dA_r and load
     (B,) β_r u∞_r + q_r dA_r; source (N,) V_p s_p (in u's unit times w's per second, W for heat);
     phi : the sub-grid relaxation φ_p of equation (3), a number or (N,); rtol, maxit : the CG stopping
-    rule (relative to the residual of the initial guess ũ).
+    rule (relative to the residual of the initial guess ũ); bounds : None (plain G2P), or (lo, hi)
+    the boundary values the solution can reach (−inf / inf: a side without bound, e.g. under a
+    prescribed flux); the particles' new values are then kept within [min(lo, min u), max(hi, max u)]
+    over the taking-part particles' old values u (:func:`g2p`: the maximum principle, conservative).
 
     Returns {"cg": iterations, "residual": relative CG residual, "nodes": active nodes, "point_flux":
     (B,) each boundary point's exchange β_r (u∞_r − u(y_r)) + q_r dA_r with the solved u (into the
-    liquid; W for heat, kg/s for c: the terms of equation (2))}.
+    liquid; W for heat, kg/s for c: the terms of equation (2)), "exchanged": dt Σ (point_flux + V_p s_p)
+    (J, kg: what Σ_p w_p u_p gained this step, to round-off), "limited": particles whose update
+    :func:`g2p` limited}.
     """
     x = np.ascontiguousarray(x, np.float64)
     n, d = x.shape
@@ -359,6 +431,15 @@ def diffuse(grid, x, weight, cond, u, dt, points=None, beta=None, load=None, sou
             # Σ_p w_p r_p = 0 but Σ_p w_p φ_p r_p need not be where φ varies (several materials): its
             # capacity-weighted mean is taken out, so Σ_p w_p u_p stays exact
             relax = np.where(active, relax - float((w_eff * relax).sum()) / float(w_eff.sum()), 0.0)
-    g2p(unew, u0, idx, w, relax, active, u)
+    lo, hi = -np.inf, np.inf
+    if bounds is not None and active.any():
+        lo = min(float(bounds[0]), float(u[active].min()))
+        hi = max(float(bounds[1]), float(u[active].max()))
+    limited, _ = g2p(unew, u0, idx, w, relax, active, u, w_eff, lo, hi)
     at_points = (rw * np.where(ridx >= 0, unew[np.maximum(ridx, 0)], 0.0)).sum(axis=1)
-    return {"cg": int(it), "residual": float(rel), "nodes": nn, "point_flux": load - beta * at_points}
+    point_flux = load - beta * at_points
+    gain = float(point_flux.sum())
+    if source is not None:
+        gain += float(np.where(active, np.asarray(source, np.float64), 0.0).sum())
+    return {"cg": int(it), "residual": float(rel), "nodes": nn, "point_flux": point_flux,
+            "exchanged": dt * gain, "limited": int(limited)}

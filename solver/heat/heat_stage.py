@@ -37,6 +37,15 @@ step's Newton solve), so diffusing before or after is the same arithmetic, and a
 stage's ``before`` its surface particles of x^n exist. Insulated, Σ c_p m T (Σ m c) is conserved to
 round-off (:mod:`solver.heat.diffusion`, equation (2)); the split and merge of the surface stage
 keep it (children copy T, the merge takes the mass average).
+
+G2P is bounded (``bounds`` of :func:`solver.heat.diffusion.diffuse`) for every field without a
+volumetric source: each particle stays within the range of the old values and the exchange values
+(u∞ of the Robin points, wall, collider and held temperatures; a prescribed flux or the latent
+heat's load opens its side), the excess balanced conservatively, so c stays within
+[min c⁰, max c⁰] without exchange and ≥ 0 under an evaporation sink
+(plain FLIP increments drove c to −0.02 and 0.4 % above its initial maximum in a 2D drop, 60 steps).
+The step event carries what each field gained through its boundary and sources ("heat_exchange",
+:meth:`HeatStage.report`): summed, it is the change of Σ m c (Σ c_p m T) to round-off.
 """
 from __future__ import annotations
 
@@ -253,6 +262,7 @@ class HeatStage:
             diff = D
         part = weight > 0.0
         pts, beta, load = [], [], []
+        ext = []        # the exchange values the solution can reach (for the bounded G2P)
         surf = ctx.surface
         if surf is not None and surf.n_surface and (h_s or q_s):
             keep = surface_points(model, surf, ctx.t)
@@ -260,6 +270,9 @@ class HeatStage:
             if name == "concentration" and st.evaporation_band > 0.0:
                 keep = keep[near_support(model, surf.s[keep], st.evaporation_band, ctx.t)]
             dA = surf.dA[keep]
+            if keep.size:
+                ext += [u_inf] if h_s else []
+                ext += [math.copysign(math.inf, q_s)] if q_s else []
             pts.append(surf.s[keep])
             beta.append(h_s * dA)
             load.append(h_s * dA * u_inf + q_s * dA)
@@ -272,10 +285,12 @@ class HeatStage:
                 else:
                     continue
                 if h > 0:
+                    ext.append(tw)
                     pts.append(y)
                     beta.append(h * area)
                     load.append(h * area * tw)
         if name == "temperature" and latent is not None and latent[0].shape[0]:
+            ext += [math.copysign(math.inf, float(latent[1].sum()))]
             pts.append(latent[0])
             beta.append(np.zeros(latent[0].shape[0]))
             load.append(latent[1])
@@ -293,6 +308,7 @@ class HeatStage:
                     source = np.zeros(r.n) if source is None else source
                     source[inside] += vol[inside] * (reg.power / float(vol[inside].sum()))
                 else:   # held towards T_s: H V_p (T_s − T) per particle, backward Euler (bounded by T_s)
+                    ext.append(reg.temperature)
                     a = ctx.dt * reg.transfer * vol[inside] / weight[inside]
                     u = r.fields[name]
                     u[inside] = (u[inside] + a * reg.temperature) / (1.0 + a)
@@ -302,19 +318,27 @@ class HeatStage:
         L = np.concatenate(load) if load else np.zeros(0)
         phi = -np.expm1(-st.subgrid_relaxation * diff * ctx.dt / (dx * dx))
         u = r.fields[name]
+        # bounded G2P (the maximum principle) within the old values and the exchange values; a
+        # volumetric source or an outward (inward) prescribed flux leaves that side unbounded
+        bounds = None if source is not None else (min(ext, default=math.inf), max(ext, default=-math.inf))
         info = diffusion.diffuse(model.grid, ctx.x, weight, cond, u, ctx.dt, P, B, L, source, phi, st.rtol,
-                                 st.max_iter)
+                                 st.max_iter, bounds=bounds)
         info["points"] = int(P.shape[0])
         if name == "concentration" and st.latent_heat > 0.0 and P.shape[0]:
             info["latent"] = (P, st.latent_heat * info["point_flux"])   # kg/s in -> L kg/s W in
         return info
 
     def report(self) -> dict:
-        """The latest step's figures for the driver's step event: {"heat_cg": {field: CG iterations}}
-        (empty when nothing was diffused)."""
+        """The latest step's figures for the driver's step event: {"heat_cg": {field: CG iterations},
+        "heat_exchange": {field: what Σ_p w_p u_p gained in the step, J for temperature, kg for
+        concentration (negative: evaporated)}, "heat_limited": {field: particles whose G2P update was
+        limited}} (empty when nothing was diffused). Summed over the step events, "heat_exchange"
+        is the change of Σ c_p m T (Σ m c) to round-off."""
         if not self.last:
             return {}
-        return {"heat_cg": {k: v["cg"] for k, v in self.last.items()}}
+        return {"heat_cg": {k: v["cg"] for k, v in self.last.items()},
+                "heat_exchange": {k: v["exchanged"] for k, v in self.last.items()},
+                "heat_limited": {k: v["limited"] for k, v in self.last.items()}}
 
 
 def _field_range(values, extra, pad=0.1):
