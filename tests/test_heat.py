@@ -412,3 +412,49 @@ def test_placed_heat_sources_by_power_and_by_temperature():
     assert T[inside].mean() > 390.0 and T.max() < 400.1 and T.mean() > 300.5   # measured max 400.02 K
     with pytest.raises(InputError, match="exactly one of power"):
         HeatSource(lo=(0.0, 0.0), hi=(1.0, 1.0))
+
+
+def _evaporating_drop(km, t1=0.3):
+    """A 2D square drop of two halves (c 0.05 / 0.15, D = 1e-6) rounding up under k(c) surface tension
+    (motion, surface split/merge every step), evaporating from its whole surface with k_m [kg/(m² s)]
+    into c∞ = 0 (km = 0: closed). Returns (c⁰, particles after t1, the step events)."""
+    from solver.surface.surface_law import FieldDependence
+
+    dx = 1.0 / 64
+    grid = GridSpec((0.0, 0.0), dx, (36, 36))
+    c = np.full(2, 18 * dx)
+    x = lattice(c - 8 * dx, c + 8 * dx, dx / 2)
+    p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 2)
+    p.set_field("concentration", np.where(x[:, 0] > c[0], 0.15, 0.05))
+    mat = Material(bulk=1e3, viscosity=2.0, surface_tension=1.0, diffusivity=1e-6,
+                   surface_tension_law=FieldDependence(concentration_coefficient=2.0))
+    model = Model(grid, materials=(mat,), gravity=(0.0, 0.0), walls=None,
+                  heat=HeatSettings(concentration_transfer=km, ambient_concentration=0.0))
+    c0 = p.field("concentration").copy()
+    stats = StepStats()
+    driver.advance(model, p, 0.0, t1, stats=stats, integrator="explicit")
+    return c0, p, [e for e in stats.events if "heat_exchange" in e]
+
+
+@pytest.mark.parametrize("km", [0.0, 50.0], ids=["closed", "evaporating"])
+def test_concentration_keeps_its_bounds_and_its_exact_bookkeeping_with_motion(km):
+    """The drop of :func:`_evaporating_drop` over 46 steps: every particle's c stays within
+    [min c⁰, max c⁰] when closed and within [0, max c⁰] while evaporating (plain FLIP: 0.0494–0.1506
+    closed, down to −0.019 at k_m = 50 over 60 steps), and Σ m c changes by exactly the exchange the
+    step events report (the limited G2P's excess is balanced, not lost)."""
+    c0, p, events = _evaporating_drop(km)
+    c = p.field("concentration")
+    S0 = float((p.mass * c0).sum())
+    dS = float((p.mass * c).sum()) - S0
+    out = sum(e["heat_exchange"]["concentration"] for e in events)
+    limited = sum(e["heat_limited"]["concentration"] for e in events)
+    print(f"k_m = {km}: {len(events)} steps, c in [{c.min():.6f}, {c.max():.6f}], Σ m c {dS:+.6e} kg, "
+          f"exchange {out:+.6e} kg, {limited} particle-steps limited")
+    assert len(events) >= 40
+    lo = 0.0 if km else c0.min()
+    assert c.min() >= lo - 1e-14 and c.max() <= c0.max() + 1e-14
+    assert abs(dS - out) < 1e-13 * S0
+    if km:
+        assert out < -0.1 * S0          # a strong sink: a tenth of the solute gone
+    else:
+        assert out == 0.0
