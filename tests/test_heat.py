@@ -449,7 +449,7 @@ def test_concentration_keeps_its_bounds_and_its_exact_bookkeeping_with_motion(km
     out = sum(e["heat_exchange"]["concentration"] for e in events)
     limited = sum(e["heat_limited"]["concentration"] for e in events)
     print(f"k_m = {km}: {len(events)} steps, c in [{c.min():.6f}, {c.max():.6f}], Σ m c {dS:+.6e} kg, "
-          f"exchange {out:+.6e} kg, {limited} particle-steps limited")
+          f"exchange {out:+.6e} kg (difference {(dS - out) / S0:.1e} of Σ m c⁰), {limited} particle-steps limited")
     assert len(events) >= 40
     lo = 0.0 if km else c0.min()
     assert c.min() >= lo - 1e-14 and c.max() <= c0.max() + 1e-14
