@@ -462,47 +462,72 @@ def _collider_heat(records, name: str):
 _REGIONS: dict = {}
 """Built mesh regions by what determines them (the SDF is made once per process)."""
 
+_MESHES: dict = {}
+"""Imported, repaired and checked heat-source meshes (points, triangles) by the same key."""
+
+
+def _mesh_key(src: MeshHeatSource) -> tuple:
+    return (src.sha256, src.obj, src.usd, src.prim, src.up_axis, src.meters_per_unit, tuple(src.translate),
+            src.frame, src.fps)
+
+
+def mesh_triangles(src: MeshHeatSource):
+    """(points (P, 3) [m], triangles (T, 3) int64) of a mesh heat source: its OBJ, or the USD meshes
+    below its prim at the first frame's pose, in metres, Z up, repaired and checked by
+    :func:`pipeline.geometry.prepare_mesh`, which must find every part closed. Called when the scene
+    loads (:func:`stage_heat`), so a bad mesh stops the load, not the first frame; cached per process.
+    Raises :class:`pipeline.errors.AssetError` naming the scene file and key (or the stage and prim),
+    the mesh and the fix."""
+    import numpy as np
+
+    from .errors import AssetError
+    from .geometry import prepare_mesh
+
+    key = _mesh_key(src)
+    if key in _MESHES:
+        return _MESHES[key]
+    what = (f"{src.where}.obj" if src.obj else src.where if src.where.endswith("'") else f"{src.where}.prim")
+    if src.obj:
+        from .obj_import import import_obj
+        found = [import_obj(src.obj, src.name, "heat source", {}, src.up_axis, src.meters_per_unit, src.translate)]
+    else:
+        from .usd_import import import_usd
+        found = import_usd(src.usd, [src.frame], roots=(src.prim,), role="collider", fps=src.fps)
+        if not found:
+            raise AssetError(f"{what}: prim '{src.prim}' of {src.usd} has no UsdGeom.Mesh below it to use "
+                             f"as the region of heat source '{src.name}'; point it at a closed mesh")
+    pts, tris, n = [], [], 0
+    for m in found:
+        m.role = "heat source"
+        prepare_mesh(m)
+        if m.attrs.get("topology") != "closed":
+            raise AssetError(f"{what}: heat source '{src.name}': the mesh '{m.name}' ({m.source}) is not "
+                             f"closed (read as {m.attrs.get('topology')}: it has holes or open edges that the "
+                             "repair could not close); a heat source heats the liquid inside its volume, so "
+                             "close the mesh (fill its holes) in the modelling tool, or use a box = [...] source")
+        p, t = m.world_mesh()
+        pts.append(p)
+        tris.append(np.asarray(t, np.int64) + n)
+        n += len(p)
+    _MESHES[key] = (np.concatenate(pts), np.concatenate(tris))
+    return _MESHES[key]
+
 
 def mesh_region(src: MeshHeatSource):
-    """The :class:`solver.heat.settings.HeatSource` of a mesh heat source: its mesh (OBJ, or the USD
-    meshes below its prim at the first frame's pose, in metres, Z up; repaired and checked by
-    :func:`pipeline.geometry.prepare_mesh`, which must find it closed) as a dense signed distance
-    (OpenVDB level set, interior flood-filled) at a voxel of 1/48 of its largest side (at most 1/6 of
-    its smallest), over its bounds plus 4 voxels. Raises :class:`pipeline.errors.AssetError`."""
+    """The :class:`solver.heat.settings.HeatSource` of a mesh heat source: its mesh
+    (:func:`mesh_triangles`) as a dense signed distance (OpenVDB level set, interior flood-filled) at a
+    voxel of 1/48 of its largest side (at most 1/6 of its smallest), over its bounds plus 4 voxels.
+    Raises :class:`pipeline.errors.AssetError`."""
     from solver.errors import InputError
     from solver.heat.settings import HeatSource
 
     from . import vdb as vdbio
     from .errors import AssetError
-    from .geometry import prepare_mesh
 
-    key = (src.sha256, src.obj, src.usd, src.prim, src.up_axis, src.meters_per_unit, tuple(src.translate),
-           src.frame, src.fps)
+    key = _mesh_key(src)
     if key not in _REGIONS:
         import numpy as np
-        if src.obj:
-            from .obj_import import import_obj
-            found = [import_obj(src.obj, src.name, "heat source", {}, src.up_axis, src.meters_per_unit,
-                                src.translate)]
-        else:
-            from .usd_import import import_usd
-            found = import_usd(src.usd, [src.frame], roots=(src.prim,), role="collider", fps=src.fps)
-            if not found:
-                raise AssetError(f"{src.where}: prim '{src.prim}' of {src.usd} has no UsdGeom.Mesh below it to use "
-                                 f"as the region of heat source '{src.name}'; point it at a closed mesh")
-        pts, tris, n = [], [], 0
-        for m in found:
-            m.role = "heat source"
-            prepare_mesh(m)
-            if m.attrs.get("topology") != "closed":
-                raise AssetError(f"{src.where}: heat source '{src.name}': the mesh '{m.name}' ({m.source}) is not "
-                                 f"closed (read as {m.attrs.get('topology')}); a heat source heats the liquid "
-                                 "inside its volume, so close the mesh (fill its holes) in the modelling tool")
-            p, t = m.world_mesh()
-            pts.append(p)
-            tris.append(np.asarray(t, np.int64) + n)
-            n += len(p)
-        pts, tris = np.concatenate(pts), np.concatenate(tris)
+        pts, tris = mesh_triangles(src)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         ext = hi - lo
         voxel = float(min(ext.max() / 48.0, ext.min() / 6.0)) if ext.min() > 0 else float(ext.max() / 48.0)
@@ -594,8 +619,8 @@ def _stage_materials(path: str, skip: set) -> list:
 
 def stage_heat(scene, data: dict, base_dir: str):
     """``scene`` (a :class:`pipeline.scene.Scene` with resolved asset paths) with its heat keys
-    completed (module docstring): the mesh heat sources' paths resolved against ``base_dir``, checked
-    and hashed, and the heat tags of its USD stages added (heat sources, collider temperatures, material
+    completed (module docstring): the mesh heat sources' paths resolved against ``base_dir``, checked,
+    hashed, and their meshes imported and checked closed (:func:`mesh_triangles`), and the heat tags of its USD stages added (heat sources, collider temperatures, material
     heat attributes; the scene file's values win). ``data``: the scene file's TOML (its [[material]]
     names win over the stage's). Called by :func:`pipeline.scene.parse_scene`."""
     import os
@@ -665,6 +690,8 @@ def stage_heat(scene, data: dict, base_dir: str):
                                if m[0] not in {x[0] for x in stage_mats}]
             except AssetError as exc:
                 raise SceneError(str(exc)) from None
+    for m in meshes:        # import, repair and check each mesh now: an open one stops the load
+        mesh_triangles(m)
     new = dataclasses.replace(heat, meshes=tuple(meshes) or None, colliders=tuple(sorted(colliders.values())),
                               materials=tuple(heat.materials) + tuple(stage_mats))
     return dataclasses.replace(scene, heat=new) if new != heat else scene

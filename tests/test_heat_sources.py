@@ -285,15 +285,34 @@ def test_bad_usd_heat_tags_name_stage_prim_and_attribute(tmp_path):
         _scene(tmp_path, '[[usd]]\npath = "c.usda"\n')
 
 
-def test_an_open_mesh_is_refused_as_a_heat_source(tmp_path):
+def _open_sphere_obj(folder):
     m = trimesh.creation.icosphere(subdivisions=2, radius=R)
     m.apply_translation(C)
     m.update_faces(np.arange(len(m.faces)) > 40)    # a hole
-    (tmp_path / "open.obj").write_text(trimesh.exchange.obj.export_obj(m))
-    scene = _scene(tmp_path, '[[heat_source]]\nobj = "open.obj"\npower = 1.0\n')
+    (folder / "open.obj").write_text(trimesh.exchange.obj.export_obj(m))
+
+
+def test_an_open_mesh_is_refused_as_a_heat_source_when_the_scene_loads(tmp_path):
+    """Not at the first frame: loading the scene fails, naming the file, the key and the fix."""
     from pipeline.errors import AssetError
-    with pytest.raises(AssetError, match=r"heat_source\[0\]: heat source 'heat_source\[0\]': the mesh .* is not closed"):
-        mesh_region(scene.heat.meshes[0])
+    _open_sphere_obj(tmp_path)
+    with pytest.raises(AssetError, match=r"heated.toml: heat_source\[0\].obj: heat source 'heat_source\[0\]': the mesh "
+                                         r".*open.obj.* is not closed .*close the mesh \(fill its holes\)"):
+        _scene(tmp_path, '[[heat_source]]\nobj = "open.obj"\npower = 1.0\n')
+
+
+def test_an_open_heat_source_mesh_stops_the_bake_cli_before_it_simulates(tmp_path, capsys):
+    """``marangoni bake``: exit status 2 with the message and no traceback; nothing is simulated."""
+    from pipeline import cli
+    _open_sphere_obj(tmp_path)
+    (tmp_path / "heated.toml").write_text(SCENE.format(extra='[[heat_source]]\nobj = "open.obj"\npower = 1.0\n',
+                                                       kappa=0.6))
+    cache = tmp_path / "cache"
+    assert cli.main(["bake", str(tmp_path / "heated.toml"), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err
+    assert "heat_source[0].obj: heat source 'heat_source[0]'" in err and "is not closed" in err
+    assert "Traceback" not in err
+    assert not list(cache.glob("simulate/*/state.*.npz"))
 
 
 BAKED = """
