@@ -1,10 +1,12 @@
 """CPU share of the heat stage in one frame of a baked scene of assets/scenes, from its checkpoint.
 
-    python tools/bench_heat_share.py NAME CACHE FRAME     (e.g. soap /tmp/soap_cache 1012)
+    NUMBA_NUM_THREADS=1 python tools/bench_heat_share.py NAME CACHE FRAME   (e.g. soap /tmp/soap_cache 1012)
 
 Times ``HeatStage.before`` / ``after`` (wrapped here, for this process only) against the whole
 ``driver.advance`` of frame FRAME -> FRAME + 1 and prints the CG iterations per heat solve; the
-figures of docs/gallery.md. The scene's colliders are left out (the soap and wine scenes have none).
+figures of docs/benchmarks.md. The frame is advanced once untimed first (from a copy of the
+checkpoint: the Numba kernels load from the on-disk cache at their first call), then timed in CPU
+time of this process. The scene's colliders are left out (the soap and wine scenes have none).
 """
 import glob
 import os
@@ -35,6 +37,8 @@ HeatStage.before, HeatStage.after = before, after
 a = dict(np.load(min(glob.glob(f"{cache}/simulate/*/state.{frame:04d}.npz"))))
 p, f, t, nid = simulate.particles_from(a)
 model = simulate.build_model(scene, desc, ())
+driver.advance(model, p.copy(), t, t + 1 / 24, integrator="implicit")      # warm-up, untimed
+acc.update(before=0.0, after=0.0, n=0, cg=[])
 t0 = time.process_time()
 st = driver.advance(model, p, t, t + 1 / 24, integrator="implicit")
 tot = time.process_time() - t0
