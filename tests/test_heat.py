@@ -458,3 +458,49 @@ def test_concentration_keeps_its_bounds_and_its_exact_bookkeeping_with_motion(km
         assert out < -0.1 * S0          # a strong sink: a tenth of the solute gone
     else:
         assert out == 0.0
+
+
+def _soap_layer(newton_tol, newton_rtol, t1=0.125):
+    """A 2D water layer (dx = 2.5 mm, 5 cells deep, μ = 3 mPa s, gravity, slip walls) with a 4-cell
+    patch of surfactant (c = 1, Szyszkowski k: 0.0063 against 0.072 N/m) in its top particle layer;
+    implicit, dt = 1/240 s. Returns (the top layer's mean outward displacement beyond the patch [m],
+    the step events)."""
+    from solver.surface.surface_law import FieldDependence
+
+    dx = 0.0025
+    grid = GridSpec((0.0, 0.0), dx, (24, 12))
+    lo, hi = grid.walls_bounds()
+    H = 5 * dx
+    x = lattice((lo[0], lo[1]), (hi[0], lo[1] + H), dx / 2)
+    p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 2)
+    xc = 0.5 * (lo[0] + hi[0])
+    top = x[:, 1] > lo[1] + H - dx / 2
+    p.set_field("concentration", np.where(top & (np.abs(x[:, 0] - xc) < 2 * dx), 1.0, 0.0))
+    mat = Material(bulk=2e4, viscosity=0.003, surface_tension=0.072, diffusivity=1e-5,
+                   surface_tension_law=FieldDependence(szyszkowski_b=0.3, szyszkowski_a=0.05))
+    model = Model(grid, materials=(mat,), gravity=(0.0, -9.81), walls="slip", dt_max=1 / 240,
+                  newton_tol=newton_tol, newton_rtol=newton_rtol)
+    ids, x0 = p.ids.copy(), p.x.copy()
+    stats = StepStats()
+    driver.advance(model, p, 0.0, t1, stats=stats, integrator="implicit")
+    o, o0 = np.argsort(p.ids), np.argsort(ids)
+    side = np.sign(x0[o0, 0] - xc)
+    outer = top[o0] & (np.abs(x0[o0, 0] - xc) > 2 * dx)
+    return float(((p.x[o, 0] - x0[o0, 0]) * side)[outer].mean()), [e for e in stats.events if "newton" in e]
+
+
+def test_marangoni_flow_is_kept_at_a_loose_newton_tolerance():
+    """The drop scene's loose newton_tol = 1e-2 (newton_rtol = 0.1) on the surfactant layer of
+    :func:`_soap_layer`: with the heat stage's cap ε U_M on the Newton tolerance (U_M = |∇k| dt/(ρ dx))
+    the top layer moves outward as far as with the tight 1e-5 within 5 % (without the cap: 52 %)."""
+    from solver.heat.heat_stage import MARANGONI_TOL
+
+    tight, ev_t = _soap_layer(1e-5, 1e-3)
+    loose, ev_l = _soap_layer(1e-2, 0.1)
+    atol = 1e-2 * 0.0025 * 240
+    print(f"outward displacement: tight {tight * 1e3:.4f} mm, loose {loose * 1e3:.4f} mm ({100 * loose / tight:.1f} %); "
+          f"loose tolerance {ev_l[0]['tol']:.2g} m/s (newton_tol dx/dt = {atol:.2g})")
+    assert len(ev_l) >= 25 and tight > 1e-3             # the patch drives the layer outward by > 1 mm
+    assert abs(loose - tight) < 0.05 * tight
+    assert all(e["tol"] < 0.01 * atol for e in ev_l)   # the cap, not newton_tol, set the loose tolerance
+    assert MARANGONI_TOL < 0.01

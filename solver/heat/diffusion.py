@@ -306,7 +306,10 @@ def g2p(u_new, u_old, idx, w, relax, active, vals, cap, lo, hi):
             continue
         d = uf[p] - up[p]
         t = theta[p] * (sp if d > 0.0 else sm)
-        vals[p] = uf[p] if t == 1.0 else up[p] + t * d
+        if t == 1.0:
+            vals[p] = uf[p]
+        else:   # within the bounds also in the last bit (a change of round-off size)
+            vals[p] = min(max(up[p] + t * d, min(lo, up[p])), max(hi, up[p]))
     return limited, sp * sm
 
 

@@ -61,6 +61,40 @@ from solver.state import Model, Particles
 CONTACT_BAND = 0.5
 """δ / dx: the particles within this distance of a wall or collider exchange heat with it."""
 
+MARANGONI_TOL = 1.0e-3
+"""ε of the Newton tolerance cap ε U_M [m/s] of a step with a k(T, c) law (:func:`marangoni_velocity`).
+Measured on a 2D soap layer (dx = 2.5 mm, μ = 3 mPa s, dt = 1/240 s, U_M = 0.022 m/s) after 30 steps,
+the top layer's outward displacement against a tight solve at tolerances of 6e-3 / 6e-4 / 1.8e-4 /
+6e-5 m/s: 52 / 70 / 81 / 94 % (docs/validation/heat.md)."""
+
+
+def marangoni_velocity(model: Model, x: np.ndarray, k: np.ndarray, mass: np.ndarray, vol: np.ndarray,
+                       dt: float) -> float:
+    """U_M = |∇k|_max dt / (ρ dx) [m/s]: the velocity a surface-tension gradient gives the first cell
+    of liquid below the surface in one step (traction |∇k| [N/m²] on a layer dx thick). |∇k|_max is
+    estimated from the per-particle coefficients k (N,) [N/m] at x (N, d) [m]: the largest range of k
+    over a 3^d block of cells, over 2 dx (an upper bound for a gradient resolved over a cell); ρ the
+    smallest particle density m/V [kg/m³]. 0 when k is uniform."""
+    from scipy import ndimage
+
+    if k.size == 0:
+        return 0.0
+    g = model.grid
+    dx = float(g.dx)
+    shape = tuple(int(n) for n in g.shape)
+    cell = np.clip(np.floor((x - np.asarray(g.origin)) / dx).astype(np.int64), 0, np.asarray(shape) - 1)
+    flat = np.ravel_multi_index(tuple(cell.T), shape)
+    kmax = np.full(int(np.prod(shape)), -np.inf)
+    kmin = np.full(int(np.prod(shape)), np.inf)
+    np.maximum.at(kmax, flat, k)
+    np.minimum.at(kmin, flat, k)
+    hi = ndimage.maximum_filter(kmax.reshape(shape), size=3, mode="constant", cval=-np.inf)
+    lo = ndimage.minimum_filter(kmin.reshape(shape), size=3, mode="constant", cval=np.inf)
+    has = np.isfinite(kmax.reshape(shape))
+    grad = float((hi - lo)[has].max()) / (2.0 * dx)
+    rho = float((mass / vol).min())
+    return grad * dt / (rho * dx)
+
 
 @dataclass
 class HeatContext:
@@ -76,6 +110,7 @@ class HeatContext:
     surface: object = None
     own_surface: bool = False
     restore: dict | None = None
+    velocity_tol: float | None = None
 
 
 def _material_column(model: Model, name: str) -> np.ndarray:
@@ -200,7 +235,10 @@ class HeatStage:
         """(state, no terms, :class:`HeatContext`). With a k(T, c) law the state is ``p`` with the
         ``surface_tension`` field set to the law's per-particle value from the start-of-step T and c
         (:meth:`solver.surface.surface_law.SurfaceTensionLaw.field_coefficient`), so the surface stage
-        takes each surface particle's k from its parent; ``after`` removes it again."""
+        takes each surface particle's k from its parent; ``after`` removes it again. With the implicit
+        integrator the step's Newton tolerance is then capped at ε U_M (``ws.velocity_tol``,
+        :data:`MARANGONI_TOL`, :func:`marangoni_velocity`), so the Marangoni motion is resolved
+        whatever ``newton_tol``; ``after`` lifts the cap."""
         ctx = HeatContext(x=p.x.copy(), J=p.J.copy(), dt=float(dt), t=float(t))
         if self.own_surface and self._needs_surface(model):
             from solver.surface.surface_step import make_surface
@@ -213,6 +251,12 @@ class HeatStage:
             q = Particles(**{a: getattr(p, a) for a in Particles.ARRAYS},
                           fields={**p.fields, "surface_tension": k})
             ctx.restore = {"surface_tension": own}
+            if integrator == "implicit" and hasattr(ws, "velocity_tol"):
+                # the Newton tolerance must resolve the Marangoni motion: at newton_tol = 1e-2 cells
+                # (the drop scene's) the RMS residual over all nodes hid it and half the flow was lost
+                um = marangoni_velocity(model, p.x, k, p.mass, p.J * p.vol0, dt)
+                ws.velocity_tol = MARANGONI_TOL * um if um > 0.0 else None
+                ctx.velocity_tol = ws.velocity_tol
         return q, [], ctx
 
     def _needs_surface(self, model: Model) -> bool:
@@ -223,6 +267,8 @@ class HeatStage:
         """Diffuse the fields of ``q`` (the step's result, rows of the start state) over the start-of-step
         configuration of ``ctx``; returns the state without the stage's temporary fields."""
         r = q
+        if hasattr(ws, "velocity_tol"):
+            ws.velocity_tol = None
         if ctx.restore is not None:
             fields = {k: a for k, a in q.fields.items() if k not in ctx.restore}
             for k, a in ctx.restore.items():

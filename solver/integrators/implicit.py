@@ -99,6 +99,7 @@ class ImplicitWorkspace(Workspace):
         self.node_idx = np.full(model.grid.n_nodes, -1, np.int64)
         self.warm_dv = None     # (N, d) last step's v̂ − v* at the particles (warm start), or None
         self.warm_dt = 1.0      # the step that produced warm_dv [s]
+        self.velocity_tol = None    # a stage's cap on this step's Newton tolerance [m/s] (heat: Marangoni)
 
 
 def _check_dt(dt) -> float:
@@ -486,6 +487,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     """
     model = prob.model
     atol = model.newton_tol * model.grid.dx / prob.dt
+    cap = getattr(prob.ws, "velocity_tol", None)     # set by a stage for this step (HeatStage: Marangoni)
+    if cap is not None and cap < atol:
+        atol = cap
     tol = None
     v = prob.feasible(prob.vstar.copy() if prob.corr is None else prob.vstar + prob.corr)
     E = None if (prob.quadratic and trace is None) else prob.energy(v)   # lazily where not needed
