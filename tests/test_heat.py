@@ -460,11 +460,11 @@ def test_concentration_keeps_its_bounds_and_its_exact_bookkeeping_with_motion(km
         assert out == 0.0
 
 
-def _soap_layer(newton_tol, newton_rtol, t1=0.125):
+def _soap_layer(newton_tol, newton_rtol, t1=0.125, c_patch=1.0, c_rest=0.0):
     """A 2D water layer (dx = 2.5 mm, 5 cells deep, μ = 3 mPa s, gravity, slip walls) with a 4-cell
     patch of surfactant (c = 1, Szyszkowski k: 0.0063 against 0.072 N/m) in its top particle layer;
-    implicit, dt = 1/240 s. Returns (the top layer's mean outward displacement beyond the patch [m],
-    the step events)."""
+    implicit, dt = 1/240 s (c_patch, c_rest: the patch's and the rest's c). Returns (the top layer's
+    mean outward displacement beyond the patch [m], the step events)."""
     from solver.surface.surface_law import FieldDependence
 
     dx = 0.0025
@@ -475,7 +475,7 @@ def _soap_layer(newton_tol, newton_rtol, t1=0.125):
     p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 2)
     xc = 0.5 * (lo[0] + hi[0])
     top = x[:, 1] > lo[1] + H - dx / 2
-    p.set_field("concentration", np.where(top & (np.abs(x[:, 0] - xc) < 2 * dx), 1.0, 0.0))
+    p.set_field("concentration", np.where(top & (np.abs(x[:, 0] - xc) < 2 * dx), c_patch, c_rest))
     mat = Material(bulk=2e4, viscosity=0.003, surface_tension=0.072, diffusivity=1e-5,
                    surface_tension_law=FieldDependence(szyszkowski_b=0.3, szyszkowski_a=0.05))
     model = Model(grid, materials=(mat,), gravity=(0.0, -9.81), walls="slip", dt_max=1 / 240,
@@ -504,3 +504,19 @@ def test_marangoni_flow_is_kept_at_a_loose_newton_tolerance():
     assert abs(loose - tight) < 0.05 * tight
     assert all(e["tol"] < 0.01 * atol for e in ev_l)   # the cap, not newton_tol, set the loose tolerance
     assert MARANGONI_TOL < 0.01
+
+
+def test_a_uniform_concentration_does_not_tighten_the_newton_tolerance_below_its_floor():
+    """c = 0.11 everywhere (k uniform up to the round-off the diffusion leaves): the Marangoni cap stays
+    at its floor 1e-3 newton_tol dx/dt or off, and the run completes (with the cap at ε U_M alone,
+    a U_M of round-off size asked Newton for a tolerance it cannot reach: the wine scene's control
+    bake without evaporation stopped)."""
+    from solver.heat.heat_stage import MARANGONI_FLOOR
+
+    disp, ev = _soap_layer(1e-2, 0.1, t1=0.05, c_patch=0.11, c_rest=0.11)
+    atol = 1e-2 * 0.0025 * 240
+    tols = [e["tol"] for e in ev]
+    print(f"uniform c: {len(ev)} steps, tolerances {min(tols):.3g}..{max(tols):.3g} m/s, Newton "
+          f"{[e['newton'] for e in ev]}, displacement {disp * 1e3:.2e} mm")
+    assert len(ev) >= 12
+    assert min(tols) >= 0.99 * MARANGONI_FLOOR * 0.1 * atol     # rtol 0.1 may go below the floor, not far

@@ -67,6 +67,11 @@ Measured on a 2D soap layer (dx = 2.5 mm, μ = 3 mPa s, dt = 1/240 s, U_M = 0.02
 the top layer's outward displacement against a tight solve at tolerances of 6e-3 / 6e-4 / 1.8e-4 /
 6e-5 m/s: 52 / 70 / 81 / 94 % (docs/validation/heat.md)."""
 
+MARANGONI_FLOOR = 1.0e-3
+"""The cap never goes below this share of newton_tol dx/dt: a k uniform up to round-off (a control run
+without evaporation: c at 0.11 ± an ulp) gave U_M ~ 1e-17 m/s, a tolerance no Newton solve reaches,
+and the bake stopped."""
+
 
 def marangoni_velocity(model: Model, x: np.ndarray, k: np.ndarray, mass: np.ndarray, vol: np.ndarray,
                        dt: float) -> float:
@@ -236,9 +241,10 @@ class HeatStage:
         ``surface_tension`` field set to the law's per-particle value from the start-of-step T and c
         (:meth:`solver.surface.surface_law.SurfaceTensionLaw.field_coefficient`), so the surface stage
         takes each surface particle's k from its parent; ``after`` removes it again. With the implicit
-        integrator the step's Newton tolerance is then capped at ε U_M (``ws.velocity_tol``,
-        :data:`MARANGONI_TOL`, :func:`marangoni_velocity`), so the Marangoni motion is resolved
-        whatever ``newton_tol``; ``after`` lifts the cap."""
+        integrator the step's Newton tolerance is then capped at max(ε U_M, 1e-3 newton_tol dx/dt)
+        (``ws.velocity_tol``, :data:`MARANGONI_TOL`, :data:`MARANGONI_FLOOR`,
+        :func:`marangoni_velocity`), so the Marangoni motion is resolved whatever ``newton_tol``;
+        ``after`` lifts the cap."""
         ctx = HeatContext(x=p.x.copy(), J=p.J.copy(), dt=float(dt), t=float(t))
         if self.own_surface and self._needs_surface(model):
             from solver.surface.surface_step import make_surface
@@ -255,7 +261,9 @@ class HeatStage:
                 # the Newton tolerance must resolve the Marangoni motion: at newton_tol = 1e-2 cells
                 # (the drop scene's) the RMS residual over all nodes hid it and half the flow was lost
                 um = marangoni_velocity(model, p.x, k, p.mass, p.J * p.vol0, dt)
-                ws.velocity_tol = MARANGONI_TOL * um if um > 0.0 else None
+                atol = model.newton_tol * model.grid.dx / dt
+                cap = max(MARANGONI_TOL * um, MARANGONI_FLOOR * atol)
+                ws.velocity_tol = cap if cap < atol else None
                 ctx.velocity_tol = ws.velocity_tol
         return q, [], ctx
 
