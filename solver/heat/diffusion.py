@@ -241,13 +241,18 @@ def g2p(u_new, u_old, idx, w, relax, active, vals, cap, lo, hi):
     then this is plain FLIP). Bounded, the update is split as u_p^F = u_p^P + d_p, u_p^P = Σ_s w_ps
     u_new_i the PIC value and d_p the correction (Σ_p w_p d_p = 0 up to round-off: both conserve
     Σ_p w_p u_p, equation (2)), and the particle takes u_p^P + θ_p d_p with the largest θ_p ∈ [0, 1]
-    that keeps it within [min(lo, u_p^P), max(hi, u_p^P)]. The limited particles' share of
-    Σ_p w_p θ_p d_p is then balanced by scaling the corrections
-    of the other sign by one factor s ∈ [0, 1] (also moving them towards their PIC values only), so that
-    Σ_p w_p θ_p d_p = Σ_p w_p d_p: Σ_p w_p u_p changes by exactly Σ_i M_ii (u_new − u_old)_i, the
-    exchange of equation (2). Particles not limited keep the FLIP value's bits when nothing is limited.
+    that keeps it within [a_p, b_p] = [min(lo, u_p^P), max(hi, u_p^P)]. What the limited particles
+    could not take, e_p = w_p (u_p^F − u_p), is handed back locally: scattered to the nodes of their
+    stencils, E_i = Σ_p N_i(x_p) e_p, and from each node to the particles of its support in proportion
+    to N_i(x_q) w_q (b_q − u_q) (E_i > 0) or N_i(x_q) w_q (u_q − a_q) (E_i < 0), at most their room, so
+    no particle leaves its bounds; what a node's support has no room for is spread over every
+    particle's remaining room. Σ_p w_p u_p changes by exactly Σ_i M_ii (u_new − u_old)_i, the exchange of
+    equation (2), to round-off, and the excess stays where it arose (a global balance instead moved an
+    evaporating contact line's deficit into the whole pool). Particles keep the FLIP value's bits when
+    nothing is limited.
 
-    Returns (particles limited, the factor s) (0, 1.0 when none). Serial sums: deterministic."""
+    Returns (particles limited, the capacity-weighted amount spread globally) ((0, 1.0) when none
+    is limited). Serial loops: deterministic."""
     n = idx.shape[0]
     ns = idx.shape[1]
     uf = np.empty(n)
@@ -283,34 +288,78 @@ def g2p(u_new, u_old, idx, w, relax, active, vals, cap, lo, hi):
             if active[p]:
                 vals[p] = uf[p]
         return 0, 1.0
-    qp = 0.0
-    qm = 0.0
-    target = 0.0
+    # each limited particle's excess e_p = w_p (u_F − u_lim) goes to the nodes of its stencil (by N_i)
+    # and from each node to the particles of its support with room towards their bound, in proportion
+    # to N_i w_q room_q; serial loops: a fixed order, the same bits on any thread count
+    nn = u_new.shape[0]
+    ul = np.empty(n)
+    la = np.empty(n)
+    lb = np.empty(n)
+    E = np.zeros(nn)
+    Rup = np.zeros(nn)
+    Rdn = np.zeros(nn)
     for p in range(n):
         if not active[p]:
             continue
-        d = uf[p] - up[p]
-        target += cap[p] * d
-        if d > 0.0:
-            qp += cap[p] * theta[p] * d
-        else:
-            qm -= cap[p] * theta[p] * d
-    sp = 1.0
-    sm = 1.0
-    if qp - qm > target:
-        sp = min(max((qm + target) / qp, 0.0), 1.0) if qp > 0.0 else 1.0
-    elif qm > 0.0:
-        sm = min(max((qp - target) / qm, 0.0), 1.0)
-    for p in prange(n):
+        a = min(lo, up[p])
+        b = max(hi, up[p])
+        v = uf[p]
+        if theta[p] < 1.0:
+            v = min(max(up[p] + theta[p] * (uf[p] - up[p]), a), b)
+        ul[p] = v
+        la[p] = a
+        lb[p] = b
+        e = cap[p] * (uf[p] - v)
+        ru = cap[p] * (b - v)
+        rd = cap[p] * (v - a)
+        for s in range(ns):
+            i = idx[p, s]
+            if i < 0:
+                continue
+            E[i] += w[p, s] * e
+            Rup[i] += w[p, s] * ru
+            Rdn[i] += w[p, s] * rd
+    left = 0.0         # what a node's support had no room for
+    for i in range(nn):
+        if E[i] > 0.0:
+            f = min(1.0, E[i] / Rup[i]) if Rup[i] > 0.0 else 0.0
+            left += E[i] - f * Rup[i]
+            E[i] = f
+        elif E[i] < 0.0:
+            f = min(1.0, -E[i] / Rdn[i]) if Rdn[i] > 0.0 else 0.0
+            left += E[i] + f * Rdn[i]
+            E[i] = -f
+    room_up = 0.0
+    room_dn = 0.0
+    for p in range(n):
         if not active[p]:
             continue
-        d = uf[p] - up[p]
-        t = theta[p] * (sp if d > 0.0 else sm)
-        if t == 1.0:
-            vals[p] = uf[p]
-        else:   # within the bounds also in the last bit (a change of round-off size)
-            vals[p] = min(max(up[p] + t * d, min(lo, up[p])), max(hi, up[p]))
-    return limited, sp * sm
+        gu = 0.0
+        gd = 0.0
+        for s in range(ns):
+            i = idx[p, s]
+            if i < 0:
+                continue
+            if E[i] > 0.0:
+                gu += w[p, s] * E[i]
+            else:
+                gd -= w[p, s] * E[i]
+        v = min(max(ul[p] + gu * (lb[p] - ul[p]) - gd * (ul[p] - la[p]), la[p]), lb[p])
+        vals[p] = v
+        room_up += cap[p] * (lb[p] - v)
+        room_dn += cap[p] * (v - la[p])
+    # the rest (rare: supports without room) over every particle's remaining room
+    if left > 0.0 and room_up > 0.0:
+        g = min(1.0, left / room_up)
+        for p in range(n):
+            if active[p]:
+                vals[p] += g * (lb[p] - vals[p])
+    elif left < 0.0 and room_dn > 0.0:
+        g = min(1.0, -left / room_dn)
+        for p in range(n):
+            if active[p]:
+                vals[p] -= g * (vals[p] - la[p])
+    return limited, left
 
 
 SHARPEN = 2
