@@ -520,3 +520,20 @@ def test_a_uniform_concentration_does_not_tighten_the_newton_tolerance_below_its
           f"{[e['newton'] for e in ev]}, displacement {disp * 1e3:.2e} mm")
     assert len(ev) >= 12
     assert min(tols) >= 0.99 * MARANGONI_FLOOR * 0.1 * atol     # rtol 0.1 may go below the floor, not far
+
+
+def test_marangoni_velocity_bounds_a_linear_tension_gradient():
+    """k = k₀ + G x on a particle lattice (2 per cell per axis): the estimate |∇k| of
+    :func:`marangoni_velocity` (the range of k over 3 cells, over 2 dx) lies within [G, 1.5 G]
+    (2.5 dx of lattice span over 2 dx: 1.25 G), U_M = |∇k| dt / (ρ dx), and a uniform k gives 0."""
+    from solver.heat.heat_stage import marangoni_velocity
+
+    grid, p, c, R = _disc()
+    model = Model(grid, materials=(Material(bulk=1e3),), gravity=(0.0, 0.0), walls=None)
+    G, dt = 3.0, 1e-3
+    vol = p.vol0.copy()
+    um = marangoni_velocity(model, p.x, 0.07 + G * p.x[:, 0], p.mass, vol, dt)
+    grad = um * 1000.0 * grid.dx / dt
+    print(f"|∇k| estimate {grad:.4f} N/m² for G = {G}")
+    assert G <= grad <= 1.5 * G and grad == pytest.approx(1.25 * G, rel=1e-9)
+    assert marangoni_velocity(model, p.x, np.full(p.n, 0.07), p.mass, vol, dt) == 0.0

@@ -86,8 +86,9 @@ def marangoni_velocity(model: Model, x: np.ndarray, k: np.ndarray, mass: np.ndar
         return 0.0
     g = model.grid
     dx = float(g.dx)
-    shape = tuple(int(n) for n in g.shape)
-    cell = np.clip(np.floor((x - np.asarray(g.origin)) / dx).astype(np.int64), 0, np.asarray(shape) - 1)
+    cell = np.floor((x - np.asarray(g.origin)) / dx).astype(np.int64)
+    cell -= cell.min(axis=0)          # over the particles' bounding box of cells only
+    shape = tuple(int(n) for n in cell.max(axis=0) + 1)
     flat = np.ravel_multi_index(tuple(cell.T), shape)
     kmax = np.full(int(np.prod(shape)), -np.inf)
     kmin = np.full(int(np.prod(shape)), np.inf)
