@@ -412,3 +412,128 @@ def test_placed_heat_sources_by_power_and_by_temperature():
     assert T[inside].mean() > 390.0 and T.max() < 400.1 and T.mean() > 300.5   # measured max 400.02 K
     with pytest.raises(InputError, match="exactly one of power"):
         HeatSource(lo=(0.0, 0.0), hi=(1.0, 1.0))
+
+
+def _evaporating_drop(km, t1=0.3):
+    """A 2D square drop of two halves (c 0.05 / 0.15, D = 1e-6) rounding up under k(c) surface tension
+    (motion, surface split/merge every step), evaporating from its whole surface with k_m [kg/(m² s)]
+    into c∞ = 0 (km = 0: closed). Returns (c⁰, particles after t1, the step events)."""
+    from solver.surface.surface_law import FieldDependence
+
+    dx = 1.0 / 64
+    grid = GridSpec((0.0, 0.0), dx, (36, 36))
+    c = np.full(2, 18 * dx)
+    x = lattice(c - 8 * dx, c + 8 * dx, dx / 2)
+    p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 2)
+    p.set_field("concentration", np.where(x[:, 0] > c[0], 0.15, 0.05))
+    mat = Material(bulk=1e3, viscosity=2.0, surface_tension=1.0, diffusivity=1e-6,
+                   surface_tension_law=FieldDependence(concentration_coefficient=2.0))
+    model = Model(grid, materials=(mat,), gravity=(0.0, 0.0), walls=None,
+                  heat=HeatSettings(concentration_transfer=km, ambient_concentration=0.0))
+    c0 = p.field("concentration").copy()
+    stats = StepStats()
+    driver.advance(model, p, 0.0, t1, stats=stats, integrator="explicit")
+    return c0, p, [e for e in stats.events if "heat_exchange" in e]
+
+
+@pytest.mark.parametrize("km", [0.0, 50.0], ids=["closed", "evaporating"])
+def test_concentration_keeps_its_bounds_and_its_exact_bookkeeping_with_motion(km):
+    """The drop of :func:`_evaporating_drop` over 46 steps: every particle's c stays within
+    [min c⁰, max c⁰] when closed and within [0, max c⁰] while evaporating (plain FLIP: 0.0494–0.1506
+    closed, down to −0.019 at k_m = 50 over 60 steps), and Σ m c changes by exactly the exchange the
+    step events report (the limited G2P's excess is balanced, not lost)."""
+    c0, p, events = _evaporating_drop(km)
+    c = p.field("concentration")
+    S0 = float((p.mass * c0).sum())
+    dS = float((p.mass * c).sum()) - S0
+    out = sum(e["heat_exchange"]["concentration"] for e in events)
+    limited = sum(e["heat_limited"]["concentration"] for e in events)
+    print(f"k_m = {km}: {len(events)} steps, c in [{c.min():.6f}, {c.max():.6f}], Σ m c {dS:+.6e} kg, "
+          f"exchange {out:+.6e} kg (difference {(dS - out) / S0:.1e} of Σ m c⁰), {limited} particle-steps limited")
+    assert len(events) >= 40
+    lo = 0.0 if km else c0.min()
+    assert c.min() >= lo - 1e-14 and c.max() <= c0.max() + 1e-14
+    assert abs(dS - out) < 1e-13 * S0
+    if km:
+        assert out < -0.1 * S0          # a strong sink: a tenth of the solute gone
+    else:
+        assert out == 0.0
+
+
+def _soap_layer(newton_tol, newton_rtol, t1=0.125, c_patch=1.0, c_rest=0.0):
+    """A 2D water layer (dx = 2.5 mm, 5 cells deep, μ = 3 mPa s, gravity, slip walls) with a 4-cell
+    patch of surfactant (c = 1, Szyszkowski k: 0.0063 against 0.072 N/m) in its top particle layer;
+    implicit, dt = 1/240 s (c_patch, c_rest: the patch's and the rest's c). Returns (the top layer's
+    mean outward displacement beyond the patch [m], the step events)."""
+    from solver.surface.surface_law import FieldDependence
+
+    dx = 0.0025
+    grid = GridSpec((0.0, 0.0), dx, (24, 12))
+    lo, hi = grid.walls_bounds()
+    H = 5 * dx
+    x = lattice((lo[0], lo[1]), (hi[0], lo[1] + H), dx / 2)
+    p = Particles.create(x, 1000.0, vol0=(dx / 2) ** 2)
+    xc = 0.5 * (lo[0] + hi[0])
+    top = x[:, 1] > lo[1] + H - dx / 2
+    p.set_field("concentration", np.where(top & (np.abs(x[:, 0] - xc) < 2 * dx), c_patch, c_rest))
+    mat = Material(bulk=2e4, viscosity=0.003, surface_tension=0.072, diffusivity=1e-5,
+                   surface_tension_law=FieldDependence(szyszkowski_b=0.3, szyszkowski_a=0.05))
+    model = Model(grid, materials=(mat,), gravity=(0.0, -9.81), walls="slip", dt_max=1 / 240,
+                  newton_tol=newton_tol, newton_rtol=newton_rtol)
+    ids, x0 = p.ids.copy(), p.x.copy()
+    stats = StepStats()
+    driver.advance(model, p, 0.0, t1, stats=stats, integrator="implicit")
+    o, o0 = np.argsort(p.ids), np.argsort(ids)
+    side = np.sign(x0[o0, 0] - xc)
+    outer = top[o0] & (np.abs(x0[o0, 0] - xc) > 2 * dx)
+    return float(((p.x[o, 0] - x0[o0, 0]) * side)[outer].mean()), [e for e in stats.events if "newton" in e]
+
+
+def test_marangoni_flow_is_kept_at_a_loose_newton_tolerance():
+    """The drop scene's loose newton_tol = 1e-2 (newton_rtol = 0.1) on the surfactant layer of
+    :func:`_soap_layer`: with the heat stage's cap ε U_M on the Newton tolerance (U_M = |∇k| dt/(ρ dx))
+    the top layer moves outward as far as with the tight 1e-5 within 5 % (without the cap: 52 %)."""
+    from solver.heat.heat_stage import MARANGONI_TOL
+
+    tight, ev_t = _soap_layer(1e-5, 1e-3)
+    loose, ev_l = _soap_layer(1e-2, 0.1)
+    atol = 1e-2 * 0.0025 * 240
+    print(f"outward displacement: tight {tight * 1e3:.4f} mm, loose {loose * 1e3:.4f} mm ({100 * loose / tight:.1f} %); "
+          f"loose tolerance {ev_l[0]['tol']:.2g} m/s (newton_tol dx/dt = {atol:.2g})")
+    assert len(ev_l) >= 25 and tight > 1e-3             # the patch drives the layer outward by > 1 mm
+    assert abs(loose - tight) < 0.05 * tight
+    assert all(e["tol"] < 0.01 * atol for e in ev_l)   # the cap, not newton_tol, set the loose tolerance
+    assert MARANGONI_TOL < 0.01
+
+
+def test_a_uniform_concentration_does_not_tighten_the_newton_tolerance_below_its_floor():
+    """c = 0.11 everywhere (k uniform up to the round-off the diffusion leaves): the Marangoni cap stays
+    at its floor 1e-3 newton_tol dx/dt or off, and the run completes (with the cap at ε U_M alone,
+    a U_M of round-off size asked Newton for a tolerance it cannot reach: the wine scene's control
+    bake without evaporation stopped)."""
+    from solver.heat.heat_stage import MARANGONI_FLOOR
+
+    disp, ev = _soap_layer(1e-2, 0.1, t1=0.05, c_patch=0.11, c_rest=0.11)
+    atol = 1e-2 * 0.0025 * 240
+    tols = [e["tol"] for e in ev]
+    print(f"uniform c: {len(ev)} steps, tolerances {min(tols):.3g}..{max(tols):.3g} m/s, Newton "
+          f"{[e['newton'] for e in ev]}, displacement {disp * 1e3:.2e} mm")
+    assert len(ev) >= 12
+    assert min(tols) >= 0.99 * MARANGONI_FLOOR * 0.1 * atol     # rtol 0.1 may go below the floor, not far
+
+
+def test_marangoni_velocity_bounds_a_linear_tension_gradient():
+    """k = k₀ + G x on a particle lattice (2 per cell per axis): the estimate |∇k| of
+    :func:`marangoni_velocity` (the range of k over 3 cells, over 2 dx) lies within [G, 1.5 G]
+    (2.5 dx of lattice span over 2 dx: 1.25 G), U_M = |∇k| dt / (ρ dx), and a uniform k gives 0."""
+    from solver.heat.heat_stage import marangoni_velocity
+
+    grid, p, c, R = _disc()
+    model = Model(grid, materials=(Material(bulk=1e3),), gravity=(0.0, 0.0), walls=None)
+    G, dt = 3.0, 1e-3
+    vol = p.vol0.copy()
+    um = marangoni_velocity(model, p.x, 0.07 + G * p.x[:, 0], p.mass, vol, dt)
+    grad = um * 1000.0 * grid.dx / dt
+    print(f"|∇k| estimate {grad:.4f} N/m² for G = {G}")
+    assert G <= grad <= 1.5 * G and grad == pytest.approx(1.25 * G, rel=1e-9)
+    assert marangoni_velocity(model, p.x, np.full(p.n, 0.07), p.mass, vol, dt) == 0.0

@@ -37,6 +37,15 @@ step's Newton solve), so diffusing before or after is the same arithmetic, and a
 stage's ``before`` its surface particles of x^n exist. Insulated, Σ c_p m T (Σ m c) is conserved to
 round-off (:mod:`solver.heat.diffusion`, equation (2)); the split and merge of the surface stage
 keep it (children copy T, the merge takes the mass average).
+
+G2P is bounded (``bounds`` of :func:`solver.heat.diffusion.diffuse`) for every field without a
+volumetric source: each particle stays within the range of the old values and the exchange values
+(u∞ of the Robin points, wall, collider and held temperatures; a prescribed flux or the latent
+heat's load opens its side), the excess balanced conservatively, so c stays within
+[min c⁰, max c⁰] without exchange and ≥ 0 under an evaporation sink
+(plain FLIP increments drove c to −0.02 and 0.4 % above its initial maximum in a 2D drop, 60 steps).
+The step event carries what each field gained through its boundary and sources ("heat_exchange",
+:meth:`HeatStage.report`): summed, it is the change of Σ m c (Σ c_p m T) to round-off.
 """
 from __future__ import annotations
 
@@ -51,6 +60,46 @@ from solver.state import Model, Particles
 
 CONTACT_BAND = 0.5
 """δ / dx: the particles within this distance of a wall or collider exchange heat with it."""
+
+MARANGONI_TOL = 1.0e-3
+"""ε of the Newton tolerance cap ε U_M [m/s] of a step with a k(T, c) law (:func:`marangoni_velocity`).
+Measured on a 2D soap layer (dx = 2.5 mm, μ = 3 mPa s, dt = 1/240 s, U_M = 0.022 m/s) after 30 steps,
+the top layer's outward displacement against a tight solve at tolerances of 6e-3 / 6e-4 / 1.8e-4 /
+6e-5 m/s: 52 / 70 / 81 / 94 % (docs/validation/heat.md)."""
+
+MARANGONI_FLOOR = 1.0e-3
+"""The cap never goes below this share of newton_tol dx/dt: a k uniform up to round-off (a control run
+without evaporation: c at 0.11 ± an ulp) gave U_M ~ 1e-17 m/s, a tolerance no Newton solve reaches,
+and the bake stopped."""
+
+
+def marangoni_velocity(model: Model, x: np.ndarray, k: np.ndarray, mass: np.ndarray, vol: np.ndarray,
+                       dt: float) -> float:
+    """U_M = |∇k|_max dt / (ρ dx) [m/s]: the velocity a surface-tension gradient gives the first cell
+    of liquid below the surface in one step (traction |∇k| [N/m²] on a layer dx thick). |∇k|_max is
+    estimated from the per-particle coefficients k (N,) [N/m] at x (N, d) [m]: the largest range of k
+    over a 3^d block of cells, over 2 dx (an upper bound for a gradient resolved over a cell); ρ the
+    smallest particle density m/V [kg/m³]. 0 when k is uniform."""
+    from scipy import ndimage
+
+    if k.size == 0:
+        return 0.0
+    g = model.grid
+    dx = float(g.dx)
+    cell = np.floor((x - np.asarray(g.origin)) / dx).astype(np.int64)
+    cell -= cell.min(axis=0)          # over the particles' bounding box of cells only
+    shape = tuple(int(n) for n in cell.max(axis=0) + 1)
+    flat = np.ravel_multi_index(tuple(cell.T), shape)
+    kmax = np.full(int(np.prod(shape)), -np.inf)
+    kmin = np.full(int(np.prod(shape)), np.inf)
+    np.maximum.at(kmax, flat, k)
+    np.minimum.at(kmin, flat, k)
+    hi = ndimage.maximum_filter(kmax.reshape(shape), size=3, mode="constant", cval=-np.inf)
+    lo = ndimage.minimum_filter(kmin.reshape(shape), size=3, mode="constant", cval=np.inf)
+    has = np.isfinite(kmax.reshape(shape))
+    grad = float((hi - lo)[has].max()) / (2.0 * dx)
+    rho = float((mass / vol).min())
+    return grad * dt / (rho * dx)
 
 
 @dataclass
@@ -67,6 +116,7 @@ class HeatContext:
     surface: object = None
     own_surface: bool = False
     restore: dict | None = None
+    velocity_tol: float | None = None
 
 
 def _material_column(model: Model, name: str) -> np.ndarray:
@@ -191,7 +241,11 @@ class HeatStage:
         """(state, no terms, :class:`HeatContext`). With a k(T, c) law the state is ``p`` with the
         ``surface_tension`` field set to the law's per-particle value from the start-of-step T and c
         (:meth:`solver.surface.surface_law.SurfaceTensionLaw.field_coefficient`), so the surface stage
-        takes each surface particle's k from its parent; ``after`` removes it again."""
+        takes each surface particle's k from its parent; ``after`` removes it again. With the implicit
+        integrator the step's Newton tolerance is then capped at max(ε U_M, 1e-3 newton_tol dx/dt)
+        (``ws.velocity_tol``, :data:`MARANGONI_TOL`, :data:`MARANGONI_FLOOR`,
+        :func:`marangoni_velocity`), so the Marangoni motion is resolved whatever ``newton_tol``;
+        ``after`` lifts the cap."""
         ctx = HeatContext(x=p.x.copy(), J=p.J.copy(), dt=float(dt), t=float(t))
         if self.own_surface and self._needs_surface(model):
             from solver.surface.surface_step import make_surface
@@ -204,6 +258,14 @@ class HeatStage:
             q = Particles(**{a: getattr(p, a) for a in Particles.ARRAYS},
                           fields={**p.fields, "surface_tension": k})
             ctx.restore = {"surface_tension": own}
+            if integrator == "implicit" and hasattr(ws, "velocity_tol"):
+                # the Newton tolerance must resolve the Marangoni motion: at newton_tol = 1e-2 cells
+                # (the drop scene's) the RMS residual over all nodes hid it and half the flow was lost
+                um = marangoni_velocity(model, p.x, k, p.mass, p.J * p.vol0, dt)
+                atol = model.newton_tol * model.grid.dx / dt
+                cap = max(MARANGONI_TOL * um, MARANGONI_FLOOR * atol)
+                ws.velocity_tol = cap if cap < atol else None
+                ctx.velocity_tol = ws.velocity_tol
         return q, [], ctx
 
     def _needs_surface(self, model: Model) -> bool:
@@ -214,6 +276,8 @@ class HeatStage:
         """Diffuse the fields of ``q`` (the step's result, rows of the start state) over the start-of-step
         configuration of ``ctx``; returns the state without the stage's temporary fields."""
         r = q
+        if hasattr(ws, "velocity_tol"):
+            ws.velocity_tol = None
         if ctx.restore is not None:
             fields = {k: a for k, a in q.fields.items() if k not in ctx.restore}
             for k, a in ctx.restore.items():
@@ -253,6 +317,7 @@ class HeatStage:
             diff = D
         part = weight > 0.0
         pts, beta, load = [], [], []
+        ext = []        # the exchange values the solution can reach (for the bounded G2P)
         surf = ctx.surface
         if surf is not None and surf.n_surface and (h_s or q_s):
             keep = surface_points(model, surf, ctx.t)
@@ -260,6 +325,9 @@ class HeatStage:
             if name == "concentration" and st.evaporation_band > 0.0:
                 keep = keep[near_support(model, surf.s[keep], st.evaporation_band, ctx.t)]
             dA = surf.dA[keep]
+            if keep.size:
+                ext += [u_inf] if h_s else []
+                ext += [math.copysign(math.inf, q_s)] if q_s else []
             pts.append(surf.s[keep])
             beta.append(h_s * dA)
             load.append(h_s * dA * u_inf + q_s * dA)
@@ -272,10 +340,12 @@ class HeatStage:
                 else:
                     continue
                 if h > 0:
+                    ext.append(tw)
                     pts.append(y)
                     beta.append(h * area)
                     load.append(h * area * tw)
         if name == "temperature" and latent is not None and latent[0].shape[0]:
+            ext += [math.copysign(math.inf, float(latent[1].sum()))]
             pts.append(latent[0])
             beta.append(np.zeros(latent[0].shape[0]))
             load.append(latent[1])
@@ -293,6 +363,7 @@ class HeatStage:
                     source = np.zeros(r.n) if source is None else source
                     source[inside] += vol[inside] * (reg.power / float(vol[inside].sum()))
                 else:   # held towards T_s: H V_p (T_s − T) per particle, backward Euler (bounded by T_s)
+                    ext.append(reg.temperature)
                     a = ctx.dt * reg.transfer * vol[inside] / weight[inside]
                     u = r.fields[name]
                     u[inside] = (u[inside] + a * reg.temperature) / (1.0 + a)
@@ -302,19 +373,27 @@ class HeatStage:
         L = np.concatenate(load) if load else np.zeros(0)
         phi = -np.expm1(-st.subgrid_relaxation * diff * ctx.dt / (dx * dx))
         u = r.fields[name]
+        # bounded G2P (the maximum principle) within the old values and the exchange values; a
+        # volumetric source or an outward (inward) prescribed flux leaves that side unbounded
+        bounds = None if source is not None else (min(ext, default=math.inf), max(ext, default=-math.inf))
         info = diffusion.diffuse(model.grid, ctx.x, weight, cond, u, ctx.dt, P, B, L, source, phi, st.rtol,
-                                 st.max_iter)
+                                 st.max_iter, bounds=bounds)
         info["points"] = int(P.shape[0])
         if name == "concentration" and st.latent_heat > 0.0 and P.shape[0]:
             info["latent"] = (P, st.latent_heat * info["point_flux"])   # kg/s in -> L kg/s W in
         return info
 
     def report(self) -> dict:
-        """The latest step's figures for the driver's step event: {"heat_cg": {field: CG iterations}}
-        (empty when nothing was diffused)."""
+        """The latest step's figures for the driver's step event: {"heat_cg": {field: CG iterations},
+        "heat_exchange": {field: what Σ_p w_p u_p gained in the step, J for temperature, kg for
+        concentration (negative: evaporated)}, "heat_limited": {field: particles whose G2P update was
+        limited}} (empty when nothing was diffused). Summed over the step events, "heat_exchange"
+        is the change of Σ c_p m T (Σ m c) to round-off."""
         if not self.last:
             return {}
-        return {"heat_cg": {k: v["cg"] for k, v in self.last.items()}}
+        return {"heat_cg": {k: v["cg"] for k, v in self.last.items()},
+                "heat_exchange": {k: v["exchanged"] for k, v in self.last.items()},
+                "heat_limited": {k: v["limited"] for k, v in self.last.items()}}
 
 
 def _field_range(values, extra, pad=0.1):
