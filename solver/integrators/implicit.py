@@ -501,9 +501,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
     """
     model = prob.model
     atol = model.newton_tol * model.grid.dx / prob.dt
-    cap = getattr(prob.ws, "velocity_tol", None)     # set by a stage for this step (HeatStage: Marangoni)
-    if cap is not None and cap < atol:
-        atol = cap
+    vcap = getattr(prob.ws, "velocity_tol", None)    # set by a stage for this step (HeatStage: Marangoni)
+    if vcap is not None and vcap < atol:
+        atol = vcap
     tol = None
     v = prob.feasible(prob.vstar.copy() if prob.corr is None else prob.vstar + prob.corr)
     E = None if (prob.quadratic and trace is None) else prob.energy(v)   # lazily where not needed
