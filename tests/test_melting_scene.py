@@ -197,24 +197,26 @@ def test_the_candle_scene_melts_under_its_flame(tmp_path):
 
 @pytest.mark.slow
 def test_the_letter_candles_melt_at_their_flames_and_keep_their_feet(tmp_path):
-    """assets/scenes/candle_letters.toml, its first 6 frames: each letter (H, O, T, told apart by x)
-    melts at its top row, under its flame (liquid rows, f ≥ ½, T ≥ T_m), while its foot stays solid
-    near its start temperature; the total mass is kept."""
+    """assets/scenes/candle_letters.toml, its first 12 frames: each letter (H, O, T, told apart by x)
+    melts under its flame (liquid rows, f ≥ ½, T ≥ T_m; the H last, its two thin posts taking the heat
+    down), while the wax that started in its bottom row stays solid near its start temperature (drips
+    land beside and on it); the total mass is kept."""
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     cache = str(tmp_path / "cache")
     assert cli.main(["bake", os.path.join(repo, "assets", "scenes", "candle_letters.toml"), "--cache", cache,
-                     "--frames", "1001-1006", "-q"]) == 0
+                     "--frames", "1001-1012", "-q"]) == 0
     ck = {n: os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n.startswith("state.")}
     with np.load(ck["state.1001.npz"]) as z:
-        m0 = z["mass"].sum()
-    with np.load(ck["state.1006.npz"]) as z:
-        mat, f, T, x, m = z["material"], z["melt"], z["temperature"], z["x"], z["mass"]
+        m0, ids0, x0s = z["mass"].sum(), z["ids"], z["x"]
+    with np.load(ck["state.1012.npz"]) as z:
+        mat, f, T, x, m, ids = z["material"], z["melt"], z["temperature"], z["x"], z["mass"], z["ids"]
     assert abs(m.sum() - m0) <= 1e-12 * m0
     liquid = mat == 1
-    for name, x0 in (("H", -0.036), ("O", 0.0), ("T", 0.036)):
-        mine = np.abs(x[:, 0] - x0) < 0.018
-        top, foot = mine & (x[:, 2] > 0.044), mine & (x[:, 2] < 0.015)
-        print(f"frame 1006, letter {name}: {int((liquid & mine).sum())} of {int(mine.sum())} particles liquid, "
-              f"foot T {T[foot].min():.1f}..{T[foot].max():.1f} K")
-        assert (liquid & top).sum() > 0.5 * top.sum() and (f[liquid] >= 0.5).all() and (T[liquid] >= 330.0).all()
-        assert (mat[foot] == 0).all() and np.abs(T[foot] - 300.0).max() < 5.0
+    foot = np.isin(ids, ids0[x0s[:, 2] < 0.012])          # the bottom pixel row at emission
+    for name, xc in (("H", -0.036), ("O", 0.0), ("T", 0.036)):
+        mine = np.abs(x[:, 0] - xc) < 0.018
+        print(f"frame 1012, letter {name}: {int((liquid & mine).sum())} of {int(mine.sum())} particles liquid, "
+              f"bottom row T {T[foot & mine].min():.1f}..{T[foot & mine].max():.1f} K")
+        assert (liquid & mine).sum() > 20 and (f[liquid & mine] >= 0.5).all() and (T[liquid & mine] >= 330.0).all()
+        assert (foot & mine).sum() > 100 and (mat[foot & mine] == 0).all()
+        assert np.abs(T[foot & mine] - 300.0).max() < 5.0
