@@ -279,9 +279,10 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
             a = {k: z[k] for k in z.files}
         p, _, _, next_id = particles_from(a, f"{emit_dir}/particles.npz")
         p, next_id = inflow.add(p, first, next_id)
-        model = build_model(scene, desc, ())
-        if model.phase is not None and "temperature" in p.fields:
-            PhaseStage().begin(model, p, 0.0, 0.0)   # melt and phase fields from the first frame on
+        phase = scene_phase.phase_settings(scene.phase, scene.material)
+        if phase is not None and "temperature" in p.fields:
+            # melt and phase fields from the first frame on (the phase stage's initial values)
+            PhaseStage().begin(Model(grid=grid_spec(desc), materials=materials(scene), phase=phase), p, 0.0, 0.0)
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]
