@@ -156,13 +156,13 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     # after a step that needed the convex fallback, the rest of this advance (a frame) starts convex:
     # the exact forms fail on the same liquid again, and every failed try costs a diverging Newton
-    # solve (the candle scene: 4 failed steps of one frame, 80 % of its time)
+    # solve (the candle scene's frame 1014: four failed tries, 86 % of its 138 s). {"why": ...} once set
     sticky: dict = {}
 
     def one(q, dt, t):
         rep: dict = {}
         try:
-            if "stages" in sticky:
+            if sticky:
                 alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
                 r, info = step(model, q, dt, t, ws, integrator, alt or stages, rep)
                 fallback = sticky["why"] if alt is not None else None
@@ -171,13 +171,13 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
                 fallback = None
         except implicit.SolveFailure as exc:
             alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
-            if alt is None or "stages" in sticky:
+            if alt is None or sticky:
                 raise
             # the stages left q and the warm start as they were: the same step with the convex forms
             log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
                      "surface and pressure terms, and taking them for the rest of the frame", t, dt, exc)
             fallback = str(exc)
-            sticky.update(stages=True, why=f"the exact forms failed at t = {t:.6g} s")
+            sticky["why"] = f"the exact forms failed at t = {t:.6g} s"
             rep = {}
             r, info = step(model, q, dt, t, ws, integrator, alt, rep)
         if r is not q:
