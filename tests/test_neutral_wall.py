@@ -221,3 +221,30 @@ def test_3d_drop_under_gravity_against_the_young_laplace_profile():
     ref = sessile_drop(V0, 90.0, 1000.0, 9.81, K, dim=3)
     print(f"3D: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells")
     assert abs(ht / ref["h"] - 1) < 0.05 and abs(a / ref["a"] - 1) < 0.05
+
+
+@pytest.mark.parametrize("gap", [0.5, 1.0, 1.5])
+def test_a_free_surface_just_below_a_wall_it_does_not_touch_has_one_sheet(gap):
+    """A liquid layer whose free surface lies `gap` cells below the box's top wall (not touching it):
+    the surface particles are its free surface alone, as with the wall far away. Before the ghosts
+    were limited to touching liquid (surface_step.TOUCH), the level set bridged the gap to the liquid's
+    mirror image across the wall and a second, downward sheet appeared just under it (gap 1 and 1.5:
+    twice the area; gap 0.5: no surface at all)."""
+    dx = 0.0025
+
+    def sheet(gap):
+        grid = GridSpec.box((0, 0, 0), (0.03, 0.03, 0.02), dx)
+        lo, hi = grid.walls_bounds()
+        h = dx / 2
+        ax = [np.arange(lo[0] + h / 2, hi[0], h), np.arange(lo[1] + h / 2, hi[1], h),
+              np.arange(lo[2] + h / 2, hi[2] - gap * dx, h)]
+        x = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
+        model = Model(grid, materials=(Material(surface_tension=0.07),), walls="slip")
+        s = make_surface(model, Particles.create(x, 1000.0, vol0=h ** 3), 0.07, 0.0, SurfaceOptions())
+        return s, x[:, 2].max()
+
+    far, _ = sheet(3.5)
+    s, ztop = sheet(gap)
+    assert s.n_surface == far.n_surface > 0 and (s.n[:, 2] > -0.5).all()
+    np.testing.assert_allclose(s.dA.sum(), far.dA.sum(), rtol=1e-6)   # 3e-8 measured (the side walls' corners)
+    assert np.abs(np.median(s.s[s.n[:, 2] > 0.5, 2]) - ztop) < dx

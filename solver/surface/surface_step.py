@@ -211,11 +211,47 @@ def _sdf_sample(c, x, t):
 HELD = ("slip", "sticky")
 
 
+TOUCH = 0.6
+"""A particle touches a support when it lies within this many cells of it (the lowest particle layer
+of a resting liquid sits ¼ cell above the plane). :func:`contact_ghosts` mirrors only the particles
+near a touching one: a free surface 1–1.5 cells below a wall it does not touch otherwise got a
+second, downward sheet of surface particles just under the wall (the smoothed level set bridged the
+gap between the liquid and its mirror image: twice the area; found on the soap scene). Box walls only:
+the same rule at colliders made the drop on a 60° | 120° patterned collider
+(``tests/test_contact_pattern.py``) lose particles from the domain at t = 0.37 s, so a liquid just
+under a collider it does not touch still gets the second sheet."""
+
+
+def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, reach: float) -> np.ndarray:
+    """(M,) bool: which candidate particles ``x[cand]`` have a touching particle (``touching`` (N,)
+    bool) within about ``reach`` [m]: the grid cells of the touching ones, dilated by ceil(reach/dx)
+    cells (a box), hold them."""
+    if not touching.any():
+        return np.zeros(int(cand.sum()), bool)
+    o = np.asarray(grid.origin, float)
+    shape = np.asarray(grid.shape) - 1
+    cell = lambda y: np.clip(np.floor((y - o) / grid.dx).astype(np.int64), 0, shape - 1)  # noqa: E731
+    mask = np.zeros(tuple(shape), bool)
+    mask[tuple(cell(x[touching]).T)] = True
+    r = int(math.ceil(reach / grid.dx))
+    for a in range(mask.ndim):                 # separable box dilation by r cells
+        m = mask.copy()
+        for k in range(1, r + 1):
+            lo_sl = [slice(None)] * mask.ndim
+            hi_sl = [slice(None)] * mask.ndim
+            lo_sl[a], hi_sl[a] = slice(k, None), slice(None, -k)
+            m[tuple(lo_sl)] |= mask[tuple(hi_sl)]
+            m[tuple(hi_sl)] |= mask[tuple(lo_sl)]
+        mask = m
+    return mask[tuple(cell(x[cand]).T)]
+
+
 def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.ndarray:
     """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
     :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
-    x − 2 φ(x) ∇φ(x); on a box wall or collider whose contact angle θ is not 90° the images are sheared
+    x − 2 φ(x) ∇φ(x) (box walls: only where the liquid touches the wall within about ``reach``,
+    :data:`TOUCH`; colliders: all of them, see there); on a box wall or collider whose contact angle θ is not 90° the images are sheared
     along the support by depth · cot θ (:func:`_shear_ghosts`, :func:`_shear_collider_ghosts`), so the
     contour continues at θ. Used only for the
     particle level set (:func:`make_surface`), so that its contour
@@ -235,7 +271,10 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
         for a in range(d):
             add = []
             for plane, side, face in ((lo[a], 1.0, 2 * a), (hi[a], -1.0, 2 * a + 1)):
-                near = pts[side * (pts[:, a] - plane) < reach]
+                dist = side * (pts[:, a] - plane)
+                cand = dist < reach
+                keep = _near_contact(model.grid, pts, dist < TOUCH * model.grid.dx, cand, reach)
+                near = pts[cand][keep]
                 if near.shape[0]:
                     gph = near.copy()
                     gph[:, a] = 2.0 * plane - gph[:, a]
