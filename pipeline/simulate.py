@@ -282,7 +282,10 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
         phase = scene_phase.phase_settings(scene.phase, scene.material)
         if phase is not None and "temperature" in p.fields:
             # melt and phase fields from the first frame on (the phase stage's initial values)
-            PhaseStage().begin(Model(grid=grid_spec(desc), materials=materials(scene), phase=phase), p, 0.0, 0.0)
+            try:
+                PhaseStage().begin(Model(grid=grid_spec(desc), materials=materials(scene), phase=phase), p, 0.0, 0.0)
+            except InputError as exc:
+                raise SceneError(f"{scene.source}: {exc}") from None
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]

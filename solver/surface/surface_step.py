@@ -226,7 +226,7 @@ def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, r
     """(M,) bool: which candidate particles ``x[cand]`` have a touching particle (``touching`` (N,)
     bool) within about ``reach`` [m]: the grid cells of the touching ones, dilated by ceil(reach/dx)
     cells (a box), hold them."""
-    if not touching.any():
+    if not cand.any() or not touching.any():
         return np.zeros(int(cand.sum()), bool)
     o = np.asarray(grid.origin, float)
     shape = np.asarray(grid.shape) - 1
