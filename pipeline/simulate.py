@@ -22,6 +22,8 @@ import numpy as np
 from solver.errors import InputError, StepFailure
 from solver.phase.phase_stage import PhaseStage
 from solver.state import Collider, GridSpec, Material, Model, Particles, StepStats
+from solver.surface import contact_state
+from solver.surface.surface_law import from_materials
 
 from . import emit as emitlib
 from . import scene_heat
@@ -286,6 +288,7 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
                 PhaseStage().begin(Model(grid=grid_spec(desc), materials=materials(scene), phase=phase), p, 0.0, 0.0)
             except InputError as exc:
                 raise SceneError(f"{scene.source}: {exc}") from None
+        _contact_state(build_model(scene, desc, colliders.at(first)), p, 0.0)
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]
@@ -318,6 +321,7 @@ def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, 
     t0, t1 = (f - 1 - first) / fps, (f - first) / fps
     model = build_model(scene, desc, colliders.at(f - 1))
     wall = time.perf_counter()
+    p.fields.pop("wetted", None)     # an output of the frame's end, never an input of the solver
     try:
         # nothing to step before an emitter's first particles (both integrators reject an empty set)
         st = advance(model, p, t0, t1, threads) if p.n else StepStats()
@@ -333,10 +337,21 @@ def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, 
         log.warning("simulate frame %d: %d step(s) failed and were retried with half the step (first at "
                     "t = %.6g s, dt = %.3g s: %s)", f, st.retries, ev["t"], ev["dt"], ev["reason"])
     p, next_id = inflow.add(p, f, next_id)
+    _contact_state(model, p, t1)
     _save(sd, p, f, t1, next_id)
     log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
             f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
     return p, next_id
+
+
+def _contact_state(model: Model, p: Particles, t: float) -> None:
+    """Set the particle field ``wetted`` (:func:`solver.surface.contact_state.wetted`: liquid touching a
+    wall or collider) on ``p`` at time t [s] when the scene has surface tension (a material's
+    coefficient or law, or the ``surface_tension`` field); other scenes get no field."""
+    own = p.fields.get("surface_tension")
+    if from_materials(model.materials) is None and not (own is not None and own.size and float(own.max()) > 0.0):
+        return
+    p.set_field("wetted", contact_state.wetted(model, p, t))
 
 
 def _save(sd, p: Particles, frame: int, t: float, next_id: int) -> None:

@@ -313,7 +313,7 @@ def export_frame(job: FrameJob) -> str:
     p, _, _, _ = simulate.load_checkpoint_file(job.checkpoint, job.checkpoint_sha, job.frame)
     usd_export.write_points(job.out, job.frame, job.scene.scene.fps, p.x, p.v, np.cbrt(p.vol0), p.ids,
                             {"J": p.J, "material": p.material, **particle_scalars(p),
-                             **({"phase": p.fields["phase"]} if "phase" in p.fields else {})})
+                             **{k: p.fields[k] for k in ("phase", "wetted") if k in p.fields}})
     return f"{os.path.basename(job.out)}, {p.n} points"
 
 

@@ -449,7 +449,9 @@ def domain_bounds(path: str, prim_path: str, frame=None, key: str = "marangoni:d
         raise AssetError(f"{path}: {key}: prim '{prim_path}' is a {prim.GetTypeName() or 'typeless prim'}, not a "
                          "box (UsdGeom.Cube) or mesh; point it at a Cube or Mesh whose bounds are the domain")
     t = Usd.TimeCode(frame) if frame is not None else Usd.TimeCode.Default()
-    box = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render, UsdGeom.Tokens.proxy],
+    # every purpose: a domain box is often a guide, so that it does not render (it read as empty)
+    box = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render, UsdGeom.Tokens.proxy,
+                                UsdGeom.Tokens.guide],
                             useExtentsHint=False).ComputeWorldBound(prim).ComputeAlignedRange()
     if box.IsEmpty():
         raise AssetError(f"{path}: {key}: prim '{prim_path}' has empty bounds (no points or size 0); give it a "

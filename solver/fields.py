@@ -28,6 +28,9 @@ name                unit     dtype    default   merge          meaning
                                                                replacing the material's constant value
 ``melt``            1        float64  0.0       mass_average   melt fraction f of a melting material
                                                                (0 solid, 1 liquid; :mod:`solver.phase`)
+``wetted``          label    int32    0         parent         1 on a liquid particle touching a support, set
+                                                               at each frame's end for shading
+                                                               (:mod:`solver.surface.contact_state`)
 ==================  =======  =======  ========  =============  ================================================
 
 ``surface_tension`` has no default (``default=None``): a particle set that lacks it cannot be joined to
@@ -201,6 +204,7 @@ FIELDS = FieldRegistry([
     FieldSpec("surface_tension", "N/m", np.float64, None, MASS_AVERAGE,
               "per-particle surface tension coefficient k, replacing the material's constant value"),
     FieldSpec("melt", "1", np.float64, 0.0, MASS_AVERAGE, "melt fraction f of a melting material (0 solid, 1 liquid)"),
+    FieldSpec("wetted", "-", np.int32, 0, PARENT, "1 on a liquid particle touching a wall or collider (frame end)"),
 ])
 """The registry every particle container consults."""
 

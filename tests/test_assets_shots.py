@@ -22,7 +22,7 @@ def box(stage, path, lo, hi):
     return m
 
 
-def shot(path, mpu=1.0, domain_prim=None, frames=(1001, 1024)):
+def shot(path, mpu=1.0, domain_prim=None, frames=(1001, 1024), guide=False):
     """A 2 m board (collider) with a 10 cm block of liquid above its middle, Z up."""
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, "Z")
@@ -42,6 +42,8 @@ def shot(path, mpu=1.0, domain_prim=None, frames=(1001, 1024)):
         c.AddTranslateOp().Set(Gf.Vec3d(0, 0, 0.3))
         c.AddScaleOp().Set(Gf.Vec3f(0.6, 0.6, 0.6))
         c.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
+        if guide:
+            c.CreatePurposeAttr(UsdGeom.Tokens.guide)
     elif domain_prim == "xform":
         x = UsdGeom.Xform.Define(stage, "/World/sim_box")
         x.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
@@ -49,8 +51,11 @@ def shot(path, mpu=1.0, domain_prim=None, frames=(1001, 1024)):
     return stage
 
 
-def test_domain_from_a_tagged_box_prim(tmp_path, caplog):
-    shot(tmp_path / "shot.usda", domain_prim="cube")
+@pytest.mark.parametrize("guide", [False, True], ids=["render", "guide"])
+def test_domain_from_a_tagged_box_prim(tmp_path, caplog, guide):
+    """(A domain box authored as a guide, so that it does not render, has the same bounds: it read as
+    empty.)"""
+    shot(tmp_path / "shot.usda", domain_prim="cube", guide=guide)
     with caplog.at_level(logging.INFO, logger="pipeline"):
         desc = import_scene(load_scene(str(tmp_path / "shot.usda")))
     np.testing.assert_allclose(desc.lo, [-0.3, -0.3, 0.0], atol=1e-6)

@@ -133,7 +133,8 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     support where the ghosted level set φ (nx, ...) [m] at ``origin + i h`` is inside the liquid, with
     the support's normal and k_r = k_w = −k_parent cos θ [N/m] (Young; negative for θ < 90°). Parents
     are the nearest real particles (``cell`` [m] the search cell); facets whose balance particle would
-    leave the liquid's side of a support are dropped (none in the validation scenes)."""
+    leave the liquid's side of a support are dropped (none in the validation scenes), and so are the
+    facets whose parent lies on the support's other side (the far face of a thin collider)."""
     g = model.grid
     d = g.dim
     parts = []
@@ -160,7 +161,7 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
             th = np.where(ok, val, c.contact_angle)
         else:
             th = c.contact_angle
-        parts.append((fs, fn, fa, th))
+        parts.append((fs, fn, fa, th, c.name))
     parts = [q for q in parts if q[0].shape[0]]
     if not parts:
         return _empty(d)
@@ -169,10 +170,15 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     dA = np.ascontiguousarray(np.concatenate([q[2] for q in parts]))
     cos = np.concatenate([np.cos(np.radians(np.broadcast_to(np.asarray(q[3], np.float64), q[0].shape[:1])))
                           for q in parts])
+    on_collider = np.concatenate([np.full(q[0].shape[0], len(q) > 4) for q in parts])
     parent = nearest_particle(p.x, s, cell)
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
+    # a facet wets the support's face that its liquid lies on: on a collider thinner than the ghosts'
+    # reach (2 cells: a shell's default slab) the mirrored liquid reached through it, and its far face
+    # got wetted facets (normal n points into the support, so the parent must lie against it)
+    keep &= ~on_collider | (((p.x[parent] - s) * n).sum(axis=1) < 0.0)
     return SurfaceParticles(s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(n[keep]),
                             dA=np.ascontiguousarray(dA[keep]), parent=np.ascontiguousarray(parent[keep]),
                             k=np.ascontiguousarray(-(kk * cos)[keep]))
@@ -196,12 +202,17 @@ def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor
 
 def _sdf_sample(c, x, t):
     """A collider's SDF φ (M,) [m] and unit gradient (M, d) at the points x (M, d) by the same
-    multilinear interpolation as :mod:`solver.grid.boundary`; +inf and 0 outside its grid."""
+    multilinear interpolation as :mod:`solver.grid.boundary`; +inf and 0 outside its grid. Where the
+    interpolated gradient vanishes (the flat middle of a collider 2–3 cells thick, whose samples there
+    are all equal) φ is kept and the gradient is 0: it was +inf, "outside", so the middle of a thin
+    plate read as a pocket of air, with a spurious wetted interface around it that left the domain
+    (a water drop above a 0.9 mm plate at dx 0.3 mm, θ = 150°, failed its first step)."""
     phi, grad, ok = multilinear(c.sdf, c.origin, c.spacing, x, shift=c.offset(t))
     gn = np.linalg.norm(grad, axis=1)
     good = ok & (gn > 0.0)
     grad[good] /= gn[good, None]
-    phi[~good] = np.inf
+    grad[~good] = 0.0
+    phi[~ok] = np.inf
     return phi, grad
 
 
@@ -358,7 +369,10 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     inside a collider), except the continuation of the free surface through the support: the facets
     within ``CONTACT_BAND`` level-set cells h (default dx/2) beyond it whose normal lies along it
     (|n · n_support| < ½), on slip and sticky supports (:data:`HELD`; a separating one keeps the former
-    treatment, with the bias of ``docs/validation/contact.md``).
+    treatment, with the bias of ``docs/validation/contact.md``). Facets outside a held collider whose
+    parent particle lies across it (the midpoint between them inside it) are dropped too: the far side
+    of a collider thinner than the ghosts' reach, closed by the mirrored liquid (a drop on a 2-cell
+    plate got a second free surface under it).
 
     With the ghost particles of :func:`contact_ghosts` the particle level set runs on through a box
     wall or a collider where the liquid touches it, meeting it at 90°. The facets beyond the support
@@ -389,6 +403,11 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
         inside = phi < 0.0
         cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5) & (c.boundary in HELD)
         keep &= ~inside | cont
+        if c.boundary in HELD:
+            # the far side of a collider thinner than the ghosts' reach: the mirrored liquid reaches
+            # through it and closes a free surface there, whose parent lies across the collider
+            across = ~inside & (_sdf_sample(c, 0.5 * (surf.s + p.x[surf.parent]), t)[0] < 0.0)
+            keep &= ~across
     if keep.all():
         return surf
     return dataclasses.replace(surf, s=np.ascontiguousarray(surf.s[keep]), n=np.ascontiguousarray(surf.n[keep]),
