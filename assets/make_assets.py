@@ -9,6 +9,10 @@
 * ``obj/letter_H.obj``, ``letter_O.obj``, ``letter_T.obj`` — block letters (Z-up, metres, 6 mm pixels
   of a 5 × 7 font, 12 mm deep, base at z = 0, centred on x = y = 0), closed and manifold (the boundary
   faces of a voxel union), the emitters of ``scenes/candle_letters.toml``.
+* ``obj/wine_glass.obj`` — the bowl of a wine glass (Z-up, metres, base at z = 0, axis x = y = 0): a
+  flat floor and a slightly flared wall, revolved from a closed (r, z) profile; closed and consistently
+  wound (outward normals). ``obj/wine_glass_fill.obj`` — the liquid it holds up to the fill line (the
+  bowl's inside below it, the same revolution), the emitter. Both for ``scenes/wine.toml``.
 """
 from __future__ import annotations
 
@@ -139,7 +143,75 @@ def letters(pixel=0.006, depth=0.012):
         os.replace(path + ".tmp", path)
 
 
+def revolve(profile, sections: int) -> tuple:
+    """Closed triangle mesh of the (r, z) polygon ``profile`` (P, 2) [m] revolved about the z axis in
+    ``sections`` steps. The polygon runs counter-clockwise in the (r, z) half plane (outward normals
+    after the revolution); its vertices with r = 0 lie on the axis and become one vertex each (the
+    poles), and both ends of the profile must be such poles (the solid meets the axis there). Returns
+    (vertices (V, 3) [m], faces (F, 3) int)."""
+    prof = np.asarray(profile, np.float64)
+    ang = 2.0 * np.pi * np.arange(sections) / sections
+    verts, ring = [], []
+    for r, z in prof:
+        if r == 0.0:
+            ring.append(len(verts))
+            verts.append((0.0, 0.0, z))
+        else:
+            ring.append(np.arange(len(verts), len(verts) + sections))
+            verts.extend((r * np.cos(a), r * np.sin(a), z) for a in ang)
+    faces = []
+    for i in range(len(prof) - 1):
+        a, b = ring[i], ring[i + 1]
+        for k in range(sections):
+            k1 = (k + 1) % sections
+            if np.isscalar(a) and np.isscalar(b):
+                raise ValueError("two consecutive profile vertices on the axis")
+            if np.isscalar(a):                  # pole -> ring
+                faces.append((a, b[k1], b[k]))
+            elif np.isscalar(b):                # ring -> pole
+                faces.append((a[k], a[k1], b))
+            else:
+                faces += [(a[k], a[k1], b[k1]), (a[k], b[k1], b[k])]
+    return np.array(verts, np.float64), np.array(faces, np.int64)
+
+
+def _write_obj(path, header, v, f):
+    with open(path + ".tmp", "w") as out:
+        out.write(f"# {header}\n")
+        out.writelines(f"v {x:.7f} {y:.7f} {z:.7f}\n" for x, y, z in v)
+        out.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)
+    os.replace(path + ".tmp", path)
+
+
+GLASS = dict(r_floor=0.0100, r_rim=0.0120, floor=0.005, height=0.030, wall=0.005, fill=0.008, sections=96)
+"""The wine glass bowl [m]: inner radius 10 mm at the floor flaring to 12 mm at the rim, a 5 mm
+floor and wall (horizontally; the collider's SDF needs a few voxels across it, where a real
+glass is about 1 mm), 30 mm tall, filled 8 mm deep."""
+
+
+def glass_inner_radius(z, g=GLASS):
+    """Inner radius [m] of the bowl at height z [m] (linear flare from the floor to the rim)."""
+    return g["r_floor"] + (g["r_rim"] - g["r_floor"]) * (np.asarray(z) - g["floor"]) / (g["height"] - g["floor"])
+
+
+def wine_glass(g=GLASS):
+    zf, zt, w = g["floor"], g["height"], g["wall"]
+    r_out0, r_out1 = g["r_floor"] + w, g["r_rim"] + w
+    profile = [(0.0, 0.0), (r_out0, 0.0), (r_out1, zt), (g["r_rim"], zt), (g["r_floor"], zf), (0.0, zf)]
+    # counter-clockwise in (r, z), r to the right and z up: out along the base, up the outside, in
+    # across the rim, down the inside to the floor and in to the axis
+    v, f = revolve(profile, g["sections"])
+    _write_obj(os.path.join(HERE, "obj", "wine_glass.obj"),
+               "wine glass bowl: Z-up, metres, base at z = 0 (assets/make_assets.py wine_glass)", v, f)
+    zl = zf + g["fill"]
+    fill = [(0.0, zf), (g["r_floor"], zf), (float(glass_inner_radius(zl, g)), zl), (0.0, zl)]
+    v, f = revolve(fill, g["sections"])
+    _write_obj(os.path.join(HERE, "obj", "wine_glass_fill.obj"),
+               "the liquid of wine_glass.obj up to its fill line: Z-up, metres (assets/make_assets.py)", v, f)
+
+
 if __name__ == "__main__":
     pour()
     rock()
     letters()
+    wine_glass()
