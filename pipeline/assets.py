@@ -24,6 +24,8 @@ def _entry_attrs(e, role: str, scene: Scene) -> dict:
         a = {"boundary": e.boundary, "friction": e.friction, "contact_angle": e.contact_angle}
         if e.thickness:
             a["thickness"] = e.thickness
+        if e.node_band:
+            a["node_band"] = e.node_band
         return a
     return {"material": e.material, "velocity": list(e.velocity), "temperature": e.temperature,
             "concentration": e.concentration, "surface_tension": e.surface_tension,

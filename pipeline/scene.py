@@ -183,7 +183,9 @@ class ShapeConfig:
     None = not set; a field exists in a scene only when some emitter sets it
     (:func:`pipeline.emit.emitter_fields`). Collider keys: boundary,
     friction, contact_angle [deg], thickness [m] (a single-sided mesh's slab, 0 = 2 grid cells; set on
-    an open mesh it forces the shell reading). ``strict`` refuses a mesh that is not closed instead of
+    an open mesh it forces the shell reading), node_band [grid cells] (the collider's condition also at
+    the nodes up to that far outside it, :attr:`solver.state.Collider.node_band`; 0 = the nodes inside
+    it; 1 holds a liquid at rest in a curved glass). ``strict`` refuses a mesh that is not closed instead of
     repairing it (``bake --strict`` sets it on every entry).
     """
 
@@ -207,6 +209,7 @@ class ShapeConfig:
     friction: float = 0.0
     contact_angle: float = 90.0
     thickness: float = 0.0
+    node_band: float = 0.0
     strict: bool = False
 
 
@@ -737,6 +740,10 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
                          f"single-sided mesh), got {s.thickness}")
     if emitter and s.thickness:
         raise SceneError(f"{file}: {where}.thickness is for colliders (an emitter fills what it encloses)")
+    if not (math.isfinite(s.node_band) and 0 <= s.node_band <= 4):
+        raise SceneError(f"{file}: {where}.node_band must be between 0 and 4 grid cells, got {s.node_band}")
+    if emitter and s.node_band:
+        raise SceneError(f"{file}: {where}.node_band is for colliders (the nodes that get its condition)")
     for k, ok, rule in (("temperature", lambda v: v > 0, "> 0 K"), ("concentration", lambda v: v >= 0, ">= 0"),
                         ("surface_tension", lambda v: v >= 0, ">= 0 N/m")):
         v = getattr(s, k)

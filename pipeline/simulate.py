@@ -88,6 +88,7 @@ class ColliderSet:
         with open(f"{vox_dir}/colliders.json") as f:
             self.entries = json.load(f)["colliders"]
         self.dir = vox_dir
+        self.dx = desc.dx        # node_band is given in grid cells
         self.meshes = {m.name: m for m in desc.colliders}
         self.fps = fps
         self.first = first
@@ -123,13 +124,14 @@ class ColliderSet:
                     own = e["name"] if e.get("angle_pattern") else None
                     heat = self.heat_key(e["name"]) if self.heat_key else None
                     groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own,
-                                       heat), []).append(e)
+                                       heat, e.get("node_band", 0.0)), []).append(e)
             self._static = []
-            for (boundary, friction, voxel, angle, own, _heat), es in groups.items():
+            for (boundary, friction, voxel, angle, own, _heat, band), es in groups.items():
                 sdf, origin, th = self._cropped(es[0], [self._grids(e["files"][0]) for e in es], angles=own is not None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
                                              boundary=boundary, friction=friction, contact_angle=angle,
-                                             contact_angle_grid=th, name=" + ".join(e["name"] for e in es)))
+                                             contact_angle_grid=th, name=" + ".join(e["name"] for e in es),
+                                             node_band=band * self.dx))
         return self._static
 
     def at(self, frame: int) -> tuple:
@@ -151,7 +153,8 @@ class ColliderSet:
                                 boundary=e["boundary"], friction=e["friction"],
                                 contact_angle=e.get("contact_angle", 90.0), contact_angle_grid=th,
                                 velocity=collider_velocity(mesh, frame, self.fps),
-                                time0=(frame - self.first) / self.fps, name=e["name"]))
+                                time0=(frame - self.first) / self.fps, name=e["name"],
+                                node_band=e.get("node_band", 0.0) * self.dx))
         return tuple(out)
 
 

@@ -405,6 +405,13 @@ class Collider:
     contact_angle_grid : None, or θ [degrees] varying over the collider's surface: an array of the SDF's
         shape on the same samples (multilinear between them, read at each wetted facet); it replaces
         ``contact_angle``. Every value in (0, 180).
+    node_band : [m] >= 0: the collider's condition applies at the grid nodes with φ <= node_band (default
+        0: the nodes on or inside it). A wall that does not lie on a node plane (a curved glass) leaves
+        the nodes just outside it free: the liquid's pressure pushes them into the wall, the particles
+        that cross it are projected back onto its surface without changing J, and they pile up there
+        (a round glass at rest lost a third of its level in 0.25 s, ``docs/validation/heat.md``); one
+        cell (node_band = dx) holds the liquid's normal velocity before the wall. Particles are still
+        projected onto φ = 0.
     """
 
     sdf: np.ndarray
@@ -417,6 +424,7 @@ class Collider:
     name: str = "collider"
     contact_angle: float = 90.0
     contact_angle_grid: np.ndarray | None = None
+    node_band: float = 0.0
 
     def __post_init__(self):
         sdf = np.asarray(self.sdf)
@@ -440,6 +448,8 @@ class Collider:
             raise InputError(f"collider '{self.name}': friction must be >= 0, got {self.friction}")
         if self.velocity is not None and len(self.velocity) != d:
             raise InputError(f"collider '{self.name}': velocity must have {d} entries")
+        if not (np.isfinite(self.node_band) and self.node_band >= 0):
+            raise InputError(f"collider '{self.name}': node_band must be >= 0 m, got {self.node_band}")
         th = check_contact_angle(self.contact_angle, f"collider '{self.name}': contact_angle")
         if th != 90.0 and self.boundary == "sticky":
             raise InputError(f"collider '{self.name}': contact_angle = {th:g}° on a sticky boundary; " + STICKY_WHY)

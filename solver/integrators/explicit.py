@@ -72,7 +72,8 @@ class Workspace:
 
 
 def sample_colliders(model: Model, ws: Workspace, t: float) -> None:
-    """Union of all colliders' SDFs at the grid nodes at time ``t`` (skipped when nothing moved)."""
+    """Union of all colliders' SDFs at the grid nodes at time ``t`` (skipped when nothing moved), each
+    less its ``node_band`` (the nodes with φ <= node_band get its condition)."""
     if not model.colliders:
         return
     moving = any(c.moving for c in model.colliders)
@@ -83,7 +84,9 @@ def sample_colliders(model: Model, ws: Workspace, t: float) -> None:
     ws.node_id.fill(-1)
     kern = boundary.sample_collider_3d if d == 3 else boundary.sample_collider_2d
     for ci, c in enumerate(model.colliders):
-        kern(c.sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), ci,
+        # node_band: the condition reaches the nodes with φ <= node_band (Collider.node_band)
+        sdf = c.sdf - c.node_band if c.node_band > 0.0 else c.sdf
+        kern(sdf, np.asarray(c.origin, np.float64), float(c.spacing), c.offset(t), ci,
              ws.origin, model.grid.dx, ws.node_phi, ws.node_n, ws.node_id)
     ws.sampled_at = t
 
