@@ -409,7 +409,7 @@ class Collider:
         0: the nodes on or inside it). A wall that does not lie on a node plane (a curved glass) leaves
         the nodes just outside it free: the liquid's pressure pushes them into the wall, the particles
         that cross it are projected back onto its surface without changing J, and they pile up there
-        (a round glass at rest lost a third of its level in 0.25 s, ``docs/validation/heat.md``); one
+        (an 8 mm pool at rest in a round glass sank 3.5 mm in 0.5 s, ``docs/validation/heat.md``); one
         cell (node_band = dx) holds the liquid's normal velocity before the wall. Particles are still
         projected onto φ = 0.
     """
