@@ -67,3 +67,44 @@ def test_scene_node_band(tmp_path):
     p.write_text(SCENE.format(emitter="node_band = 1.0", collider=""))
     with pytest.raises(SceneError, match="node_band is for colliders"):
         load_scene(str(p))
+
+
+DB = 0.001     # the bowl's grid: 1 mm cells, a 2 cm glass
+
+
+def _bowl_pool(band: float):
+    """A 2D pool at rest in the lower half of a round bowl (inner radius 10.3 cells, off the node
+    lattice, 5-cell wall), 0.25 s explicit: (particles on the bowl at the start, at the end; the change
+    of the pool's 98th height percentile [m])."""
+    from conftest import lattice
+    from solver import Material, Particles
+    from solver.integrators import driver
+
+    n, h = 40, DB / 4
+    c0 = np.array([20.0, 21.0]) * DB
+    r_in, r_out = 10.3 * DB, 15.3 * DB
+    ax = np.arange(0.0, (n - 1) * DB + h / 2, h)
+    r = np.linalg.norm(np.stack(np.meshgrid(ax, ax, indexing="ij"), -1) - c0, axis=-1)
+    bowl = Collider(np.maximum(r_in - r, r - r_out), (0.0, 0.0), h, boundary="slip", name="bowl",
+                    node_band=band * DB)
+    x = lattice((0.0, 0.0), ((n - 1) * DB,) * 2, DB / 2)
+    x = x[(np.linalg.norm(x - c0, axis=1) < r_in) & (x[:, 1] < c0[1] - 2 * DB)]
+    p = Particles.create(x, 1000.0, vol0=(DB / 2) ** 2)
+    model = Model(GridSpec((0.0, 0.0), DB, (n, n)), materials=(Material(bulk=2e4, viscosity=0.003),),
+                  colliders=(bowl,), walls="slip")
+
+    def on(q):
+        return int((np.linalg.norm(q.x - c0, axis=1) > r_in - 0.05 * DB).sum())
+
+    on0, top0 = on(p), np.percentile(p.x[:, 1], 98)
+    driver.advance(model, p, 0.0, 0.25, integrator="explicit")
+    return on0, on(p), float(np.percentile(p.x[:, 1], 98) - top0)
+
+
+def test_node_band_holds_a_pool_in_a_round_bowl(one_thread):
+    # without the band the nodes just outside the curved wall are free: the pool leaks into the wall,
+    # the particles projected back pile up on it (their volume lost) and the level sinks
+    on0, on1, dz = _bowl_pool(0.0)
+    assert on1 > on0 + 15 and dz < -0.2 * DB
+    on0, on1, dz = _bowl_pool(1.0)
+    assert on1 <= on0 + 2 and abs(dz) < 0.1 * DB
