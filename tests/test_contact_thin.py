@@ -173,3 +173,43 @@ def test_a_bake_on_a_thin_plate_exports_the_wetted_primvar(tmp_path):
         near = (p.x[:, 2] - 0.0015 < 0.6 * 0.0005).astype(np.int32)
         np.testing.assert_array_equal(p.fields["wetted"], near)
         assert 0 < got.sum() < got.size
+
+
+def test_the_implicit_step_bound_keeps_a_free_fall_within_the_cfl_reach():
+    """stable_dt: the largest dt with (max|v| + |g| dt) dt = cfl dx (dt_max above it; cfl dx / max|v|
+    without gravity), so that no particle moves more than cfl dx in a step that starts at rest."""
+    from solver.integrators.implicit import stable_dt
+    grid = GridSpec((0.0, 0.0), 3e-4, (20, 20))
+    for v in (0.0, 0.05, 0.5):
+        m = Model(grid, materials=(Material(),), gravity=(0.0, -9.81), dt_max=1e-2)
+        dt = stable_dt(m, v)
+        assert (v + 9.81 * dt) * dt == pytest.approx(0.5 * 3e-4, rel=1e-12)
+    assert stable_dt(Model(grid, materials=(Material(),), gravity=(0.0, 0.0), dt_max=1e-2), 0.05) == pytest.approx(
+        0.5 * 3e-4 / 0.05, rel=1e-12)
+    assert stable_dt(Model(grid, materials=(Material(),), gravity=(0.0, -9.81), dt_max=1e-4), 0.0) == 1e-4
+
+
+def test_a_drop_falling_on_a_thin_plate_stays_out_of_it():
+    """3D, physical water (σ = 0.072 N/m), dx = 0.3 mm, gravity, dt_max = 10 ms: a drop of radius 5
+    cells released at rest 0.1 mm above a 5-cell plate (its SDF flat through the middle cell) lands on
+    it within a frame; no particle ends inside the plate. With the speed at the step's start as the
+    only bound, the first step was dt_max, 0.96 mm of free fall, and particles tunnelled into the flat
+    middle, where they stayed (the settle scene's 90° control: 15 particles 0.7–0.84 mm deep)."""
+    from solver.integrators import driver
+    from solver.surface.surface_step import SurfaceStage
+    dx = 3e-4
+    n, R = 24, 5
+    grid = GridSpec((0.0,) * 3, dx, (n, n, 24))
+    z = np.stack(np.meshgrid(*[np.arange(s) * dx for s in grid.shape], indexing="ij"), -1)[..., -1]
+    bottom, top = 3 * dx, 8 * dx
+    col = Collider(np.maximum(z - top, bottom - z), (0.0,) * 3, dx, boundary="slip", name="plate")
+    h = dx / 2
+    c = np.array([n * dx / 2, n * dx / 2, top + 1e-4 + R * dx])
+    x = lattice(c - R * dx, c + R * dx, h)
+    x = x[np.linalg.norm(x - c, axis=1) < R * dx]
+    p = Particles.create(x, 1000.0, vol0=h ** 3)
+    model = Model(grid, materials=(Material(bulk=2e4, viscosity=1e-3, surface_tension=0.072),),
+                  gravity=(0.0, 0.0, -9.81), walls="slip", colliders=(col,), dt_max=0.01,
+                  newton_tol=0.01, newton_rtol=0.01)
+    driver.advance(model, p, 0.0, 1 / 24, integrator="implicit", stages=[SurfaceStage(0.072)])
+    assert p.x[:, 2].min() > top - 1e-9

@@ -670,10 +670,18 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
 
 
 def stable_dt(model: Model, max_speed: float) -> float:
-    """Implicit step [s]: only the advection CFL, min(dt_max, cfl dx / max|v|)."""
+    """Implicit step [s]: only the advection CFL on the speed the step can reach, the largest dt with
+    (max|v| + |g| dt) dt <= cfl dx (min with dt_max; cfl dx / max|v| without gravity). With the speed
+    at the step's start alone, a drop released at rest above a plate took one step of dt_max
+    (8.3 ms: 2.3 cells of free fall at dx = 0.3 mm) and particles tunnelled into a 5-cell plate's flat
+    middle, where the SDF has no gradient to push them out (``tests/test_contact_thin.py``)."""
     dt = model.dt_max
-    if max_speed > 0:
-        dt = min(dt, model.cfl * model.grid.dx / max_speed)
+    g = math.sqrt(sum(gi * gi for gi in model.gravity))
+    reach = model.cfl * model.grid.dx
+    if g > 0.0:
+        dt = min(dt, 2.0 * reach / (max_speed + math.sqrt(max_speed * max_speed + 4.0 * g * reach)))
+    elif max_speed > 0:
+        dt = min(dt, reach / max_speed)
     return dt
 
 

@@ -1,0 +1,123 @@
+"""Shape of a drop on a support from its particles: the measures of the wetting scenes
+(``assets/scenes/settle.toml``, ``rebound.toml``, ``ramps.toml``), shared by their slow tests
+(``tests/test_wetting_scenes.py``) and ``tools/wetting_report.py``.
+
+The support is the plane through ``point`` with unit normal ``up`` (out of the support, into the
+liquid). Lengths in metres; the particles' lattice spacing ``sp`` pads the extents by half a spacing
+(a particle stands for the cube of liquid around it).
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+
+def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None) -> dict:
+    """Measures of the liquid at x (N, 3) [m] of volumes vol (N,) [m³] on the plane (point, up):
+
+    ``volume`` Σ vol [m³]; ``centroid`` (3,) [m]; ``height`` h: the highest particle above the plane
+    + sp/2; ``base`` a: the largest distance, in the plane, from the centroid's foot to a particle of
+    the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2; ``angle`` 2 atan(h/a)
+    [deg] (a spherical cap's contact angle); ``lift`` the lowest particle's height above the plane
+    (> 0: the drop has left the support); and, given the unit vector ``slope`` in the plane (down a
+    ramp), ``length`` and ``width``: the lowest layer's extent along it and across it + sp."""
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    z = (x - np.asarray(point, float)) @ up
+    w = vol / vol.sum()
+    c = w @ x
+    low = z < z.min() + 1.01 * sp
+    rel = x[low] - c
+    rel -= np.outer(rel @ up, up)
+    a = float(np.linalg.norm(rel, axis=1).max()) + sp / 2
+    h = float(z.max()) + sp / 2
+    out = {"volume": float(vol.sum()), "centroid": c, "height": h, "base": a,
+           "angle": 2 * math.degrees(math.atan2(h, a)), "lift": float(z.min()), "n_low": int(low.sum())}
+    if slope is not None:
+        s = np.asarray(slope, float)
+        s = s - (s @ up) * up
+        s /= np.linalg.norm(s)
+        across = np.cross(up, s)
+        out["length"] = float(np.ptp(x[low] @ s)) + sp
+        out["width"] = float(np.ptp(x[low] @ across)) + sp
+    return out
+
+
+def ramp_planes(stage_path: str) -> dict:
+    """prim name -> (point (3,) [m], up (3,), slope (3,), θ [deg]) of each collider mesh of the USD
+    stage (``assets/usd/ramps.usda``): the plane of its top face, local z = 0 under its world
+    transform (stage units scaled to metres; the stage is Z-up), its normal, the unit vector down it
+    (the steepest descent in the plane) and its ``marangoni:contactAngle``."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(stage_path)
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    out = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh) or not prim.HasAPI("PhysicsCollisionAPI"):
+            continue
+        m = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+        point = m[3, :3] * mpu
+        up = m[2, :3] / np.linalg.norm(m[2, :3])
+        g = np.array([0.0, 0.0, -1.0])
+        slope = g - (g @ up) * up
+        slope /= np.linalg.norm(slope)
+        out[prim.GetName()] = (point, up, slope, float(prim.GetAttribute("marangoni:contactAngle").Get() or 90.0))
+    return out
+
+
+def scene_supports(scene_path: str) -> list:
+    """[(label, point (3,) [m], up (3,), slope (3,) or None, ramp prim name or None)] of the supports
+    of a wetting scene: the ramps of its USD shot (:func:`ramp_planes`), else the top face of its
+    first collider, a ``box``."""
+    from pipeline.scene import load_scene
+
+    sc = load_scene(scene_path)
+    if sc.usd:
+        planes = ramp_planes(os.path.join(os.path.dirname(os.path.abspath(scene_path)), sc.usd[0].path))
+        out = []
+        for name, (pt, up, slope, th) in sorted(planes.items()):
+            # each ramp's drop: the particles nearer its mid-line (y) than the other's
+            out.append((f"{name} ({th:g} deg)", pt, up, slope, name))
+        return out
+    col = sc.collider[0]
+    top = float(col.box[5])
+    return [(f"{col.name} ({col.contact_angle:g} deg)", np.array([0.0, 0.0, top]), np.array([0.0, 0.0, 1.0]), None, None)]
+
+
+def control_scene(scene_path: str, outdir: str) -> str:
+    """Write OUTDIR/<name>_90.toml, the scene at ``scene_path`` with every contact angle 90° (its
+    ``contact_angle`` keys; for a USD shot, a copy of the stage with ``marangoni:contactAngle = 90``),
+    its relative paths made absolute and its name suffixed ``_90``; returns its path."""
+    import re
+    import shutil
+
+    from pipeline.scene import load_scene
+
+    os.makedirs(outdir, exist_ok=True)
+    src = os.path.dirname(os.path.abspath(scene_path))
+    text = open(scene_path).read()
+    text = re.sub(r"(?m)^(\s*contact_angle\s*=\s*).*$", r"\g<1>90", text)
+    sc = load_scene(scene_path)
+    # relative paths of the scene (obj, usd) resolved from its own folder
+    text = re.sub(r'(?m)^(\s*(?:obj|path)\s*=\s*")([^"]+)(")',
+                  lambda mm: mm.group(1) + os.path.normpath(os.path.join(src, mm.group(2))) + mm.group(3), text)
+    if sc.usd:
+        from pxr import Usd
+        stage_src = os.path.normpath(os.path.join(src, sc.usd[0].path))
+        copy = os.path.join(outdir, os.path.basename(stage_src).replace(".usda", "_90.usda"))
+        shutil.copyfile(stage_src, copy)
+        stage = Usd.Stage.Open(copy)
+        for prim in stage.Traverse():
+            a = prim.GetAttribute("marangoni:contactAngle")
+            if a and a.IsAuthored():
+                a.Set(90.0)
+        stage.GetRootLayer().Save()
+        text = text.replace(stage_src, copy)
+    name = os.path.splitext(os.path.basename(scene_path))[0]
+    text = re.sub(r'(?m)^(name\s*=\s*")([^"]+)(")', lambda mm: mm.group(1) + mm.group(2) + "_90" + mm.group(3), text, count=1)
+    out = os.path.join(outdir, f"{name}_90.toml")
+    with open(out, "w") as fh:
+        fh.write(text)
+    return out
