@@ -291,7 +291,10 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
                 PhaseStage().begin(Model(grid=grid_spec(desc), materials=materials(scene), phase=phase), p, 0.0, 0.0)
             except InputError as exc:
                 raise SceneError(f"{scene.source}: {exc}") from None
-        _contact_state(build_model(scene, desc, colliders.at(first)), p, 0.0)
+        # (a bare model: build_model runs once per simulated frame)
+        _contact_state(Model(grid=grid_spec(desc), materials=materials(scene),
+                             walls=None if scene.domain.walls == "none" else scene.domain.walls,
+                             colliders=colliders.at(first)), p, 0.0)
         _save(sd, p, first, 0.0, next_id)
         done = first
         computed = [first]

@@ -24,8 +24,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from pipeline.scene import load_scene  # noqa: E402
-from validation.sessile import control_scene, drop_shape, scene_supports  # noqa: E402
+from validation.sessile import control_scene, drop_shape, scene_supports, split_by_support  # noqa: E402
 
 
 def report(scene_path: str, cache: str, every: int) -> None:
@@ -33,14 +32,6 @@ def report(scene_path: str, cache: str, every: int) -> None:
     files = sorted(glob.glob(os.path.join(cache, "simulate", "*", "state.*.npz")))
     if not files:
         raise SystemExit(f"{cache}: no checkpoints (bake the scene first)")
-    mids = None
-    if len(sup) > 1:
-        sc = load_scene(scene_path)
-        from pxr import Usd, UsdGeom
-        stage = Usd.Stage.Open(os.path.join(os.path.dirname(os.path.abspath(scene_path)), sc.usd[0].path))
-        mpu = UsdGeom.GetStageMetersPerUnit(stage)
-        mids = [np.mean(np.array(UsdGeom.Imageable(stage.GetPrimAtPath(f"/World/{s[4]}")).ComputeWorldBound(
-            0, "default").ComputeAlignedRange().GetMidpoint())[1]) * mpu for s in sup]
     for i, f in enumerate(files):
         if i % every and i != len(files) - 1:
             continue
@@ -49,14 +40,12 @@ def report(scene_path: str, cache: str, every: int) -> None:
         x, vol, v, m = a["x"], a["vol0"] * a["J"], a["v"], a["mass"]
         sp = float(np.cbrt(a["vol0"]).mean())
         row = [f"{int(a['frame'])}"]
-        for j, (label, pt, up, slope, _) in enumerate(sup):
-            sel = np.ones(len(x), bool) if mids is None else np.argmin(
-                np.abs(x[:, 1][:, None] - np.array(mids)[None, :]), axis=1) == j
+        for (label, pt, up, slope, _), sel in zip(sup, split_by_support(x, sup)):
             d = drop_shape(x[sel], vol[sel], pt, up, sp, slope)
             vz = float((m[sel, None] * v[sel]).sum(0)[2] / m[sel].sum())
             wet = int(a["wetted"][sel].sum()) if "wetted" in a else -1
             txt = (f"{label}: h {1e3 * d['height']:.2f} a {1e3 * d['base']:.2f} mm, cap angle {d['angle']:.0f}, "
-                   f"lift {1e3 * d['lift']:+.3f} mm, vz {vz:+.3f} m/s, wetted {wet}")
+                   f"lift {1e3 * d['lift']:+.3f} mm, vz {vz:+.3f} m/s, wetted {wet}, stray {d['stray']}")
             if slope is not None:
                 txt += (f", down {1e3 * (d['centroid'] - pt) @ slope:.2f} mm, footprint {1e3 * d['length']:.2f}"
                         f" x {1e3 * d['width']:.2f} mm")

@@ -15,25 +15,33 @@ import numpy as np
 
 
 def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None) -> dict:
-    """Measures of the liquid at x (N, 3) [m] of volumes vol (N,) [m³] on the plane (point, up):
+    """Measures of the liquid at x (N, 3) [m] of volumes vol (N,) [m³] on the plane (point, up),
+    leaving out the lone particles (no other within 2 sp; counted in ``stray``):
 
     ``volume`` Σ vol [m³]; ``centroid`` (3,) [m]; ``height`` h: the highest particle above the plane
-    + sp/2; ``base`` a: the largest distance, in the plane, from the centroid's foot to a particle of
-    the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2; ``angle`` 2 atan(h/a)
+    + sp/2; ``base`` a: the 95th percentile of the distances, in the plane, from the centroid's foot to
+    the particles of the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2 (the
+    few particles that creep ahead of the contact line, a foot, do not set it); ``angle`` 2 atan(h/a)
     [deg] (a spherical cap's contact angle); ``lift`` the lowest particle's height above the plane
     (> 0: the drop has left the support); and, given the unit vector ``slope`` in the plane (down a
     ramp), ``length`` and ``width``: the lowest layer's extent along it and across it + sp."""
+    from scipy.spatial import cKDTree
+
     up = np.asarray(up, float) / np.linalg.norm(up)
+    # lone particles (none of the others within 2 sp) have left the drop: not part of its shape
+    lone = cKDTree(x).query(x, k=2)[0][:, 1] > 2.0 * sp if len(x) > 1 else np.zeros(len(x), bool)
+    stray = int(lone.sum())
+    x, vol = x[~lone], vol[~lone]
     z = (x - np.asarray(point, float)) @ up
     w = vol / vol.sum()
     c = w @ x
     low = z < z.min() + 1.01 * sp
     rel = x[low] - c
     rel -= np.outer(rel @ up, up)
-    a = float(np.linalg.norm(rel, axis=1).max()) + sp / 2
+    a = float(np.percentile(np.linalg.norm(rel, axis=1), 95)) + sp / 2
     h = float(z.max()) + sp / 2
     out = {"volume": float(vol.sum()), "centroid": c, "height": h, "base": a,
-           "angle": 2 * math.degrees(math.atan2(h, a)), "lift": float(z.min()), "n_low": int(low.sum())}
+           "angle": 2 * math.degrees(math.atan2(h, a)), "lift": float(z.min()), "n_low": int(low.sum()), "stray": stray}
     if slope is not None:
         s = np.asarray(slope, float)
         s = s - (s @ up) * up
@@ -45,10 +53,10 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
 
 
 def ramp_planes(stage_path: str) -> dict:
-    """prim name -> (point (3,) [m], up (3,), slope (3,), θ [deg]) of each collider mesh of the USD
-    stage (``assets/usd/ramps.usda``): the plane of its top face, local z = 0 under its world
+    """prim name -> (point (3,) [m], up (3,), slope (3,), θ [deg], mid (3,) [m]) of each collider mesh
+    of the USD stage (``assets/usd/ramps.usda``): the plane of its top face, local z = 0 under its world
     transform (stage units scaled to metres; the stage is Z-up), its normal, the unit vector down it
-    (the steepest descent in the plane) and its ``marangoni:contactAngle``."""
+    (the steepest descent in the plane), its ``marangoni:contactAngle`` and its bounds' midpoint."""
     from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(stage_path)
@@ -63,12 +71,15 @@ def ramp_planes(stage_path: str) -> dict:
         g = np.array([0.0, 0.0, -1.0])
         slope = g - (g @ up) * up
         slope /= np.linalg.norm(slope)
-        out[prim.GetName()] = (point, up, slope, float(prim.GetAttribute("marangoni:contactAngle").Get() or 90.0))
+        mid = np.array(UsdGeom.Imageable(prim).ComputeWorldBound(Usd.TimeCode.Default(), "default")
+                       .ComputeAlignedRange().GetMidpoint()) * mpu
+        out[prim.GetName()] = (point, up, slope, float(prim.GetAttribute("marangoni:contactAngle").Get() or 90.0),
+                               mid)
     return out
 
 
 def scene_supports(scene_path: str) -> list:
-    """[(label, point (3,) [m], up (3,), slope (3,) or None, ramp prim name or None)] of the supports
+    """[(label, point (3,) [m], up (3,), slope (3,) or None, midpoint (3,) [m] or None)] of the supports
     of a wetting scene: the ramps of its USD shot (:func:`ramp_planes`), else the top face of its
     first collider, a ``box``."""
     from pipeline.scene import load_scene
@@ -77,13 +88,23 @@ def scene_supports(scene_path: str) -> list:
     if sc.usd:
         planes = ramp_planes(os.path.join(os.path.dirname(os.path.abspath(scene_path)), sc.usd[0].path))
         out = []
-        for name, (pt, up, slope, th) in sorted(planes.items()):
-            # each ramp's drop: the particles nearer its mid-line (y) than the other's
-            out.append((f"{name} ({th:g} deg)", pt, up, slope, name))
+        for name, (pt, up, slope, th, mid) in sorted(planes.items()):
+            out.append((f"{name} ({th:g} deg)", pt, up, slope, mid))
         return out
     col = sc.collider[0]
     top = float(col.box[5])
-    return [(f"{col.name} ({col.contact_angle:g} deg)", np.array([0.0, 0.0, top]), np.array([0.0, 0.0, 1.0]), None, None)]
+    return [(f"{col.name} ({col.contact_angle:g} deg)", np.array([0.0, 0.0, top]), np.array([0.0, 0.0, 1.0]), None,
+             None)]
+
+
+def split_by_support(x: np.ndarray, supports: list) -> list:
+    """(N,) bool masks, one per support of :func:`scene_supports`: the particles nearest (across, in
+    the horizontal plane) to each support's midpoint (one support: all of them)."""
+    if len(supports) == 1:
+        return [np.ones(len(x), bool)]
+    mids = np.array([s[4][:2] for s in supports])
+    near = np.argmin(((x[:, None, :2] - mids[None]) ** 2).sum(-1), axis=1)
+    return [near == i for i in range(len(supports))]
 
 
 def control_scene(scene_path: str, outdir: str) -> str:
