@@ -22,6 +22,9 @@ log = logging.getLogger(__name__)
 def _entry_attrs(e, role: str, scene: Scene) -> dict:
     if role == "collider":
         a = {"boundary": e.boundary, "friction": e.friction, "contact_angle": e.contact_angle}
+        for k in ("contact_angle_advancing", "contact_angle_receding"):   # hysteresis: only where set
+            if getattr(e, k, None) is not None:
+                a[k] = getattr(e, k)
         if e.thickness:
             a["thickness"] = e.thickness
         return a

@@ -99,7 +99,9 @@ class DomainConfig:
     reach (see :func:`pipeline.assets.import_scene`) plus ``margin`` [m]. ``dx`` [m] grid spacing,
     0 = longest side / ``resolution`` cells. ``contact_angle`` [degrees]: Young's angle of the liquid on the
     walls, one number, 6 numbers (faces -x, +x, -y, +y, -z, +z) or a table of faces (and ``default``);
-    stored as 6 numbers (None: 90° everywhere, the neutral wall)."""
+    stored as 6 numbers (None: 90° everywhere, the neutral wall). ``contact_angle_advancing`` /
+    ``contact_angle_receding`` [degrees]: contact angle hysteresis, in the same forms (None: equal to
+    ``contact_angle``, no hysteresis; receding <= contact_angle <= advancing on every face)."""
 
     lo: tuple = ()
     hi: tuple = ()
@@ -111,6 +113,8 @@ class DomainConfig:
     gravity: tuple = (0.0, 0.0, -9.81)
     from_prim: str = ""
     contact_angle: tuple | None = None   # θ [deg] per wall face -x, +x, -y, +y, -z, +z; None = 90 everywhere
+    contact_angle_advancing: tuple | None = None   # θ_a [deg] per face; None = contact_angle
+    contact_angle_receding: tuple | None = None    # θ_r [deg] per face; None = contact_angle
 
 
 @dataclass(frozen=True)
@@ -182,7 +186,8 @@ class ShapeConfig:
     concentration [1] and surface_tension [N/m] (this emitter's coefficient, replacing its material's):
     None = not set; a field exists in a scene only when some emitter sets it
     (:func:`pipeline.emit.emitter_fields`). Collider keys: boundary,
-    friction, contact_angle [deg], thickness [m] (a single-sided mesh's slab, 0 = 2 grid cells; set on
+    friction, contact_angle [deg], contact_angle_advancing / contact_angle_receding [deg] (hysteresis;
+    None = contact_angle), thickness [m] (a single-sided mesh's slab, 0 = 2 grid cells; set on
     an open mesh it forces the shell reading). ``strict`` refuses a mesh that is not closed instead of
     repairing it (``bake --strict`` sets it on every entry).
     """
@@ -206,6 +211,8 @@ class ShapeConfig:
     boundary: str = "separate"
     friction: float = 0.0
     contact_angle: float = 90.0
+    contact_angle_advancing: float | None = None
+    contact_angle_receding: float | None = None
     thickness: float = 0.0
     strict: bool = False
 
@@ -367,7 +374,7 @@ def _build(cls, table, where: str, file: str):
             if "from_prim" in fields:
                 known += "; from (a USD box or mesh prim)"
             raise SceneError(f"{file}: unknown key '{dotted}' (known keys in [{where}]: {known})")
-        if cls is DomainConfig and key == "contact_angle":
+        if cls is DomainConfig and key in ("contact_angle", "contact_angle_advancing", "contact_angle_receding"):
             kw[key] = _face_angles(value, dotted, file)
             continue
         f = fields[key]
@@ -413,13 +420,57 @@ def _check_angle(th: float, where: str, file: str) -> None:
                          "are total wetting and non-wetting, with no equilibrium contact line; use e.g. 5 or 175)")
 
 
+HYSTERESIS_FIX = ("the receding angle is the smallest a contact line holds before it recedes, the advancing "
+                  "angle the largest before it advances (docs/scene-format.md, Contact angle hysteresis)")
+
+
+def _check_hysteresis(th: float, adv, rec, where: str, file: str) -> tuple:
+    """(θ_a, θ_r) of a support of Young angle θ = ``th`` with the keys ``{where}_advancing`` /
+    ``{where}_receding`` (None: θ); a :class:`SceneError` naming the file, key and fix unless both lie in
+    (0, 180) and θ_r <= θ <= θ_a."""
+    a = th if adv is None else float(adv)
+    r = th if rec is None else float(rec)
+    ka, kr = f"{where}_advancing", f"{where}_receding"
+    if ka.endswith(")_advancing"):     # "domain.contact_angle (-z)" → "domain.contact_angle_advancing (-z)"
+        base, face = where.rsplit(" ", 1)
+        ka, kr = f"{base}_advancing {face}", f"{base}_receding {face}"
+    _check_angle(a, ka, file)
+    _check_angle(r, kr, file)
+    if r > a:
+        raise SceneError(f"{file}: {kr} = {r:g} exceeds {ka} = {a:g}: {HYSTERESIS_FIX}; swap the two values")
+    if not r <= th <= a:
+        raise SceneError(f"{file}: {where} = {th:g} lies outside [{kr}, {ka}] = [{r:g}, {a:g}]: "
+                         f"{HYSTERESIS_FIX}, and contact_angle (default 90) must lie between them; set "
+                         f"{where} to a value in [{r:g}, {a:g}]")
+    return a, r
+
+
+def scene_hysteresis(scene) -> bool:
+    """True when a wall face or a collider entry of the (validated) scene has θ_a != θ_r."""
+    d = scene.domain
+    walls = d.contact_angle_advancing is not None and d.contact_angle_advancing != d.contact_angle_receding
+    return walls or any(c.contact_angle_advancing != c.contact_angle_receding for c in scene.collider)
+
+
 def _contact_angles_usable(scene, file: str) -> None:
-    """Contact angles other than 90° need a held support (slip), a wall to act on and a liquid."""
+    """Contact angles other than 90° (or with hysteresis) need a held support (slip), a wall to act on
+    and a liquid; hysteresis needs the implicit integrator."""
     from solver.state import STICKY_WHY
     d = scene.domain
     faces = [(f"domain.contact_angle ({f})", th) for f, th in zip(WALL_FACES, d.contact_angle or ()) if th != 90.0]
+    if d.contact_angle_advancing is not None:
+        faces += [(f"domain.contact_angle_advancing ({f})", a) for f, a, r in
+                  zip(WALL_FACES, d.contact_angle_advancing, d.contact_angle_receding) if a != r]
     cols = [(f"collider[{i}].contact_angle", c.contact_angle, c.boundary) for i, c in enumerate(scene.collider)
             if c.contact_angle != 90.0]
+    cols += [(f"collider[{i}].contact_angle_advancing", c.contact_angle_advancing, c.boundary)
+             for i, c in enumerate(scene.collider) if c.contact_angle_advancing != c.contact_angle_receding]
+    hyst = [q[0] for q in faces + cols if "_advancing" in q[0]]
+    if hyst and scene.scene.integrator != "implicit":
+        raise SceneError(f"{file}: {hyst[0]} sets contact angle hysteresis, which needs the implicit integrator "
+                         "(a pinned contact line is the minimiser of the implicit step at a kink of the wetting "
+                         "energy; an explicit force cannot hold it): set scene.integrator = \"implicit\" or "
+                         "make the advancing and receding angles equal")
     if faces and d.walls == "none":
         raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} but domain.walls = \"none\" (no wall to wet); "
                          "remove domain.contact_angle or set domain.walls = \"slip\"")
@@ -630,7 +681,14 @@ def validate(scene: Scene, file: str) -> Scene:
         raise SceneError(f"{file}: domain.margin and domain.wall_friction must be >= 0")
     for f, th in zip(WALL_FACES, d.contact_angle or ()):
         _check_angle(th, f"domain.contact_angle ({f})", file)
-    dom = dataclasses.replace(d, lo=lo, hi=hi, gravity=grav)
+    hk = {}
+    if d.contact_angle_advancing is not None or d.contact_angle_receding is not None:
+        ca = d.contact_angle or (90.0,) * len(WALL_FACES)
+        none = (None,) * len(WALL_FACES)
+        ar = [_check_hysteresis(th, a, r, f"domain.contact_angle ({f})", file) for f, th, a, r in
+              zip(WALL_FACES, ca, d.contact_angle_advancing or none, d.contact_angle_receding or none)]
+        hk = {"contact_angle_advancing": tuple(q[0] for q in ar), "contact_angle_receding": tuple(q[1] for q in ar)}
+    dom = dataclasses.replace(d, lo=lo, hi=hi, gravity=grav, **hk)
     names = [m.name for m in scene.material]
     if not names:
         raise SceneError(f"{file}: at least one [[material]] is needed")
@@ -750,6 +808,12 @@ def _check_shape(s: ShapeConfig, where: str, file: str, materials, emitter: bool
                              "leave the key out (the particles then carry no such field, unless another "
                              "emitter sets it: see docs/scene-format.md, Particle fields)")
     _check_angle(s.contact_angle, f"{where}.contact_angle", file)
+    if emitter and (s.contact_angle_advancing is not None or s.contact_angle_receding is not None):
+        raise SceneError(f"{file}: {where}.contact_angle_advancing / _receding are for colliders; remove them")
+    if not emitter and (s.contact_angle_advancing is not None or s.contact_angle_receding is not None):
+        a, r = _check_hysteresis(s.contact_angle, s.contact_angle_advancing, s.contact_angle_receding,
+                                 f"{where}.contact_angle", file)
+        s = dataclasses.replace(s, contact_angle_advancing=a, contact_angle_receding=r)
     name = s.name or (os.path.splitext(os.path.basename(s.obj))[0] if s.obj else
                       s.prim.rsplit("/", 1)[-1] if s.usd else where.replace("[", "").replace("]", ""))
     return dataclasses.replace(s, box=box, velocity=vel, translate=tr, name=name)

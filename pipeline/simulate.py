@@ -123,13 +123,15 @@ class ColliderSet:
                     own = e["name"] if e.get("angle_pattern") else None
                     heat = self.heat_key(e["name"]) if self.heat_key else None
                     groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own,
-                                       heat), []).append(e)
+                                       heat, e.get("contact_angle_advancing"), e.get("contact_angle_receding")),
+                                      []).append(e)
             self._static = []
-            for (boundary, friction, voxel, angle, own, _heat), es in groups.items():
+            for (boundary, friction, voxel, angle, own, _heat, adv, rec), es in groups.items():
                 sdf, origin, th = self._cropped(es[0], [self._grids(e["files"][0]) for e in es], angles=own is not None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
                                              boundary=boundary, friction=friction, contact_angle=angle,
-                                             contact_angle_grid=th, name=" + ".join(e["name"] for e in es)))
+                                             contact_angle_grid=th, name=" + ".join(e["name"] for e in es),
+                                             contact_angle_advancing=adv, contact_angle_receding=rec))
         return self._static
 
     def at(self, frame: int) -> tuple:
@@ -150,6 +152,8 @@ class ColliderSet:
             out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],
                                 boundary=e["boundary"], friction=e["friction"],
                                 contact_angle=e.get("contact_angle", 90.0), contact_angle_grid=th,
+                                contact_angle_advancing=e.get("contact_angle_advancing"),
+                                contact_angle_receding=e.get("contact_angle_receding"),
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"]))
         return tuple(out)
@@ -164,6 +168,7 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
                      colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
                      newton_tol=s.newton_tol, newton_rtol=s.newton_rtol,
                      contact_angle=d.contact_angle if d.contact_angle else 90.0,
+                     contact_angle_advancing=d.contact_angle_advancing, contact_angle_receding=d.contact_angle_receding,
                      heat=scene_heat.heat_settings(scene.heat, mats, colliders, scene.source),
                      phase=scene_phase.phase_settings(scene.phase, scene.material))
     except InputError as exc:

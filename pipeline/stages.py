@@ -200,7 +200,9 @@ def run_voxelize(sd: StageDir, ctx: StageInputs):
         entries.append({"name": m.name, "files": names, "offsets": offsets, "origin": origin.tolist(),
                         "voxel": voxel, "shape": list(shape), "boundary": m.attrs["boundary"],
                         "friction": m.attrs["friction"], "contact_angle": m.attrs["contact_angle"],
-                        "angle_pattern": m.angles is not None})
+                        "angle_pattern": m.angles is not None,
+                        **{k: m.attrs[k] for k in ("contact_angle_advancing", "contact_angle_receding")
+                           if m.attrs.get(k) is not None}})
     cache.atomic_write_bytes(sd.file("colliders.json"),
                              (json.dumps({"colliders": entries}, indent=1, sort_keys=True) + "\n").encode())
     sd.set_complete(_file_hashes(sd, files + ["colliders.json"]))

@@ -289,7 +289,8 @@ def _instancer(prim, path, role, frames, codes, conv, up, mpu, overrides) -> lis
     return out
 
 
-_USD_NAMES = {"contact_angle": "contactAngle", "start_frame": "startFrame", "end_frame": "endFrame",
+_USD_NAMES = {"contact_angle": "contactAngle", "contact_angle_advancing": "contactAngleAdvancing",
+              "contact_angle_receding": "contactAngleReceding", "start_frame": "startFrame", "end_frame": "endFrame",
               "surface_tension": "surfaceTension"}
 
 
@@ -368,6 +369,10 @@ def _angle_primvar(prim, role, where, t0, points, counts, indices, holes, left, 
     if interp == "constant":
         attrs["contact_angle"] = float(vals[0])
         return None
+    if attrs.get("contact_angle_advancing", 0.0) != attrs.get("contact_angle_receding", 0.0):
+        raise AssetError(f"{where}: {name} (an angle pattern) with contact angle hysteresis "
+                         "(marangoni:contactAngleAdvancing / Receding) is not supported; remove the pattern or the "
+                         "advancing and receding angles")
     slots = fan_corners(counts, indices.size, holes, left, where)
     if interp == "uniform":
         corner_vals = vals[face_of_slot(counts)[slots]]
@@ -402,6 +407,7 @@ def _attrs(prim, role, where, up, mpu) -> dict:
             why = STICKY_WHY if attrs["boundary"] == "sticky" else (
                 "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
             raise AssetError(f"{where}: marangoni:contactAngle = {th:g} on a {attrs['boundary']} collider: {why}")
+        _hysteresis_attrs(prim, where, attrs)
     else:
         vel = _get(prim, "velocity", None)
         attrs = {"material": str(_get(prim, "material", "") or ""),
@@ -414,6 +420,43 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         for key, rule, ok in EMITTER_FIELD_ATTRS:
             attrs[key] = _float_attr(prim, _USD_NAMES.get(key, key), where, rule, ok)
     return attrs
+
+
+def _hysteresis_attrs(prim, where: str, attrs: dict) -> None:
+    """``marangoni:contactAngleAdvancing`` / ``marangoni:contactAngleReceding`` [degrees] of a collider
+    prim into ``attrs`` (only those authored; unset = ``marangoni:contactAngle``): each in (0, 180),
+    receding <= contactAngle <= advancing, on a slip collider; else an :class:`AssetError` naming the
+    prim, the attribute and the fix."""
+    th = attrs["contact_angle"]
+    vals = {}
+    for key, usd in (("contact_angle_advancing", "contactAngleAdvancing"),
+                     ("contact_angle_receding", "contactAngleReceding")):
+        v = _get(prim, usd, None)
+        if v is None:
+            continue
+        v = float(v)
+        if not (np.isfinite(v) and 0.0 < v < 180.0):
+            raise AssetError(f"{where}: marangoni:{usd} must lie strictly between 0 and 180 degrees, got {v:g}; "
+                             "fix the attribute")
+        vals[key] = v
+    if not vals:
+        return
+    a = vals.get("contact_angle_advancing", th)
+    r = vals.get("contact_angle_receding", th)
+    if r > a:
+        raise AssetError(f"{where}: marangoni:contactAngleReceding = {r:g} exceeds marangoni:contactAngleAdvancing "
+                         f"= {a:g}: the receding angle is the smallest a contact line holds before it recedes, "
+                         "the advancing angle the largest before it advances; swap the two attributes")
+    if not r <= th <= a:
+        raise AssetError(f"{where}: marangoni:contactAngle = {th:g} lies outside [receding, advancing] = "
+                         f"[{r:g}, {a:g}]; set marangoni:contactAngle to a value between them")
+    if a != r and attrs["boundary"] != "slip":
+        from solver.state import STICKY_WHY
+        why = STICKY_WHY if attrs["boundary"] == "sticky" else (
+            "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
+        raise AssetError(f"{where}: marangoni:contactAngleAdvancing / Receding on a {attrs['boundary']} collider: {why}")
+    attrs["contact_angle_advancing"] = a
+    attrs["contact_angle_receding"] = r
 
 
 EMITTER_FIELD_ATTRS = (("temperature", "> 0 K", lambda v: v > 0), ("concentration", ">= 0", lambda v: v >= 0),

@@ -246,6 +246,27 @@ def check_contact_angle(value, what: str) -> float:
     return th
 
 
+HYSTERESIS_WHY = ("the receding angle θ_r is the smallest a contact line holds before it recedes and the "
+                  "advancing angle θ_a the largest before it advances, so θ_r <= contact_angle <= θ_a "
+                  "(contact_angle is the angle the contour continues at through the support, and both "
+                  "limits default to it)")
+
+
+def check_hysteresis(theta, adv, rec, what: str) -> tuple:
+    """(θ_a, θ_r) [degrees] of a support whose Young angle is ``theta``: each None → ``theta``;
+    :class:`InputError` naming ``what`` (e.g. "collider 'c': contact_angle") unless both lie in (0, 180)
+    and θ_r <= θ <= θ_a (:data:`HYSTERESIS_WHY`)."""
+    a = theta if adv is None else check_contact_angle(adv, f"{what}_advancing")
+    r = theta if rec is None else check_contact_angle(rec, f"{what}_receding")
+    if r > a:
+        raise InputError(f"{what}_receding = {r:g}° exceeds {what}_advancing = {a:g}°; "
+                         f"{HYSTERESIS_WHY}: swap them")
+    if not (r <= theta <= a):
+        raise InputError(f"{what} = {theta:g}° lies outside [{what}_receding, {what}_advancing] = "
+                         f"[{r:g}°, {a:g}°]; {HYSTERESIS_WHY}: set {what} between them")
+    return a, r
+
+
 @dataclass(frozen=True)
 class GridSpec:
     """Uniform background grid: nodes at ``origin + i * dx`` for ``0 <= i < shape``.
@@ -405,6 +426,11 @@ class Collider:
     contact_angle_grid : None, or θ [degrees] varying over the collider's surface: an array of the SDF's
         shape on the same samples (multilinear between them, read at each wetted facet); it replaces
         ``contact_angle``. Every value in (0, 180).
+    contact_angle_advancing, contact_angle_receding : contact angle hysteresis [degrees] (None: equal
+        to ``contact_angle``, no hysteresis): a contact line on it advances at θ_a, recedes at θ_r and
+        stays pinned while its angle lies between them (θ_r <= contact_angle <= θ_a;
+        :class:`solver.terms.WettingHysteresis`); implicit integrator only; not with a
+        ``contact_angle_grid``
     """
 
     sdf: np.ndarray
@@ -417,6 +443,8 @@ class Collider:
     name: str = "collider"
     contact_angle: float = 90.0
     contact_angle_grid: np.ndarray | None = None
+    contact_angle_advancing: float | None = None
+    contact_angle_receding: float | None = None
 
     def __post_init__(self):
         sdf = np.asarray(self.sdf)
@@ -444,6 +472,17 @@ class Collider:
         if th != 90.0 and self.boundary == "sticky":
             raise InputError(f"collider '{self.name}': contact_angle = {th:g}° on a sticky boundary; " + STICKY_WHY)
         object.__setattr__(self, "contact_angle", th)
+        a, r = check_hysteresis(th, self.contact_angle_advancing, self.contact_angle_receding,
+                                f"collider '{self.name}': contact_angle")
+        if (a != th or r != th) and self.boundary == "sticky":
+            raise InputError(f"collider '{self.name}': contact_angle_advancing / _receding on a sticky boundary; "
+                             + STICKY_WHY)
+        if (a != th or r != th) and self.contact_angle_grid is not None:
+            raise InputError(f"collider '{self.name}': contact_angle_advancing / _receding with a contact angle "
+                             "pattern (contact_angle_grid) are not supported; remove the pattern or the "
+                             "advancing/receding angles")
+        object.__setattr__(self, "contact_angle_advancing", a)
+        object.__setattr__(self, "contact_angle_receding", r)
         object.__setattr__(self, "sdf", np.ascontiguousarray(sdf, dtype=np.float64))
         if self.contact_angle_grid is not None:
             ga = np.asarray(self.contact_angle_grid, dtype=np.float64)
@@ -464,7 +503,12 @@ class Collider:
         """True when some part of it has a contact angle other than 90° (it carries a wetting term)."""
         if self.contact_angle_grid is not None:
             return bool((self.contact_angle_grid != 90.0).any())
-        return self.contact_angle != 90.0
+        return self.contact_angle != 90.0 or self.hysteresis
+
+    @property
+    def hysteresis(self) -> bool:
+        """True when its advancing and receding angles differ."""
+        return self.contact_angle_advancing != self.contact_angle_receding
 
     @property
     def dim(self) -> int:
@@ -516,6 +560,13 @@ class Model:
     contact_angle : Young's contact angle θ [degrees] of the liquid on the box walls, one number or one
         per face in the order of :data:`FACES` (-x, +x, -y, +y[, -z, +z]); 90 (neutral) by default; the
         wetted interface carries k_w = −k cos θ (:func:`solver.surface.surface_step.wetting_facets`)
+    contact_angle_advancing, contact_angle_receding : contact angle hysteresis on the box walls
+        [degrees], like ``contact_angle`` (None: equal to it); θ_r <= contact_angle <= θ_a per face
+        (:class:`solver.terms.WettingHysteresis`, implicit integrator only)
+    hysteresis_creep : the smoothing of the hysteresis term's kink as a contact-line speed u_ε [m/s]:
+        the kink in the contact line's displacement x over the step is blended quadratically over
+        |x| < ε = u_ε dt, so a pinned contact line creeps at most about u_ε (times the fraction of the
+        band its drive uses; :mod:`solver.terms.energy_contact`)
     """
 
     grid: GridSpec
@@ -536,6 +587,9 @@ class Model:
     warm_start: bool = True
     max_retries: int = 8
     contact_angle: float | tuple = 90.0
+    contact_angle_advancing: float | tuple | None = None
+    contact_angle_receding: float | tuple | None = None
+    hysteresis_creep: float = 1.0e-3
     heat: object = None
     phase: object = None
 
@@ -550,6 +604,21 @@ class Model:
         object.__setattr__(self, "contact_angle", ca)
         if any(v != 90.0 for v in ca) and self.walls == "sticky":
             raise InputError(f"contact_angle {ca} on sticky box walls; " + STICKY_WHY)
+        lim = []
+        for key in ("contact_angle_advancing", "contact_angle_receding"):
+            v = getattr(self, key)
+            v = (None,) * (2 * d) if v is None else ((v,) * (2 * d) if np.ndim(v) == 0 else tuple(v))
+            if len(v) != 2 * d:
+                raise InputError(f"{key} needs one number or {2 * d} (one per face {', '.join(FACES[:2 * d])}), "
+                                 f"got {len(v)}")
+            lim.append(v)
+        ar = [check_hysteresis(th, a, r, f"contact_angle of face {f}") for th, a, r, f in zip(ca, *lim, FACES)]
+        object.__setattr__(self, "contact_angle_advancing", tuple(q[0] for q in ar))
+        object.__setattr__(self, "contact_angle_receding", tuple(q[1] for q in ar))
+        if self.hysteresis_walls and self.walls == "sticky":
+            raise InputError("contact_angle_advancing / _receding on sticky box walls; " + STICKY_WHY)
+        if not (np.isfinite(self.hysteresis_creep) and self.hysteresis_creep > 0):
+            raise InputError(f"model.hysteresis_creep must be a positive speed [m/s], got {self.hysteresis_creep}")
         if self.heat is not None:
             from solver.heat.settings import HeatSettings
             if not isinstance(self.heat, HeatSettings):
@@ -576,7 +645,7 @@ class Model:
             if c.dim != d:
                 raise InputError(f"collider '{c.name}' is {c.dim}D but the grid is {d}D")
         if not any(m.kind == "liquid" for m in self.materials) and (
-                any(v != 90.0 for v in ca) or any(c.wets for c in self.colliders)):
+                any(v != 90.0 for v in ca) or self.hysteresis_walls or any(c.wets for c in self.colliders)):
             raise InputError("contact angles other than 90° act on a liquid's surface (k_w = −k cos θ), but the "
                              "scene has no liquid material; remove the contact angles or add a liquid")
         for k in ("cfl", "sound_cfl", "dt_max", "dt_min"):
@@ -600,6 +669,16 @@ class Model:
     @property
     def dim(self) -> int:
         return self.grid.dim
+
+    @property
+    def hysteresis_walls(self) -> bool:
+        """True when some box wall face's advancing and receding angles differ."""
+        return any(a != r for a, r in zip(self.contact_angle_advancing, self.contact_angle_receding))
+
+    @property
+    def hysteresis(self) -> bool:
+        """True when some box wall face or collider has contact angle hysteresis (θ_a > θ_r)."""
+        return self.hysteresis_walls or any(c.hysteresis for c in self.colliders)
 
     def material_table(self) -> np.ndarray:
         """(n_materials, 5) float64 rows [density, bulk λ, shear μ, kind (0 liquid, 1 solid), viscosity η]."""

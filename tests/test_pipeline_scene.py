@@ -66,7 +66,7 @@ voxel_scale = 0.25
 
 
 @pytest.mark.parametrize("text,message", [
-    ("[domain]\ndxx = 1\n", r"scene.toml: unknown key 'domain.dxx' \(known keys in \[domain\]: contact_angle, dx, gravity"),
+    ("[domain]\ndxx = 1\n", r"scene.toml: unknown key 'domain.dxx' \(known keys in \[domain\]: contact_angle, contact_angle_advancing, contact_angle_receding, dx, gravity"),
     ("[sceen]\nname='a'\n", r"scene.toml: unknown table or key 'sceen'"),
     ("[domain]\ndx = 'fine'\n", r"scene.toml: domain.dx: expected a number, got string 'fine'"),
     ("[surface]\nenabled = 1\n", r"scene.toml: surface.enabled: expected true or false, got integer 1"),

@@ -649,8 +649,9 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         raise SolveFailure("non-finite grid velocity after the solve")
     rep = {"newton": newton, "cg": cg, "residual": err, "tol": tol, "releases": releases,
            "momentum_residual": prob.residual_norm(g)}
-    if any(term.exact_translation for term in prob.terms):
-        # Exact minimisation along the uniform translation v̂ → v̂ + c (no wall or collider constraints):
+    if any(term.exact_translation for term in prob.terms) and all(
+            term.exact_translation for term in prob.point_terms):
+        # (a point term that sees v̂ itself, the hysteresis term's contact line, rules it out) Exact minimisation along the uniform translation v̂ → v̂ + c (no wall or collider constraints):
         # only the inertia depends on it (the terms see ∇v̂ only and Σ_i ∇N_i = 0), so c = −Σ_i g_i / Σ_i m_i
         # [m/s] makes Σ_i m_i (v̂_i − v*_i) = 0: linear momentum to round-off, and E can only fall. The
         # stopping rule cannot see this error: it measures D⁻¹ g, and at large steps D_i/m_i ≫ 1 (median

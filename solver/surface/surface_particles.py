@@ -701,6 +701,12 @@ class SurfaceParticles:
     dA : (R,) facet length [m] (2D) or area [m²] (3D)
     parent : (R,) int64 index of the nearest interior particle p(r)
     k : (R,) surface tension coefficient k_r [N/m], see :func:`evaluate_k`
+    k_adv, k_rec : None, or (R,) on a wetted interface with contact angle hysteresis: k_w = −k cos θ
+        at the advancing and the receding angle [N/m] (:func:`solver.surface.surface_step.wetting_facets`,
+        :class:`solver.terms.WettingHysteresis`)
+    cl_s, cl_m, cl_n, cl_len, cl_half : None, or with hysteresis the contact line's points (C, d) [m],
+        in-plane unit normals towards the dry side (C, d), support normals (C, d), lengths (C,) [m in 3D;
+        1 per unit depth in 2D] and ½ k (cos θ_r − cos θ_a) (C,) [N/m]
     """
 
     s: np.ndarray
@@ -708,6 +714,13 @@ class SurfaceParticles:
     dA: np.ndarray
     parent: np.ndarray
     k: np.ndarray
+    k_adv: np.ndarray | None = None
+    k_rec: np.ndarray | None = None
+    cl_s: np.ndarray | None = None
+    cl_m: np.ndarray | None = None
+    cl_n: np.ndarray | None = None
+    cl_len: np.ndarray | None = None
+    cl_half: np.ndarray | None = None
 
     @property
     def n_surface(self) -> int:

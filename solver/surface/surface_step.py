@@ -35,7 +35,8 @@ from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
 from solver.surface.surface_particles import (SurfaceParticles, evaluate_k, isocontour, merge_facets_per_cell,
                                               nearest_particle, particle_level_set, sample_surface)
-from solver.surface.wetting import collider_facets, multilinear, wall_facets
+from solver.surface.wetting import (collider_contact_line, collider_facets, multilinear, wall_contact_line,
+                                    wall_facets)
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,13 @@ def capillary_dt(density: float, dx: float, k_max: float) -> float:
     if k_max <= 0:
         return math.inf
     return math.sqrt(density * dx ** 3 / (2.0 * math.pi * k_max))
+
+
+HYSTERESIS_EXPLICIT = (
+    "contact angle hysteresis (contact_angle_advancing != contact_angle_receding) needs the implicit "
+    "integrator: a pinned contact line is the minimiser of the step's incremental potential at a kink "
+    "of the wetting energy, which an explicit force cannot hold; set [scene] integrator = \"implicit\" "
+    "(solver: integrator=\"implicit\") or make the advancing and receding angles equal")
 
 
 def make_surface(model: Model, p: Particles, k, t: float, opts: SurfaceOptions):
@@ -125,6 +133,14 @@ def _coefficient(p: Particles, k, t: float, s, parent, base):
     return out
 
 
+LINE_LEVELS = np.asarray([0.0, 0.5, 1.0])
+"""Heights above the support [cells] at which the hysteresis term samples the contact line's speed
+(equal weights): at the support alone, the liquid half a cell to a cell above it, whose particles
+place the level set's crossing, still rolled outwards (2D drop R = 6 cells, θ_r = 40°, θ_a = 100°,
+from 90°: the footprint grew 0.4 cells in 0.4 s, against 0.07 with the three heights;
+docs/validation/contact.md)."""
+
+
 def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: float, cell: float,
                    per_cell: bool) -> SurfaceParticles:
     """The wetted liquid–solid interface as surface particles (:mod:`solver.surface.wetting`): on each
@@ -137,13 +153,18 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     g = model.grid
     d = g.dim
     parts = []
+    lines = []      # the contact line of the supports with hysteresis: (s, m, n, ell, θ_a, θ_r)
     if model.walls in HELD:
         lo, hi = g.walls_bounds()
         for a in range(d):
             for side, plane, out in ((0, lo[a], -1.0), (1, hi[a], 1.0)):
-                th = model.contact_angle[2 * a + side]
-                if th != 90.0:
-                    parts.append(wall_facets(phi, origin, h, a, float(plane), out, lo, hi) + (th,))
+                f = 2 * a + side
+                th = model.contact_angle[f]
+                ta, tr = model.contact_angle_advancing[f], model.contact_angle_receding[f]
+                if th != 90.0 or ta != tr:
+                    parts.append(wall_facets(phi, origin, h, a, float(plane), out, lo, hi) + (th, ta, tr))
+                    if ta != tr:
+                        lines.append(wall_contact_line(phi, origin, h, a, float(plane), out, lo, hi) + (ta, tr))
     nodes = None
     for c in model.colliders:
         if c.boundary not in HELD or not c.wets:
@@ -160,22 +181,53 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
             th = np.where(ok, val, c.contact_angle)
         else:
             th = c.contact_angle
-        parts.append((fs, fn, fa, th))
+        parts.append((fs, fn, fa, th, c.contact_angle_advancing, c.contact_angle_receding))
+        if c.hysteresis:
+            lines.append(collider_contact_line(phi, origin, h, psi) + (c.contact_angle_advancing,
+                                                                      c.contact_angle_receding))
     parts = [q for q in parts if q[0].shape[0]]
     if not parts:
         return _empty(d)
     s = np.ascontiguousarray(np.concatenate([q[0] for q in parts]))
     n = np.ascontiguousarray(np.concatenate([q[1] for q in parts]))
     dA = np.ascontiguousarray(np.concatenate([q[2] for q in parts]))
-    cos = np.concatenate([np.cos(np.radians(np.broadcast_to(np.asarray(q[3], np.float64), q[0].shape[:1])))
-                          for q in parts])
+
+    def cosines(j):
+        return np.concatenate([np.cos(np.radians(np.broadcast_to(np.asarray(q[j], np.float64), q[0].shape[:1])))
+                               for q in parts])
+
+    cos = cosines(3)
     parent = nearest_particle(p.x, s, cell)
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
-    return SurfaceParticles(s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(n[keep]),
-                            dA=np.ascontiguousarray(dA[keep]), parent=np.ascontiguousarray(parent[keep]),
-                            k=np.ascontiguousarray(-(kk * cos)[keep]))
+    out = SurfaceParticles(s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(n[keep]),
+                           dA=np.ascontiguousarray(dA[keep]), parent=np.ascontiguousarray(parent[keep]),
+                           k=np.ascontiguousarray(-(kk * cos)[keep]))
+    if any(q[4] != q[5] for q in parts):
+        # hysteresis (solver.terms.WettingHysteresis): k_w at the advancing and the receding angle on
+        # the facets, and the contact line with ½ k (cos θ_r − cos θ_a) at its points
+        out.k_adv = np.ascontiguousarray(-(kk * cosines(4))[keep])
+        out.k_rec = np.ascontiguousarray(-(kk * cosines(5))[keep])
+        lines = [q for q in lines if q[0].shape[0]]
+        if lines:
+            cs = np.ascontiguousarray(np.concatenate([q[0] for q in lines]))
+            cpar = nearest_particle(p.x, cs, cell)
+            ck = _coefficient(p, k, t, cs, cpar, evaluate_k(0.0 if law else k, cs, t))
+            dc = np.concatenate([np.full(q[0].shape[0], math.cos(math.radians(q[5])) - math.cos(math.radians(q[4])))
+                                 for q in lines])
+            cm = np.concatenate([q[1] for q in lines])
+            cn = np.concatenate([q[2] for q in lines])
+            cl = np.concatenate([q[3] for q in lines])
+            ch = 0.5 * ck * dc
+            # the line's speed sampled at LINE_LEVELS above the support, equal weights
+            lev = LINE_LEVELS * g.dx
+            out.cl_s = np.ascontiguousarray(np.concatenate([cs - z * cn for z in lev]))
+            out.cl_m = np.ascontiguousarray(np.tile(cm, (lev.size, 1)))
+            out.cl_n = np.ascontiguousarray(np.tile(cn, (lev.size, 1)))
+            out.cl_len = np.ascontiguousarray(np.tile(cl / lev.size, lev.size))
+            out.cl_half = np.ascontiguousarray(np.tile(ch, lev.size))
+    return out
 
 
 def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
@@ -534,6 +586,8 @@ class SurfaceStage:
     def before(self, model: Model, p: Particles, dt: float, t: float, ws, integrator: str):
         """(split state, terms for the integrator, context for :meth:`after`)."""
         g = model.grid
+        if integrator == "explicit" and model.hysteresis:
+            raise InputError(HYSTERESIS_EXPLICIT)
         surf, wet = make_surfaces(model, p, self.k, t, self.opts)
         s, parent = surf.s, surf.parent
         if wet.n_surface:   # the wetted interface's surface particles are split like the free surface's
@@ -565,7 +619,7 @@ class SurfaceStage:
                 fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
             geo = _terms.PressureGeometric(convex=fix == "convex", exact_hessian=fix == "none")
             terms = ([geo] if self.pressure_geometric else []) + [
-                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet)
+                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet, model.hysteresis_creep)
         return q, terms, (smap, surf, wet)
 
     def after(self, model: Model, q: Particles, ctx, ws) -> Particles:

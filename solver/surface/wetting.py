@@ -212,3 +212,75 @@ def collider_facets(phi, origin, h, psi, per_cell: bool):
     if per_cell and s.shape[0]:
         s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
     return np.ascontiguousarray(s), np.ascontiguousarray(n), np.ascontiguousarray(dA)
+
+
+# ------------------------------------------------------------------------------------------------
+# the contact line (contact angle hysteresis, solver.terms.WettingHysteresis)
+
+
+def wall_contact_line(phi, origin, h, axis: int, plane: float, outward: float, lo, hi):
+    """The contact line on the box wall plane x[axis] = ``plane``: where the linear interpolant of the
+    level set φ on the plane crosses zero (the ends of :func:`wall_facets`' wetted region). Returns
+    (s (C, d) points [m], m (C, d) unit in-plane normals of the line towards the dry side (φ > 0),
+    n (C, d) the wall's outward normal, ell (C,) the line's length per point: 1 in 2D (a contact point
+    per unit depth), the segment length [m] in 3D (marching squares on the plane's slice)). Only
+    inside the other walls' bounds [lo, hi]."""
+    d = phi.ndim
+    j = int(round((plane - origin[axis]) / h))
+    if not (0 <= j < phi.shape[axis]) or abs(origin[axis] + j * h - plane) > 1e-6 * h:
+        return np.zeros((0, d)), np.zeros((0, d)), np.zeros((0, d)), np.zeros(0)
+    f = np.ascontiguousarray(np.take(phi, j, axis=axis), np.float64)
+    other = [a for a in range(d) if a != axis]
+    if d == 2:
+        a_, b_ = f[:-1], f[1:]
+        i = np.flatnonzero((a_ < 0.0) != (b_ < 0.0))
+        u = origin[other[0]] + (i + a_[i] / (a_[i] - b_[i])) * h
+        cols = [u]
+        mm = [np.where(a_[i] < 0.0, 1.0, -1.0)]
+        ell = np.ones(i.size)
+    else:
+        from solver.surface.surface_particles import marching_squares
+        s2, n2, l2 = marching_squares(f, np.asarray([origin[other[0]], origin[other[1]]], np.float64), float(h))
+        cols = [s2[:, 0], s2[:, 1]]
+        mm = [n2[:, 0], n2[:, 1]]
+        ell = l2
+    c = ell.size
+    s = np.empty((c, d))
+    m = np.zeros((c, d))
+    s[:, axis] = plane
+    for a, col, mc in zip(other, cols, mm):
+        s[:, a] = col
+        m[:, a] = mc
+    inside = ((s[:, other] >= np.asarray(lo)[other]) & (s[:, other] <= np.asarray(hi)[other])).all(axis=1)
+    n = np.zeros((c, d))
+    n[:, axis] = outward
+    return (np.ascontiguousarray(s[inside]), np.ascontiguousarray(m[inside]), np.ascontiguousarray(n[inside]),
+            np.ascontiguousarray(ell[inside]))
+
+
+def collider_contact_line(phi, origin, h, psi):
+    """The contact line on a collider (SDF ψ on φ's nodes): on each facet of ψ's zero contour that
+    the wetted region's edge crosses (wetted fraction strictly between 0 and 1 in
+    :func:`collider_facets`), the point where φ, linear along the facet, is zero. Returns (s, m, n,
+    ell) as :func:`wall_contact_line` (m along the facet up φ's gradient, n the facet's normal out of
+    the liquid; ell 1 in 2D, √area of the facet in 3D: an estimate of the line's length across it)."""
+    from solver.surface.surface_particles import isocontour
+
+    d = phi.ndim
+    empty = (np.zeros((0, d)), np.zeros((0, d)), np.zeros((0, d)), np.zeros(0))
+    if psi.min() >= 0.0 or psi.max() <= 0.0:
+        return empty
+    s, n, dA = isocontour(np.ascontiguousarray(psi, np.float64), origin, h)
+    if s.shape[0] == 0:
+        return empty
+    val, grad, ok = multilinear(phi, origin, h, s)
+    gt = grad - (grad * n).sum(axis=1)[:, None] * n
+    G = np.linalg.norm(gt, axis=1)
+    L = dA if d == 2 else np.sqrt(dA)
+    sel = ok & (G * L > 0.0)
+    sel[sel] &= np.abs(val[sel]) < 0.5 * G[sel] * L[sel]
+    e = gt[sel] / G[sel, None]
+    sc = s[sel] - (val[sel] / G[sel])[:, None] * e
+    ell = np.ones(e.shape[0]) if d == 2 else L[sel]
+    return (np.ascontiguousarray(sc), np.ascontiguousarray(e), np.ascontiguousarray(-n[sel]),
+            np.ascontiguousarray(ell))

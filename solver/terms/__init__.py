@@ -30,7 +30,8 @@ their own stencil; their products also run inside the compiled CG
 still works: the Problem then runs its CG loop in NumPy through ``add_hessp``.
 
 Terms by name (:func:`make`): ``elastic``, ``viscous``, ``pressure_geometric``, ``surface``, ``wetting``
-(:class:`Wetting`, the contact-angle term: Ψ_σ's kernels with k_w = −k cos θ on the wetted interface).
+(:class:`Wetting`, the contact-angle term: Ψ_σ's kernels with k_w = −k cos θ on the wetted interface),
+``wetting_hysteresis`` (:class:`WettingHysteresis`, the same with advancing and receding angles).
 """
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ from solver.grid import implicit_grid as _ig
 from solver.terms.energy_surface import SurfaceEnergy as _SurfaceGrid
 from solver.terms.energy_surface import SurfaceTerm as _SurfacePoints
 from solver.terms.energy_surface import surface_scatter, surface_stencil
-from solver.terms.energy_contact import contact_eval
+from solver.terms.energy_contact import contact_eval, hysteresis_eval, line_stencil
+from solver.terms.energy_surface import surface_diag, surface_hvp
 from solver.errors import InputError
 
 
@@ -367,13 +369,118 @@ class Wetting(Term):
         return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
 
 
-def wetting_terms(wet) -> list:
-    """[:class:`Wetting`] of the wetted interface ``wet``, or [] when it has no facet."""
-    return [Wetting(wet)] if wet.n_surface else []
+class WettingHysteresis(Term):
+    """Ψ_w with contact angle hysteresis (θ_a ≥ θ_r; :mod:`solver.terms.energy_contact`, "Hysteresis"):
+
+        Ψ_h = Σ_r k̄_r dA_r [1 + dt tr((I − n_r n_rᵀ) ∇v̂(s_r))] + Σ_c ℓ_c ½Δ_c |dt m_c · v̂(s_c)|_ε
+
+    over the wetted facets r (k̄ = ½ (k_adv + k_rec), the mean of −k cos θ_a and −k cos θ_r) and the
+    contact line's points c (``wet.cl_*``: in-plane normal m_c towards the dry side, length ℓ_c,
+    ½Δ_c = ½ k (cos θ_r − cos θ_a) ≥ 0); |·|_ε the Huber blend of |·| over ε = u_ε dt [m], u_ε =
+    ``creep`` [m/s]. An advancing line pays k_a per unit of wetted area, a receding one k_r, and the
+    line stays put while the rest of E pulls on it with less than ½Δ off k̄. Convex; the Newton
+    Hessian is rank one per contact point (the Huber majorizer's curvature ½Δ ℓ / max(|x|, ε), exact
+    inside the blend), passed to the compiled CG as surface blocks (``surface_product``: the points'
+    stencil carries N_i(s_c) m_c, :func:`solver.terms.energy_contact.line_stencil`). Only ∇v̂... and
+    v̂ along m_c enter: a translation along the support moves the contact line (the Furmidge
+    resistance), so no ``exact_translation``. Implicit only (the surface stage refuses an explicit
+    advance with hysteresis)."""
+
+    name = "wetting_hysteresis"
+    quadratic = False
+    exact_translation = False
+
+    def __init__(self, wet, creep: float = 1.0e-3):
+        if wet.k_adv is None or wet.k_rec is None:
+            raise InputError("WettingHysteresis needs a wetted interface with k_adv and k_rec (contact angle "
+                             "hysteresis); use Wetting without it")
+        self.surf = wet
+        self.creep = float(creep)
+
+    def prepare(self, prob) -> None:
+        surf, d = self.surf, prob.d
+        self.n = np.ascontiguousarray(surf.n, np.float64)
+        self.wk = np.ascontiguousarray(0.5 * (np.asarray(surf.k_adv, np.float64) + np.asarray(surf.k_rec, np.float64))
+                                       * surf.dA)
+        self.idx, self.gw = prob.stencil_at(surf.s)
+        R = surf.n_surface
+        self._L = np.empty((R, d, d))
+        self._psi = np.empty(R)
+        self.S = np.empty((R, d, d))
+        m = 2 if d == 2 else 6
+        C = 0 if surf.cl_s is None else surf.cl_s.shape[0]
+        if C:
+            self.cs = np.ascontiguousarray(surf.cl_s, np.float64)
+            self.cn = np.ascontiguousarray(surf.cl_n, np.float64)
+            self.cidx, _ = prob.stencil_at(self.cs)
+            self.cgw = np.empty((C, 3 ** d, d))
+            line_stencil(self.cs, np.ascontiguousarray(surf.cl_m, np.float64), prob.ws.origin,
+                         float(prob.model.grid.dx), self.cgw)
+            self.cl = np.ascontiguousarray(surf.cl_len, np.float64)
+            self.chalf = np.ascontiguousarray(surf.cl_half, np.float64)
+        else:
+            self.cs = np.zeros((0, d))
+            self.cn = np.zeros((0, d))
+            self.cidx = np.zeros((0, 3 ** d), np.int64)
+            self.cgw = np.zeros((0, 3 ** d, d))
+            self.cl = np.zeros(0)
+            self.chalf = np.zeros(0)
+        self._zero = np.zeros(C)
+        self._cL = np.empty((C, d, d))
+        self._cpsi = np.empty(C)
+        self.cS = np.empty((C, d, d))
+        self.H = np.zeros((C, m, m))
+        self.eps = self.creep * prob.dt
+        self._dt = prob.dt
+
+    def _eval(self, prob, v, want):
+        _ig.gather_grad(v, self.idx, self.gw, self._L)
+        contact_eval(self._L, self.n, self.wk, prob.dt, want >= 1, self._psi, self.S)
+        _ig.gather_grad(v, self.cidx, self.cgw, self._cL)
+        H = self.H if want >= 2 else np.zeros((0,) + self.H.shape[1:])
+        hysteresis_eval(self._cL, self.cn, self.cl, self._zero, self.chalf, prob.dt, self.eps, want,
+                        self._cpsi, self.cS, H, True)
+        return float(self._psi.sum()) + float(self._cpsi.sum())
+
+    def value(self, prob, v) -> float:
+        return self._eval(prob, v, 0)
+
+    def add_gradient(self, prob, v, out, hessian=False) -> None:
+        self._eval(prob, v, 2 if hessian else 1)
+        surface_scatter(self.S, self.idx, self.gw, out)
+        surface_scatter(self.cS, self.cidx, self.cgw, out)
+
+    def add_hessp(self, prob, dv, out) -> None:
+        _ig.gather_grad(dv, self.cidx, self.cgw, self._cL)
+        dS = np.zeros_like(self.cS)
+        surface_hvp(self._cL, self.cn, prob.dt, self.H, dS)
+        surface_scatter(dS, self.cidx, self.cgw, out)
+
+    def add_diag(self, prob, D) -> None:
+        surface_diag(self.cidx, self.cgw, self.cn, prob.dt, self.H, D)
+
+    def surface_product(self):
+        """The contact points' rank-one blocks (the facets' part is linear: no Hessian)."""
+        return self.cidx, self.cgw, self.cn, self._dt, self.H
+
+    def explicit_force(self, model, ws, dt):
+        from solver.surface.surface_step import HYSTERESIS_EXPLICIT
+        raise InputError(HYSTERESIS_EXPLICIT)
+
+
+def wetting_terms(wet, creep: float = 1.0e-3) -> list:
+    """[:class:`Wetting`] of the wetted interface ``wet``, [:class:`WettingHysteresis`] (smoothing
+    speed ``creep`` [m/s]) when it carries advancing and receding coefficients, or [] when it has no
+    facet."""
+    if not wet.n_surface:
+        return []
+    if getattr(wet, "k_adv", None) is not None:
+        return [WettingHysteresis(wet, creep)]
+    return [Wetting(wet)]
 
 
 TERMS = {"elastic": Elastic, "viscous": Viscous, "pressure_geometric": PressureGeometric,
-         "surface": SurfaceTension, "wetting": Wetting}
+         "surface": SurfaceTension, "wetting": Wetting, "wetting_hysteresis": WettingHysteresis}
 
 
 def make(name: str, *args, **kw) -> Term:

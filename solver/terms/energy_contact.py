@@ -26,11 +26,50 @@ error).
 Only ∇v̂ enters (Σ_i ∇N_i = 0): a uniform translation changes nothing, the force conserves linear
 momentum (and, being a surface stress (I − n nᵀ) in the support's plane, has no torque about the
 support's normal for a symmetric interface).
+
+**Hysteresis** (:class:`solver.terms.WettingHysteresis`; advancing and receding angles θ_a ≥ θ_r).
+With x_r = dt tr((I − n_r n_rᵀ) L_r), the facet's relative wetted-area change over the step, k_a = −k cos θ_a
+≥ k_r = −k cos θ_r, the term k_w x is replaced by a dissipation potential of the wetted-area rate:
+
+    ψ_r = dA_r [k̄ (1 + x) + ½ Δ |x|_ε],   k̄ = ½ (k_a + k_r),  Δ = k_a − k_r ≥ 0               [J]
+
+|x|_ε = x²/(2ε) for |x| ≤ ε, |x| − ε/2 beyond (Huber). Without the blend (ε → 0) this is
+dA [k̄ + max(k_a x, k_r x)]: an advancing facet (x > 0) pays the advancing angle's wetting energy, a
+receding one the receding angle's. Convex with a kink at x = 0, so the contact line stays put (x = 0 minimises
+the step) while the rest of the incremental potential pulls on it with less than ½ Δ per unit area off
+k̄, i.e. while k cos θ_dyn lies between k cos θ_a and k cos θ_r. A drop slides on a tilted support when
+its weight along it exceeds the difference of the two ends' Young forces, m g sin α = k (cos θ_r − cos θ_a)
+per unit depth (2D, Furmidge). The blend gives Newton a Hessian, rank one per point:
+
+    ∂ψ/∂L = dA (k̄ + ½ Δ |x|_ε') dt P,   ∂²ψ/∂L² = dA ½ Δ |x|_ε'' dt² P ⊗ P,   P = I − n nᵀ,
+
+|x|_ε'' = 1/ε inside the blend, 0 beyond. In the variables of the surface term's blocks (a = F̂ t in 2D,
+(a1, a2) = (F̂ t1, F̂ t2) in 3D, :func:`solver.terms.energy_surface.surface_hvp`) x = tᵀ δa (2D) or
+t1ᵀ δa1 + t2ᵀ δa2 (3D), so the block is dA ½ Δ |x|_ε'' u uᵀ with u = t or (t1, t2): the compiled CG applies it
+through the surface-point path unchanged. ε = u_ε dt / dx (``Model.hysteresis_creep`` u_ε [m/s]): inside the
+band the step is a stiff viscous drag instead of a hard pin, so a "pinned" line creeps at most ~u_ε (times
+the fraction of the band its drive uses) towards the angle of k̄; the stiffness dA Δ dt²/(2ε dx²) =
+Δ dt / (2 u_ε) per facet is that of the bulk λ dt² at the defaults of the tests
+(docs/validation/contact.md). Equal angles (Δ = 0 everywhere) keep :func:`contact_eval`.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+from solver.grid.transfer import _weights
+from solver.terms.energy_surface import _tangents
+
+
+@njit(cache=True, inline="always")
+def _in_plane_trace(L, n, r, d):
+    """tr((I − n_r n_rᵀ) L_r) = tr L_r − n_rᵀ L_r n_r (the sum in this order)."""
+    tr = 0.0
+    for a in range(d):
+        tr += L[r, a, a]
+        for b in range(d):
+            tr -= n[r, a] * L[r, a, b] * n[r, b]
+    return tr
 
 
 @njit(parallel=True, cache=True)
@@ -40,14 +79,86 @@ def contact_eval(L, n, wk, dt, want, psi, S):
     S (R, d, d). Independent per point: the same bits on any thread count."""
     R, d = n.shape
     for r in prange(R):
-        tr = 0.0
-        for a in range(d):
-            tr += L[r, a, a]
-            for b in range(d):
-                tr -= n[r, a] * L[r, a, b] * n[r, b]
+        tr = _in_plane_trace(L, n, r, d)
         psi[r] = wk[r] * (1.0 + dt * tr)
         if want:
             c = wk[r] * dt
             for a in range(d):
                 for b in range(d):
                     S[r, a, b] = c * ((1.0 if a == b else 0.0) - n[r, a] * n[r, b])
+
+
+@njit(parallel=True, cache=True)
+def hysteresis_eval(L, n, dA, kbar, half, dt, eps, want, psi, S, H, major):
+    """The hysteresis term per point (module docstring): psi[r] = dA_r [k̄_r (1 + x_r) + half_r |x_r|_ε]
+    [J], x_r = dt (tr L_r − n_rᵀ L_r n_r); want ≥ 1: S[r] = ∂psi_r/∂L_r [J s] (overwritten); want ≥ 2:
+    H[r] the Hessian block dA half |x|_ε'' u uᵀ in the surface blocks' variables ((R, 2, 2) 2D, u = t;
+    (R, 6, 6) 3D, u = (t1, t2) of :func:`solver.terms.energy_surface._tangents`). dA, kbar [N/m], half
+    (= ½ Δ [N/m]) : (R,); eps > 0. ``major``: beyond the blend the block takes the Huber majorizer's
+    curvature 1/|x| instead of the exact 0 (the quadratic model then bounds ψ from above: Newton's step
+    cannot overshoot the kink; iteratively reweighted least squares). Independent per point."""
+    R, d = n.shape
+    for r in prange(R):
+        x = dt * _in_plane_trace(L, n, r, d)
+        if abs(x) <= eps:
+            hub = 0.5 * x * x / eps
+            dh = x / eps
+            d2 = 1.0 / eps
+        else:
+            hub = abs(x) - 0.5 * eps
+            dh = 1.0 if x > 0.0 else -1.0
+            d2 = 1.0 / abs(x) if major else 0.0
+        psi[r] = dA[r] * (kbar[r] * (1.0 + x) + half[r] * hub)
+        if want >= 1:
+            c = dA[r] * (kbar[r] + half[r] * dh) * dt
+            for a in range(d):
+                for b in range(d):
+                    S[r, a, b] = c * ((1.0 if a == b else 0.0) - n[r, a] * n[r, b])
+        if want >= 2:
+            c = dA[r] * half[r] * d2
+            if d == 2:
+                t0 = -n[r, 1]
+                t1 = n[r, 0]
+                H[r, 0, 0] = c * t0 * t0
+                H[r, 0, 1] = c * t0 * t1
+                H[r, 1, 0] = c * t1 * t0
+                H[r, 1, 1] = c * t1 * t1
+            else:
+                p0, p1, p2, q0, q1, q2 = _tangents(n[r, 0], n[r, 1], n[r, 2])
+                u = (p0, p1, p2, q0, q1, q2)
+                for a in range(6):
+                    for b in range(6):
+                        H[r, a, b] = c * u[a] * u[b]
+
+
+@njit(cache=True)
+def line_stencil(s, m, origin, dx, gw):
+    """gw[c, q] = N_q(s_c) m_c (C, 3^d, d): the B-spline weights of the points s (C, d) [m] in the
+    slot order of :func:`solver.terms.energy_surface.surface_stencil`, times the unit vectors m (C, d)
+    (the contact line's in-plane normals). Gathered with it, L_c = v̂(s_c) ⊗ m_c, so that
+    tr((I − n nᵀ) L_c) = m_c · v̂(s_c) for m_c ⊥ n_c: the contact line's normal speed [m/s]."""
+    C, d = s.shape
+    inv = 1.0 / dx
+    for c in range(C):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[c, 0] - origin[0]) * inv)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[c, 1] - origin[1]) * inv)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        q = 0
+        if d == 2:
+            for a in range(3):
+                for b in range(3):
+                    w = wx[a] * wy[b]
+                    for k in range(2):
+                        gw[c, q, k] = w * m[c, k]
+                    q += 1
+        else:
+            bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[c, 2] - origin[2]) * inv)
+            wz = (wz0, wz1, wz2)
+            for a in range(3):
+                for b in range(3):
+                    for e in range(3):
+                        w = wx[a] * wy[b] * wz[e]
+                        for k in range(3):
+                            gw[c, q, k] = w * m[c, k]
+                        q += 1

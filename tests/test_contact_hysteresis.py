@@ -1,0 +1,360 @@
+"""Contact angle hysteresis (issue 11): advancing and receding angles θ_a ≥ θ_r on the supports, the
+wetting energy as a dissipation potential of the wetted-area rate (``solver.terms.WettingHysteresis``,
+``solver.terms.energy_contact``, "Hysteresis"); ``docs/validation/contact.md`` has the measurements."""
+import math
+
+import numpy as np
+import pytest
+
+from solver import Collider, GridSpec, Material, Model, Particles
+from solver.errors import InputError
+from solver.integrators import driver
+from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
+from solver import terms as T
+from solver.surface.surface_step import SurfaceStage, capillary_dt
+from test_contact_angle import DX, K, cap_scene
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _problem(theta, adv, rec, dim=2, R=8, seed=0, **kw):
+    model, p, floor = cap_scene(theta, 90.0, R=R, dim=dim, contact_angle_advancing=adv,
+                                contact_angle_receding=rec, **kw)
+    stage = SurfaceStage(K)
+    stage.begin(model, p, 0.0, 1.0)
+    dt = 2e-3
+    ws = ImplicitWorkspace(model, p.n)
+    q, terms, ctx = stage.before(model, p, dt, 0.0, ws, "implicit")
+    prob = Problem(model, q, dt, 0.0, ws, T.material_terms(model) + terms)
+    rng = np.random.default_rng(seed)
+    v = prob.vstar + 0.05 * rng.normal(size=prob.vstar.shape)
+    return prob, v, rng, terms, ctx[2]
+
+
+def furmidge_g(m, adv, rec, k=K):
+    """The 2D Furmidge critical acceleration along the support [m/s²]: m g = k (cos θ_r − cos θ_a) per
+    unit depth (m [kg/m] the drop's mass per unit depth)."""
+    return k * (math.cos(math.radians(rec)) - math.cos(math.radians(adv))) / m
+
+
+def ramp_scene(frac, adv, rec, R=6, n=48, band=None, **kw):
+    """A 90° cap of R cells on a slip floor at a quarter of a box n cells wide, k = 1 N/m, η = 1 Pa s,
+    gravity along the floor only (+x: a tilted support without the normal component), g = ``frac`` ×
+    the 2D Furmidge value of the band ``band`` = (θ_a, θ_r) (default (adv, rec)); the floor's contact
+    angle (θ_a + θ_r)/2 with hysteresis [θ_r, θ_a] (none when adv == rec). Returns (model, particles, g)."""
+    from conftest import lattice
+    grid = GridSpec((0.0, 0.0), DX, (n, R + 14))
+    floor = grid.walls_bounds()[0][-1]
+    h = DX / 2
+    c = np.array([n * DX / 4, floor])
+    x = lattice(np.floor(np.r_[c[0] - R * DX, floor] / h) * h,
+                np.ceil(np.r_[c[0] + R * DX, floor + R * DX] / h) * h, h)
+    x = x[np.linalg.norm(x - c, axis=1) < R * DX]
+    p = Particles.create(x, 1000.0, vol0=h * h)
+    ba, br = band if band is not None else (adv, rec)
+    g = frac * furmidge_g(float(p.mass.sum()), ba, br)
+    hk = {} if adv == rec else dict(contact_angle_advancing=adv, contact_angle_receding=rec)
+    model = Model(grid, materials=(Material(bulk=1e5, viscosity=1.0),), gravity=(g, 0.0), walls="slip",
+                  dt_max=2e-3, contact_angle=0.5 * (adv + rec), **hk, **kw)
+    return model, p, g
+
+
+def centroid(p):
+    """(x̄ [m], ū [m/s]) along the floor."""
+    w = p.mass / p.mass.sum()
+    return float(w @ p.x[:, 0]), float(w @ p.v[:, 0])
+
+
+def footprint(model, p, floor):
+    """The wetted length of the floor [m]: the sum of the wetted facets on it (the level set's
+    footprint, :func:`solver.surface.surface_step.wetting_facets`)."""
+    from solver.surface.surface_step import SurfaceOptions, make_surfaces
+    wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())[1]
+    return float(wet.dA[np.abs(wet.s[:, -1] - floor) < 1e-9].sum())
+
+
+# ------------------------------------------------------------------------------------------------
+# the term
+
+
+def test_equal_angles_keep_todays_wetting_term_bit_for_bit():
+    """contact_angle_advancing = contact_angle_receding = contact_angle: the plain Wetting term (no
+    contact line), and the same bits after an implicit advance as the model without the keys."""
+    import dataclasses
+    model, p, floor = cap_scene(60.0, 90.0, R=6)
+    same = dataclasses.replace(model, contact_angle_advancing=60.0, contact_angle_receding=60.0)
+    assert not same.hysteresis
+    prob, v, rng, terms, wet = _problem(60.0, 60.0, 60.0, R=6)
+    assert [t.name for t in terms].count("wetting") == 1 and wet.k_adv is None and wet.cl_s is None
+    q = p.copy()
+    driver.advance(model, p, 0.0, 0.02, integrator="implicit", stages=[SurfaceStage(K)])
+    driver.advance(same, q, 0.0, 0.02, integrator="implicit", stages=[SurfaceStage(K)])
+    assert np.array_equal(p.x, q.x) and np.array_equal(p.v, q.v)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_hysteresis_gradient_and_hessian_product_match_finite_differences(dim):
+    """Ψ_h's gradient against central differences of its value; inside the blend (|x| <= ε at every
+    contact point: v̂ − v* scaled down) its Hessian product against central differences of the
+    gradient; beyond it the Newton blocks are the Huber majorizer's, ½Δ ℓ / |x| u uᵀ (PSD)."""
+    prob, v, rng, terms, wet = _problem(90.0, 120.0, 60.0, dim=dim, R=8 if dim == 2 else 4)
+    (term,) = [t for t in terms if t.name == "wetting_hysteresis"]
+    assert term.cs.shape[0] > 0 and np.isclose(term.eps, prob.model.hysteresis_creep * prob.dt)
+    for scale, inside in ((1.0, False), (1e-4, True)):
+        vv = prob.vstar + scale * (v - prob.vstar)
+        g = np.zeros_like(vv)
+        term.add_gradient(prob, vv, g, hessian=True)
+        x = prob.dt * np.einsum("rii->r", term._cL)
+        out = np.abs(x) > term.eps
+        assert (not out.any()) if inside else out.mean() > 0.8
+        for _ in range(2):
+            dv = rng.normal(size=vv.shape)
+            h = 1e-6 * scale
+            fd = (term.value(prob, vv + h * dv) - term.value(prob, vv - h * dv)) / (2 * h)
+            assert abs(fd - float((g * dv).sum())) <= 1e-7 * np.abs(g).sum() * np.abs(dv).max()
+            hv = np.zeros_like(vv)
+            term.add_hessp(prob, dv, hv)
+            assert float((hv * dv).sum()) >= 0.0
+            if inside:
+                g1, g2 = np.zeros_like(vv), np.zeros_like(vv)
+                term.add_gradient(prob, vv + h * dv, g1)
+                term.add_gradient(prob, vv - h * dv, g2)
+                term.add_gradient(prob, vv, np.zeros_like(vv), hessian=True)
+                np.testing.assert_allclose(hv, (g1 - g2) / (2 * h), rtol=0, atol=1e-6 * np.abs(hv).max())
+        if not inside:    # the majorizer's blocks beyond the blend, the exact ones inside
+            c = term.cl * term.chalf / np.maximum(np.abs(x), term.eps) * (dim - 1)   # tr u uᵀ = d − 1
+            assert np.allclose(np.einsum("rii->r", term.H), c, rtol=1e-12)
+
+
+def test_a_translation_along_the_wall_costs_the_furmidge_force():
+    """Moving the drop by δ along the floor advances one end and recedes the other: Ψ_h rises by
+    k (cos θ_r − cos θ_a) δ per unit depth (2D; the linear part only sees ∇v̂), either way."""
+    prob, v, rng, terms, wet = _problem(90.0, 120.0, 60.0, R=6)
+    (term,) = [t for t in terms if t.name == "wetting_hysteresis"]
+    e0 = term.value(prob, np.zeros_like(v))
+    d = 1e-3                                   # [m] over the step
+    for sgn in (1.0, -1.0):
+        u = np.zeros_like(v)
+        u[:, 0] = sgn * d / prob.dt
+        # |δ|_ε = δ − ε/2 beyond the blend
+        want = K * (math.cos(math.radians(60)) - math.cos(math.radians(120))) * (1 - 0.5 * term.eps / d)
+        assert (term.value(prob, u) - e0) / d == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("factor", [1.0, 100.0])
+def test_the_implicit_step_energy_never_rises_with_hysteresis(factor):
+    """One implicit step (dt = 2 ms, and 100 × the capillary limit) of the cap at 90° on a floor with
+    θ_r = 60°, θ_a = 120° (moving: v* random): E at every accepted Newton iterate never rises."""
+    dt = 2e-3 if factor == 1.0 else factor * capillary_dt(1000.0, DX, K)
+    model, p, floor = cap_scene(90.0, 90.0, R=8, dt_max=dt, contact_angle_advancing=120.0,
+                                contact_angle_receding=60.0)
+    p.v[:] = 0.02 * np.random.default_rng(1).normal(size=p.v.shape)
+    stage = SurfaceStage(K)
+    stage.begin(model, p, 0.0, 1.0)
+    ws = ImplicitWorkspace(model, p.n)
+    q, terms, ctx = stage.before(model, p, dt, 0.0, ws, "implicit")
+    assert "wetting_hysteresis" in [t.name for t in terms]
+    prob = Problem(model, q, dt, 0.0, ws, T.material_terms(model) + terms)
+    trace = []
+    solve(prob, trace)
+    assert len(trace) >= 2
+    assert np.all(np.diff(trace) <= 1e-12 * abs(trace[0]))
+
+
+# ------------------------------------------------------------------------------------------------
+# pinning
+
+
+def test_a_drop_inside_the_band_keeps_its_footprint():
+    """2D, R = 6 cells, from the 90° cap, 0.4 s, zero gravity: with θ_r = 40°, θ_a = 100° (90° inside)
+    the footprint stays within 0.25 cells (measured +0.07 cells: 12.11 → 12.18, the angle 90° → 87.5°,
+    the creep of the blend; docs/validation/contact.md); without hysteresis at the mean, 70°, the drop
+    spreads by more than 1.5 cells (measured +1.99: 12.11 → 14.10, angle 74.9° / 72.6°)."""
+    model, p, floor = cap_scene(70.0, 90.0, R=6, contact_angle_advancing=100.0, contact_angle_receding=40.0)
+    ref, q, _ = cap_scene(70.0, 90.0, R=6)
+    w0 = footprint(model, p, floor)
+    driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
+    driver.advance(ref, q, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
+    w, wr = footprint(model, p, floor), footprint(ref, q, floor)
+    print(f"footprint {w0 / DX:.2f} -> {w / DX:.2f} cells (hysteresis), {wr / DX:.2f} (none)")
+    assert abs(w - w0) < 0.25 * DX
+    assert wr - w0 > 1.5 * DX
+
+
+def test_a_drop_outside_the_band_moves_to_the_nearest_limit():
+    """2D, R = 6, from the 90° cap with θ_r = 110°, θ_a = 140° (90° below the band): it beads up to the
+    receding angle and (nearly) stops there: at 0.4 s within [108°, 115°] (measured 113.6° / 112.4°, h/a
+    / fit, the footprint 11.51 → 8.88 cells; past 110° the blend's creep drifts it towards the band's
+    mean; the same drop with θ = 110° and no hysteresis: 108.8° / 107.4°)."""
+    from test_contact_angle import cap_angle
+    model, p, floor = cap_scene(125.0, 90.0, R=6, contact_angle_advancing=140.0, contact_angle_receding=110.0)
+    w0 = footprint(model, p, floor)
+    driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
+    th_ha, th_fit = cap_angle(model, p, floor)
+    print(f"angle h/a {th_ha:.1f}, fit {th_fit:.1f}; footprint {w0 / DX:.2f} -> {footprint(model, p, floor) / DX:.2f}")
+    assert 108.0 < th_ha < 115.0 and 108.0 < th_fit < 115.0
+    assert footprint(model, p, floor) < w0 - 2 * DX
+
+
+def test_a_drop_on_a_ramp_stops_below_the_furmidge_tilt_and_slides_above():
+    """2D, R = 6 cells (m = 0.056 kg/m), θ_r = 60°, θ_a = 120°, gravity along the floor at a fraction of
+    the Furmidge value g_c = k (cos θ_r − cos θ_a)/m = 17.9 m/s²: at 0.5 g_c the centroid creeps at
+    < 3 mm/s (measured 1.06 mm/s, the blend's u_ε) over 0.1–0.2 s; at 1.5 g_c it slides, the resistance
+    m (g − a) within 15 % of the Furmidge force (measured a = 9.35 m/s²: 0.977 g_c; at 1.1 g_c 0.95 g_c);
+    without hysteresis at 0.5 g_c it slides freely (measured a = g)."""
+    model, p, g = ramp_scene(0.5, 120.0, 60.0)
+    driver.advance(model, p, 0.0, 0.1, integrator="implicit", stages=[SurfaceStage(K)])
+    x1, _ = centroid(p)
+    driver.advance(model, p, 0.1, 0.2, integrator="implicit", stages=[SurfaceStage(K)])
+    x2, u2 = centroid(p)
+    print(f"0.5 g_c: mean speed {(x2 - x1) / 0.1:.2e} m/s, u {u2:.2e}")
+    assert abs(x2 - x1) / 0.1 < 3e-3
+    model, p, g = ramp_scene(1.5, 120.0, 60.0)
+    driver.advance(model, p, 0.0, 0.02, integrator="implicit", stages=[SurfaceStage(K)])
+    _, ua = centroid(p)
+    driver.advance(model, p, 0.02, 0.06, integrator="implicit", stages=[SurfaceStage(K)])
+    _, ub = centroid(p)
+    print(f"1.5 g_c: acceleration {(ub - ua) / 0.04:.2f} m/s² (g = {g:.2f})")
+    gc = g / 1.5
+    assert 0.85 < (g - (ub - ua) / 0.04) / gc < 1.15
+    model, p, g = ramp_scene(0.5, 90.0, 90.0, band=(120.0, 60.0))
+    driver.advance(model, p, 0.0, 0.02, integrator="implicit", stages=[SurfaceStage(K)])
+    _, u = centroid(p)
+    print(f"no hysteresis, 0.5 g_c: acceleration {u / 0.02:.2f} m/s² (g = {g:.2f})")
+    assert u / 0.02 > 0.8 * g
+
+
+def test_the_explicit_integrator_refuses_hysteresis():
+    from solver.surface.surface_step import HYSTERESIS_EXPLICIT
+    model, p, floor = cap_scene(90.0, 90.0, R=6, contact_angle_advancing=120.0, contact_angle_receding=60.0)
+    with pytest.raises(InputError, match="needs the implicit integrator"):
+        driver.advance(model, p, 0.0, 1e-4, integrator="explicit", stages=[SurfaceStage(K)])
+    assert "integrator" in HYSTERESIS_EXPLICIT
+
+
+# ------------------------------------------------------------------------------------------------
+# bad input
+
+
+def test_bad_hysteresis_is_refused_by_the_solver():
+    g = GridSpec((0.0, 0.0), DX, (20, 20))
+    with pytest.raises(InputError, match="contact_angle of face -x_receding = 100° exceeds .*swap them"):
+        Model(g, walls="slip", contact_angle=90.0, contact_angle_advancing=80.0, contact_angle_receding=100.0)
+    with pytest.raises(InputError, match="lies outside .*set contact_angle of face -x between them"):
+        Model(g, walls="slip", contact_angle=90.0, contact_angle_advancing=120.0, contact_angle_receding=100.0)
+    with pytest.raises(InputError, match="strictly between 0 and 180"):
+        Model(g, walls="slip", contact_angle_advancing=180.0)
+    with pytest.raises(InputError, match="sticky support holds the liquid"):
+        Model(g, walls="sticky", contact_angle_advancing=120.0, contact_angle_receding=60.0)
+    with pytest.raises(InputError, match="one number or 4"):
+        Model(g, walls="slip", contact_angle_advancing=(120.0, 120.0))
+    m = Model(g, walls="slip", contact_angle_advancing=(90.0, 90.0, 90.0, 120.0), contact_angle_receding=60.0)
+    assert m.hysteresis and m.contact_angle_advancing == (90.0, 90.0, 90.0, 120.0)
+    assert not Model(g, walls="slip").hysteresis
+    sdf = np.ones((4, 4))
+    with pytest.raises(InputError, match="collider 'c'.*sticky"):
+        Collider(sdf, (0.0, 0.0), DX, boundary="sticky", name="c", contact_angle_advancing=120.0,
+                 contact_angle_receding=60.0)
+    with pytest.raises(InputError, match="collider 'c': contact_angle_receding = 100° exceeds"):
+        Collider(sdf, (0.0, 0.0), DX, boundary="slip", name="c", contact_angle_advancing=80.0,
+                 contact_angle_receding=100.0)
+    with pytest.raises(InputError, match="pattern"):
+        Collider(sdf, (0.0, 0.0), DX, boundary="slip", name="c", contact_angle_grid=np.full((4, 4), 80.0),
+                 contact_angle=80.0, contact_angle_advancing=100.0)
+
+
+def _toml(tmp_path, domain="", collider="", integrator="implicit"):
+    from test_contact_angle import _toml as base
+    path = base(tmp_path, domain, collider)
+    text = open(path).read()
+    with open(path, "w") as f:
+        f.write(f'[scene]\nintegrator = "{integrator}"\n' + text)
+    return path
+
+
+def test_scene_hysteresis_parses_and_reaches_the_model(tmp_path):
+    import dataclasses
+    import types
+    from pipeline import simulate
+    from pipeline.scene import load_scene, scene_hysteresis
+
+    sc = load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 80\ncontact_angle_advancing = 100\n'
+                                     'contact_angle_receding = { "-z" = 60, default = 80 }'))
+    assert sc.domain.contact_angle_advancing == (100.0,) * 6
+    assert sc.domain.contact_angle_receding == (80.0,) * 4 + (60.0, 80.0)
+    assert scene_hysteresis(sc)
+    desc = types.SimpleNamespace(lo=np.zeros(3), hi=np.full(3, 0.02), dx=0.001)
+    m = simulate.build_model(sc, desc, ())
+    assert m.contact_angle_advancing == (100.0,) * 6 and m.contact_angle_receding[4] == 60.0 and m.hysteresis
+    sc = load_scene(_toml(tmp_path, collider='[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "slip"\n'
+                                             'contact_angle = 70\ncontact_angle_advancing = 90\n'
+                                             'contact_angle_receding = 50'))
+    assert (sc.collider[0].contact_angle_advancing, sc.collider[0].contact_angle_receding) == (90.0, 50.0)
+    assert not scene_hysteresis(load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 60')))
+
+
+@pytest.mark.parametrize("domain,collider,integrator,match", [
+    ('walls = "slip"\ncontact_angle_advancing = 80\ncontact_angle_receding = 100', "", "implicit",
+     r"domain.contact_angle_receding \(-x\) = 100 exceeds domain.contact_angle_advancing \(-x\) = 80.*swap"),
+    ('walls = "slip"\ncontact_angle_advancing = 190', "", "implicit",
+     r"domain.contact_angle_advancing \(-x\) must lie strictly between 0 and 180"),
+    ('walls = "slip"\ncontact_angle_advancing = 130\ncontact_angle_receding = 100', "", "implicit",
+     r"domain.contact_angle \(-x\) = 90 lies outside .*set domain.contact_angle \(-x\) to a value in \[100, 130\]"),
+    ('walls = "sticky"\ncontact_angle_advancing = 120\ncontact_angle_receding = 60', "", "implicit",
+     "sticky support holds the liquid"),
+    ('walls = "slip"\ncontact_angle_advancing = 120\ncontact_angle_receding = 60', "", "explicit",
+     r'needs the implicit integrator.*scene.integrator = "implicit"'),
+    ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "slip"\ncontact_angle_advancing = 60\n'
+     'contact_angle_receding = 120', "implicit", r"collider\[0\].contact_angle_receding = 120 exceeds"),
+    ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "separate"\ncontact_angle_advancing = 120\n'
+     'contact_angle_receding = 60', "implicit", r'collider\[0\].contact_angle_advancing = 120 on a separating'),
+])
+def test_bad_scene_hysteresis_names_the_file_key_and_fix(tmp_path, domain, collider, integrator, match):
+    from pipeline.errors import SceneError
+    from pipeline.scene import load_scene
+
+    path = _toml(tmp_path, domain, collider, integrator)
+    with pytest.raises(SceneError, match=match) as e:
+        load_scene(path)
+    assert str(e.value).startswith(path)
+
+
+def test_usd_hysteresis_is_checked_and_imported(tmp_path):
+    """marangoni:contactAngleAdvancing / Receding on a collider prim: receding > advancing, out of
+    (0, 180), contactAngle outside them, or on a non-slip collider: an error naming the stage, the prim,
+    the attribute and the fix; on a slip collider, imported into its attrs."""
+    from pxr import Sdf, UsdGeom, UsdPhysics
+    from pipeline.assets import import_scene
+    from pipeline.errors import AssetError
+    from test_pipeline_import import _scene_with, cube, emitter, make_stage
+
+    path = tmp_path / "wet.usda"
+    stage = make_stage(path)
+    UsdGeom.Xform.Define(stage, "/World")
+    c = cube(stage, "/World/table")
+    prim = c.GetPrim()
+    UsdPhysics.CollisionAPI.Apply(prim)
+    e = cube(stage, "/World/drop", size=0.2)
+    emitter(e.GetPrim())
+    th = prim.CreateAttribute("marangoni:contactAngle", Sdf.ValueTypeNames.Float)
+    adv = prim.CreateAttribute("marangoni:contactAngleAdvancing", Sdf.ValueTypeNames.Float)
+    rec = prim.CreateAttribute("marangoni:contactAngleReceding", Sdf.ValueTypeNames.Float)
+    bnd = prim.CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token)
+    for t, a, r, b, match in ((90.0, 80.0, 100.0, "slip", "contactAngleReceding = 100 exceeds .*swap"),
+                              (90.0, 190.0, 60.0, "slip", "contactAngleAdvancing must lie strictly between"),
+                              (90.0, 130.0, 100.0, "slip", "contactAngle = 90 lies outside .*set marangoni:contactAngle"),
+                              (90.0, 120.0, 60.0, "sticky", "sticky support holds the liquid")):
+        th.Set(t)
+        adv.Set(a)
+        rec.Set(r)
+        bnd.Set(b)
+        stage.GetRootLayer().Save()
+        with pytest.raises(AssetError, match=match) as err:
+            import_scene(_scene_with(tmp_path, path))
+        assert "wet.usda: prim '/World/table'" in str(err.value)
+    adv.Set(120.0)
+    rec.Set(60.0)
+    bnd.Set("slip")
+    stage.GetRootLayer().Save()
+    (col,) = import_scene(_scene_with(tmp_path, path)).colliders
+    assert (col.attrs["contact_angle_advancing"], col.attrs["contact_angle_receding"]) == (120.0, 60.0)
