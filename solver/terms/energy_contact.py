@@ -27,30 +27,51 @@ Only ∇v̂ enters (Σ_i ∇N_i = 0): a uniform translation changes nothing, the
 momentum (and, being a surface stress (I − n nᵀ) in the support's plane, has no torque about the
 support's normal for a symmetric interface).
 
-**Hysteresis** (:class:`solver.terms.WettingHysteresis`; advancing and receding angles θ_a ≥ θ_r).
-With x_r = dt tr((I − n_r n_rᵀ) L_r), the facet's relative wetted-area change over the step, k_a = −k cos θ_a
-≥ k_r = −k cos θ_r, the term k_w x is replaced by a dissipation potential of the wetted-area rate:
+**Hysteresis** (:class:`solver.terms.WettingHysteresis`; advancing and receding angles θ_a ≥ θ_r,
+k_a = −k cos θ_a ≥ k_r = −k cos θ_r). Advancing the contact line by δ > 0 (per unit length) must cost
+k_a δ of wetting energy and receding (δ < 0) k_r δ: the wetting energy becomes a dissipation potential of
+the contact line's displacement over the step,
 
-    ψ_r = dA_r [k̄ (1 + x) + ½ Δ |x|_ε],   k̄ = ½ (k_a + k_r),  Δ = k_a − k_r ≥ 0               [J]
+    Ψ_h = Σ_r k̄ dA_r [1 + dt tr((I − n_r n_rᵀ) L_r)] + Σ_c ℓ_c ½Δ |δ_c|_ε,   δ_c = dt m_c · v̂(s_c)      [J]
 
-|x|_ε = x²/(2ε) for |x| ≤ ε, |x| − ε/2 beyond (Huber). Without the blend (ε → 0) this is
-dA [k̄ + max(k_a x, k_r x)]: an advancing facet (x > 0) pays the advancing angle's wetting energy, a
-receding one the receding angle's. Convex with a kink at x = 0, so the contact line stays put (x = 0 minimises
-the step) while the rest of the incremental potential pulls on it with less than ½ Δ per unit area off
-k̄, i.e. while k cos θ_dyn lies between k cos θ_a and k cos θ_r. A drop slides on a tilted support when
-its weight along it exceeds the difference of the two ends' Young forces, m g sin α = k (cos θ_r − cos θ_a)
-per unit depth (2D, Furmidge). The blend gives Newton a Hessian, rank one per point:
+k̄ = ½ (k_a + k_r), ½Δ = ½ (k_a − k_r) = ½ k (cos θ_r − cos θ_a) ≥ 0: the first sum is :func:`contact_eval` at
+k̄ over the wetted facets (the net change of the wetted area), the second runs over points s_c of the
+contact line (m_c its unit normal in the support's plane, towards the dry side; ℓ_c the line's length
+per point: 1 per unit depth in 2D). Without the blend, k̄ δ + ½Δ |δ| = max(k_a δ, k_r δ) at each end. It is
+convex with a kink at δ = 0, so the line stays put (δ = 0 minimises the step) while the rest of the
+incremental potential pulls on it with less than ½Δ off k̄, i.e. while k cos θ_dyn lies between k cos θ_a
+and k cos θ_r. A translation along the support advances one end and recedes the other: Ψ_h rises by
+Δ δ per unit depth (2D), so a drop slides down a tilt when m g sin α > k (cos θ_r − cos θ_a) (Furmidge).
 
-    ∂ψ/∂L = dA (k̄ + ½ Δ |x|_ε') dt P,   ∂²ψ/∂L² = dA ½ Δ |x|_ε'' dt² P ⊗ P,   P = I − n nᵀ,
+The wetted-area rate of each facet, x_r = dt tr((I − n nᵀ) L_r), is not the place for the kink: a
+translating (or rolling) drop has tr((I − n nᵀ) ∇v̂) = 0 inside its footprint, the area changing only
+at its ends, so max(k_a x_r, k_r x_r) over the facets gives no resistance to sliding and little to
+spreading (measured, 2D R = 6 cells from 90° with θ_r = 40°, θ_a = 100°: 90° → 80° in 0.4 s, against
+74° without hysteresis; docs/validation/contact.md). The contact line's own normal speed is.
 
-|x|_ε'' = 1/ε inside the blend, 0 beyond. In the variables of the surface term's blocks (a = F̂ t in 2D,
-(a1, a2) = (F̂ t1, F̂ t2) in 3D, :func:`solver.terms.energy_surface.surface_hvp`) x = tᵀ δa (2D) or
-t1ᵀ δa1 + t2ᵀ δa2 (3D), so the block is dA ½ Δ |x|_ε'' u uᵀ with u = t or (t1, t2): the compiled CG applies it
-through the surface-point path unchanged. ε = u_ε dt / dx (``Model.hysteresis_creep`` u_ε [m/s]): inside the
-band the step is a stiff viscous drag instead of a hard pin, so a "pinned" line creeps at most ~u_ε (times
-the fraction of the band its drive uses) towards the angle of k̄; the stiffness dA Δ dt²/(2ε dx²) =
-Δ dt / (2 u_ε) per facet is that of the bulk λ dt² at the defaults of the tests
-(docs/validation/contact.md). Equal angles (Δ = 0 everywhere) keep :func:`contact_eval`.
+**Points of the line.** Box walls: where the level set's linear interpolant on the wall's node row
+(2D) or plane (3D, marching squares) crosses zero (:func:`solver.surface.wetting.wall_contact_line`);
+colliders: on the facets of the SDF's contour the wetted region's edge crosses
+(:func:`solver.surface.wetting.collider_contact_line`). Each point is sampled at the heights
+:data:`solver.surface.surface_step.LINE_LEVELS` (0, ½, 1 cells) above the support with equal weights:
+the particles that place the level set's crossing sit up to a cell above it, and held at the
+support alone the liquid above it still rolled out (footprint +0.4 cells in 0.4 s, +0.07 with the three
+heights). The speed m · v̂(s_c) is linear in v̂: gathered with the stencil gw = N_i(s_c) m_c
+(:func:`line_stencil`), L_c = v̂(s_c) ⊗ m_c and tr((I − n nᵀ) L_c) = m_c · v̂(s_c), so the term is a
+surface-point term of the same form as the facets' and runs through the same kernels.
+
+**Blend and Newton blocks.** |δ|_ε = δ²/(2ε) for |δ| ≤ ε, |δ| − ε/2 beyond (Huber), ε = u_ε dt [m]
+(``Model.hysteresis_creep`` u_ε, default 1 mm/s). Inside the blend the line is held by a stiff drag
+instead of a hard pin: a "pinned" line creeps at up to about u_ε (times the fraction of the band its
+drive uses) towards the angle of k̄. The Newton block per point is rank one,
+ℓ ½Δ w u uᵀ in the surface blocks' variables (u = t in 2D, (t1, t2) in 3D: x = tᵀ δa, resp. t1ᵀ δa1 +
+t2ᵀ δa2), w = 1/ε inside the blend (exact) and 1/|δ| beyond it: the Huber majorizer's curvature instead
+of the exact 0, so the quadratic model bounds the energy from above and Newton's step cannot overshoot
+the kink (with the kink on the facets' x_r above, the exact 0 had steps of the 2D drop fail to converge
+in 30 Newton iterations and halved down to 1e-5 s, the majorizer none; on the contact line at u_ε = 1 mm/s
+both converge, 1 and 0 halved steps in 0.4 s; at u_ε = 0.1 mm/s both fail repeatedly: the blend's
+stiffness ½Δ ℓ dt/u_ε per point against the node mass sets the smallest usable u_ε). Equal angles keep
+:func:`contact_eval` alone (:class:`solver.terms.Wetting`): the same bits.
 """
 from __future__ import annotations
 
@@ -96,7 +117,8 @@ def hysteresis_eval(L, n, dA, kbar, half, dt, eps, want, psi, S, H, major):
     (R, 6, 6) 3D, u = (t1, t2) of :func:`solver.terms.energy_surface._tangents`). dA, kbar [N/m], half
     (= ½ Δ [N/m]) : (R,); eps > 0. ``major``: beyond the blend the block takes the Huber majorizer's
     curvature 1/|x| instead of the exact 0 (the quadratic model then bounds ψ from above: Newton's step
-    cannot overshoot the kink; iteratively reweighted least squares). Independent per point."""
+    cannot overshoot the kink; iteratively reweighted least squares). Used on the contact line's points
+    (dA = ℓ_c, kbar = 0, x = δ_c [m], :class:`solver.terms.WettingHysteresis`). Independent per point."""
     R, d = n.shape
     for r in prange(R):
         x = dt * _in_plane_trace(L, n, r, d)
