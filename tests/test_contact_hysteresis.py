@@ -358,3 +358,74 @@ def test_usd_hysteresis_is_checked_and_imported(tmp_path):
     stage.GetRootLayer().Save()
     (col,) = import_scene(_scene_with(tmp_path, path)).colliders
     assert (col.attrs["contact_angle_advancing"], col.attrs["contact_angle_receding"]) == (120.0, 60.0)
+
+
+SCENE = """
+[scene]
+name = "pinned"
+frames = "1001-1002"
+fps = 6.0
+integrator = "implicit"
+
+[domain]
+lo = [0, 0, 0]
+hi = [0.5, 0.5, 0.5]
+dx = 0.03125
+gravity = [0, 0, 0]
+walls = "none"
+
+[solver]
+dt_max = 0.0417
+
+[[material]]
+name = "liquid"
+density = 1000.0
+bulk = 1.0e4
+viscosity = 0.5
+surface_tension = 5.0
+
+[[emitter]]
+name = "cube"
+box = [0.156, 0.156, 0.125, 0.344, 0.344, 0.3125]
+
+[[collider]]
+name = "table"
+box = [0.0, 0.0, 0.0, 0.5, 0.5, 0.125]
+boundary = "slip"
+contact_angle = 90
+contact_angle_advancing = {adv}
+contact_angle_receding = {rec}
+
+[emit]
+particles_per_cell = 8
+jitter = 0.0
+
+[surface]
+enabled = false
+"""
+
+
+def test_a_hysteresis_collider_bakes_and_bad_input_keeps_the_cache(tmp_path, capsys):
+    """The collider's advancing/receding angles through import, voxelize (colliders.json) and simulate
+    (a 3D cube on a slip table, 2 frames, implicit); then receding > advancing: exit 2 naming the file,
+    key and fix, and no cached file touched."""
+    import json
+    import os
+    from pipeline import cli
+
+    path = tmp_path / "pinned.toml"
+    path.write_text(SCENE.format(adv=120, rec=60))
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", str(path), "--cache", cache, "-q", "--threads", "1"]) == 0
+    (cj,) = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "colliders.json"]
+    (e,) = json.load(open(cj))["colliders"]
+    assert (e["contact_angle_advancing"], e["contact_angle_receding"]) == (120, 60)
+    files = {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns}
+    assert any(n.endswith(".npz") for n in files)
+    path.write_text(SCENE.format(adv=60, rec=120))
+    capsys.readouterr()
+    assert cli.main(["bake", str(path), "--cache", cache, "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "pinned.toml" in err and "collider[0].contact_angle_receding = 120 exceeds" in err and "swap" in err
+    assert {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns
+            if not n.startswith("crash")} == files

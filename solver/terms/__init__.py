@@ -381,8 +381,8 @@ class WettingHysteresis(Term):
     line stays put while the rest of E pulls on it with less than ½Δ off k̄. Convex; the Newton
     Hessian is rank one per contact point (the Huber majorizer's curvature ½Δ ℓ / max(|x|, ε), exact
     inside the blend), passed to the compiled CG as surface blocks (``surface_product``: the points'
-    stencil carries N_i(s_c) m_c, :func:`solver.terms.energy_contact.line_stencil`). Only ∇v̂... and
-    v̂ along m_c enter: a translation along the support moves the contact line (the Furmidge
+    stencil carries N_i(s_c) m_c, :func:`solver.terms.energy_contact.line_stencil`). The facets see
+    ∇v̂ only, the contact line v̂ itself: a translation along the support moves the line (the Furmidge
     resistance), so no ``exact_translation``. Implicit only (the surface stage refuses an explicit
     advance with hysteresis)."""
 
