@@ -360,49 +360,24 @@ def test_usd_hysteresis_is_checked_and_imported(tmp_path):
     assert (col.attrs["contact_angle_advancing"], col.attrs["contact_angle_receding"]) == (120.0, 60.0)
 
 
-SCENE = """
-[scene]
-name = "pinned"
-frames = "1001-1002"
-fps = 6.0
-integrator = "implicit"
-
-[domain]
-lo = [0, 0, 0]
-hi = [0.5, 0.5, 0.5]
-dx = 0.03125
-gravity = [0, 0, 0]
-walls = "none"
-
-[solver]
-dt_max = 0.0417
-
-[[material]]
-name = "liquid"
-density = 1000.0
-bulk = 1.0e4
-viscosity = 0.5
-surface_tension = 5.0
-
-[[emitter]]
-name = "cube"
-box = [0.156, 0.156, 0.125, 0.344, 0.344, 0.3125]
-
+TABLE = """
 [[collider]]
 name = "table"
-box = [0.0, 0.0, 0.0, 0.5, 0.5, 0.125]
+box = [0.0, 0.0, 0.0, 0.5, 0.5, 0.15625]
 boundary = "slip"
 contact_angle = 90
 contact_angle_advancing = {adv}
 contact_angle_receding = {rec}
-
-[emit]
-particles_per_cell = 8
-jitter = 0.0
-
-[surface]
-enabled = false
 """
+
+
+def _table_scene(adv, rec):
+    """tests/test_pipeline_surface_tension.py's cube drop (implicit, k = 5 N/m, zero gravity, 2 frames)
+    resting on a slip table collider with the given advancing / receding angles."""
+    from test_pipeline_surface_tension import DROP
+    text = DROP.format(k=5.0, integrator="implicit").replace('frames = "1001-1003"', 'frames = "1001-1002"')
+    assert 'frames = "1001-1002"' in text
+    return text + TABLE.format(adv=adv, rec=rec)
 
 
 def test_a_hysteresis_collider_bakes_and_bad_input_keeps_the_cache(tmp_path, capsys):
@@ -414,7 +389,7 @@ def test_a_hysteresis_collider_bakes_and_bad_input_keeps_the_cache(tmp_path, cap
     from pipeline import cli
 
     path = tmp_path / "pinned.toml"
-    path.write_text(SCENE.format(adv=120, rec=60))
+    path.write_text(_table_scene(120, 60))
     cache = str(tmp_path / "cache")
     assert cli.main(["bake", str(path), "--cache", cache, "-q", "--threads", "1"]) == 0
     (cj,) = [os.path.join(d, n) for d, _, ns in os.walk(cache) for n in ns if n == "colliders.json"]
@@ -422,7 +397,7 @@ def test_a_hysteresis_collider_bakes_and_bad_input_keeps_the_cache(tmp_path, cap
     assert (e["contact_angle_advancing"], e["contact_angle_receding"]) == (120, 60)
     files = {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns}
     assert any(n.endswith(".npz") for n in files)
-    path.write_text(SCENE.format(adv=60, rec=120))
+    path.write_text(_table_scene(60, 120))
     capsys.readouterr()
     assert cli.main(["bake", str(path), "--cache", cache, "-q"]) == 2
     err = capsys.readouterr().err
