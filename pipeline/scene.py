@@ -120,7 +120,8 @@ class DomainConfig:
 @dataclass(frozen=True)
 class SolverConfig:
     """[solver]: time stepping (see ``solver.state.Model``); ``newton_tol`` [cells of position error
-    per step] and ``newton_rtol`` (residual reduction) stop the implicit integrator's Newton solve."""
+    per step] and ``newton_rtol`` (residual reduction) stop the implicit integrator's Newton solve;
+    ``hysteresis_creep`` [m/s]: the contact angle hysteresis blend's creep speed (``Model.hysteresis_creep``)."""
 
     cfl: float = 0.5
     sound_cfl: float = 0.6
@@ -128,6 +129,7 @@ class SolverConfig:
     dt_min: float = 1.0e-9
     newton_tol: float = 1.0e-5
     newton_rtol: float = 1.0e-3
+    hysteresis_creep: float = 1.0e-3
 
 
 @dataclass(frozen=True)
@@ -747,7 +749,7 @@ def validate(scene: Scene, file: str) -> Scene:
     v = scene.voxelize
     if v.oversample < 1 or v.half_width < 1:
         raise SceneError(f"{file}: voxelize.oversample must be >= 1 and voxelize.half_width >= 1")
-    for k in ("cfl", "sound_cfl", "dt_max", "dt_min", "newton_tol"):
+    for k in ("cfl", "sound_cfl", "dt_max", "dt_min", "newton_tol", "hysteresis_creep"):
         if not getattr(scene.solver, k) > 0:
             raise SceneError(f"{file}: solver.{k} must be positive")
     if not 0 < scene.solver.newton_rtol < 1:

@@ -166,7 +166,7 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
         return Model(grid=grid_spec(desc), materials=mats, gravity=tuple(d.gravity),
                      walls=None if d.walls == "none" else d.walls, wall_friction=d.wall_friction,
                      colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
-                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol,
+                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol, hysteresis_creep=s.hysteresis_creep,
                      contact_angle=d.contact_angle if d.contact_angle else 90.0,
                      contact_angle_advancing=d.contact_angle_advancing, contact_angle_receding=d.contact_angle_receding,
                      heat=scene_heat.heat_settings(scene.heat, mats, colliders, scene.source),

@@ -291,6 +291,17 @@ def test_scene_hysteresis_parses_and_reaches_the_model(tmp_path):
                                              'contact_angle_receding = 50'))
     assert (sc.collider[0].contact_angle_advancing, sc.collider[0].contact_angle_receding) == (90.0, 50.0)
     assert not scene_hysteresis(load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 60')))
+    # a farm variant writes the keys back (and leaves them out where unset)
+    import tomllib
+    from pipeline import farm
+    from pipeline.scene import parse_scene
+    for scene in (sc, load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 60'))):
+        text = farm.toml_text(farm.scene_data(scene))
+        back = parse_scene(tomllib.loads(text), file="variant.toml")
+        assert back.domain == scene.domain and back.collider == scene.collider
+    assert "contact_angle_advancing" not in text
+    sc = load_scene(_toml(tmp_path, 'walls = "slip"\ncontact_angle = 60\n[solver]\nhysteresis_creep = 5e-4'))
+    assert simulate.build_model(sc, desc, ()).hysteresis_creep == 5e-4
 
 
 @pytest.mark.parametrize("domain,collider,integrator,match", [
