@@ -430,7 +430,7 @@ class Collider:
         to ``contact_angle``, no hysteresis): a contact line on it advances at θ_a, recedes at θ_r and
         stays pinned while its angle lies between them (θ_r <= contact_angle <= θ_a;
         :class:`solver.terms.WettingHysteresis`); implicit integrator only; not with a
-        ``contact_angle_grid``
+        ``contact_angle_grid``. Resolved: the attributes ``theta_advancing`` / ``theta_receding``
     """
 
     sdf: np.ndarray
@@ -481,8 +481,10 @@ class Collider:
             raise InputError(f"collider '{self.name}': contact_angle_advancing / _receding with a contact angle "
                              "pattern (contact_angle_grid) are not supported; remove the pattern or the "
                              "advancing/receding angles")
-        object.__setattr__(self, "contact_angle_advancing", a)
-        object.__setattr__(self, "contact_angle_receding", r)
+        # the resolved angles (the fields keep what was given: None follows contact_angle, so that
+        # dataclasses.replace(c, contact_angle=...) moves both with it)
+        object.__setattr__(self, "theta_advancing", a)
+        object.__setattr__(self, "theta_receding", r)
         object.__setattr__(self, "sdf", np.ascontiguousarray(sdf, dtype=np.float64))
         if self.contact_angle_grid is not None:
             ga = np.asarray(self.contact_angle_grid, dtype=np.float64)
@@ -508,7 +510,7 @@ class Collider:
     @property
     def hysteresis(self) -> bool:
         """True when its advancing and receding angles differ."""
-        return self.contact_angle_advancing != self.contact_angle_receding
+        return self.theta_advancing != self.theta_receding
 
     @property
     def dim(self) -> int:
@@ -562,7 +564,8 @@ class Model:
         wetted interface carries k_w = −k cos θ (:func:`solver.surface.surface_step.wetting_facets`)
     contact_angle_advancing, contact_angle_receding : contact angle hysteresis on the box walls
         [degrees], like ``contact_angle`` (None: equal to it); θ_r <= contact_angle <= θ_a per face
-        (:class:`solver.terms.WettingHysteresis`, implicit integrator only)
+        (:class:`solver.terms.WettingHysteresis`, implicit integrator only). The resolved angles per
+        face are the attributes ``theta_advancing`` / ``theta_receding``
     hysteresis_creep : the smoothing of the hysteresis term's kink as a contact-line speed u_ε [m/s]:
         the kink in the contact line's displacement x over the step is blended quadratically over
         |x| < ε = u_ε dt, so a pinned contact line creeps at most about u_ε (times the fraction of the
@@ -607,14 +610,17 @@ class Model:
         lim = []
         for key in ("contact_angle_advancing", "contact_angle_receding"):
             v = getattr(self, key)
-            v = (None,) * (2 * d) if v is None else ((v,) * (2 * d) if np.ndim(v) == 0 else tuple(v))
-            if len(v) != 2 * d:
-                raise InputError(f"{key} needs one number or {2 * d} (one per face {', '.join(FACES[:2 * d])}), "
-                                 f"got {len(v)}")
-            lim.append(v)
+            if v is not None:
+                v = (float(v),) * (2 * d) if np.ndim(v) == 0 else tuple(v)
+                if len(v) != 2 * d:
+                    raise InputError(f"{key} needs one number or {2 * d} (one per face "
+                                     f"{', '.join(FACES[:2 * d])}), got {len(v)}")
+                object.__setattr__(self, key, v)
+            lim.append((None,) * (2 * d) if v is None else v)
         ar = [check_hysteresis(th, a, r, f"contact_angle of face {f}") for th, a, r, f in zip(ca, *lim, FACES)]
-        object.__setattr__(self, "contact_angle_advancing", tuple(q[0] for q in ar))
-        object.__setattr__(self, "contact_angle_receding", tuple(q[1] for q in ar))
+        # resolved per face (the fields keep what was given: None follows contact_angle)
+        object.__setattr__(self, "theta_advancing", tuple(q[0] for q in ar))
+        object.__setattr__(self, "theta_receding", tuple(q[1] for q in ar))
         if self.hysteresis_walls and self.walls == "sticky":
             raise InputError("contact_angle_advancing / _receding on sticky box walls; " + STICKY_WHY)
         if not (np.isfinite(self.hysteresis_creep) and self.hysteresis_creep > 0):
@@ -673,7 +679,7 @@ class Model:
     @property
     def hysteresis_walls(self) -> bool:
         """True when some box wall face's advancing and receding angles differ."""
-        return any(a != r for a, r in zip(self.contact_angle_advancing, self.contact_angle_receding))
+        return any(a != r for a, r in zip(self.theta_advancing, self.theta_receding))
 
     @property
     def hysteresis(self) -> bool:

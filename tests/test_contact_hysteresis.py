@@ -250,7 +250,12 @@ def test_bad_hysteresis_is_refused_by_the_solver():
         Model(g, walls="slip", contact_angle_advancing=(120.0, 120.0))
     m = Model(g, walls="slip", contact_angle_advancing=(90.0, 90.0, 90.0, 120.0), contact_angle_receding=60.0)
     assert m.hysteresis and m.contact_angle_advancing == (90.0, 90.0, 90.0, 120.0)
+    assert m.theta_receding == (60.0,) * 4
     assert not Model(g, walls="slip").hysteresis
+    # unset limits follow contact_angle through dataclasses.replace
+    import dataclasses
+    m = dataclasses.replace(Model(g, walls="slip"), contact_angle=60.0)
+    assert m.theta_advancing == m.theta_receding == (60.0,) * 4 and not m.hysteresis
     sdf = np.ones((4, 4))
     with pytest.raises(InputError, match="collider 'c'.*sticky"):
         Collider(sdf, (0.0, 0.0), DX, boundary="sticky", name="c", contact_angle_advancing=120.0,
@@ -285,7 +290,7 @@ def test_scene_hysteresis_parses_and_reaches_the_model(tmp_path):
     assert scene_hysteresis(sc)
     desc = types.SimpleNamespace(lo=np.zeros(3), hi=np.full(3, 0.02), dx=0.001)
     m = simulate.build_model(sc, desc, ())
-    assert m.contact_angle_advancing == (100.0,) * 6 and m.contact_angle_receding[4] == 60.0 and m.hysteresis
+    assert m.theta_advancing == (100.0,) * 6 and m.theta_receding[4] == 60.0 and m.hysteresis
     sc = load_scene(_toml(tmp_path, collider='[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "slip"\n'
                                              'contact_angle = 70\ncontact_angle_advancing = 90\n'
                                              'contact_angle_receding = 50'))

@@ -160,7 +160,7 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
             for side, plane, out in ((0, lo[a], -1.0), (1, hi[a], 1.0)):
                 f = 2 * a + side
                 th = model.contact_angle[f]
-                ta, tr = model.contact_angle_advancing[f], model.contact_angle_receding[f]
+                ta, tr = model.theta_advancing[f], model.theta_receding[f]
                 if th != 90.0 or ta != tr:
                     parts.append(wall_facets(phi, origin, h, a, float(plane), out, lo, hi) + (th, ta, tr))
                     if ta != tr:
@@ -181,10 +181,9 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
             th = np.where(ok, val, c.contact_angle)
         else:
             th = c.contact_angle
-        parts.append((fs, fn, fa, th, c.contact_angle_advancing, c.contact_angle_receding))
+        parts.append((fs, fn, fa, th, c.theta_advancing, c.theta_receding))
         if c.hysteresis:
-            lines.append(collider_contact_line(phi, origin, h, psi) + (c.contact_angle_advancing,
-                                                                      c.contact_angle_receding))
+            lines.append(collider_contact_line(phi, origin, h, psi) + (c.theta_advancing, c.theta_receding))
     parts = [q for q in parts if q[0].shape[0]]
     if not parts:
         return _empty(d)
