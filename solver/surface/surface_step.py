@@ -149,7 +149,12 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     support where the ghosted level set φ (nx, ...) [m] at ``origin + i h`` is inside the liquid, with
     the support's normal and k_r = k_w = −k_parent cos θ [N/m] (Young; negative for θ < 90°). Parents
     are the nearest real particles (``cell`` [m] the search cell); facets whose balance particle would
-    leave the liquid's side of a support are dropped (none in the validation scenes)."""
+    leave the liquid's side of a support are dropped (none in the validation scenes). Where a support has
+    contact angle hysteresis (θ_a != θ_r) the facets also carry ``k_adv``, ``k_rec`` (−k cos θ_a, −k cos θ_r;
+    those of the other supports both −k cos θ) and its contact line is added as ``cl_*``
+    (:func:`solver.surface.wetting.wall_contact_line`, :func:`solver.surface.wetting.collider_contact_line`,
+    each point repeated at :data:`LINE_LEVELS` above the support with ½ k (cos θ_r − cos θ_a) and its
+    share of the line's length; :class:`solver.terms.WettingHysteresis`)."""
     g = model.grid
     d = g.dim
     parts = []
