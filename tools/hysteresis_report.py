@@ -5,7 +5,8 @@
 
 ``ramp F...``: the R = 6 cell drop of ``tests/test_contact_hysteresis.py::ramp_scene`` (θ_r = 60°,
 θ_a = 120°) with gravity F × the 2D Furmidge value along the floor, 0.3 s: the centroid every 0.05 s,
-its mean speed over 0.2–0.3 s and the acceleration over 0.1–0.3 s. ``pin``: the R = 6 drop from the 90°
+its mean speed over 0.2–0.3 s and the acceleration over 0.05–0.1 s (a sliding drop reaches the
+box's far wall by ~0.15 s). ``pin``: the R = 6 drop from the 90°
 cap with the band [40°, 100°] and without hysteresis at 70°, 0.8 s: footprint and angle every 0.1 s.
 """
 from __future__ import annotations
@@ -33,7 +34,7 @@ def ramp(fracs):
             xs.append(x)
             us.append(u)
         print(f"g/g_c {frac}: centroid {[round(x / DX, 2) for x in xs]} cells; mean speed 0.2-0.3 s "
-              f"{(xs[-1] - xs[-3]) / 0.1:.3g} m/s; acceleration 0.1-0.3 s {(us[-1] - us[1]) / 0.2:.3g} m/s² "
+              f"{(xs[-1] - xs[-3]) / 0.1:.3g} m/s; acceleration 0.05-0.1 s {(us[1] - us[0]) / 0.05:.3g} m/s² "
               f"(g = {g:.3g}); cpu {time.process_time() - t0:.1f} s", flush=True)
 
 
