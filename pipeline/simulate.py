@@ -126,14 +126,16 @@ class ColliderSet:
                     own = e["name"] if e.get("angle_pattern") else None
                     heat = self.heat_key(e["name"]) if self.heat_key else None
                     groups.setdefault((e["boundary"], e["friction"], e["voxel"], e.get("contact_angle", 90.0), own,
-                                       heat, e.get("node_band", 0.0)), []).append(e)
+                                       heat, e.get("node_band", 0.0), e.get("contact_angle_advancing"),
+                                       e.get("contact_angle_receding")), []).append(e)
             self._static = []
-            for (boundary, friction, voxel, angle, own, _heat, band), es in groups.items():
+            for (boundary, friction, voxel, angle, own, _heat, band, adv, rec), es in groups.items():
                 sdf, origin, th = self._cropped(es[0], [self._grids(e["files"][0]) for e in es], angles=own is not None)
                 self._static.append(Collider(sdf=sdf, origin=tuple(origin.tolist()), spacing=voxel,
                                              boundary=boundary, friction=friction, contact_angle=angle,
                                              contact_angle_grid=th, name=" + ".join(e["name"] for e in es),
-                                             node_band=band * self.dx))
+                                             node_band=band * self.dx,
+                                             contact_angle_advancing=adv, contact_angle_receding=rec))
         return self._static
 
     def at(self, frame: int) -> tuple:
@@ -154,6 +156,8 @@ class ColliderSet:
             out.append(Collider(sdf=sdf, origin=tuple((origin + offset).tolist()), spacing=e["voxel"],
                                 boundary=e["boundary"], friction=e["friction"],
                                 contact_angle=e.get("contact_angle", 90.0), contact_angle_grid=th,
+                                contact_angle_advancing=e.get("contact_angle_advancing"),
+                                contact_angle_receding=e.get("contact_angle_receding"),
                                 velocity=collider_velocity(mesh, frame, self.fps),
                                 time0=(frame - self.first) / self.fps, name=e["name"],
                                 node_band=e.get("node_band", 0.0) * self.dx))
@@ -167,8 +171,9 @@ def build_model(scene: Scene, desc: SceneDesc, colliders: tuple) -> Model:
         return Model(grid=grid_spec(desc), materials=mats, gravity=tuple(d.gravity),
                      walls=None if d.walls == "none" else d.walls, wall_friction=d.wall_friction,
                      colliders=colliders, cfl=s.cfl, sound_cfl=s.sound_cfl, dt_max=s.dt_max, dt_min=s.dt_min,
-                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol,
+                     newton_tol=s.newton_tol, newton_rtol=s.newton_rtol, hysteresis_creep=s.hysteresis_creep,
                      contact_angle=d.contact_angle if d.contact_angle else 90.0,
+                     contact_angle_advancing=d.contact_angle_advancing, contact_angle_receding=d.contact_angle_receding,
                      heat=scene_heat.heat_settings(scene.heat, mats, colliders, scene.source),
                      phase=scene_phase.phase_settings(scene.phase, scene.material))
     except InputError as exc:
