@@ -12,13 +12,22 @@
 * ``obj/wine_glass.obj`` — the bowl of a wine glass (Z-up, metres, base at z = 0, axis x = y = 0): a
   flat floor and a slightly flared wall, revolved from a closed (r, z) profile; closed and consistently
   wound (outward normals). ``obj/wine_glass_fill.obj`` — the liquid it holds up to the fill line (the
-  bowl's inside below it, the same revolution), the emitter. Both for ``scenes/wine.toml``.
+  bowl's inside below it, the same revolution), the emitter. Both for ``scenes/wine_glass.toml``.
+* ``usd/ramps.usda`` — Z-up, millimetre stage (``metersPerUnit = 0.001``), the shot of
+  ``scenes/ramps.toml``: two ramps tilted 20° (closed 1 mm slabs under a ``rotateY`` op, ``UsdPhysics``
+  colliders, ``marangoni:boundary = "slip"``, ``marangoni:friction`` 0.25) with different Young angles (``marangoni:contactAngle``
+  60° on ``/World/ramp_wet``, 120° on ``/World/ramp_dry``), a water drop above each (icosphere
+  emitters, ``marangoni:emitter``), a ``water`` material prim (SI ``marangoni:*`` keys) and a domain
+  cube (``marangoni:domain``).
+* ``obj/drop.obj`` — a unit-radius icosphere (Z-up; 642 vertices, closed), the drop of
+  ``scenes/settle.toml`` and ``scenes/rebound.toml`` (scaled there by ``meters_per_unit``).
 """
 from __future__ import annotations
 
 import os
 
 import numpy as np
+import trimesh
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -210,8 +219,85 @@ def wine_glass(g=GLASS):
                "the liquid of wine_glass.obj up to its fill line: Z-up, metres (assets/make_assets.py)", v, f)
 
 
+# ------------------------------------------------------------------ the wetting scenes (issue 11)
+RAMP_TILT = 20.0          # degrees below horizontal, descending along +x
+RAMP_LENGTH = 12.0        # mm
+RAMP_TOP = (1.0, 6.5)     # (x, z) [mm] of each ramp's upper edge on its top face
+RAMP_FRICTION = 0.25      # Coulomb coefficient (below tan 20° = 0.36: the drops slide, slowed)
+DROP_RADIUS = 1.4         # mm
+RAMPS = (("ramp_wet", 60.0, (0.5, 5.5)), ("ramp_dry", 120.0, (6.5, 11.5)))   # name, θ [deg], y range [mm]
+
+
+def icosphere(radius: float = 1.0) -> trimesh.Trimesh:
+    """A closed, consistently wound icosphere of ``radius`` (3 subdivisions: 642 vertices, 1280 faces)."""
+    return trimesh.creation.icosphere(subdivisions=3, radius=radius)
+
+
+def _mesh(stage, path, vertices, faces):
+    m = UsdGeom.Mesh.Define(stage, path)
+    m.CreatePointsAttr([Gf.Vec3f(*map(float, v)) for v in vertices])
+    m.CreateFaceVertexCountsAttr([3] * len(faces))
+    m.CreateFaceVertexIndicesAttr([int(i) for i in np.asarray(faces).ravel()])
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    return m
+
+
+def ramp_top_z(x: float) -> float:
+    """Height [mm] of a ramp's top face at x [mm] (along its descent)."""
+    return RAMP_TOP[1] - (x - RAMP_TOP[0]) * np.tan(np.radians(RAMP_TILT))
+
+
+def ramps():
+    path = os.path.join(HERE, "usd", "ramps.usda")
+    if os.path.exists(path):
+        os.unlink(path)
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    dom = UsdGeom.Cube.Define(stage, "/World/sim_box")
+    dom.CreateSizeAttr(1.0)
+    xf = UsdGeom.XformCommonAPI(dom)
+    xf.SetTranslate(Gf.Vec3d(8.0, 6.0, 5.0))
+    xf.SetScale(Gf.Vec3f(16.0, 12.0, 10.0))
+    dom.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
+    dom.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    mat = UsdGeom.Scope.Define(stage, "/World/materials/water").GetPrim()
+    for key, val in (("density", 1000.0), ("bulk", 2.0e4), ("viscosity", 1.0e-3), ("surfaceTension", 0.072)):
+        mat.CreateAttribute(f"marangoni:{key}", Sdf.ValueTypeNames.Float).Set(val)
+    tilt = np.radians(RAMP_TILT)
+    for name, theta, (y0, y1) in RAMPS:
+        slab = trimesh.creation.box(extents=(RAMP_LENGTH, y1 - y0, 1.0))
+        v = slab.vertices + (RAMP_LENGTH / 2, (y0 + y1) / 2, -0.5)     # top face z = 0, upper edge at x = 0
+        m = _mesh(stage, f"/World/{name}", v, slab.faces)
+        op = m.AddTranslateOp()
+        op.Set(Gf.Vec3d(RAMP_TOP[0], 0.0, RAMP_TOP[1]))
+        m.AddRotateYOp().Set(float(RAMP_TILT))            # +x descends (right-handed about +y)
+        p = m.GetPrim()
+        UsdPhysics.CollisionAPI.Apply(p)
+        p.CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set("slip")
+        p.CreateAttribute("marangoni:contactAngle", Sdf.ValueTypeNames.Float).Set(float(theta))
+        p.CreateAttribute("marangoni:friction", Sdf.ValueTypeNames.Float).Set(RAMP_FRICTION)
+        # a drop above the ramp, 2.5 mm down it, 0.3 mm clear of the top face
+        xd = RAMP_TOP[0] + 2.5 * np.cos(tilt)
+        zd = ramp_top_z(xd) + (DROP_RADIUS + 0.3) / np.cos(tilt)
+        s = icosphere(DROP_RADIUS)
+        d = _mesh(stage, f"/World/drop_{name.split('_')[1]}", s.vertices + (xd, (y0 + y1) / 2, zd), s.faces)
+        q = d.GetPrim()
+        q.CreateAttribute("marangoni:emitter", Sdf.ValueTypeNames.Bool).Set(True)
+        q.CreateAttribute("marangoni:material", Sdf.ValueTypeNames.Token).Set("water")
+    stage.GetRootLayer().Save()
+
+
+def drop():
+    icosphere(1.0).export(os.path.join(HERE, "obj", "drop.obj"))
+
+
 if __name__ == "__main__":
     pour()
     rock()
     letters()
     wine_glass()
+    ramps()
+    drop()

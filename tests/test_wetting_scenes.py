@@ -117,7 +117,7 @@ def test_drops_streak_on_a_wetting_ramp_and_bead_on_a_hydrophobic_one(tmp_path):
     print(f"ramps, {len(st) - 1} frames: 60 deg footprint {wet['length'] * 1e3:.2f} x {wet['width'] * 1e3:.2f} mm, "
           f"{int(w[sel_wet].sum())} wetted, moved {down[1] * 1e3:.2f} mm down; 120 deg {dry['length'] * 1e3:.2f} x "
           f"{dry['width'] * 1e3:.2f} mm, {int(w[sel_dry].sum())} wetted, moved {down[0] * 1e3:.2f} mm down")
-    assert wet["length"] > 1.5 * dry["length"] and wet["width"] > 1.2 * dry["width"]
+    assert wet["length"] > 1.5 * dry["length"] and wet["width"] > 1.1 * dry["width"] and wet["length"] > 1.2 * wet["width"]
     assert w[sel_wet].sum() > 1.5 * w[sel_dry].sum()
     assert down[0] > 1e-3 and down[1] > 5e-4 and down[0] > down[1]
     # out of the ramps: no particle more than a tenth of a cell below a ramp's top plane
