@@ -19,6 +19,9 @@
   60° on ``/World/ramp_wet``, 120° on ``/World/ramp_dry``), a water drop above each (icosphere
   emitters, ``marangoni:emitter``), a ``water`` material prim (SI ``marangoni:*`` keys) and a domain
   cube (``marangoni:domain``).
+* ``usd/ramps_pinned.usda`` — the same shot without friction and with contact angle hysteresis
+  (advancing / receding 75° / 45° on the 60° ramp, 130° / 100° on the 120° one), the shot of
+  ``scenes/ramps_pinned.toml``.
 * ``obj/drop.obj`` — a unit-radius icosphere (Z-up; 642 vertices, closed), the drop of
   ``scenes/settle.toml`` and ``scenes/rebound.toml`` (scaled there by ``meters_per_unit``).
 """
@@ -247,8 +250,13 @@ def ramp_top_z(x: float) -> float:
     return RAMP_TOP[1] - (x - RAMP_TOP[0]) * np.tan(np.radians(RAMP_TILT))
 
 
-def ramps():
-    path = os.path.join(HERE, "usd", "ramps.usda")
+RAMP_HYSTERESIS = {"ramp_wet": (75.0, 45.0), "ramp_dry": (130.0, 100.0)}   # (advancing, receding) [deg]
+
+
+def ramps(pinned: bool = False):
+    """``usd/ramps.usda``; ``pinned``: ``usd/ramps_pinned.usda``, the same ramps without friction and
+    with contact angle hysteresis (:data:`RAMP_HYSTERESIS` around each ramp's angle)."""
+    path = os.path.join(HERE, "usd", "ramps_pinned.usda" if pinned else "ramps.usda")
     if os.path.exists(path):
         os.unlink(path)
     stage = Usd.Stage.CreateNew(path)
@@ -278,7 +286,12 @@ def ramps():
         UsdPhysics.CollisionAPI.Apply(p)
         p.CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set("slip")
         p.CreateAttribute("marangoni:contactAngle", Sdf.ValueTypeNames.Float).Set(float(theta))
-        p.CreateAttribute("marangoni:friction", Sdf.ValueTypeNames.Float).Set(RAMP_FRICTION)
+        if pinned:
+            adv, rec = RAMP_HYSTERESIS[name]
+            p.CreateAttribute("marangoni:contactAngleAdvancing", Sdf.ValueTypeNames.Float).Set(adv)
+            p.CreateAttribute("marangoni:contactAngleReceding", Sdf.ValueTypeNames.Float).Set(rec)
+        else:
+            p.CreateAttribute("marangoni:friction", Sdf.ValueTypeNames.Float).Set(RAMP_FRICTION)
         # a drop above the ramp, 2.5 mm down it, 0.3 mm clear of the top face
         xd = RAMP_TOP[0] + 2.5 * np.cos(tilt)
         zd = ramp_top_z(xd) + (DROP_RADIUS + 0.3) / np.cos(tilt)
@@ -300,4 +313,5 @@ if __name__ == "__main__":
     letters()
     wine_glass()
     ramps()
+    ramps(pinned=True)
     drop()

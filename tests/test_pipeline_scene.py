@@ -103,7 +103,8 @@ ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 
 @pytest.mark.parametrize("name", ["scenes/dam_break.toml", "scenes/pour.toml", "scenes/obj_rock.toml",
                                   "scenes/wine_glass.toml", "scenes/inflow.toml", "usd/pour.usda",
-                                  "scenes/settle.toml", "scenes/rebound.toml", "scenes/ramps.toml"])
+                                  "scenes/settle.toml", "scenes/rebound.toml", "scenes/ramps.toml",
+                                  "scenes/ramps_pinned.toml"])
 def test_sample_scenes_load_and_import(name):
     from pipeline.assets import import_scene
 

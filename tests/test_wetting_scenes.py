@@ -123,3 +123,24 @@ def test_drops_streak_on_a_wetting_ramp_and_bead_on_a_hydrophobic_one(tmp_path):
     # out of the ramps: no particle more than a tenth of a cell below a ramp's top plane
     for (label, p0, up, _, _), sel in zip(sup, (sel_dry, sel_wet)):
         assert ((st[-1]["x"][sel] - p0) @ up).min() > -0.1 * 0.00035
+
+
+def test_hysteresis_holds_the_drops_on_frictionless_ramps(tmp_path):
+    """ramps_pinned.toml: the shot of ramps.toml without friction, with advancing / receding angles on
+    the ramps (USD ``marangoni:contactAngleAdvancing`` / ``Receding``). A drop sliding freely down a 20°
+    ramp would reach g sin 20° t ≈ 0.27 m/s in the 80 ms after landing; held by its contact lines,
+    each moves less than 2.5 mm down the ramp and slides at under 3 cm/s at the end (measured:
+    1.4 / 1.6 mm; 12.6 and 1.8 mm/s, the 120° bead creeping faster and accelerating: the 3D
+    contact line on a collider is approximate, docs/validation/contact.md)."""
+    scene = os.path.join(SCENES, "ramps_pinned.toml")
+    st = _bake(scene, str(tmp_path / "ramps_pinned"))
+    _common(st)
+    sup = scene_supports(scene)
+    first, last = _shapes(scene, st[:1])[0], _shapes(scene, st[-1:])[0]
+    b = st[-1]
+    for (label, p0, up, slope, _), (d0, _, _), (d1, sel, _) in zip(sup, first, last):
+        down = float((d1["centroid"] - d0["centroid"]) @ slope)
+        vs = float((b["mass"][sel, None] * b["v"][sel]).sum(0) @ slope / b["mass"][sel].sum())
+        print(f"{label}: moved {down * 1e3:.2f} mm down the ramp, {vs * 1e3:.1f} mm/s along it at the end")
+        assert down < 2.5e-3 and abs(vs) < 0.03
+        assert ((b["x"][sel] - p0) @ up).min() > -0.1 * 0.00035
