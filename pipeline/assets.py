@@ -174,7 +174,8 @@ def _domain(scene: Scene, meshes) -> tuple:
 
 BIG, SMALL, MAX_STEPS = 50.0, 1.0e-3, 1000
 """Unit sanity: an asset over ``BIG`` m or under ``SMALL`` m across, or a grid that needs more than
-``MAX_STEPS`` explicit steps a frame, is reported with the key that fixes it."""
+``MAX_STEPS`` explicit steps a frame (explicit scenes: the acoustic limit), is reported with the key
+that fixes it."""
 
 
 def _unit_sanity(scene: Scene, meshes, dx: float, fix: dict) -> None:
@@ -188,6 +189,8 @@ def _unit_sanity(scene: Scene, meshes, dx: float, fix: dict) -> None:
             log.warning("import: %s '%s' (%s) is %.4g m across (%s than plausible for a liquid shot): its units "
                         "are probably wrong; %s %s", m.role, m.name, m.source, size,
                         "larger" if size > BIG else "smaller", guess, k)
+    if scene.scene.integrator != "explicit":
+        return      # the implicit step has no acoustic limit (mm-scale water drops warned for nothing)
     c = max(float(np.sqrt((mt.bulk + 2.0 * mt.mu) / mt.density)) for mt in scene.material)
     dt = min(scene.solver.sound_cfl * dx / (c * np.sqrt(3.0)), scene.solver.dt_max)
     steps = int(np.ceil((1.0 / scene.scene.fps) / dt))

@@ -40,6 +40,12 @@ def test_tiny_asset_and_too_many_steps_per_frame(tmp_path, caplog):
     # dt = sound_cfl dx / (c sqrt(3)), c = sqrt(2e5 / 1000) = 14.1 m/s: 1702 steps in 1/24 s
     assert "dx = 0.001 m needs about 1702 explicit steps a frame (sound speed 14.1 m/s" in steps
     assert "s.toml: domain.dx (or domain.resolution)" in steps
+    # an implicit scene has no acoustic step limit: no such warning
+    caplog.clear()
+    (tmp_path / "i.toml").write_text('[scene]\nintegrator = "implicit"\n' + (tmp_path / "s.toml").read_text())
+    with caplog.at_level(logging.WARNING, logger="pipeline"):
+        import_scene(load_scene(str(tmp_path / "i.toml")))
+    assert not [m for m in warnings(caplog) if "steps a frame" in m]
 
 
 def test_usd_layer_without_meters_per_unit_is_reported(tmp_path, caplog):
