@@ -155,8 +155,9 @@ def substeps(model: Model, p: Particles, t0: float, t1: float, stats: StepStats,
             if fails > model.max_retries:
                 raise StepFailure(f"the {name} step at t = {t:.6g} s failed {fails} times in a row, the "
                                   f"last at dt = {dt:.3g} s: {last_reason}") from None
-            log.warning("%s step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", name, t, dt,
-                        last_reason)
+            # INFO: a retry is the designed recovery (a frame's summary warns once with the count)
+            log.info("%s step at t = %.6g s, dt = %.3g s failed (%s); retrying with dt/2", name, t, dt,
+                     last_reason)
             cap = 0.5 * dt
             good = 0
             if grown:
