@@ -272,3 +272,27 @@ def test_warm_start_saves_iterations_and_changes_the_answer_only_within_toleranc
     print(f"CG iterations cold {cg_cold}, warm {cg_warm} ({n_cold} / {n_warm} steps)")
     assert cg_warm < cg_cold
     assert np.abs(pc.x - pw.x).max() < 0.02 * grid.dx
+
+
+def test_a_node_a_rounding_error_inside_a_particles_support_is_left_out_of_the_solve():
+    """implicit.NODE_MASS_FLOOR: a particle placed so that one of its stencil nodes lies a rounding
+    error inside the quadratic B-spline's support (weight ~1e-30) gave that node a mass of ~1e-38 kg
+    and a singular Hessian block (a pinned-ramp bake stopped at 0.2 s). The node is left out; the
+    step succeeds and conserves the momentum as without the particle's stray weight."""
+    dx = 1e-3
+    grid = GridSpec((0.0, 0.0), dx, (16, 16))
+    p = block(2, (5 * dx, 5 * dx), (9 * dx, 9 * dx), dx)
+    # one more particle at 1.5 dx from node (12, 7), to rounding: a weight there of 0 or a rounding error
+    x_edge = np.array([[12 * dx - 1.5 * dx + 1e-18, 7 * dx]])
+    q = Particles.create(np.concatenate([p.x, x_edge]), 1000.0, vol0=np.r_[p.vol0, p.vol0[:1]])
+    q.v[:] = 0.01
+    model = Model(grid, materials=(Material(bulk=1e5, viscosity=0.1),), gravity=(0.0, 0.0), walls=None,
+                  newton_tol=1e-10)
+    ws = implicit.ImplicitWorkspace(model, q.n)
+    prob = implicit.Problem(model, q, 1e-3, 0.0, ws)
+    G = ws.G.reshape(-1, 3)
+    tiny = np.flatnonzero((G[:, 0] > 0.0) & (G[:, 0] < 1e-20 * G[:, 0].max()))
+    assert tiny.size > 0 and not np.isin(tiny, prob.act).any()
+    P0 = (q.mass[:, None] * q.v).sum(0)
+    implicit.step(model, q, 1e-3, 0.0, ws)
+    np.testing.assert_allclose((q.mass[:, None] * q.v).sum(0), P0, rtol=1e-9)

@@ -150,7 +150,7 @@ class Problem:
         p2g = transfer.p2g_3d if d == 3 else transfer.p2g_2d
         p2g(p.x, p.v, p.C, p.mass, zeros, order, starts, blocks, color_ptr, ws.origin, g.dx, dt, ws.G)
         Gf = ws.G.reshape(-1, d + 1)
-        self.act = np.flatnonzero(Gf[:, 0] > 0.0)
+        self.act = np.flatnonzero(Gf[:, 0] > NODE_MASS_FLOOR * Gf[:, 0].max(initial=0.0))
         na = self.act.size
         self.m = Gf[self.act, 0].copy()
         self.v = Gf[self.act, 1:] / self.m[:, None]
@@ -461,6 +461,15 @@ def _pcg(prob: Problem, g: np.ndarray, Minv: np.ndarray, tol: float, maxit: int)
 
 STALL_WINDOW = 8
 """Newton iterations over which :func:`_hopeless` measures the convergence rate."""
+
+
+NODE_MASS_FLOOR = 1e-20
+"""Nodes whose mass is below this fraction of the heaviest node's are left out of the implicit solve
+(their velocity is 0, like an empty node's). A particle a rounding error inside a node's support (on a
+wall or collider plane its projection puts it at a half-cell) gave that node 1.6e-38 kg, whose
+Hessian block was singular: every retry of the step failed the same way and the bake stopped
+(``assets/scenes/ramps_pinned.toml`` run to 0.2 s). What such a node would carry, ≤ 1e-20 of a
+node's mass, is far below round-off of the conserved sums."""
 
 
 def _hopeless(errs: list, tol: float, cap: int) -> bool:
