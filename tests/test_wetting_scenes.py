@@ -61,13 +61,19 @@ def _common(states, top=None):
         assert b["x"][:, 2].min() > top - 1e-9          # nothing inside the plate
 
 
-def test_a_drop_settles_on_a_hydrophobic_plate_to_its_young_laplace_height(tmp_path):
-    scene = os.path.join(SCENES, "settle.toml")
+def _plate_scene_and_control(name, tmp_path):
+    """(scene path, states, states of its 90° control) of a plate scene, both checked by :func:`_common`."""
+    scene = os.path.join(SCENES, f"{name}.toml")
     top = float(scene_supports(scene)[0][1][2])
-    st = _bake(scene, str(tmp_path / "settle"))
-    ctl = _bake(control_scene(scene, str(tmp_path)), str(tmp_path / "settle_90"))
+    st = _bake(scene, str(tmp_path / name))
+    ctl = _bake(control_scene(scene, str(tmp_path)), str(tmp_path / f"{name}_90"))
     _common(st, top)
     _common(ctl, top)
+    return scene, st, ctl
+
+
+def test_a_drop_settles_on_a_hydrophobic_plate_to_its_young_laplace_height(tmp_path):
+    scene, st, ctl = _plate_scene_and_control("settle", tmp_path)
     d, d90 = _shapes(scene, st[-1:])[0][0][0], _shapes(scene, ctl[-1:])[0][0][0]
     V = float((st[0]["vol0"] * st[0]["J"]).sum())
     yl, yl90 = sessile_drop(V, 120.0, 1000.0, 9.81, 0.072, 3), sessile_drop(V, 90.0, 1000.0, 9.81, 0.072, 3)
@@ -82,12 +88,7 @@ def test_a_drop_settles_on_a_hydrophobic_plate_to_its_young_laplace_height(tmp_p
 
 
 def test_a_drop_rebounds_from_a_superhydrophobic_plate_and_not_from_a_neutral_one(tmp_path):
-    scene = os.path.join(SCENES, "rebound.toml")
-    top = float(scene_supports(scene)[0][1][2])
-    st = _bake(scene, str(tmp_path / "rebound"))
-    ctl = _bake(control_scene(scene, str(tmp_path)), str(tmp_path / "rebound_90"))
-    _common(st, top)
-    _common(ctl, top)
+    scene, st, ctl = _plate_scene_and_control("rebound", tmp_path)
     rows, rows90 = _shapes(scene, st), _shapes(scene, ctl)
     dx = 0.00025
     lift = np.array([r[0][0]["lift"] for r in rows])

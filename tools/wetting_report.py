@@ -6,17 +6,19 @@
 ``report``: for each checkpoint of the bake of SCENE (``assets/scenes/settle.toml``, ``rebound.toml``
 or ``ramps.toml``) in CACHE, per drop (on each ramp), :func:`validation.sessile.drop_shape`: height,
 base radius and the cap angle 2 atan(h/a), the lowest particle's lift off the support, the centroid's
-vertical velocity, the wetted particles (the ``wetted`` field) and, on a ramp, the distance the
-centroid has moved down it and the footprint's length and width.
+vertical velocity, the wetted particles (the ``wetted`` field), the lone particles left out
+(``stray``) and, on a ramp, how far down it the centroid lies (from the ramp's top edge: the
+difference between two frames is the distance moved) and the footprint's length and width.
 
 ``control``: writes OUTDIR/<name>_90.toml, the same scene with every contact angle 90° (the TOML's
-``contact_angle`` keys; for a USD shot a copy of the stage with ``marangoni:contactAngle = 90``),
+``contact_angle`` keys and their hysteresis limits; for a USD shot a copy of the stage with ``marangoni:contactAngle = 90``),
 for the bake-time and shape comparisons ("what wetting costs").
 """
 from __future__ import annotations
 
 import argparse
 import glob
+import json
 import os
 import sys
 
@@ -29,7 +31,12 @@ from validation.sessile import control_scene, drop_shape, scene_supports, split_
 
 def report(scene_path: str, cache: str, every: int) -> None:
     sup = scene_supports(scene_path)
-    files = sorted(glob.glob(os.path.join(cache, "simulate", "*", "state.*.npz")))
+    try:    # the latest bake's checkpoints (a cache may hold older keys' too)
+        with open(os.path.join(cache, "bake.json")) as fh:
+            key = json.load(fh)["keys"]["simulate"][:12]
+    except (OSError, KeyError, ValueError):
+        raise SystemExit(f"{cache}: no bake.json with a simulate key (bake the scene first)") from None
+    files = sorted(glob.glob(os.path.join(cache, "simulate", key, "state.*.npz")))
     if not files:
         raise SystemExit(f"{cache}: no checkpoints (bake the scene first)")
     for i, f in enumerate(files):

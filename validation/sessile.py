@@ -109,7 +109,8 @@ def split_by_support(x: np.ndarray, supports: list) -> list:
 
 def control_scene(scene_path: str, outdir: str) -> str:
     """Write OUTDIR/<name>_90.toml, the scene at ``scene_path`` with every contact angle 90° (its
-    ``contact_angle`` keys; for a USD shot, a copy of the stage with ``marangoni:contactAngle = 90``),
+    ``contact_angle`` keys and their advancing / receding limits; for a USD shot, a copy of the stage
+    with ``marangoni:contactAngle`` and its limits at 90),
     its relative paths made absolute and its name suffixed ``_90``; returns its path."""
     import re
     import shutil
@@ -119,7 +120,7 @@ def control_scene(scene_path: str, outdir: str) -> str:
     os.makedirs(outdir, exist_ok=True)
     src = os.path.dirname(os.path.abspath(scene_path))
     text = open(scene_path).read()
-    text = re.sub(r"(?m)^(\s*contact_angle\s*=\s*).*$", r"\g<1>90", text)
+    text = re.sub(r"(?m)^(\s*contact_angle(?:_advancing|_receding)?\s*=\s*).*$", r"\g<1>90", text)
     sc = load_scene(scene_path)
     # relative paths of the scene (obj, usd) resolved from its own folder
     text = re.sub(r'(?m)^(\s*(?:obj|path)\s*=\s*")([^"]+)(")',
@@ -131,9 +132,10 @@ def control_scene(scene_path: str, outdir: str) -> str:
         shutil.copyfile(stage_src, copy)
         stage = Usd.Stage.Open(copy)
         for prim in stage.Traverse():
-            a = prim.GetAttribute("marangoni:contactAngle")
-            if a and a.IsAuthored():
-                a.Set(90.0)
+            for name in ("contactAngle", "contactAngleAdvancing", "contactAngleReceding"):
+                a = prim.GetAttribute(f"marangoni:{name}")
+                if a and a.IsAuthored():
+                    a.Set(90.0)
         stage.GetRootLayer().Save()
         text = text.replace(stage_src, copy)
     name = os.path.splitext(os.path.basename(scene_path))[0]
