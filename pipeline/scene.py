@@ -482,16 +482,9 @@ def _contact_angles_usable(scene, file: str) -> None:
     if faces and d.walls == "sticky":
         raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} on sticky walls: {STICKY_WHY} "
                          "(domain.walls = \"slip\")")
-    if faces and d.walls == "separate":
-        raise SceneError(f"{file}: {faces[0][0]} = {faces[0][1]:g} on separating walls: contact angles act on "
-                         "walls that hold the liquid; set domain.walls = \"slip\" (separating walls keep the "
-                         "neutral treatment, docs/validation/contact.md)")
     for where, th, b in cols:
         if b == "sticky":
             raise SceneError(f"{file}: {where} = {th:g} on a sticky collider: {STICKY_WHY} (boundary = \"slip\")")
-        if b == "separate":
-            raise SceneError(f"{file}: {where} = {th:g} on a separating collider: contact angles act on supports "
-                             "that hold the liquid; set its boundary = \"slip\"")
     if (faces or cols) and not any(m.kind == "liquid" for m in scene.material):
         where = (faces or cols)[0][0]
         raise SceneError(f"{file}: {where} is set but the scene has no liquid (contact angles act on a liquid's "

@@ -361,11 +361,9 @@ def _angle_primvar(prim, role, where, t0, points, counts, indices, holes, left, 
         i = int(np.flatnonzero(bad)[0])
         raise AssetError(f"{where}: {name}[{i}] = {vals[i]:g}; contact angles must lie strictly between 0 and "
                          "180 degrees (90 = neutral); fix the primvar")
-    if (vals != 90.0).any() and attrs["boundary"] != "slip":
+    if (vals != 90.0).any() and attrs["boundary"] == "sticky":
         from solver.state import STICKY_WHY
-        why = STICKY_WHY if attrs["boundary"] == "sticky" else (
-            "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
-        raise AssetError(f"{where}: {name} holds angles other than 90° on a {attrs['boundary']} collider: {why}")
+        raise AssetError(f"{where}: {name} holds angles other than 90° on a sticky collider: {STICKY_WHY}")
     if interp == "constant":
         attrs["contact_angle"] = float(vals[0])
         return None
@@ -402,11 +400,9 @@ def _attrs(prim, role, where, up, mpu) -> dict:
         if not (np.isfinite(th) and 0.0 < th < 180.0):
             raise AssetError(f"{where}: marangoni:contactAngle must lie strictly between 0 and 180 degrees, got "
                              f"{th:g}; fix the attribute (90 = neutral)")
-        if th != 90.0 and attrs["boundary"] != "slip":
+        if th != 90.0 and attrs["boundary"] == "sticky":
             from solver.state import STICKY_WHY
-            why = STICKY_WHY if attrs["boundary"] == "sticky" else (
-                "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
-            raise AssetError(f"{where}: marangoni:contactAngle = {th:g} on a {attrs['boundary']} collider: {why}")
+            raise AssetError(f"{where}: marangoni:contactAngle = {th:g} on a sticky collider: {STICKY_WHY}")
         _hysteresis_attrs(prim, where, attrs)
     else:
         vel = _get(prim, "velocity", None)
@@ -450,11 +446,9 @@ def _hysteresis_attrs(prim, where: str, attrs: dict) -> None:
     if not r <= th <= a:
         raise AssetError(f"{where}: marangoni:contactAngle = {th:g} lies outside [receding, advancing] = "
                          f"[{r:g}, {a:g}]; set marangoni:contactAngle to a value between them")
-    if a != r and attrs["boundary"] != "slip":
+    if a != r and attrs["boundary"] == "sticky":
         from solver.state import STICKY_WHY
-        why = STICKY_WHY if attrs["boundary"] == "sticky" else (
-            "contact angles act on supports that hold the liquid; set marangoni:boundary = \"slip\"")
-        raise AssetError(f"{where}: marangoni:contactAngleAdvancing / Receding on a {attrs['boundary']} collider: {why}")
+        raise AssetError(f"{where}: marangoni:contactAngleAdvancing / Receding on a sticky collider: {STICKY_WHY}")
     attrs["contact_angle_advancing"] = a
     attrs["contact_angle_receding"] = r
 

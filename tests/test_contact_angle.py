@@ -380,6 +380,10 @@ def test_scene_contact_angles_parse_and_reach_the_model(tmp_path):
     desc = types.SimpleNamespace(lo=np.zeros(3), hi=np.full(3, 0.02), dx=0.001)   # what build_model reads
     sc = dataclasses.replace(sc, domain=dataclasses.replace(sc.domain, walls="slip"))
     assert simulate.build_model(sc, desc, ()).contact_angle == (100.0,) * 4 + (45.0, 100.0)
+    # separating walls (the default) take contact angles too: their wetted contact holds (ContactHold)
+    sc = load_scene(_toml(tmp_path, 'walls = "separate"\ncontact_angle = 60'))
+    m = simulate.build_model(sc, desc, ())
+    assert m.walls == "separate" and m.contact_angle == (60.0,) * 6
 
 
 @pytest.mark.parametrize("domain,collider,material,match", [
@@ -387,7 +391,6 @@ def test_scene_contact_angles_parse_and_reach_the_model(tmp_path):
     ('walls = "slip"\ncontact_angle = [60, 60]', "", "surface_tension = 0.07", r"domain.contact_angle: expected one number or 6"),
     ('walls = "slip"\ncontact_angle = { "bottom" = 60 }', "", "surface_tension = 0.07", r"unknown key 'domain.contact_angle.bottom'"),
     ('walls = "sticky"\ncontact_angle = 60', "", "surface_tension = 0.07", "sticky support holds the liquid"),
-    ('walls = "separate"\ncontact_angle = 60', "", "surface_tension = 0.07", r'set domain.walls = "slip"'),
     ('walls = "none"\ncontact_angle = 60', "", "surface_tension = 0.07", "no wall to wet"),
     ('walls = "slip"\ncontact_angle = 60', "", 'kind = "solid"\nmu = 1e4', "the scene has no liquid"),
     ('walls = "slip"\ncontact_angle = 60', "", "", "no liquid has surface tension"),
@@ -407,8 +410,8 @@ def test_bad_scene_contact_angles_name_the_file_key_and_fix(tmp_path, domain, co
 
 
 def test_usd_contact_angle_is_checked_and_imported(tmp_path):
-    """marangoni:contactAngle on a collider prim: out of (0, 180) or on a non-slip collider, an error
-    naming the stage, the prim and the attribute; on a slip collider, imported."""
+    """marangoni:contactAngle on a collider prim: out of (0, 180) or on a sticky collider, an error
+    naming the stage, the prim and the attribute; on a slip or separating collider, imported."""
     from pxr import Sdf, UsdGeom, UsdPhysics
     from pipeline.assets import import_scene
     from pipeline.errors import AssetError
@@ -423,7 +426,6 @@ def test_usd_contact_angle_is_checked_and_imported(tmp_path):
     e = cube(stage, "/World/drop", size=0.2)
     emitter(e.GetPrim())
     for value, boundary, match in ((200.0, "slip", "marangoni:contactAngle must lie strictly between 0 and 180"),
-                                   (60.0, "separate", "marangoni:contactAngle = 60 on a separate collider"),
                                    (60.0, "sticky", "sticky support holds the liquid")):
         angle.Set(value)
         c.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set(boundary)
@@ -432,7 +434,8 @@ def test_usd_contact_angle_is_checked_and_imported(tmp_path):
             import_scene(_scene_with(tmp_path, path))
         assert "wet.usda: prim '/World/table'" in str(err.value)
     angle.Set(60.0)
-    c.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set("slip")
-    stage.GetRootLayer().Save()
-    (col,) = import_scene(_scene_with(tmp_path, path)).colliders
-    assert col.attrs["contact_angle"] == 60.0 and col.attrs["boundary"] == "slip"
+    for boundary in ("slip", "separate"):
+        c.GetPrim().CreateAttribute("marangoni:boundary", Sdf.ValueTypeNames.Token).Set(boundary)
+        stage.GetRootLayer().Save()
+        (col,) = import_scene(_scene_with(tmp_path, path)).colliders
+        assert col.attrs["contact_angle"] == 60.0 and col.attrs["boundary"] == boundary

@@ -322,8 +322,6 @@ def test_scene_hysteresis_parses_and_reaches_the_model(tmp_path):
      r'needs the implicit integrator.*scene.integrator = "implicit"'),
     ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "slip"\ncontact_angle_advancing = 60\n'
      'contact_angle_receding = 120', "implicit", r"collider\[0\].contact_angle_receding = 120 exceeds"),
-    ("", '[[collider]]\nbox = [0, 0, 0, 0.02, 0.02, 0.002]\nboundary = "separate"\ncontact_angle_advancing = 120\n'
-     'contact_angle_receding = 60', "implicit", r'collider\[0\].contact_angle_advancing = 120 on a separating'),
 ])
 def test_bad_scene_hysteresis_names_the_file_key_and_fix(tmp_path, domain, collider, integrator, match):
     from pipeline.errors import SceneError

@@ -142,7 +142,6 @@ def test_vertex_and_face_varying_primvars_interpolate_over_the_faces(tmp_path, i
 @pytest.mark.parametrize("kw,match", [
     ({"count_off": 1}, r"primvars:marangoni:contactAngle \(uniform\) has \d+ value\(s\) but the mesh needs \d+"),
     ({"values": lambda cen, pts: np.where(cen[:, 0] < 0, 60.0, 180.0)}, r"contactAngle\[\d+\] = 180; contact angles must"),
-    ({"boundary": "separate"}, "holds angles other than 90° on a separate collider"),
     ({"boundary": "sticky"}, "sticky support holds the liquid"),
 ])
 def test_bad_angle_primvars_name_the_prim_and_the_fix(tmp_path, kw, match):

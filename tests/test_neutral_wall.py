@@ -106,14 +106,12 @@ def test_a_volume_centred_bottom_layer_keeps_no_contact_facet(dim, collider):
     assert contact_ghosts(model, q.x, 2 * DX, 0.0).shape[0] == 0
 
 
-@pytest.mark.parametrize("shape,walls", [("square", "slip"), ("half", "slip"), pytest.param(
-    "square", "separate", marks=[pytest.mark.slow, pytest.mark.xfail(reason="separating walls keep the former treatment "
-                                                                     "(the drop beads up and lifts off); see "
-                                                                     "docs/validation/contact.md", strict=True)])])
+@pytest.mark.parametrize("shape,walls", [("square", "slip"), ("half", "slip"), ("square", "separate")])
 def test_2d_drop_on_the_floor_settles_at_90_degrees(shape, walls):
     """Zero gravity, k = 1 N/m, η = 2 Pa s (Oh = 0.6), R = 10 cells, implicit, 0.6 s (~30 η R / k):
-    θ within 3.5° of 90° (both estimators, measured 87.3–89.6°; before the fix 153–158° after 0.1 s and the drop lifting off),
-    the area within 1 %, the lowest particle layer still on the floor."""
+    θ within 3.5° of 90° (both estimators, measured 87.3–89.6° on slip floors, 91.7° / 93.4° on the
+    separating floor, whose wetted contact holds: solver.terms.ContactHold; before the fix 153–158° after
+    0.1 s and the drop lifting off), the area within 1 %, the lowest particle layer still on the floor."""
     model, p, floor = _scene(shape, walls=walls)
     A0 = float((p.vol0 * p.J).sum())
     _settle(model, p, 0.6)
@@ -165,8 +163,9 @@ BIAS = ("the 120° drop's base is 5.3 % wider than Young–Laplace's (h −2.9 %
         "−5.5 % / +6.0 % at 120° and +4.9 % / −8.1 % at 60° (docs/validation/contact.md)")
 
 
-@pytest.mark.parametrize("theta", [90.0, 60.0, pytest.param(120.0, marks=pytest.mark.xfail(reason=BIAS, strict=True))])
-def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta):
+@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), (60.0, "slip"), pytest.param(
+    120.0, "slip", marks=pytest.mark.xfail(reason=BIAS, strict=True)), (90.0, "separate"), (60.0, "separate")])
+def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
     slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
     settled height and base half-width against the 2D Young–Laplace drop of the same area and θ
@@ -175,14 +174,14 @@ def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta):
     import dataclasses
     from validation.young_laplace import sessile_drop
 
-    model, p, floor = _scene("square")
+    model, p, floor = _scene("square", walls=walls)
     model = dataclasses.replace(model, gravity=(0.0, -9.81), contact_angle=theta)
     A0 = float((p.vol0 * p.J).sum())
     _settle(model, p, 0.6)
     _th_ha, _th_fit, ht, a = cap_angle(model, p, floor)
     ref = sessile_drop(A0, theta, 1000.0, 9.81, K)
     eh, ea = ht / ref["h"] - 1, a / ref["a"] - 1
-    print(f"theta {theta}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells: "
+    print(f"theta {theta} {walls}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells: "
           f"{eh:+.1%}, {ea:+.1%}")
     assert abs(eh) < 0.05 and abs(ea) < 0.05
 

@@ -88,24 +88,34 @@ def _resting_ball(walls, collider=False):
 
 @pytest.mark.parametrize("walls,collider", [("separate", False), (None, True)])
 def test_contact_facets_are_dropped_and_every_split_particle_stays_inside(walls, collider):
-    """A ball resting on the floor (or on a collider plane): the level set closes it below the
-    support plane too; those facets are liquid–solid contact, dropped (neutral 90° contact), and every
-    remaining surface and balance particle lies above the support and inside the wall planes."""
-    from solver.surface.surface_step import SurfaceOptions, make_surface
+    """A ball resting on a separating floor (or collider plane): the ghosted level set runs on through the
+    support; the facets beyond it are liquid–solid contact, dropped (neutral 90° contact) but for the
+    contact band's first cell (facets along the support, at most CONTACT_BAND level-set cells beyond
+    it), and every remaining surface and balance particle lies above the support or in that band and
+    inside the wall planes. A separating support gives the slip support's surface (the same bits)."""
+    import dataclasses
+    from solver.surface.surface_step import CONTACT_BAND, SurfaceOptions, make_surface
     from solver.surface.surface_particles import sample_surface
     model, p, floor = _resting_ball(walls, collider)
     dx = model.grid.dx
+    band = CONTACT_BAND * dx / 2 + 1e-12
     raw = sample_surface(p.x, dx, per_cell=True, anchor=np.asarray(model.grid.origin))
     surf = make_surface(model, p, 1.0, 0.0, SurfaceOptions())
-    dropped = raw.n_surface - surf.n_surface
-    assert dropped > 0 and (raw.s[:, 2] < floor).sum() <= dropped
+    assert (raw.s[:, 2] < floor).sum() > 0 and (surf.s[:, 2] < floor - band).sum() == 0
+    below = surf.s[:, 2] < floor          # the band's facets, along the support; no bottom facet is kept
+    assert np.abs(surf.n[below, 2]).max(initial=0.0) < 0.5 and (raw.n[raw.s[:, 2] < floor, 2] < -0.5).any()
     b = 2.0 * p.x[surf.parent] - surf.s
-    assert surf.s[:, 2].min() >= floor - 1e-12 and b[:, 2].min() >= floor - 1e-12
+    assert b[:, 2].min() >= floor - band
     # only the bottom went: the top half keeps its free surface
     assert surf.s[:, 2].max() == raw.s[:, 2].max() and surf.dA.sum() > 0.7 * raw.dA.sum()
     # the same ball in free space keeps every facet
     free = Model(model.grid, materials=model.materials, walls=None)
     assert make_surface(free, p, 1.0, 0.0, SurfaceOptions()).n_surface == raw.n_surface
+    # the slip support's surface
+    slip = (dataclasses.replace(model, walls="slip") if not collider else
+            dataclasses.replace(model, colliders=(dataclasses.replace(model.colliders[0], boundary="slip"),)))
+    ref = make_surface(slip, p, 1.0, 0.0, SurfaceOptions())
+    assert np.array_equal(ref.s, surf.s) and np.array_equal(ref.dA, surf.dA)
 
 
 def test_a_material_with_surface_tension_brings_the_surface_stage_by_itself():

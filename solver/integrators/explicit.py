@@ -169,6 +169,7 @@ def core(model: Model, p: Particles, dt: float, t: float, ws: Workspace, terms=(
     if d == 3:
         boundary.grid_update_3d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
+        _constrain(model, ws, terms)
         if p.F is None:
             transfer.g2p_liquid_3d(ws.G, p.x, p.v, p.C, p.J, ws.origin, g.dx, dt, ws.speed2)
         else:
@@ -176,7 +177,17 @@ def core(model: Model, p: Particles, dt: float, t: float, ws: Workspace, terms=(
     else:
         boundary.grid_update_2d(ws.G, dt, ws.gravity, g.wall_cells, ws.wall_kind, model.wall_friction,
                                 ws.node_phi, ws.node_n, ws.node_id, ws.col_kind, ws.col_mu, ws.col_vel)
+        _constrain(model, ws, terms)
         transfer.g2p_2d(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+
+
+def _constrain(model: Model, ws: Workspace, terms) -> None:
+    """The terms' extra grid conditions after the grid update (the wetted contact of separating
+    supports, :class:`solver.terms.ContactHold`)."""
+    for term in terms:
+        hold = getattr(term, "constrain_grid", None)
+        if hold is not None:
+            hold(model, ws)
 
 
 def finish(model: Model, p: Particles, dt: float, t: float, ws: Workspace, speed_from_grid: bool = True) -> float:

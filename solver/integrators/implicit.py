@@ -241,37 +241,45 @@ class Problem:
         model, ws, d = self.model, self.ws, self.d
         shape = np.asarray(model.grid.shape, np.int64)
         parts = []
+        # the wetted contact of separating supports (a surface stage's solver.terms.ContactHold)
+        hold = next((term for term in self.terms if term.name == "contact_hold"), None)
         if ws.wall_kind >= 0:
             kn, ka, ks = _ic.box_wall_constraints(self.act, shape, int(model.grid.wall_cells))
             nrm = np.zeros((kn.size, d))
             nrm[np.arange(kn.size), ka] = ks
+            held = np.zeros(kn.size, bool) if hold is None else hold.wall_held(self.act[kn], ka, ks)
             parts.append((kn, nrm, np.full(kn.size, ws.wall_kind, np.int64),
-                          np.full(kn.size, float(model.wall_friction)), np.zeros((kn.size, d))))
+                          np.full(kn.size, float(model.wall_friction)), np.zeros((kn.size, d)), held))
         if model.colliders:
             phi = ws.node_phi.reshape(-1)[self.act]
             cid = ws.node_id.reshape(-1)[self.act]
             k = np.flatnonzero((cid >= 0) & (phi <= 0.0))
             if k.size:
+                held = np.zeros(k.size, bool) if hold is None else hold.collider_held(self.act[k])
                 parts.append((k, ws.node_n.reshape(-1, d)[self.act[k]], ws.col_kind[cid[k]].astype(np.int64),
-                              ws.col_mu[cid[k]].astype(np.float64), ws.col_vel[cid[k]].astype(np.float64)))
+                              ws.col_mu[cid[k]].astype(np.float64), ws.col_vel[cid[k]].astype(np.float64), held))
         if len(parts) == 1:
-            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel = parts[0]
+            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel, held = parts[0]
         elif parts:
-            cat = [np.concatenate([q[j] for q in parts]) for j in range(5)]
+            cat = [np.concatenate([q[j] for q in parts]) for j in range(6)]
             o = np.argsort(cat[0], kind="stable")     # node order; within a node: walls, then colliders
-            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel = (np.ascontiguousarray(a[o]) for a in cat)
+            self.k_node, self.k_n, self.k_kind, self.k_mu, self.k_vel, held = (
+                np.ascontiguousarray(a[o]) for a in cat)
         else:
             self.k_node = np.zeros(0, np.int64)
             self.k_n = np.zeros((0, d))
             self.k_kind = np.zeros(0, np.int64)
             self.k_mu = np.zeros(0)
             self.k_vel = np.zeros((0, d))
-        # separating constraints are active only for nodes moving into the wall
+            held = np.zeros(0, bool)
+        # separating constraints are active only for nodes moving into the wall, and those of a wetted
+        # contact (held) always: they are never released
         sep = self.k_kind == SEPARATE
+        self.k_held = sep & held
         self.k_on = np.ones(self.k_node.size, bool)
         if sep.any():
             vrel = self.vstar[self.k_node[sep]] - self.k_vel[sep]
-            self.k_on[sep] = (vrel * self.k_n[sep]).sum(axis=1) < 0.0
+            self.k_on[sep] = ((vrel * self.k_n[sep]).sum(axis=1) < 0.0) | self.k_held[sep]
         self._assemble_projectors()
 
     def _assemble_projectors(self):
@@ -633,7 +641,7 @@ def solve(prob: Problem, trace: list | None = None) -> tuple:
         # separating walls: release nodes whose wall reaction would be tensile
         if releases >= 4:
             break
-        sep = np.flatnonzero(prob.k_on & (prob.k_kind == SEPARATE))
+        sep = np.flatnonzero(prob.k_on & (prob.k_kind == SEPARATE) & ~prob.k_held)
         if sep.size == 0:
             break
         lam = (gfull[prob.k_node[sep]] * prob.k_n[sep]).sum(axis=1)

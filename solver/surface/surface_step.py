@@ -91,7 +91,7 @@ def make_surfaces(model: Model, p: Particles, k, t: float, opts: SurfaceOptions)
     support = 4.0 * radius if opts.support is None else opts.support * dx
     per_cell = (g.dim == 3) if opts.per_cell is None else bool(opts.per_cell)
     law = isinstance(k, SurfaceTensionLaw)
-    ghosts = contact_ghosts(model, p.x, support if opts.method == "smooth" else radius + h, t)
+    ghosts = contact_ghosts(model, p.x, ghost_reach(opts, dx), t)
     phi = origin = None
     if ghosts.shape[0] == 0:
         surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=radius, h=h, method=opts.method,
@@ -144,7 +144,7 @@ docs/validation/contact.md)."""
 def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: float, cell: float,
                    per_cell: bool) -> SurfaceParticles:
     """The wetted liquid–solid interface as surface particles (:mod:`solver.surface.wetting`): on each
-    box wall face (slip, :data:`HELD`) and collider whose contact angle θ is not 90° (or varies over it,
+    box wall face (:data:`HELD`) and collider whose contact angle θ is not 90° (or varies over it,
     ``Collider.contact_angle_grid``, read at each facet), the facets of the
     support where the ghosted level set φ (nx, ...) [m] at ``origin + i h`` is inside the liquid, with
     the support's normal and k_r = k_w = −k_parent cos θ [N/m] (Young; negative for θ < 90°). Parents
@@ -272,10 +272,12 @@ def _sdf_sample(c, x, t):
     return phi, grad
 
 
-# supports that hold the liquid's normal velocity both ways get the ghosts and the band; on a "separate" wall or
-# collider they made the zero-gravity drop peel off and the implicit solve blow up with gravity (2D, R = 10: the
-# drop jumped to 2x its height, Newton residuals 1e20 m/s), so separating supports keep the former treatment
-HELD = ("slip", "sticky")
+# supports that hold the liquid's normal velocity where it touches them get the ghosts, the band and the
+# wetted interface: slip and sticky ones everywhere, separating ones at their wetted contact
+# (solver.surface.contact_state.hold_masks, solver.terms.ContactHold; without that hold the ghosts made the
+# zero-gravity drop peel off and the implicit solve blow up with gravity: 2D, R = 10, the drop jumped to 2x
+# its height, Newton residuals 1e20 m/s, docs/validation/contact.md)
+HELD = ("slip", "sticky", "separate")
 
 
 TOUCH = 0.6
@@ -311,6 +313,14 @@ def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, r
             m[tuple(hi_sl)] |= mask[tuple(lo_sl)]
         mask = m
     return mask[tuple(cell(x[cand]).T)]
+
+
+def ghost_reach(opts: SurfaceOptions, dx: float) -> float:
+    """How far from a support [m] the particles are mirrored by :func:`contact_ghosts`: the level set's
+    kernel support (4 radii, or ``opts.support`` cells) for the smoothed level set, radius + h else."""
+    radius, h = opts.radius * dx, opts.h * dx
+    support = 4.0 * radius if opts.support is None else opts.support * dx
+    return support if opts.method == "smooth" else radius + h
 
 
 def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.ndarray:
@@ -424,8 +434,8 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall or
     inside a collider), except the continuation of the free surface through the support: the facets
     within ``CONTACT_BAND`` level-set cells h (default dx/2) beyond it whose normal lies along it
-    (|n · n_support| < ½), on slip and sticky supports (:data:`HELD`; a separating one keeps the former
-    treatment, with the bias of ``docs/validation/contact.md``). Facets outside a held collider whose
+    (|n · n_support| < ½), on every support that holds the liquid where it touches it (:data:`HELD`:
+    slip, sticky, and separating ones, whose wetted contact :class:`solver.terms.ContactHold` holds). Facets outside a held collider whose
     parent particle lies across it (the midpoint between them inside it) are dropped too: the far side
     of a collider thinner than the ghosts' reach, closed by the mirrored liquid (a drop on a 2-cell
     plate got a second free surface under it).
@@ -631,8 +641,12 @@ class SurfaceStage:
             raise StepFailure(f"{out.size} particle(s) or surface particles left the simulation domain at "
                               f"t = {t:.6g} s, first at {q.x[int(out[0])].tolist()} m (interior {lo.tolist()} .. "
                               f"{hi.tolist()}); enlarge the domain")
+        from solver.surface.contact_state import hold_masks
+
+        hold = hold_masks(model, q, t, ghost_reach(self.opts, g.dx))   # the split state: the children too
+        held = [] if hold is None else [_terms.ContactHold(*hold)]
         if integrator == "explicit":
-            terms = [_terms.SurfaceTension(surf)] + _terms.wetting_terms(wet)
+            terms = [_terms.SurfaceTension(surf)] + _terms.wetting_terms(wet) + held
         else:
             fix = self.surface_fix
             if fix == "auto":
@@ -642,7 +656,7 @@ class SurfaceStage:
                 fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
             geo = _terms.PressureGeometric(convex=fix == "convex", exact_hessian=fix == "none")
             terms = ([geo] if self.pressure_geometric else []) + [
-                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet, model.hysteresis_creep)
+                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet, model.hysteresis_creep) + held
         return q, terms, (smap, surf, wet)
 
     def after(self, model: Model, q: Particles, ctx, ws) -> Particles:

@@ -468,6 +468,77 @@ class WettingHysteresis(Term):
         raise InputError(HYSTERESIS_EXPLICIT)
 
 
+class ContactHold(Term):
+    """The wetted contact of a separating support holds (no energy of its own): the implicit solve keeps
+    the separating constraints of the nodes ``walls`` / ``colliders`` (:func:`solver.surface.contact_state.
+    hold_masks`: the stencils of the liquid particles touching a separating box wall face or collider)
+    switched on and never releases them, and the explicit step holds those nodes' normal velocity
+    relative to the support both ways after its grid update (:meth:`constrain_grid`), as a slip support
+    does. A liquid then leaves a separating support only where its contact line recedes (the surface
+    and wetting energies move the line; a wetted contact never opens a gap under the liquid: the work of
+    adhesion k (1 + cos θ) per unit area over a molecular distance). ``walls`` (2d, n_nodes) bool per
+    face (−x, +x, −y, …) or None; ``colliders`` (n_nodes,) bool or None, over the grid's nodes (C order)."""
+
+    name = "contact_hold"
+    quadratic = True
+    exact_translation = True
+
+    def __init__(self, walls, colliders):
+        self.walls, self.colliders = walls, colliders
+
+    def prepare(self, prob) -> None:
+        d = prob.d
+        m = 2 if d == 2 else 6
+        self._none = (np.zeros((0, 3 ** d), np.int64), np.zeros((0, 3 ** d, d)), np.zeros((0, d)), prob.dt,
+                      np.zeros((0, m, m)))
+
+    def surface_product(self):
+        """No Hessian: an empty table for the compiled CG."""
+        return self._none
+
+    def wall_held(self, nodes, axis, sign) -> np.ndarray:
+        """(K,) bool: which box-wall constraint entries (flat grid node indices ``nodes``, normal along
+        ``axis`` with ``sign`` +1 on the low face, −1 on the high face) the contact holds."""
+        if self.walls is None:
+            return np.zeros(nodes.size, bool)
+        face = 2 * axis + (sign < 0)
+        return self.walls[face, nodes]
+
+    def collider_held(self, nodes) -> np.ndarray:
+        """(K,) bool: which collider constraint entries (flat grid node indices) the contact holds."""
+        if self.colliders is None:
+            return np.zeros(nodes.size, bool)
+        return self.colliders[nodes]
+
+    def constrain_grid(self, model, ws) -> None:
+        """Explicit step, after the grid update: v_rel ← v_rel − (v_rel · n) n at the held nodes with mass
+        (in the wall band of their face, or inside a separating collider, φ ≤ 0), in place on ``ws.G``."""
+        from solver.state import BOUNDARY_KINDS
+
+        g = model.grid
+        d = g.dim
+        G = ws.G.reshape(-1, d + 1)
+        full = G[:, 0] > 0.0
+        if self.walls is not None:
+            wc = int(g.wall_cells)
+            for a in range(d):
+                for side in (0, 1):
+                    sel = np.flatnonzero(self.walls[2 * a + side] & full)
+                    c = np.unravel_index(sel, g.shape)[a]
+                    sel = sel[c <= wc] if side == 0 else sel[c >= g.shape[a] - 1 - wc]
+                    G[sel, 1 + a] = 0.0
+        if self.colliders is not None and ws.node_phi.shape[0] == g.shape[0]:
+            cid = ws.node_id.reshape(-1)
+            kind = np.where(cid >= 0, ws.col_kind[np.maximum(cid, 0)], -1)
+            sel = np.flatnonzero(self.colliders & full & (cid >= 0) & (ws.node_phi.reshape(-1) <= 0.0)
+                                 & (kind == BOUNDARY_KINDS["separate"]))
+            if sel.size:
+                n = ws.node_n.reshape(-1, d)[sel]
+                vc = ws.col_vel[cid[sel]][:, :d]
+                vr = G[sel, 1:] - vc
+                G[sel, 1:] -= (vr * n).sum(axis=1)[:, None] * n
+
+
 def wetting_terms(wet, creep: float = 1.0e-3) -> list:
     """[:class:`Wetting`] of the wetted interface ``wet``, [:class:`WettingHysteresis`] (smoothing
     speed ``creep`` [m/s]) when it carries advancing and receding coefficients, or [] when it has no
@@ -480,7 +551,8 @@ def wetting_terms(wet, creep: float = 1.0e-3) -> list:
 
 
 TERMS = {"elastic": Elastic, "viscous": Viscous, "pressure_geometric": PressureGeometric,
-         "surface": SurfaceTension, "wetting": Wetting, "wetting_hysteresis": WettingHysteresis}
+         "surface": SurfaceTension, "wetting": Wetting, "wetting_hysteresis": WettingHysteresis,
+         "contact_hold": ContactHold}
 
 
 def make(name: str, *args, **kw) -> Term:
