@@ -89,3 +89,25 @@ def test_a_contact_angle_on_a_separating_floor_moves_the_drop_towards_it():
         driver.advance(model, p, 0.0, 0.2, 1, integrator="implicit", stages=[SurfaceStage(1.0)])
         got[theta] = cap_angle(model, p, floor)[0]
     assert got[60.0] < 80.0 and got[120.0] > 100.0
+
+
+def test_the_users_water_drop_settles_on_the_default_floor_to_young_laplace(tmp_path):
+    """Issue 11's user drop, coarser (``assets/scenes/floor_drop.toml``: 83 mm³ of water, σ = 0.072 N/m,
+    η = 0.05 Pa s, released as a cube on the default separating floor, dx = 0.5 mm, 0.5 s), baked
+    through the CLI: height and base radius within 5 % of the Young–Laplace drop of its volume at
+    90° (measured 2.92 / 3.65 mm against 2.85 / 3.81 for the baked volume; at the previous commit it beaded
+    up to 3.95 / 2.50 mm), the drop on
+    the floor, its mass exact."""
+    from test_wetting_scenes import SCENES, _bake, _shapes
+    from validation.young_laplace import sessile_drop
+
+    scene = f"{SCENES}/floor_drop.toml"
+    states = _bake(scene, str(tmp_path / "cache"))
+    a, b = states[0], states[-1]
+    assert b["mass"].sum() == pytest.approx(a["mass"].sum(), rel=1e-12)
+    (shape, sel, vz), = _shapes(scene, [b])[0]
+    ref = sessile_drop(float((b["vol0"] * b["J"]).sum()), 90.0, 1000.0, 9.81, 0.072, dim=3)
+    h, a = shape["height"], shape["base"]
+    print(f"h {h * 1e3:.3f} mm (YL {ref['h'] * 1e3:.3f}), a {a * 1e3:.3f} mm (YL {ref['a'] * 1e3:.3f})")
+    assert abs(h / ref["h"] - 1) < 0.05 and abs(a / ref["a"] - 1) < 0.05
+    assert shape["lift"] < 0.25e-3 and abs(vz) < 0.01

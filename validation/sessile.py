@@ -81,7 +81,7 @@ def ramp_planes(stage_path: str) -> dict:
 def scene_supports(scene_path: str) -> list:
     """[(label, point (3,) [m], up (3,), slope (3,) or None, midpoint (3,) [m] or None)] of the supports
     of a wetting scene: the ramps of its USD shot (:func:`ramp_planes`), else the top face of its
-    first collider, a ``box``."""
+    first collider, a ``box``, else the box floor (the −z wall plane)."""
     from pipeline.scene import load_scene
 
     sc = load_scene(scene_path)
@@ -91,6 +91,14 @@ def scene_supports(scene_path: str) -> list:
         for name, (pt, up, slope, th, mid) in sorted(planes.items()):
             out.append((f"{name} ({th:g} deg)", pt, up, slope, mid))
         return out
+    if not sc.collider:
+        # the box floor: its wall plane, wall_cells inside the domain's node box (pipeline.simulate.grid_spec)
+        from solver.state import GridSpec
+
+        d = sc.domain
+        floor = float(GridSpec.box(d.lo, d.hi, d.dx).walls_bounds()[0][2])
+        th = 90.0 if d.contact_angle is None else float(d.contact_angle[4])
+        return [(f"floor ({th:g} deg)", np.array([0.0, 0.0, floor]), np.array([0.0, 0.0, 1.0]), None, None)]
     col = sc.collider[0]
     top = float(col.box[5])
     return [(f"{col.name} ({col.contact_angle:g} deg)", np.array([0.0, 0.0, top]), np.array([0.0, 0.0, 1.0]), None,
