@@ -303,6 +303,50 @@ def ramps(pinned: bool = False):
     stage.GetRootLayer().Save()
 
 
+PATCHES = (60.0, 120.0)     # the plate's contact angle [deg] for x < 0 and for x > 0
+
+
+def patch(angles=PATCHES, path=None):
+    """``usd/patch.usda`` (or ``path``; millimetres, Z up): a 12 × 8 × 1.5 mm plate mesh whose top carries
+    a wetting and a non-wetting patch (the per-face primvar ``primvars:marangoni:contactAngle``,
+    ``angles`` [deg] for x < 0 and x > 0), left at the default separating boundary, and a water drop of
+    radius :data:`DROP_RADIUS` centred over the border, 0.1 mm above it, in a 12 × 8 × 6 mm domain."""
+    path = path or os.path.join(HERE, "usd", "patch.usda")
+    if os.path.exists(path):
+        os.unlink(path)
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    dom = UsdGeom.Cube.Define(stage, "/World/sim_box")
+    dom.CreateSizeAttr(1.0)
+    xf = UsdGeom.XformCommonAPI(dom)
+    xf.SetTranslate(Gf.Vec3d(0.0, 0.0, 3.0))
+    xf.SetScale(Gf.Vec3f(12.0, 8.0, 6.0))
+    dom.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
+    dom.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    mat = UsdGeom.Scope.Define(stage, "/World/materials/water").GetPrim()
+    for key, val in (("density", 1000.0), ("bulk", 2.0e4), ("viscosity", 1.0e-3), ("surfaceTension", 0.072)):
+        mat.CreateAttribute(f"marangoni:{key}", Sdf.ValueTypeNames.Float).Set(val)
+    plate = trimesh.creation.box(extents=(12.0, 8.0, 1.5)).subdivide().subdivide()
+    v = plate.vertices + (0.0, 0.0, 0.75)             # top face z = 1.5 mm
+    m = _mesh(stage, "/World/plate", v, plate.faces)
+    p = m.GetPrim()
+    UsdPhysics.CollisionAPI.Apply(p)
+    cen = v[plate.faces].mean(axis=1)
+    assert (np.sign(v[plate.faces][..., 0].min(axis=1)) * np.sign(v[plate.faces][..., 0].max(axis=1)) >= 0).all()
+    pv = UsdGeom.PrimvarsAPI(p).CreatePrimvar("marangoni:contactAngle", Sdf.ValueTypeNames.FloatArray,
+                                              UsdGeom.Tokens.uniform)
+    pv.Set([float(angles[0] if c < 0.0 else angles[1]) for c in cen[:, 0]])
+    s = icosphere(DROP_RADIUS)
+    d = _mesh(stage, "/World/drop", s.vertices + (0.0, 0.0, 1.5 + DROP_RADIUS + 0.1), s.faces)
+    q = d.GetPrim()
+    q.CreateAttribute("marangoni:emitter", Sdf.ValueTypeNames.Bool).Set(True)
+    q.CreateAttribute("marangoni:material", Sdf.ValueTypeNames.Token).Set("water")
+    stage.GetRootLayer().Save()
+
+
 def drop():
     icosphere(1.0).export(os.path.join(HERE, "obj", "drop.obj"))
 
@@ -314,4 +358,5 @@ if __name__ == "__main__":
     wine_glass()
     ramps()
     ramps(pinned=True)
+    patch()
     drop()

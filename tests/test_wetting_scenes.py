@@ -145,3 +145,40 @@ def test_hysteresis_holds_the_drops_on_frictionless_ramps(tmp_path):
         print(f"{label}: moved {down * 1e3:.2f} mm down the ramp, {vs * 1e3:.1f} mm/s along it at the end")
         assert down < 2.5e-3 and abs(vs) < 0.03
         assert ((b["x"][sel] - p0) @ up).min() > -0.1 * 0.00035
+
+
+def _patch_shape(state):
+    """drop_shape of the liquid on patch.toml's plate (top at z = 1.5 mm), lone particles left out."""
+    sp = float(np.cbrt(state["vol0"]).mean())
+    return drop_shape(state["x"], state["vol0"] * state["J"], (0.0, 0.0, 1.5e-3), (0.0, 0.0, 1.0), sp)
+
+
+def test_a_drop_on_the_border_of_two_patches_runs_onto_the_wetting_one(tmp_path):
+    """patch.toml: one plate mesh of a USD shot with a per-face contact-angle primvar, 60° for x < 0 and
+    120° for x > 0, at the default separating boundary; a 2.8 mm water drop released on the border
+    runs onto the wetting patch, and with the pattern mirrored onto the other side (measured at 0.2 s:
+    centroid −0.79 mm, 677 wetted particles on the 60° side against 193; mirrored +0.79 mm)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_assets", os.path.join(REPO, "assets", "make_assets.py"))
+    make_assets = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_assets)
+    scene = os.path.join(SCENES, "patch.toml")
+    mirror_usd = str(tmp_path / "patch_mirror.usda")
+    make_assets.patch(angles=make_assets.PATCHES[::-1], path=mirror_usd)
+    mirror = tmp_path / "patch_mirror.toml"
+    mirror.write_text(open(scene).read().replace('"../usd/patch.usda"', f'"{mirror_usd}"'))
+    got = {}
+    for name, path, sign in (("patch", scene, -1.0), ("mirror", str(mirror), 1.0)):
+        st = _bake(path, str(tmp_path / name))
+        _common(st, top=1.5e-3)
+        d = _patch_shape(st[-1])
+        x, w = st[-1]["x"], st[-1]["wetted"].astype(bool)
+        on_wet = int((w & (sign * x[:, 0] > 0)).sum())
+        on_dry = int((w & (sign * x[:, 0] < 0)).sum())
+        got[name] = (float(d["centroid"][0]), on_wet, on_dry)
+        print(f"{name}: centroid x {d['centroid'][0] * 1e3:+.3f} mm, wetted on the 60 deg side {on_wet}, on the "
+              f"120 deg side {on_dry}, lone {d['stray']}")
+        assert sign * d["centroid"][0] > 0.4e-3
+        assert on_wet > 2 * on_dry
+    assert got["patch"][0] == pytest.approx(-got["mirror"][0], abs=0.2e-3)
