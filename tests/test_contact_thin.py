@@ -213,3 +213,43 @@ def test_a_drop_falling_on_a_thin_plate_stays_out_of_it():
                   newton_tol=0.01, newton_rtol=0.01)
     driver.advance(model, p, 0.0, 1 / 24, integrator="implicit", stages=[SurfaceStage(0.072)])
     assert p.x[:, 2].min() > top - 1e-9
+
+
+def _water_drop_over_plate(gap_cells, theta=60.0):
+    """A 1.4 mm water drop (σ = 0.072 N/m, gravity) on the particle lattice, its lowest layer
+    ``gap_cells`` above a flat slip collider at contact angle θ [deg] (dx = 0.35 mm, the ramps scene's)."""
+    from conftest import flat_collider
+    dx, R = 0.35e-3, 1.4e-3
+    grid = GridSpec.box((0.0, 0.0, 0.0), (6e-3, 6e-3, 6e-3), dx)
+    c = np.array([3e-3, 3e-3, 3e-3])
+    h = dx / 2
+    x = lattice(c - R, c + R, h)
+    x = x[np.linalg.norm(x - c, axis=1) < R]
+    floor = x[:, 2].min() - gap_cells * dx
+    plate = flat_collider(grid, floor, h, name="plate", contact_angle=theta)
+    model = Model(grid, materials=(Material(bulk=2e4, viscosity=1e-3, surface_tension=0.072),), walls="slip",
+                  colliders=(plate,), gravity=(0.0, 0.0, -9.81), newton_tol=0.01, newton_rtol=0.01)
+    return model, Particles.create(x, 1000.0, vol0=h ** 3)
+
+
+def test_a_drop_that_does_not_touch_a_collider_gets_no_ghosts_and_no_wetted_interface():
+    """The ghosts' touch rule at colliders: a drop whose lowest layer is 0.86 cells above a 60° plate
+    (within the ghosts' 2-cell reach, beyond TOUCH) is mirrored nowhere and wets nothing; resting on it
+    (¼ cell above) it is mirrored and wets it. Its first implicit step (dt = 4.2 ms, 13 × the capillary
+    limit) converges in 2 Newton iterations: with the wetted interface the ghosted level set bridged
+    under it, Newton crawled 16 iterations into the slow-convergence guard."""
+    from solver.integrators import driver
+    from solver.integrators.implicit import ImplicitWorkspace
+    from solver.surface.surface_step import SurfaceStage, contact_ghosts
+    for gap, touching in ((0.86, False), (0.25, True)):
+        model, p = _water_drop_over_plate(gap)
+        reach = 2 * model.grid.dx
+        surf, wet = make_surfaces(model, p, 0.072, 0.0, SurfaceOptions())
+        assert (contact_ghosts(model, p.x, reach, 0.0).shape[0] > 0) == touching
+        assert (wet.n_surface > 0) == touching
+    model, p = _water_drop_over_plate(0.86)
+    st = SurfaceStage(0.072)
+    st.begin(model, p, 0.0, 4.17e-3)
+    rep = {}
+    driver.step(model, p, 4.17e-3, 0.0, ImplicitWorkspace(model, p.n), "implicit", [st], rep)
+    assert rep["newton"] <= 3

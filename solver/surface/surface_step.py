@@ -285,10 +285,14 @@ TOUCH = 0.6
 of a resting liquid sits ¼ cell above the plane). :func:`contact_ghosts` mirrors only the particles
 near a touching one: a free surface 1–1.5 cells below a wall it does not touch otherwise got a
 second, downward sheet of surface particles just under the wall (the smoothed level set bridged the
-gap between the liquid and its mirror image: twice the area; found on the soap scene). Box walls only:
-the same rule at colliders made the drop on a 60° | 120° patterned collider
-(``tests/test_contact_pattern.py``) lose particles from the domain at t = 0.37 s, so a liquid just
-under a collider it does not touch still gets the second sheet."""
+gap between the liquid and its mirror image: twice the area; found on the soap scene). Colliders too
+(session 9), but for one whose angle varies over it: the same rule there made the drop on a 60° | 120°
+patterned collider (``tests/test_contact_pattern.py``) lose particles from the domain at t = 0.37 s.
+Without it a drop falling within the ghosts' reach of a collider it had not touched yet got the
+collider's wetted interface under it (the ghosted level set bridged the gap), and at θ < 90° its
+Newton solve crawled to the slow-convergence guard (a 1.4 mm water drop 0.3 mm above a 60° plate,
+dt = 4.2 ms: 16 iterations and a retry, against 2 iterations with the rule; the ramps scene's first
+step)."""
 
 
 def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, reach: float) -> np.ndarray:
@@ -327,8 +331,8 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
     """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
     :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
-    x − 2 φ(x) ∇φ(x) (box walls: only where the liquid touches the wall within about ``reach``,
-    :data:`TOUCH`; colliders: all of them, see there); on a box wall or collider whose contact angle θ is not 90° the images are sheared
+    x − 2 φ(x) ∇φ(x) (only where the liquid touches the support within about ``reach``, :data:`TOUCH`;
+    a collider whose angle varies over it: all of them, see there); on a box wall or collider whose contact angle θ is not 90° the images are sheared
     along the support by depth · cot θ (:func:`_shear_ghosts`, :func:`_shear_collider_ghosts`), so the
     contour continues at θ. Used only for the
     particle level set (:func:`make_surface`), so that its contour
@@ -367,6 +371,9 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
             continue
         phi, n = _sdf_sample(c, x, t)
         near = (phi >= 0.0) & (phi < reach)
+        if near.any() and c.contact_angle_grid is None:
+            # only near liquid that touches the collider (TOUCH; a patterned collider keeps all of them)
+            near[near] = _near_contact(model.grid, x, phi < TOUCH * model.grid.dx, near, reach)
         if near.any():
             g = x[near] - 2.0 * phi[near, None] * n[near]
             if c.wets and c.contact_angle_grid is None:
