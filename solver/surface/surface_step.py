@@ -328,8 +328,8 @@ def ghost_reach(opts: SurfaceOptions, dx: float) -> float:
 
 
 def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.ndarray:
-    """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (slip or sticky,
-    :data:`HELD`): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
+    """Ghost particles (G, d) [m] for the level set at the supports that hold the liquid (:data:`HELD`:
+    slip, sticky, and separating ones at their wetted contact): the mirror images of the particles within ``reach`` of a box wall plane across it (then of those images across the other planes, for
     corners), and of the particles within ``reach`` outside a collider across its surface,
     x − 2 φ(x) ∇φ(x) (only where the liquid touches the support within about ``reach``, :data:`TOUCH`;
     a collider whose angle varies over it: all of them, see there); on a box wall or collider whose contact angle θ is not 90° the images are sheared
