@@ -33,12 +33,13 @@ def cap_volume(theta, Rc, dim):
     return math.pi / 3 * Rc ** 3 * (2 - 3 * math.cos(theta) + math.cos(theta) ** 3)
 
 
-def cap_scene(theta, theta0, R=10, eta=1.0, dim=2, collider=False, k=K, walls="slip", **kw):
+def cap_scene(theta, theta0, R=10, eta=1.0, dim=2, collider=False, k=K, walls="slip", Rfinal=None, **kw):
     """A liquid cap of contact angle θ0 [deg] on the floor (slip box wall, or a flat slip collider 3
-    cells above it with the walls off) whose area/volume is that of the 90° cap of radius R cells,
-    on the particle lattice (h = dx/2, lowest layer ¼ dx above the support); the support's contact
-    angle is θ [deg]; zero gravity, k = 1 N/m, ρ = 1000, λ = 1e5 Pa."""
-    A = cap_volume(math.pi / 2, R, dim)
+    cells above it with the walls off) whose area/volume is that of the 90° cap of radius R cells
+    (or, with ``Rfinal`` [cells], that of the θ cap of radius Rfinal: the settled drop's own radius of
+    curvature), on the particle lattice (h = dx/2, lowest layer ¼ dx above the support); the support's
+    contact angle is θ [deg]; zero gravity, k = 1 N/m, ρ = 1000, λ = 1e5 Pa."""
+    A = cap_volume(math.pi / 2, R, dim) if Rfinal is None else cap_volume(math.radians(theta), Rfinal, dim)
     t0, th = math.radians(theta0), math.radians(theta)
     Rc = (A / cap_volume(t0, 1.0, dim)) ** (1 / dim)
     Rf = (A / cap_volume(th, 1.0, dim)) ** (1 / dim)
