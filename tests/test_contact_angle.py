@@ -19,6 +19,7 @@ from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
 from solver import terms as T
 from solver.surface.surface_step import (SurfaceOptions, SurfaceStage, _surface_with_ghosts, capillary_dt,
                                          contact_ghosts, make_surface, make_surfaces)
+from solver.surface.wetting import wall_facets
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -78,6 +79,26 @@ def cap_angle(model, p, floor):
     cc = sol[:-1]
     Rc = math.sqrt(sol[-1] + cc @ cc)
     return 2 * math.degrees(math.atan(ht / a)), math.degrees(math.acos(-(cc[-1] - floor) / Rc))
+
+
+def contact_angle_from_contact_line(model, p, floor):
+    """θ [deg] from tan(θ/2) = h/a with a the contact line's half-width: half the length of the floor
+    (a box wall plane, 2D) where the ghosted particle level set is inside the liquid (the free contour's
+    foot on the wall), h the particles' top padded by half their spacing. The bottom row's extent
+    (:func:`cap_angle`) lies ¼ dx above the wall, where a cap of θ > 90° is already wider than its
+    footprint. On lattice caps of exactly θ (radius 10 cells, no simulation, the support's angle θ)
+    the bottom row's h/a / this / the fit read 144.1° / 149.1° / 151.1° at 150°, 118.1° / 119.7° /
+    120.4° at 120°, 90.0° / 90.3° / 90.0° at 90°, 60.9° / 61.5° / 59.0° at 60°."""
+    dx = model.grid.dx
+    h = dx / 2
+    x = p.x
+    ht = x[:, -1].max() - floor + h / 2
+    ghosts = contact_ghosts(model, x, 2 * dx, 0.0)
+    _, phi, origin = _surface_with_ghosts(x, ghosts, dx, K, 0.0, h, h, "smooth", 2 * dx,
+                                          np.asarray(model.grid.origin), False)
+    lo, hi = model.grid.walls_bounds()
+    _, _, dA = wall_facets(phi, origin, h, x.shape[1] - 1, float(floor), -1.0, lo, hi)
+    return 2 * math.degrees(math.atan(ht / (0.5 * dA.sum())))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -257,50 +278,59 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
 # the sessile drop (slow tier)
 
 SESSILE = {}
+SESSILE_R = {30.0: 30.0}
+"""The settled cap's radius of curvature [cells] per θ (10 otherwise: issue 11's R ≥ 10 cells is the
+drop's own radius; the 30° cap of radius 10 is 1.3 cells thick, of 30 cells 4 cells)."""
 
 
 def _sessile(theta):
-    """The 2D drop of R = 10 cells (area of the 90° cap), η = 1 Pa s, from the cap of θ ∓ 15° (the side
-    of 90°; 105° for 90°), 1.2 s: (θ_ha, θ_fit, relative area change), computed once per θ."""
+    """The 2D drop whose settled cap (θ) has radius 10 cells (:data:`SESSILE_R`), η = 1 Pa s, from the
+    cap of θ ∓ 15° (the side of 90°; 105° for 90°), 1.2 s: (θ_ha, θ_fit, θ_cl [deg], relative area
+    change, max particle speed [m/s]), computed once per θ (θ_cl: :func:`contact_angle_from_contact_line`)."""
     if theta not in SESSILE:
         th0 = theta + 15.0 if theta <= 90 else theta - 15.0
-        model, p, floor = cap_scene(theta, th0, R=10, eta=1.0)
+        model, p, floor = cap_scene(theta, th0, eta=1.0, Rfinal=SESSILE_R.get(theta, 10.0))
         A0 = float((p.vol0 * p.J).sum())
         driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
         assert np.isfinite(p.x).all()
-        SESSILE[theta] = cap_angle(model, p, floor) + (float((p.vol0 * p.J).sum()) / A0 - 1,)
+        SESSILE[theta] = cap_angle(model, p, floor) + (contact_angle_from_contact_line(model, p, floor),
+                                                       float((p.vol0 * p.J).sum()) / A0 - 1,
+                                                       float(np.linalg.norm(p.v, axis=1).max()))
     return SESSILE[theta]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("theta,lo,hi", [
     pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "thin-wedge instability: the tip's particles run ahead and the drop breaks up (0.3 m/s at 0.6 s, "
-        "docs/validation/contact.md)"))),
-    (60.0, 58.0, 65.0), (90.0, 87.0, 92.0), (120.0, 116.0, 124.0), (150.0, 128.0, 140.0)])
+        "thin-wedge instability: particles pushed onto the floor run ahead of the contact line as lone "
+        "particles at 0.1-0.6 m/s (radius 30 cells; also at dt <= 0.5 ms), docs/validation/contact.md"))),
+    (60.0, 57.0, 63.0), (90.0, 87.0, 92.0), (120.0, 117.0, 124.0), (150.0, 141.0, 149.0)])
 def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
-    """Zero gravity, slip floor, the drop relaxes from θ ∓ 15° to the measured band around θ (measured
-    with the sheared ghosts, h/a / fit: 62.2° / 61.2° for 60°, 88.4° / 88.4° for 90°, 121.7° / 117.7° for
-    120°, 132.1° / 135.6° for 150°; straight ghosts gave 63°, 88°, 108–111°, 127–131°,
-    docs/validation/contact.md), the area within 1 % (the Laplace compression k/(Rλ) only)."""
-    th_ha, th_fit, dA = _sessile(theta)
-    print(f"theta {theta}: h/a {th_ha:.2f}, fit {th_fit:.2f}, area {dA:+.4f}")
-    assert lo < th_ha < hi and lo < th_fit < hi
+    """Zero gravity, slip floor, the drop of radius 10 cells relaxes from θ ∓ 15° to the measured band
+    around θ, by the contact line's h/a and the circle fit (measured, θ_cl / θ_fit, the bottom row's
+    h/a in brackets: MEASURED_SESSILE below; docs/validation/contact.md, session 9), it has settled
+    (every particle below 2 cm/s; spurious currents of 1-5 mm/s remain), and the area is kept within
+    1 % (the Laplace compression k/(Rλ) only)."""
+    th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
+    print(f"theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
+          f"area {dA:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
+    assert lo < th_cl < hi and lo < th_fit < hi
+    assert vmax < 0.02
     assert abs(dA) < 0.01
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
-    pytest.param(60.0, marks=pytest.mark.xfail(strict=True, reason="settles at 62.2° / 61.2°")),
-    90.0,
-    pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason="settles at 121.7° / 117.7°")),
-    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 132.1° / 135.6°"))])
+    60.0, 90.0, 120.0,
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 144.7° / 144.6° (contact line / fit)"))])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
-    (and the circle fit likewise). Met at 90° only (strict xfails elsewhere: what falls short)."""
-    th_ha, th_fit, dA = _sessile(theta)
-    assert abs(th_ha - theta) < 2 and abs(th_fit - theta) < 2
+    (the cap's own radius of curvature), a the contact line's half-width
+    (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60°, 90° and 120°;
+    150° settles about 5° low, 30° breaks up (strict xfails)."""
+    th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
+    assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
     assert abs(dA) < 0.01
 
 

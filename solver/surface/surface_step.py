@@ -347,7 +347,8 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
                     gph[:, a] = 2.0 * plane - gph[:, a]
                     th = model.contact_angle[face]
                     if th != 90.0:
-                        _shear_ghosts(gph, near, a, side * (near[:, a] - plane), th, model.grid)
+                        _shear_ghosts(gph, near, a, side * (near[:, a] - plane), th, model.grid,
+                                      model.theta_advancing[face] != model.theta_receding[face])
                     add.append(gph)
             if add:
                 pts = np.concatenate([pts] + add)
@@ -362,36 +363,54 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
             if c.wets and c.contact_angle_grid is None:
                 # (a collider whose angle varies over it keeps straight ghosts: sheared across its
                 # angle's jumps, the drop on a 120° | 60° border blew up, surface particles leaving the domain)
-                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid)
+                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid, c.hysteresis)
             out.append(g)
     if not out:
         return np.zeros((0, d))
     return np.ascontiguousarray(np.concatenate(out))
 
 
-def _shear_ghosts(g, near, a, depth, theta, grid) -> None:
+def _shear_ghosts(g, near, a, depth, theta, grid, hysteresis=False) -> None:
     """Shift the mirror images ``g`` (M, d) of the particles ``near`` (M, d) across a wall plane
     normal to axis ``a`` (``depth`` (M,) [m], their distance to it) along the plane by depth · cot θ,
     outwards, in place. Mirrored straight, the ghosted level set closes the liquid's contour at 90°
     through the support whatever the wall's angle, and the smoothed contour near the contact line
     bends towards 90° over the kernel's reach: a pull towards 90° on the settled angle (2D, R = 6 cells,
     from the 90° cap, 0.4 s: 60° gave 66.2° / 64.2°, 120° gave 119.4° / 112.3°, h/a / fit). Sheared, the
-    ghosts continue the free surface at θ through the plane (docs/validation/contact.md; the full
-    continuation 2 depth · cot θ overshot at 60°). Outwards: :func:`_outwards` over the plane's cells."""
+    ghosts continue the free surface at θ through the plane (docs/validation/contact.md). For θ > 90°
+    the shift is :func:`_shear_depths` depth · cot θ (the full continuation). Outwards:
+    :func:`_outwards` over the plane's cells."""
     axes = [b for b in range(g.shape[1]) if b != a]
     u = _outwards(near[:, axes], np.asarray(grid.origin, np.float64)[axes], np.asarray(grid.shape)[axes], grid.dx)
-    g[:, axes] += (depth / math.tan(math.radians(theta)))[:, None] * u
+    g[:, axes] += (_shear_depths(theta, hysteresis) * depth / math.tan(math.radians(theta)))[:, None] * u
 
 
-def _shear_collider_ghosts(g, near, depth, n, theta, grid) -> None:
+def _shear_depths(theta: float, hysteresis: bool = False) -> float:
+    """The ghosts' shift along the support in units of depth · cot θ (θ [degrees]): 2 for a
+    non-wetting support (θ > 90°), 1 otherwise. Twice is the straight continuation of the free
+    surface through the support (a particle at height z on the contact line's wedge, at x_c + z |cot θ|,
+    has its image at depth z on the continued contour, x_c − z |cot θ|); for θ > 90° that lies inside
+    the liquid's mirror image. For θ < 90° it lies outside it (the ghosts then spread beyond the
+    liquid, and the ghosted level set wets the support ahead of the contact line): a foot ran out along
+    the floor (2D, 60°, radius 10 cells: a film to 16 cells, 90 mm/s), so there once is kept.
+    Measured, 2D sessile drop of radius 10 cells, 1.2 s: 150° (from 135°) settled at 137.5° / 136.9°
+    (h/a, fit) with once, 141.7° / 144.6° with twice; 120° (from 105°) 117.8° / 117.4° with once,
+    119.5° / 120.7° with twice (docs/validation/contact.md, session 9). A support with contact angle
+    hysteresis keeps once: its contour's angle lies anywhere in [θ_r, θ_a], and twice at the mean
+    angle pulled a drop past its receding limit (R = 6 cells, band [110°, 140°], from 90°: 133.4° /
+    137.9° against 113.6° / 112.4° with once, ``tests/test_contact_hysteresis.py``)."""
+    return 2.0 if theta > 90.0 and not hysteresis else 1.0
+
+
+def _shear_collider_ghosts(g, near, depth, n, theta, grid, hysteresis=False) -> None:
     """:func:`_shear_ghosts` for a collider: the images ``g`` (M, d) of the particles ``near`` at
     distance ``depth`` (M,) [m] outside it, mirrored along its unit normal n (M, d), shifted by
-    depth · cot θ (θ [degrees]) along its tangent plane, outwards (:func:`_outwards` over the MPM grid's
-    cells, projected onto the tangent plane). Exact in direction for a flat collider; on a curved one
-    the tangent plane is the particle's own (2D, R = 6 cells, flat 60° collider: 66.3° / 64.3° with
-    straight ghosts)."""
+    depth · cot θ (θ [degrees]; twice for θ > 90°, :func:`_shear_depths`) along its tangent plane,
+    outwards (:func:`_outwards` over the MPM grid's cells, projected onto the tangent plane). Exact in
+    direction for a flat collider; on a curved one the tangent plane is the particle's own (2D, R = 6
+    cells, flat 60° collider: 66.3° / 64.3° with straight ghosts)."""
     u = _outwards(near, np.asarray(grid.origin, np.float64), np.asarray(grid.shape), grid.dx, n)
-    g += (depth / math.tan(math.radians(theta)))[:, None] * u
+    g += (_shear_depths(theta, hysteresis) * depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 def _outwards(x, origin, shape, dx: float, normals=None) -> np.ndarray:
