@@ -307,10 +307,14 @@ def _sessile(theta):
     (60.0, 57.0, 63.0), (90.0, 87.0, 92.0), (120.0, 117.0, 124.0), (150.0, 141.0, 149.0)])
 def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     """Zero gravity, slip floor, the drop of radius 10 cells relaxes from θ ∓ 15° to the measured band
-    around θ, by the contact line's h/a and the circle fit (measured, θ_cl / θ_fit, the bottom row's
-    h/a in brackets: MEASURED_SESSILE below; docs/validation/contact.md, session 9), it has settled
-    (every particle below 2 cm/s; spurious currents of 1-5 mm/s remain), and the area is kept within
-    1 % (the Laplace compression k/(Rλ) only)."""
+    around θ by the contact line's h/a and by the circle fit, it has settled (every particle below
+    2 cm/s) and the area is kept within 1 % (the Laplace compression k/(Rλ) only). Measured, θ_cl /
+    θ_fit (the bottom row's h/a): 60° → 60.3° / 59.1° (58.7°), 90° → 88.7° / 88.4° (88.4°), 120° →
+    121.9° / 121.2° (119.8°), 150° → 144.5° / 145.1° (141.8°), max speed 2–10 mm/s, area −0.1 %; 30°
+    (radius 30 cells) breaks up, 0.44 m/s. Before the twice-sheared ghosts of non-wetting walls
+    (``surface_step._shear_depths``): 120° → 118.5° / 117.8°, 150° → 137.2° / 137.8° (1.6 s); with the
+    drops of the 90° cap's area (radius 7.2 cells at 150°) 121.7° / 117.7° and 132.1° / 135.6° by the
+    bottom row / fit (docs/validation/contact.md, session 9)."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     print(f"theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"area {dA:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
@@ -323,12 +327,15 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
     60.0, 90.0, 120.0,
-    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 144.7° / 144.6° (contact line / fit)"))])
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 144.5° / 145.1° (contact line / fit)"))])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (the cap's own radius of curvature), a the contact line's half-width
-    (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60°, 90° and 120°;
-    150° settles about 5° low, 30° breaks up (strict xfails)."""
+    (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (60.3° / 59.1°),
+    90° and 120° (121.9° / 121.2°: 0.1° inside); 150° settles about 5° low, also from 165° (145.4° /
+    145.8°) and at radius 14 and 20 cells (144.2° / 144.6°, 144.7° / 144.5° after 2.4 / 2 s); 30°
+    breaks up (strict xfails). The bottom row's h/a is no criterion here: on a lattice cap of exactly
+    150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
     assert abs(dA) < 0.01
