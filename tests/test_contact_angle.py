@@ -327,7 +327,8 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
     60.0, 90.0, 120.0,
-    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 144.5° / 145.1° (contact line / fit)"))])
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True,
+                                                reason="settles at 144.5° / 145.1° (contact line / fit)"))])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (the cap's own radius of curvature), a the contact line's half-width
