@@ -363,7 +363,7 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
             if c.wets and c.contact_angle_grid is None:
                 # (a collider whose angle varies over it keeps straight ghosts: sheared across its
                 # angle's jumps, the drop on a 120° | 60° border blew up, surface particles leaving the domain)
-                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid, c.hysteresis)
+                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid)
             out.append(g)
     if not out:
         return np.zeros((0, d))
@@ -395,22 +395,25 @@ def _shear_depths(theta: float, hysteresis: bool = False) -> float:
     the floor (2D, 60°, radius 10 cells: a film to 16 cells, 90 mm/s), so there once is kept.
     Measured, 2D sessile drop of radius 10 cells, 1.2 s: 150° (from 135°) settled at 137.5° / 136.9°
     (h/a, fit) with once, 141.7° / 144.6° with twice; 120° (from 105°) 117.8° / 117.4° with once,
-    119.5° / 120.7° with twice (docs/validation/contact.md, session 9). A support with contact angle
-    hysteresis keeps once: its contour's angle lies anywhere in [θ_r, θ_a], and twice at the mean
-    angle pulled a drop past its receding limit (R = 6 cells, band [110°, 140°], from 90°: 133.4° /
-    137.9° against 113.6° / 112.4° with once, ``tests/test_contact_hysteresis.py``)."""
+    119.5° / 120.7° with twice (docs/validation/contact.md, session 9); a flat 2D collider sheared
+    twice gave the wall's numbers, but the 3D settle scene (a 3 mm water drop on a 120° plate,
+    ``tests/test_wetting_scenes.py``) then lost a particle from the domain at 0.40 s, so colliders keep
+    once (:func:`_shear_collider_ghosts`). A wall face with contact angle hysteresis keeps once: its
+    contour's angle lies anywhere in [θ_r, θ_a], and twice at the mean angle pulled a drop past its
+    receding limit (R = 6 cells, band [110°, 140°], from 90°: 133.4° / 137.9° against 113.6° / 112.4°
+    with once, ``tests/test_contact_hysteresis.py``)."""
     return 2.0 if theta > 90.0 and not hysteresis else 1.0
 
 
-def _shear_collider_ghosts(g, near, depth, n, theta, grid, hysteresis=False) -> None:
+def _shear_collider_ghosts(g, near, depth, n, theta, grid) -> None:
     """:func:`_shear_ghosts` for a collider: the images ``g`` (M, d) of the particles ``near`` at
     distance ``depth`` (M,) [m] outside it, mirrored along its unit normal n (M, d), shifted by
-    depth · cot θ (θ [degrees]; twice for θ > 90°, :func:`_shear_depths`) along its tangent plane,
-    outwards (:func:`_outwards` over the MPM grid's cells, projected onto the tangent plane). Exact in
-    direction for a flat collider; on a curved one the tangent plane is the particle's own (2D, R = 6
-    cells, flat 60° collider: 66.3° / 64.3° with straight ghosts)."""
+    depth · cot θ (θ [degrees]; once for every θ, unlike a box wall's, :func:`_shear_depths`) along
+    its tangent plane, outwards (:func:`_outwards` over the MPM grid's cells, projected onto the
+    tangent plane). Exact in direction for a flat collider; on a curved one the tangent plane is the
+    particle's own (2D, R = 6 cells, flat 60° collider: 66.3° / 64.3° with straight ghosts)."""
     u = _outwards(near, np.asarray(grid.origin, np.float64), np.asarray(grid.shape), grid.dx, n)
-    g += (_shear_depths(theta, hysteresis) * depth / math.tan(math.radians(theta)))[:, None] * u
+    g += (depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 def _outwards(x, origin, shape, dx: float, normals=None) -> np.ndarray:
