@@ -131,7 +131,7 @@ def test_hysteresis_holds_the_drops_on_frictionless_ramps(tmp_path):
     the ramps (USD ``marangoni:contactAngleAdvancing`` / ``Receding``). A drop sliding freely down a 20°
     ramp would reach g sin 20° t ≈ 0.27 m/s in the 80 ms after landing; held by its contact lines,
     each moves less than 2.5 mm down the ramp and slides at under 3 cm/s at the end (measured:
-    1.42 / 1.64 mm, 10.5 and 7.1 mm/s, still the landing's wobble; run on to 0.3 s they creep at
+    1.35 / 1.73 mm, 8.0 and 9.9 mm/s, still the landing's wobble; run on to 0.3 s they creep at
     3–7 mm/s, docs/gallery.md)."""
     scene = os.path.join(SCENES, "ramps_pinned.toml")
     st = _bake(scene, str(tmp_path / "ramps_pinned"))
