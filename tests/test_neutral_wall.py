@@ -159,8 +159,9 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
-BIAS = ("the 120° drop's base is 5.3 % wider than Young–Laplace's (h −2.9 %); straight-mirrored ghosts gave "
-        "−5.5 % / +6.0 % at 120° and +4.9 % / −8.1 % at 60° (docs/validation/contact.md)")
+BIAS = ("the 120° drop's bottom row is 5.3 % narrower than Young–Laplace's base (h +0.5 %) with the twice-sheared "
+        "ghosts of non-wetting walls (session 9); once-sheared ghosts gave −2.9 % / +5.3 %, straight ones −5.5 % / "
+        "+6.0 % at 120° and +4.9 % / −8.1 % at 60° (docs/validation/contact.md)")
 
 
 @pytest.mark.parametrize("theta,walls", [(90.0, "slip"), (60.0, "slip"), pytest.param(
