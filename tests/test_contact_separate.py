@@ -111,3 +111,17 @@ def test_the_users_water_drop_settles_on_the_default_floor_to_young_laplace(tmp_
     print(f"h {h * 1e3:.3f} mm (YL {ref['h'] * 1e3:.3f}), a {a * 1e3:.3f} mm (YL {ref['a'] * 1e3:.3f})")
     assert abs(h / ref["h"] - 1) < 0.05 and abs(a / ref["a"] - 1) < 0.05
     assert shape["lift"] < 0.25e-3 and abs(vz) < 0.01
+
+
+@pytest.mark.parametrize("integrator,T", [("implicit", 0.05), ("explicit", 2e-3)])
+def test_a_drop_resting_on_a_separating_collider_moves_as_on_a_slip_one(integrator, T):
+    """The collider branch of the hold (``ContactHold.collider_held`` / ``constrain_grid``): a 60° drop
+    resting on a flat separating collider (walls off) gives the slip collider's bits."""
+    runs = []
+    for boundary in ("slip", "separate"):
+        model, p, floor = cap_scene(60.0, 75.0, R=6, collider=True)
+        (col,) = model.colliders
+        model = dataclasses.replace(model, colliders=(dataclasses.replace(col, boundary=boundary),))
+        driver.advance(model, p, 0.0, T, 1, integrator=integrator, stages=[SurfaceStage(1.0)])
+        runs.append(p)
+    assert np.array_equal(runs[0].x, runs[1].x) and np.array_equal(runs[0].v, runs[1].v)
