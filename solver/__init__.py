@@ -61,8 +61,57 @@ def _prune_old_cache_dirs(current: str, age_s: float = 3600.0) -> None:
             pass
 
 
+def _serialize_compiles(cache_dir: str) -> None:
+    """Let one process at a time compile or load a kernel into the shared cache ``cache_dir``: every
+    ``Dispatcher.compile`` (a cache load, or a compile and its cache save) runs under an exclusive
+    ``fcntl.flock`` on ``cache_dir/.compile.lock``, taken inside Numba's own (re-entrant, in-process)
+    compiler lock and held across nested compiles.
+
+    Why: processes that compile the same parallel kernels into one cache at once can leave its files
+    inconsistent, and every later run that loads them segfaults (numba/numba#4807, #10128; seen here
+    after an edit of the solver's sources with bakes and tests running side by side:
+    ``tests/test_pipeline_bake.py``'s bakes died with SIGSEGV in ``transfer.sort_particles`` until the
+    cache folder was deleted). A farm's first run on a new checkout starts several workers on a cold
+    cache. Waiting costs little: a cold compile is paid once, a warm load holds the lock for
+    milliseconds. Same-host processes only (flock across NFS clients is not relied on)."""
+    import fcntl
+
+    from numba.core import dispatcher
+    from numba.core.compiler_lock import global_compiler_lock
+
+    orig = getattr(dispatcher.Dispatcher, "compile", None)
+    if orig is None or getattr(orig, "_marangoni_serialized", False):
+        return
+    state = {"depth": 0, "fd": -1}
+    path = _os.path.join(cache_dir, ".compile.lock")
+
+    def compile(self, sig):
+        with global_compiler_lock:
+            if state["depth"] == 0:
+                try:
+                    _os.makedirs(cache_dir, exist_ok=True)
+                    fd = _os.open(path, _os.O_RDWR | _os.O_CREAT, 0o666)
+                    fcntl.flock(fd, fcntl.LOCK_EX)
+                    state["fd"] = fd
+                except OSError:
+                    state["fd"] = -1          # a read-only or missing folder: compile unlocked, as Numba does
+            state["depth"] += 1
+            try:
+                return orig(self, sig)
+            finally:
+                state["depth"] -= 1
+                if state["depth"] == 0 and state["fd"] >= 0:
+                    fcntl.flock(state["fd"], fcntl.LOCK_UN)
+                    _os.close(state["fd"])
+                    state["fd"] = -1
+
+    compile._marangoni_serialized = True
+    dispatcher.Dispatcher.compile = compile
+
+
 _numba.config.CACHE_DIR = _source_keyed_cache_dir()
 _prune_old_cache_dirs(_numba.config.CACHE_DIR)
+_serialize_compiles(_numba.config.CACHE_DIR)
 
 from solver.errors import InputError, SolverError, StepFailure
 from solver.state import Collider, GridSpec, Material, Model, Particles, StepStats
