@@ -253,10 +253,10 @@ def ramp_top_z(x: float) -> float:
 RAMP_HYSTERESIS = {"ramp_wet": (75.0, 45.0), "ramp_dry": (130.0, 100.0)}   # (advancing, receding) [deg]
 
 
-def ramps(pinned: bool = False):
-    """``usd/ramps.usda``; ``pinned``: ``usd/ramps_pinned.usda``, the same ramps without friction and
-    with contact angle hysteresis (:data:`RAMP_HYSTERESIS` around each ramp's angle)."""
-    path = os.path.join(HERE, "usd", "ramps_pinned.usda" if pinned else "ramps.usda")
+def _water_stage(path, centre, size):
+    """A new USD stage at ``path`` (replacing the file; millimetres, Z up, default prim /World) with a
+    guide-purpose domain box of ``centre`` and ``size`` [mm] and the material ``water`` (ρ = 1000 kg/m³,
+    λ = 2e4 Pa, μ = 1 mPa s, σ = 0.072 N/m)."""
     if os.path.exists(path):
         os.unlink(path)
     stage = Usd.Stage.CreateNew(path)
@@ -267,13 +267,21 @@ def ramps(pinned: bool = False):
     dom = UsdGeom.Cube.Define(stage, "/World/sim_box")
     dom.CreateSizeAttr(1.0)
     xf = UsdGeom.XformCommonAPI(dom)
-    xf.SetTranslate(Gf.Vec3d(8.0, 6.0, 5.0))
-    xf.SetScale(Gf.Vec3f(16.0, 12.0, 10.0))
+    xf.SetTranslate(Gf.Vec3d(*centre))
+    xf.SetScale(Gf.Vec3f(*size))
     dom.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
     dom.CreatePurposeAttr(UsdGeom.Tokens.guide)
     mat = UsdGeom.Scope.Define(stage, "/World/materials/water").GetPrim()
     for key, val in (("density", 1000.0), ("bulk", 2.0e4), ("viscosity", 1.0e-3), ("surfaceTension", 0.072)):
         mat.CreateAttribute(f"marangoni:{key}", Sdf.ValueTypeNames.Float).Set(val)
+    return stage
+
+
+def ramps(pinned: bool = False):
+    """``usd/ramps.usda``; ``pinned``: ``usd/ramps_pinned.usda``, the same ramps without friction and
+    with contact angle hysteresis (:data:`RAMP_HYSTERESIS` around each ramp's angle)."""
+    path = os.path.join(HERE, "usd", "ramps_pinned.usda" if pinned else "ramps.usda")
+    stage = _water_stage(path, (8.0, 6.0, 5.0), (16.0, 12.0, 10.0))
     tilt = np.radians(RAMP_TILT)
     for name, theta, (y0, y1) in RAMPS:
         slab = trimesh.creation.box(extents=(RAMP_LENGTH, y1 - y0, 1.0))
@@ -312,23 +320,7 @@ def patch(angles=PATCHES, path=None):
     ``angles`` [deg] for x < 0 and x > 0), left at the default separating boundary, and a water drop of
     radius :data:`DROP_RADIUS` centred over the border, 0.1 mm above it, in a 12 × 8 × 6 mm domain."""
     path = path or os.path.join(HERE, "usd", "patch.usda")
-    if os.path.exists(path):
-        os.unlink(path)
-    stage = Usd.Stage.CreateNew(path)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.001)
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
-    dom = UsdGeom.Cube.Define(stage, "/World/sim_box")
-    dom.CreateSizeAttr(1.0)
-    xf = UsdGeom.XformCommonAPI(dom)
-    xf.SetTranslate(Gf.Vec3d(0.0, 0.0, 3.0))
-    xf.SetScale(Gf.Vec3f(12.0, 8.0, 6.0))
-    dom.GetPrim().CreateAttribute("marangoni:domain", Sdf.ValueTypeNames.Bool).Set(True)
-    dom.CreatePurposeAttr(UsdGeom.Tokens.guide)
-    mat = UsdGeom.Scope.Define(stage, "/World/materials/water").GetPrim()
-    for key, val in (("density", 1000.0), ("bulk", 2.0e4), ("viscosity", 1.0e-3), ("surfaceTension", 0.072)):
-        mat.CreateAttribute(f"marangoni:{key}", Sdf.ValueTypeNames.Float).Set(val)
+    stage = _water_stage(path, (0.0, 0.0, 3.0), (12.0, 8.0, 6.0))
     plate = trimesh.creation.box(extents=(12.0, 8.0, 1.5)).subdivide().subdivide()
     v = plate.vertices + (0.0, 0.0, 0.75)             # top face z = 1.5 mm
     m = _mesh(stage, "/World/plate", v, plate.faces)

@@ -17,12 +17,12 @@ import pytest
 from conftest import flat_collider
 from solver.integrators import driver
 from solver.surface.contact_state import hold_masks
-from solver.surface.surface_step import SurfaceStage
+from solver.surface.surface_step import SurfaceOptions, SurfaceStage, ghost_reach
 from test_contact_angle import DX, cap_scene
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-REACH = 2 * DX          # the ghosts' reach of the default SurfaceOptions (4 radii of dx/2)
+REACH = ghost_reach(SurfaceOptions(), DX)          # the ghosts' reach of the default options
 
 
 def test_the_hold_marks_the_nodes_under_the_touching_liquid_only():

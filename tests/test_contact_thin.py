@@ -240,10 +240,10 @@ def test_a_drop_that_does_not_touch_a_collider_gets_no_ghosts_and_no_wetted_inte
     under it, Newton crawled 16 iterations into the slow-convergence guard."""
     from solver.integrators import driver
     from solver.integrators.implicit import ImplicitWorkspace
-    from solver.surface.surface_step import SurfaceStage, contact_ghosts
+    from solver.surface.surface_step import SurfaceStage, contact_ghosts, ghost_reach
     for gap, touching in ((0.86, False), (0.25, True)):
         model, p = _water_drop_over_plate(gap)
-        reach = 2 * model.grid.dx
+        reach = ghost_reach(SurfaceOptions(), model.grid.dx)
         surf, wet = make_surfaces(model, p, 0.072, 0.0, SurfaceOptions())
         assert (contact_ghosts(model, p.x, reach, 0.0).shape[0] > 0) == touching
         assert (wet.n_surface > 0) == touching
