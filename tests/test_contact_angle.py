@@ -82,9 +82,10 @@ def cap_angle(model, p, floor):
 
 
 def contact_angle_from_contact_line(model, p, floor):
-    """θ [deg] from tan(θ/2) = h/a with a the contact line's half-width: half the length of the floor
-    (a box wall plane, 2D) where the ghosted particle level set is inside the liquid (the free contour's
-    foot on the wall), h the particles' top padded by half their spacing. The bottom row's extent
+    """θ [deg] from tan(θ/2) = h/a with a the contact line's radius: half the length (2D) of the floor
+    (a box wall plane) where the ghosted particle level set is inside the liquid (the free contour's
+    foot on the wall), or in 3D the radius √(A/π) of that footprint's area A, h the particles' top
+    padded by half their spacing. The bottom row's extent
     (:func:`cap_angle`) lies ¼ dx above the wall, where a cap of θ > 90° is already wider than its
     footprint. On lattice caps of exactly θ (radius 10 cells, no simulation, the support's angle θ)
     the bottom row's h/a / this / the fit read 144.1° / 149.1° / 151.1° at 150°, 118.1° / 119.7° /
@@ -98,7 +99,8 @@ def contact_angle_from_contact_line(model, p, floor):
                                           np.asarray(model.grid.origin), False)
     lo, hi = model.grid.walls_bounds()
     _, _, dA = wall_facets(phi, origin, h, x.shape[1] - 1, float(floor), -1.0, lo, hi)
-    return 2 * math.degrees(math.atan(ht / (0.5 * dA.sum())))
+    a = 0.5 * dA.sum() if x.shape[1] == 2 else math.sqrt(dA.sum() / math.pi)
+    return 2 * math.degrees(math.atan(ht / a))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -151,6 +153,38 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
     far = 5 * DX     # the ghosts' reach (2 dx) + the kernel's support (2 dx) + a cell
     np.testing.assert_allclose(neutral.s[neutral.s[:, -1] > floor + far], free.s[free.s[:, -1] > floor + far],
                                rtol=0, atol=1e-5 * DX)
+
+
+@pytest.mark.parametrize("theta", [30.0, 60.0, 120.0, 150.0])
+def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monkeypatch):
+    """The lattice cap of θ on a slip wall of θ (radius 10 cells; 30°: 30 cells): the free surface goes
+    on beyond the wall at both ends of the footprint as the contact band
+    (:func:`solver.surface.surface_step.drop_contact`): on a non-wetting wall (θ > 90°, the ghosts
+    continue the contour straight) each end's band is about h / sin θ long, the straight continuation
+    across one level-set cell h = dx/2 (measured 0.60 / 0.82 dx against 0.58 / 1.0 dx at 120° / 150°);
+    on a wetting wall (once-sheared ghosts, the continuation bent towards the mirror image, the
+    neutral limit on the band's normals) between 0.9 h and h / sin θ (1.00 / 1.03 h at 30° / 60°).
+    With the neutral limit (:data:`~solver.surface.surface_step.BAND_NORMAL_NEUTRAL`) the band of 120°
+    and 150° was empty."""
+    from solver.surface import surface_step as ss
+    model, p, floor = cap_scene(theta, theta, Rfinal=SESSILE_R.get(theta, 10.0))
+    centre = float(p.x[:, 0].mean())
+
+    def band_lengths():
+        surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+        below = surf.s[:, -1] < floor
+        left = below & (surf.s[:, 0] < centre)
+        return float(surf.dA[left].sum()), float(surf.dA[below & ~left].sum())
+
+    h = 0.5 * DX
+    straight = h / math.sin(math.radians(theta))
+    lo, hi = (0.75 * straight, 1.25 * straight) if theta > 90.0 else (0.9 * h, straight)
+    for length in band_lengths():
+        print(f"theta {theta}: band {length / h:.3f} h (straight {straight / h:.3f} h)")
+        assert lo < length < hi
+    monkeypatch.setattr(ss, "BAND_NORMAL", ss.BAND_NORMAL_NEUTRAL)
+    if theta > 90.0:
+        assert band_lengths() == (0.0, 0.0)
 
 
 def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
@@ -259,17 +293,20 @@ def test_momentum_along_the_wall(theta):
                                                    (60.0, 57.0, 63.0, True)])
 def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
-    spreads it, a non-wetting one beads it, to within 3° of θ on a box wall (measured 58.1° / 59.2°
-    (h/a, fit) for 60°, 119.8° / 118.3° for 120°, with the sheared ghosts of surface_step._shear_ghosts;
-    straight ghosts gave 66.2° / 64.2° and 119.4° / 112.3°); the area within 1 %; the lowest layer stays
-    on the floor. The same on a flat slip collider (walls off): measured 58.0° / 59.4° at 60° (straight
-    ghosts: 66.3° / 64.3°)."""
+    spreads it, a non-wetting one beads it, to within 3–4° of θ by the contact line's h/a
+    (:func:`contact_angle_from_contact_line`) and the circle fit on a box wall (measured 60.3° / 59.2°
+    for 60°, 119.2° / 117.7° for 120°; the bottom row's h/a 58.1° and 114.3°, low for θ > 90° where the
+    row ¼ dx above the wall is wider than the footprint); the area within 1 %; the lowest layer stays
+    on the floor. The same on a flat slip collider (walls off): 62.2° / 60.6° at 60°. With straight
+    ghosts (before surface_step._shear_ghosts) the bottom row / fit read 66.2° / 64.2° and 119.4° /
+    112.3° (collider: 66.3° / 64.3°)."""
     model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
     th_ha, th_fit = cap_angle(model, p, floor)
-    print(f"theta {theta}: h/a {th_ha:.1f}, fit {th_fit:.1f}")
-    assert lo < th_ha < hi and lo < th_fit < hi
+    th_cl = contact_angle_from_contact_line(model, p, floor)
+    print(f"theta {theta}: h/a (bottom row) {th_ha:.1f}, contact line {th_cl:.1f}, fit {th_fit:.1f}")
+    assert lo < th_cl < hi and lo < th_fit < hi
     assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
     assert p.x[:, -1].min() < floor + DX / 2
 
@@ -283,20 +320,21 @@ SESSILE_R = {30.0: 30.0}
 drop's own radius; the 30° cap of radius 10 is 1.3 cells thick, of 30 cells 4 cells)."""
 
 
-def _sessile(theta):
-    """The 2D drop whose settled cap (θ) has radius 10 cells (:data:`SESSILE_R`), η = 1 Pa s, from the
-    cap of θ ∓ 15° (the side of 90°; 105° for 90°), 1.2 s: (θ_ha, θ_fit, θ_cl [deg], relative area
-    change, max particle speed [m/s]), computed once per θ (θ_cl: :func:`contact_angle_from_contact_line`)."""
-    if theta not in SESSILE:
+def _sessile(theta, dim=2):
+    """The drop whose settled cap (θ) has radius 10 cells (:data:`SESSILE_R`), η = 1 Pa s, from the
+    cap of θ ∓ 15° (the side of 90°; 105° for 90°), 1.2 s, 2D or 3D: (θ_ha, θ_fit, θ_cl [deg], relative
+    area / volume change, max particle speed [m/s]), computed once per (θ, dim) (θ_cl:
+    :func:`contact_angle_from_contact_line`)."""
+    if (theta, dim) not in SESSILE:
         th0 = theta + 15.0 if theta <= 90 else theta - 15.0
-        model, p, floor = cap_scene(theta, th0, eta=1.0, Rfinal=SESSILE_R.get(theta, 10.0))
+        model, p, floor = cap_scene(theta, th0, eta=1.0, dim=dim, Rfinal=SESSILE_R.get(theta, 10.0))
         A0 = float((p.vol0 * p.J).sum())
         driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
         assert np.isfinite(p.x).all()
-        SESSILE[theta] = cap_angle(model, p, floor) + (contact_angle_from_contact_line(model, p, floor),
-                                                       float((p.vol0 * p.J).sum()) / A0 - 1,
-                                                       float(np.linalg.norm(p.v, axis=1).max()))
-    return SESSILE[theta]
+        SESSILE[theta, dim] = cap_angle(model, p, floor) + (contact_angle_from_contact_line(model, p, floor),
+                                                            float((p.vol0 * p.J).sum()) / A0 - 1,
+                                                            float(np.linalg.norm(p.v, axis=1).max()))
+    return SESSILE[theta, dim]
 
 
 @pytest.mark.slow
@@ -304,17 +342,18 @@ def _sessile(theta):
     pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
         "thin-wedge instability: particles pushed onto the floor run ahead of the contact line as lone "
         "particles at 0.1-0.6 m/s (radius 30 cells; also at dt <= 0.5 ms), docs/validation/contact.md"))),
-    (60.0, 57.0, 63.0), (90.0, 87.0, 92.0), (120.0, 117.0, 124.0), (150.0, 141.0, 149.0)])
+    (60.0, 57.0, 63.0), (90.0, 87.0, 92.0), (120.0, 117.0, 123.0), (150.0, 144.0, 149.0)])
 def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     """Zero gravity, slip floor, the drop of radius 10 cells relaxes from θ ∓ 15° to the measured band
     around θ by the contact line's h/a and by the circle fit, it has settled (every particle below
     2 cm/s) and the area is kept within 1 % (the Laplace compression k/(Rλ) only). Measured, θ_cl /
     θ_fit (the bottom row's h/a): 60° → 60.3° / 59.1° (58.7°), 90° → 88.7° / 88.4° (88.4°), 120° →
-    121.9° / 121.2° (119.8°), 150° → 144.5° / 145.1° (141.8°), max speed 2–10 mm/s, area −0.1 %; 30°
-    (radius 30 cells) breaks up, 0.44 m/s. Before the twice-sheared ghosts of non-wetting walls
-    (``surface_step._shear_depths``): 120° → 118.5° / 117.8°, 150° → 137.2° / 137.8° (1.6 s); with the
-    drops of the 90° cap's area (radius 7.2 cells at 150°) 121.7° / 117.7° and 132.1° / 135.6° by the
-    bottom row / fit (docs/validation/contact.md, session 9)."""
+    119.5° / 118.7° (117.8°), 150° → 146.5° / 146.3° (143.0°), max speed 1.3–2 mm/s, area −0.1 %; 30°
+    (radius 30 cells) breaks up, 0.44 m/s. Before the contact band of non-wetting walls
+    (``surface_step.BAND_NORMAL``, session 10): 120° → 121.9° / 121.2°, 150° → 144.5° / 145.1°; before
+    the twice-sheared ghosts (``surface_step._shear_depths``): 120° → 118.5° / 117.8°, 150° → 137.2° /
+    137.8° (1.6 s); with the drops of the 90° cap's area (radius 7.2 cells at 150°) 121.7° / 117.7° and
+    132.1° / 135.6° by the bottom row / fit (docs/validation/contact.md, sessions 9 and 10)."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     print(f"theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"area {dA:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
@@ -328,18 +367,33 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason="thin-wedge instability")),
     60.0, 90.0, 120.0,
     pytest.param(150.0, marks=pytest.mark.xfail(strict=True,
-                                                reason="settles at 144.5° / 145.1° (contact line / fit)"))])
+                                                reason="settles at 146.5° / 146.3° (contact line / fit)"))])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (the cap's own radius of curvature), a the contact line's half-width
     (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (60.3° / 59.1°),
-    90° and 120° (121.9° / 121.2°: 0.1° inside); 150° settles about 5° low, also from 165° (145.4° /
-    145.8°) and at radius 14 and 20 cells (144.2° / 144.6°, 144.7° / 144.5° after 2.4 / 2 s); 30°
-    breaks up (strict xfails). The bottom row's h/a is no criterion here: on a lattice cap of exactly
+    90° and 120° (119.5° / 118.7°); 150° settles 3.5° low (146.5° / 146.3°; before the contact band of
+    session 10 about 5° low, also from 165° and at radius 14 and 20 cells); 30° breaks up (strict
+    xfails). The bottom row's h/a is no criterion here: on a lattice cap of exactly
     150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
     assert abs(dA) < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("theta", [90.0, 60.0, 120.0, 150.0, 30.0])
+def test_sessile_drop_3d_within_2_degrees(theta):
+    """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells (30°: 30 cells) on a
+    slip floor, zero gravity, η = 1 Pa s, from θ ∓ 15°, 1.2 s: the angle from tan(θ/2) = h/a with a the
+    footprint's radius (:func:`contact_angle_from_contact_line`) and the sphere fit within 2° of θ, the
+    drop settled (every particle below 2 cm/s) and the volume kept within 1 %."""
+    th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
+    print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
+          f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
+    assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
+    assert vmax < 0.02
+    assert abs(dV) < 0.01
 
 
 # ------------------------------------------------------------------------------------------------

@@ -159,19 +159,15 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
-BIAS = ("the 120° drop's bottom row is 5.3 % narrower than Young–Laplace's base (h +0.5 %) with the twice-sheared "
-        "ghosts of non-wetting walls (session 9); once-sheared ghosts gave −2.9 % / +5.3 %, straight ones −5.5 % / "
-        "+6.0 % at 120° and +4.9 % / −8.1 % at 60° (docs/validation/contact.md)")
-
-
-@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), (60.0, "slip"), pytest.param(
-    120.0, "slip", marks=pytest.mark.xfail(reason=BIAS, strict=True)), (90.0, "separate"), (60.0, "separate")])
+@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), (60.0, "slip"), (120.0, "slip"), (90.0, "separate"),
+                                         (60.0, "separate"), (120.0, "separate")])
 def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
     slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
     settled height and base half-width against the 2D Young–Laplace drop of the same area and θ
     (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured 90°: h −0.4 %, a −0.5 %; 60°:
-    +1.6 %, −4.9 % (with the sheared ghosts of surface_step._shear_ghosts)."""
+    +1.6 %, −4.9 % (with the sheared ghosts of surface_step._shear_ghosts); 120°: +0.4 %, +0.4 % (the
+    contact band of non-wetting walls, ``surface_step.BAND_NORMAL``; without it h +0.5 %, a −5.3 %)."""
     import dataclasses
     from validation.young_laplace import sessile_drop
 

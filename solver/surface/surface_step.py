@@ -456,6 +456,33 @@ def _outwards(x, origin, shape, dx: float, normals=None) -> np.ndarray:
 
 CONTACT_BAND = 1.0   # level-set cells beyond a support in which the contour's continuation is kept
 
+BAND_NORMAL = 0.94
+"""A facet in the contact band beyond a non-wetting box wall face (θ > 90°, no hysteresis: the ghosts
+continue the free surface straight, :func:`_shear_depths`) is the free surface's continuation unless
+its normal lies within 20° of the wall's normal (|n · n_wall| ≥ cos 20°): the straight continuation
+of a contour that meets the wall at θ has |n · n_wall| = |cos θ| (0.87 at 150°), and the mirrored
+liquid's far side, parallel to the wall, lies at the ghosts' reach (2 cells), beyond the band. With
+the neutral limit ½ every band facet of such a wall was dropped (none kept on the lattice caps of
+120° and 150°, radius 10 cells), so the free surface ended at the wall without the band that balances
+its pull on the wall nodes: the 2D sessile drop settled at 144.5° for 150° (146.5° with the band)
+and 121.9° for 120° (119.5°), and the 2D 120° drop under gravity was 5.3 % narrower than
+Young–Laplace (+0.4 % with it; ``docs/validation/contact.md``, session 10). Where the ghosts are
+sheared once (θ < 90°, hysteresis, colliders) the band keeps ½: on the 30° wall the implicit step
+at 100 × the capillary limit then crawled (``tests/test_contact_angle.py``), and a flat 2D collider
+at 150° settled lower and still moving (135.8°, 24 mm/s, against 139.3°)."""
+
+BAND_NORMAL_NEUTRAL = 0.5
+"""The same limit on the other box wall faces and on colliders (the contact band of the neutral wall)."""
+
+
+def _band_normal(model: Model, face: int) -> float:
+    """The contact band's limit on |n · n_wall| beyond box wall face ``face`` (−x, +x, −y, ...):
+    :data:`BAND_NORMAL` where its ghosts are sheared twice (:func:`_shear_depths`), else
+    :data:`BAND_NORMAL_NEUTRAL`."""
+    th = model.contact_angle[face]
+    twice = th != 90.0 and _shear_depths(th, model.theta_advancing[face] != model.theta_receding[face]) > 1.0
+    return BAND_NORMAL if twice else BAND_NORMAL_NEUTRAL
+
 
 def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
                  h: float | None = None) -> SurfaceParticles:
@@ -463,8 +490,9 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     balance particle 2 x_p − s_r, :func:`solver.surface.resample.split`, would lie beyond a wall or
     inside a collider), except the continuation of the free surface through the support: the facets
     within ``CONTACT_BAND`` level-set cells h (default dx/2) beyond it whose normal lies along it
-    (|n · n_support| < ½), on every support that holds the liquid where it touches it (:data:`HELD`:
-    slip, sticky, and separating ones, whose wetted contact :class:`solver.terms.ContactHold` holds). Facets outside a held collider whose
+    (|n · n_support| < ½; < :data:`BAND_NORMAL` on a non-wetting box wall face), on every support
+    that holds the liquid where it touches it (:data:`HELD`: slip, sticky, and separating ones, whose
+    wetted contact :class:`solver.terms.ContactHold` holds). Facets outside a held collider whose
     parent particle lies across it (the midpoint between them inside it) are dropped too: the far side
     of a collider thinner than the ghosts' reach, closed by the mirrored liquid (a drop on a 2-cell
     plate got a second free surface under it).
@@ -491,12 +519,14 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
         beyond = (s < lo) | (s > hi)
         wb = band if model.walls in HELD else 0.0
         near = ((s >= lo - wb) & (s <= hi + wb)).all(axis=1)
-        side = ~(beyond & (np.abs(surf.n) >= 0.5)).any(axis=1)
+        # the band's continuation facets: per face, a normal off the wall's by more than the face's limit
+        lim = np.array([[_band_normal(model, 2 * a + sd) for a in range(model.dim)] for sd in (0, 1)])
+        side = ~(((s < lo) & (np.abs(surf.n) >= lim[0])) | ((s > hi) & (np.abs(surf.n) >= lim[1]))).any(axis=1)
         keep &= ~beyond.any(axis=1) | (near & side)
     for c in model.colliders:
         phi, g = _sdf_sample(c, surf.s, t)
         inside = phi < 0.0
-        cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < 0.5) & (c.boundary in HELD)
+        cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < BAND_NORMAL_NEUTRAL) & (c.boundary in HELD)
         keep &= ~inside | cont
         if c.boundary in HELD:
             # the far side of a collider thinner than the ghosts' reach: the mirrored liquid reaches
