@@ -187,6 +187,35 @@ def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monke
         assert band_lengths() == (0.0, 0.0)
 
 
+def test_the_contact_band_in_3d_stretches_along_the_support_normal_only():
+    """3D, the hemisphere of radius 6 cells on a 90° slip floor: :func:`surface_step.band_stretch`
+    takes the contact band's facets (those below the floor) off the free surface and gives each three
+    Wetting facets whose projectors Σ_j (k_j / k) (I − n_j n_jᵀ) sum to n_s n_sᵀ: an in-plane stretch of
+    the footprint, L = ε (I − n_s n_sᵀ), then costs the band nothing, where its area charged k ε dt per
+    unit band area (a line tension of k times the band's width), and a stretch along the support's
+    normal costs what the area charged, k dA dt. 2D: unchanged, no band."""
+    from solver.surface.surface_step import band_stretch
+    model, p, floor = cap_scene(90.0, 90.0, R=6, dim=3)
+    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+    below = surf.s[:, -1] < floor
+    nb = int(below.sum())
+    free, band = band_stretch(model, surf, 0.0)
+    assert nb > 0 and band.n_surface == 3 * nb and free.n_surface == surf.n_surface - nb
+    assert (free.s[:, -1] >= floor).all()
+    k = surf.k[below]
+    P = np.zeros((nb, 3, 3))
+    for j in range(3):
+        n = band.n[j * nb:(j + 1) * nb]
+        P += (band.k[j * nb:(j + 1) * nb] / k)[:, None, None] * (np.eye(3) - n[:, :, None] * n[:, None, :])
+    ez = np.zeros((3, 3))
+    ez[2, 2] = 1.0
+    np.testing.assert_allclose(P, np.broadcast_to(ez, P.shape), atol=1e-12)
+    model2, p2, floor2 = cap_scene(90.0, 90.0, R=6)
+    surf2 = make_surface(model2, p2, K, 0.0, SurfaceOptions())
+    free2, band2 = band_stretch(model2, surf2, 0.0)
+    assert free2 is surf2 and band2.n_surface == 0
+
+
 def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
     """Per-face angles: 30° on the ceiling and the side walls, 90° on the floor; the drop touches only
     the floor, so the step is the neutral one, bit for bit."""
