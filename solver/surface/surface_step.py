@@ -576,7 +576,7 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
 
 
 def band_stretch(model: Model, surf: SurfaceParticles, t: float):
-    """(free surface, band) in 3D: the contact band's facets (beyond a held support, kept by
+    """(free surface, band) in 3D: the contact band's facets beyond a held box wall (kept by
     :func:`drop_contact`) taken off the free surface and given the linear normal-stretch energy
     k dA [1 + dt n_sᵀ L̂ n_s] (n_s the support's normal, L̂ = ∇v̂ at the facet) as wetting-type facets of
     :class:`solver.terms.Wetting`, whose energy is Σ k_w dA [1 + dt tr((I − n nᵀ) L̂)]: three copies of
@@ -586,7 +586,10 @@ def band_stretch(model: Model, surf: SurfaceParticles, t: float):
     along the contact line: a line tension of k times the band's width (about half a cell), which
     raised the 3D angles (Young with line tension τ: cos θ' = cos θ − τ / (k a), +2.9° at a footprint
     radius of 10 cells). In 2D the band's area already acts along n_s only (to first order): returned
-    unchanged, with an empty band. Measured (3D sessile drop on a slip floor, radius 6 cells, 90°,
+    unchanged, with an empty band. Box walls only: on colliders (ghosts sheared once) the 3D settle
+    scene's 3 mm water drop on a 120° plate (``tests/test_wetting_scenes.py``) then settled 5.4 % taller
+    than Young–Laplace (h 2.288 mm against 2.171; with the band's area 2.11 mm, −3.0 %), so colliders
+    keep the band's area. Measured (3D sessile drop on a slip floor, radius 6 cells, 90°,
     0.3 s, contact line / fit): 93.3° / 91.2° with the band's area, 90.7° / 88.4° with this (2D at
     radius 10: 88.7° / 88.4°); the user's 83 mm³ water drop on the default floor
     (``tests/test_contact_separate.py``): h 2.92 → 2.81 mm against Young–Laplace's 2.85, a 3.65 → 3.67
@@ -605,12 +608,6 @@ def band_stretch(model: Model, surf: SurfaceParticles, t: float):
                 m = m & ~sel
                 ns[m, a] = out
                 sel |= m
-    for c in model.colliders:
-        if c.boundary in HELD:
-            phi, gr = _sdf_sample(c, s, t)
-            m = (phi < 0.0) & ~sel
-            ns[m] = -gr[m]
-            sel |= m
     if not sel.any():
         return surf, _empty(d)
     n_s = ns[sel]
