@@ -418,6 +418,7 @@ def test_sessile_drop_2d_within_2_degrees(theta):
         "the 3D contact band's normal-stretch form"))),
     pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason=(
         "118.4° / 117.8° (contact line / fit) and still moving at 60 mm/s after 1.2 s"))),
+    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 142.6° / 141.9° (contact line / fit)")),
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
@@ -426,9 +427,9 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured (contact line / fit,
     bottom row's h/a, max speed): 90° → 89.5° / 88.3° (87.6°), 5.7 mm/s, volume −0.2 % (with the
     band's area, before ``surface_step.band_stretch``: 91.6° / 90.4°); 60° breaks up (58.9° / 55.9°, a
-    foot: bottom row 29.6°, 0.45 m/s); 120° → 118.4° / 117.8° (104.2°), 60 mm/s. Not here: 150°
-    (33k particles, its run did not finish in session 10) and 30° (a drop of radius 30 cells, 4 cells
-    thick; the 2D one breaks up already). ~10 min per angle."""
+    foot: bottom row 29.6°, 0.45 m/s); 120° → 118.4° / 117.8° (104.2°), 60 mm/s; 150° → 142.6° /
+    141.9° (138.4°), 7.5 mm/s (33k particles, ~18 min). Not here: 30° (a drop of radius 30 cells, 4
+    cells thick; the 2D one breaks up already). ~10 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
