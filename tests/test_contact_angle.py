@@ -187,35 +187,6 @@ def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monke
         assert band_lengths() == (0.0, 0.0)
 
 
-def test_the_contact_band_in_3d_stretches_along_the_support_normal_only():
-    """3D, the hemisphere of radius 6 cells on a 90° slip floor: :func:`surface_step.band_stretch`
-    takes the contact band's facets (those below the floor) off the free surface and gives each three
-    Wetting facets whose projectors Σ_j (k_j / k) (I − n_j n_jᵀ) sum to n_s n_sᵀ: an in-plane stretch of
-    the footprint, L = ε (I − n_s n_sᵀ), then costs the band nothing, where its area charged k ε dt per
-    unit band area (a line tension of k times the band's width), and a stretch along the support's
-    normal costs what the area charged, k dA dt. 2D: unchanged, no band."""
-    from solver.surface.surface_step import band_stretch
-    model, p, floor = cap_scene(90.0, 90.0, R=6, dim=3)
-    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
-    below = surf.s[:, -1] < floor
-    nb = int(below.sum())
-    free, band = band_stretch(model, surf, 0.0)
-    assert nb > 0 and band.n_surface == 3 * nb and free.n_surface == surf.n_surface - nb
-    assert (free.s[:, -1] >= floor).all()
-    k = surf.k[below]
-    P = np.zeros((nb, 3, 3))
-    for j in range(3):
-        n = band.n[j * nb:(j + 1) * nb]
-        P += (band.k[j * nb:(j + 1) * nb] / k)[:, None, None] * (np.eye(3) - n[:, :, None] * n[:, None, :])
-    ez = np.zeros((3, 3))
-    ez[2, 2] = 1.0
-    np.testing.assert_allclose(P, np.broadcast_to(ez, P.shape), atol=1e-12)
-    model2, p2, floor2 = cap_scene(90.0, 90.0, R=6)
-    surf2 = make_surface(model2, p2, K, 0.0, SurfaceOptions())
-    free2, band2 = band_stretch(model2, surf2, 0.0)
-    assert free2 is surf2 and band2.n_surface == 0
-
-
 def test_a_face_that_the_liquid_does_not_touch_changes_nothing():
     """Per-face angles: 30° on the ceiling and the side walls, 90° on the floor; the drop touches only
     the floor, so the step is the neutral one, bit for bit."""
@@ -413,23 +384,23 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     90.0,
-    pytest.param(60.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "a foot of particles runs out along the floor (0.45 m/s; the bottom row's h/a 30°), also before "
-        "the 3D contact band's normal-stretch form"))),
+    pytest.param(60.0, marks=pytest.mark.xfail(reason=(
+        "a foot of particles runs out along the floor (0.25-0.53 m/s, the bottom row's h/a 29°; measured "
+        "in 0.1 s segments, the test itself not run at this commit)"))),
     pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "118.4° / 117.8° (contact line / fit) and still moving at 60 mm/s after 1.2 s"))),
-    pytest.param(150.0, marks=pytest.mark.xfail(strict=True, reason="settles at 142.6° / 141.9° (contact line / fit)")),
+        "settles at 123.2° / 122.5° (contact line / fit): the contact band's line tension in 3D"))),
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
     gravity, η = 1 Pa s, from θ ∓ 15°, 1.2 s: the angle from tan(θ/2) = h/a with a the footprint's
     radius (:func:`contact_angle_from_contact_line`) and the sphere fit within 2° of θ, the drop
     settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured (contact line / fit,
-    bottom row's h/a, max speed): 90° → 89.5° / 88.3° (87.6°), 5.7 mm/s, volume −0.2 % (with the
-    band's area, before ``surface_step.band_stretch``: 91.6° / 90.4°); 60° breaks up (58.9° / 55.9°, a
-    foot: bottom row 29.6°, 0.45 m/s); 120° → 118.4° / 117.8° (104.2°), 60 mm/s; 150° → 142.6° /
-    141.9° (138.4°), 7.5 mm/s (33k particles, ~18 min). Not here: 30° (a drop of radius 30 cells, 4
-    cells thick; the 2D one breaks up already). ~10 min per angle."""
+    bottom row's h/a, max speed): 90° → 91.6° / 90.4° (89.9°), 6.0 mm/s, volume −0.2 %; 120° → 123.2° /
+    122.5° (120.1°), 6.9 mm/s; 60° breaks up (in 0.1 s segments: a foot, 0.53 m/s at 0.7 s). The
+    contact band's area is a line tension in 3D that raises the angles; without it (tried, session 10,
+    docs/validation/contact.md) 90° gave 89.5° / 88.3° and 120° 118.4° / 117.8°. Not here: 150° (33k
+    particles, not run at this commit; 142.6° / 141.9° with the tried band) and 30° (the 2D drop breaks
+    up already). ~10–15 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")

@@ -575,81 +575,6 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
     return dataclasses.replace(surf, n=np.ascontiguousarray(new))
 
 
-def band_stretch(model: Model, surf: SurfaceParticles, t: float):
-    """(free surface, band) in 3D: the contact band's facets beyond a held box wall (kept by
-    :func:`drop_contact`) taken off the free surface and given the linear normal-stretch energy
-    k dA [1 + dt n_sᵀ L̂ n_s] (n_s the support's normal, L̂ = ∇v̂ at the facet) as wetting-type facets of
-    :class:`solver.terms.Wetting`, whose energy is Σ k_w dA [1 + dt tr((I − n nᵀ) L̂)]: three copies of
-    each band facet with normals (n_b, t, n_s) and coefficients (½ k, ½ k, −½ k), n_b the band's normal
-    projected onto the support's plane and t = n_s × n_b the contact line's direction, since
-    ½ [(I − n_b n_bᵀ) + (I − t tᵀ) − (I − n_s n_sᵀ)] = n_s n_sᵀ. The band's area energy also stretches
-    along the contact line: a line tension of k times the band's width (about half a cell), which
-    raised the 3D angles (Young with line tension τ: cos θ' = cos θ − τ / (k a), +2.9° at a footprint
-    radius of 10 cells). In 2D the band's area already acts along n_s only (to first order): returned
-    unchanged, with an empty band. Box walls only: on colliders (ghosts sheared once) the 3D settle
-    scene's 3 mm water drop on a 120° plate (``tests/test_wetting_scenes.py``) then settled 5.4 % taller
-    than Young–Laplace (h 2.288 mm against 2.171; with the band's area 2.11 mm, −3.0 %), so colliders
-    keep the band's area. Measured (3D sessile drop on a slip floor, radius 6 cells, 90°,
-    0.3 s, contact line / fit): 93.3° / 91.2° with the band's area, 90.7° / 88.4° with this (2D at
-    radius 10: 88.7° / 88.4°); the user's 83 mm³ water drop on the default floor
-    (``tests/test_contact_separate.py``): h 2.92 → 2.81 mm against Young–Laplace's 2.85, a 3.65 → 3.67
-    mm against 3.81 (``docs/validation/contact.md``, session 10)."""
-    d = model.dim
-    if d != 3 or surf.n_surface == 0:
-        return surf, _empty(d)
-    s = surf.s
-    R = s.shape[0]
-    sel = np.zeros(R, bool)
-    ns = np.zeros((R, d))
-    if model.walls in HELD:
-        lo, hi = model.grid.walls_bounds()
-        for a in range(d):
-            for out, m in ((-1.0, s[:, a] < lo[a]), (1.0, s[:, a] > hi[a])):
-                m = m & ~sel
-                ns[m, a] = out
-                sel |= m
-    if not sel.any():
-        return surf, _empty(d)
-    n_s = ns[sel]
-    nb = surf.n[sel] - (surf.n[sel] * n_s).sum(axis=1)[:, None] * n_s
-    ln = np.linalg.norm(nb, axis=1)
-    ok = ln > 1e-6
-    nb[ok] /= ln[ok, None]
-    # a band facet parallel to the support (none kept by drop_contact's limits): any in-plane normal
-    alt = np.cross(n_s[~ok], np.array([1.0, 0.0, 0.0]))
-    bad = np.linalg.norm(alt, axis=1) < 1e-6
-    alt[bad] = np.cross(n_s[~ok][bad], np.array([0.0, 1.0, 0.0]))
-    nb[~ok] = alt / np.linalg.norm(alt, axis=1)[:, None]
-    tl = np.cross(n_s, nb)
-    k = surf.k[sel]
-    band = SurfaceParticles(s=np.ascontiguousarray(np.tile(s[sel], (3, 1))),
-                            n=np.ascontiguousarray(np.concatenate([nb, tl, n_s])),
-                            dA=np.ascontiguousarray(np.tile(surf.dA[sel], 3)),
-                            parent=np.ascontiguousarray(np.tile(surf.parent[sel], 3)),
-                            k=np.ascontiguousarray(np.concatenate([0.5 * k, 0.5 * k, -0.5 * k])))
-    keep = ~sel
-    free = dataclasses.replace(surf, s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(surf.n[keep]),
-                               dA=np.ascontiguousarray(surf.dA[keep]), parent=np.ascontiguousarray(surf.parent[keep]),
-                               k=np.ascontiguousarray(surf.k[keep]))
-    return free, band
-
-
-def _join_wetting(wet: SurfaceParticles, band: SurfaceParticles) -> SurfaceParticles:
-    """The wetted interface ``wet`` with the contact band's normal-stretch facets ``band``
-    (:func:`band_stretch`) appended, for one :class:`solver.terms.Wetting` term (or
-    :class:`solver.terms.WettingHysteresis`, where the band's facets take k_adv = k_rec = k: no
-    hysteresis; the contact line stays ``wet``'s)."""
-    if band.n_surface == 0:
-        return wet
-    cat = lambda a, b: np.ascontiguousarray(np.concatenate([a, b]))   # noqa: E731
-    out = dataclasses.replace(wet, s=cat(wet.s, band.s), n=cat(wet.n, band.n), dA=cat(wet.dA, band.dA),
-                              parent=cat(wet.parent, band.parent), k=cat(wet.k, band.k))
-    if wet.k_adv is not None:
-        out.k_adv = cat(wet.k_adv, band.k)
-        out.k_rec = cat(wet.k_rec, band.k)
-    return out
-
-
 def _balance_inside(model: Model, p: Particles, s, parent, t: float, band: float = 0.0) -> np.ndarray:
     """(R,) bool: the balance particle 2 x_p − s_r of each surface particle at s (R, d) with parent p
     (:func:`solver.surface.resample.split`) lies within the box walls and outside every collider (one
@@ -756,8 +681,6 @@ class SurfaceStage:
         if integrator == "explicit" and model.hysteresis:
             raise InputError(HYSTERESIS_EXPLICIT)
         surf, wet = make_surfaces(model, p, self.k, t, self.opts)
-        surf, band = band_stretch(model, surf, t)
-        wet = _join_wetting(wet, band)
         s, parent = surf.s, surf.parent
         if wet.n_surface:   # the wetted interface's surface particles are split like the free surface's
             s = np.ascontiguousarray(np.concatenate([surf.s, wet.s]))
