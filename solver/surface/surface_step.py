@@ -479,9 +479,8 @@ def _band_normal(model: Model, face: int) -> float:
     """The contact band's limit on |n · n_wall| beyond box wall face ``face`` (−x, +x, −y, ...):
     :data:`BAND_NORMAL` where its ghosts are sheared twice (:func:`_shear_depths`), else
     :data:`BAND_NORMAL_NEUTRAL`."""
-    th = model.contact_angle[face]
-    twice = th != 90.0 and _shear_depths(th, model.theta_advancing[face] != model.theta_receding[face]) > 1.0
-    return BAND_NORMAL if twice else BAND_NORMAL_NEUTRAL
+    hysteresis = model.theta_advancing[face] != model.theta_receding[face]
+    return BAND_NORMAL if _shear_depths(model.contact_angle[face], hysteresis) > 1.0 else BAND_NORMAL_NEUTRAL
 
 
 def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
