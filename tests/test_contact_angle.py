@@ -155,6 +155,59 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
                                rtol=0, atol=1e-5 * DX)
 
 
+@pytest.mark.parametrize("dim,theta", [(2, 30.0), (3, 60.0), (2, 120.0)])
+def test_a_lone_particle_on_a_wetting_support_does_not_wet_it(dim, theta, monkeypatch):
+    """A particle alone on the floor 4 cells beyond the footprint of a cap on a support of θ: on a
+    wetting support (θ < 90°) no wetted facet lies under it (``surface_step.WET_FILL``: the liquid
+    around its parent fills 1/36 (2D) or 1/216 (3D) of the 3^d cells, against 1/9 needed) while the
+    cap's own footprint keeps its facets; without the rule the lone particle's ghosted blob wets the
+    floor under it. On a non-wetting support (120°) its facets stay."""
+    import solver.surface.surface_step as ss
+
+    R = 10 if dim == 2 else 6
+    model, p, floor = cap_scene(theta, theta, R=R, dim=dim)
+    cen = p.x.mean(axis=0)
+    edge = p.x[p.x[:, -1] < floor + DX / 2, 0].max()
+    lone = cen.copy()
+    lone[0], lone[-1] = edge + 4 * DX, floor + DX / 4
+    q = Particles.create(np.vstack([p.x, lone]), 1000.0, vol0=p.vol0[0])
+
+    def under_lone(fill):
+        monkeypatch.setattr(ss, "WET_FILL", fill)
+        _, wet = make_surfaces(model, q, K, 0.0, SurfaceOptions())
+        near = np.linalg.norm(wet.s[:, :-1] - lone[:-1], axis=1) < 1.5 * DX
+        return int(near.sum()), float(wet.dA[~near].sum())
+
+    n_rule, foot_rule = under_lone(1.0 / 9.0)
+    n_none, foot_none = under_lone(0.0)
+    assert n_none > 0                                   # the lone particle's blob wets the floor
+    assert foot_rule == pytest.approx(foot_none, rel=1e-12)   # the cap's footprint is untouched
+    assert n_rule == (n_none if theta > 90 else 0)
+
+
+def test_a_thin_30_degree_drop_holds_together():
+    """The 2D drop whose 30° cap has radius 30 cells (4 cells thick; :data:`SESSILE_R`) relaxing from
+    45° on a slip floor, 0.6 s in 0.1 s segments: at every segment's end no particle moves faster than
+    0.1 m/s and no particle of the bottom row lies more than 1.5 cells beyond the contact line (no
+    foot). Without ``surface_step.WET_FILL`` (lone particles wetting the floor) a particle 2 cells
+    ahead of the bottom row ran out at 0.6 m/s by 0.2 s and the drop broke up; with it the segment ends
+    read at most 0.046 m/s and the angle 33.5° / 32.9° (contact line / fit) at 0.6 s."""
+    model, p, floor = cap_scene(30.0, 45.0, eta=1.0, Rfinal=SESSILE_R[30.0])
+    t = 0.0
+    for _ in range(6):
+        driver.advance(model, p, t, t + 0.1, integrator="implicit", stages=[SurfaceStage(K)])
+        t += 0.1
+        vmax = float(np.linalg.norm(p.v, axis=1).max())
+        cen = (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
+        a_cl = math.tan(math.radians(contact_angle_from_contact_line(model, p, floor)) / 2)
+        a_cl = (p.x[:, -1].max() - floor + DX / 4) / a_cl      # the contact line's half-width
+        bottom = np.abs(p.x[p.x[:, -1] < floor + 0.3 * DX, 0] - cen[0]).max()
+        print(f"t {t:.1f} s: max speed {vmax:.4f} m/s, bottom row to {bottom / DX:.2f} cells, "
+              f"contact line at {a_cl / DX:.2f}")
+        assert vmax < 0.1
+        assert bottom < a_cl + 1.5 * DX
+
+
 @pytest.mark.parametrize("theta", [30.0, 60.0, 120.0, 150.0])
 def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monkeypatch):
     """The lattice cap of θ on a slip wall of θ (radius 10 cells; 30°: 30 cells): the free surface goes

@@ -207,6 +207,8 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
+    # a wetting facet (θ < 90°) needs resolved liquid at its parent (WET_FILL): not under a lone particle
+    keep &= (cos <= 0.0) | (_liquid_fill(g, p, parent) >= WET_FILL)
     # a facet wets the support's face that its liquid lies on: on a collider thinner than the ghosts'
     # reach (2 cells: a shell's default slab) the mirrored liquid reached through it, and its far face
     # got wetted facets (normal n points into the support, so the parent must lie against it)
@@ -238,6 +240,44 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
             out.cl_len = np.ascontiguousarray(np.tile(cl / lev.size, lev.size))
             out.cl_half = np.ascontiguousarray(np.tile(ch, lev.size))
     return out
+
+
+WET_FILL = 1.0 / 9.0
+"""A wetted facet of a wetting support (θ < 90°, k_w < 0) is kept only where the liquid fills at
+least this fraction of the 3^d grid cells around its parent particle's cell (:func:`_liquid_fill`;
+a ninth: one cell's worth of liquid in 2D, three in 3D, against 1/9–1/3 at a resolved contact line
+and 1/36 (2D) or 1/216 (3D) for a lone particle). A lone particle on the support (or a sparse
+cluster) is below the resolution of a contact angle: its ghosted level set is nearly symmetric about
+the support, so its own contour meets it at about 90° and the free surface pulls its edge along the
+support by about k cos 90° = 0, while its wetted patch pushes the edge outwards by |k_w| = k cos θ,
+on grid nodes that only that particle feeds. Such particles, pushed onto the plane ahead of a spreading
+contact line, ran out along the support (2D sessile drop at 30°, radius 30 cells: a particle 2 cells
+ahead of the bottom row accelerated from 0.05 to 0.6 m/s in 5 ms and the drop broke up by 0.2 s; 3D
+at 60°, radius 10 cells: 0.78 m/s at 0.35 s; the user's 83 mm³ water drop on a 60° floor shed lone
+particles after 0.45 s). With the rule (docs/validation/contact.md, session 11): the 2D 30° drop
+holds together to 1.2 s, the 3D 60° drop to 0.8 s. Non-wetting supports (k_w > 0) keep every facet:
+there the unbalanced edge force points into the liquid and holds a lone particle instead of driving it."""
+
+
+def _liquid_fill(grid, p: Particles, rows: np.ndarray) -> np.ndarray:
+    """(R,) the fraction of the 3^d MPM grid cells around the cell of each particle ``p.x[rows]`` that
+    the liquid fills: Σ vol0 J of the particles in those cells / (3^d dx^d), over the bounding box
+    of those cells only (deterministic: NumPy scatter-add and box filter)."""
+    if rows.size == 0:
+        return np.zeros(0)
+    from scipy import ndimage
+
+    d = grid.dim
+    o = np.asarray(grid.origin, np.float64)
+    ncell = np.asarray(grid.shape) - 1
+    cell = np.clip(np.floor((p.x - o) / grid.dx).astype(np.int64), 0, ncell - 1)
+    lo = cell[rows].min(axis=0) - 1
+    hi = cell[rows].max(axis=0) + 2
+    inside = ((cell >= lo) & (cell < hi)).all(axis=1)
+    vol = np.zeros(tuple(int(c) for c in hi - lo))
+    np.add.at(vol, tuple((cell[inside] - lo).T), (p.vol0 * p.J)[inside])
+    fill = ndimage.uniform_filter(vol, size=3, mode="constant") / grid.dx ** d
+    return fill[tuple((cell[rows] - lo).T)]
 
 
 def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
