@@ -242,11 +242,15 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     return out
 
 
-WET_FILL = 1.0 / 9.0
+WET_FILL = 0.12
 """A wetted facet of a wetting support (θ < 90°, k_w < 0) is kept only where the liquid fills at
-least this fraction of the 3^d grid cells around its parent particle's cell (:func:`_liquid_fill`;
-a ninth: one cell's worth of liquid in 2D, three in 3D, against 1/9–1/3 at a resolved contact line
-and 1/36 (2D) or 1/216 (3D) for a lone particle). A lone particle on the support (or a sparse
+least this fraction of the 3^d grid cells around its parent particle's cell (:func:`_liquid_fill`):
+a little more than a ninth, i.e. more than one cell's worth of liquid in 2D (4 particles at 2 per
+cell and axis give 1/9 J, 5 give 5/36 J) and about 26 particles in 3D, against 1/36 (2D) or 1/216
+(3D) for a lone particle. The parents of the wetted facets of exact lattice caps fill at least 0.22
+(2D, 60°), 0.144 (3D, 60°) and 1/9 (2D 30° at radius 30 cells: its tip, whose J < 1 put it below a
+ninth in every run, and 0.1 kept it: the same drop then jumped to 0.29 m/s at 1.0 s); in 3D at
+30° (radius 20 cells) 5 % of them lie below 0.111, so a thin 3D wedge loses its outermost facets. A lone particle on the support (or a sparse
 cluster) is below the resolution of a contact angle: its ghosted level set is nearly symmetric about
 the support, so its own contour meets it at about 90° and the free surface pulls its edge along the
 support by about k cos 90° = 0, while its wetted patch pushes the edge outwards by |k_w| = k cos θ,
