@@ -444,8 +444,9 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 @pytest.mark.parametrize("theta", [
     90.0,
     pytest.param(60.0, marks=pytest.mark.xfail(reason=(
-        "a foot of particles runs out along the floor (0.25-0.53 m/s, the bottom row's h/a 29°; measured "
-        "in 0.1 s segments, the test itself not run at this commit)"))),
+        "the contact line and the fit meet the 2° (62.2° / 60.0°) but particles of the bottom row run "
+        "out along the floor (its h/a 31.0°) and one moves at 35 mm/s at 1.2 s (0.53 m/s at 0.7 s before "
+        "surface_step.WET_FILL)"))),
     pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason=(
         "settles at 123.2° / 122.5° (contact line / fit): the contact band's line tension in 3D"))),
 ])
@@ -455,7 +456,8 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     radius (:func:`contact_angle_from_contact_line`) and the sphere fit within 2° of θ, the drop
     settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured (contact line / fit,
     bottom row's h/a, max speed): 90° → 91.6° / 90.4° (89.9°), 6.0 mm/s, volume −0.2 %; 120° → 123.2° /
-    122.5° (120.1°), 6.9 mm/s; 60° breaks up (in 0.1 s segments: a foot, 0.53 m/s at 0.7 s). The
+    122.5° (120.1°), 6.9 mm/s; 60° → 62.2° / 60.0° but a foot (31.0°), 35 mm/s (before
+    ``surface_step.WET_FILL`` it broke up: in 0.1 s segments a foot, 0.53 m/s at 0.7 s). The
     contact band's area is a line tension in 3D that raises the angles; without it (tried, session 10,
     docs/validation/contact.md) 90° gave 89.5° / 88.3° and 120° 118.4° / 117.8°. Not here: 150° (33k
     particles, not run at this commit; 142.6° / 141.9° with the tried band) and 30° (the 2D drop breaks
