@@ -250,17 +250,22 @@ cell and axis give 1/9 J, 5 give 5/36 J) and about 26 particles in 3D, against 1
 (3D) for a lone particle. The parents of the wetted facets of exact lattice caps fill at least 0.22
 (2D, 60°), 0.144 (3D, 60°) and 1/9 (2D 30° at radius 30 cells: its tip, whose J < 1 put it below a
 ninth in every run, and 0.1 kept it: the same drop then jumped to 0.29 m/s at 1.0 s); in 3D at
-30° (radius 20 cells) 5 % of them lie below 0.111, so a thin 3D wedge loses its outermost facets. A lone particle on the support (or a sparse
-cluster) is below the resolution of a contact angle: its ghosted level set is nearly symmetric about
-the support, so its own contour meets it at about 90° and the free surface pulls its edge along the
-support by about k cos 90° = 0, while its wetted patch pushes the edge outwards by |k_w| = k cos θ,
-on grid nodes that only that particle feeds. Such particles, pushed onto the plane ahead of a spreading
-contact line, ran out along the support (2D sessile drop at 30°, radius 30 cells: a particle 2 cells
-ahead of the bottom row accelerated from 0.05 to 0.6 m/s in 5 ms and the drop broke up by 0.2 s; 3D
-at 60°, radius 10 cells: 0.78 m/s at 0.35 s; the user's 83 mm³ water drop on a 60° floor shed lone
-particles after 0.45 s). With the rule (docs/validation/contact.md, session 11): the 2D 30° drop
-holds together to 1.2 s, the 3D 60° drop to 0.8 s. Non-wetting supports (k_w > 0) keep every facet:
-there the unbalanced edge force points into the liquid and holds a lone particle instead of driving it."""
+30° (radius 20 cells) 5 % of them lie below 0.111, so a thin 3D wedge loses its outermost facets.
+
+A lone particle on the support (or a sparse cluster) is below the resolution of a contact angle: its
+ghosted level set is nearly symmetric about the support, so its own contour meets it at about 90°
+and the free surface pulls its edge along the support by about k cos 90° = 0, while its wetted patch
+pushes the edge outwards by |k_w| = k cos θ, on grid nodes that only that particle feeds. Such
+particles, pushed onto the plane ahead of a spreading contact line, ran out along the support (2D
+sessile drop at 30°, radius 30 cells: a particle 2 cells ahead of the bottom row accelerated from
+0.05 to 0.6 m/s in 5 ms and the drop broke up by 0.2 s; 3D at 60°, radius 10 cells: 0.78 m/s at 0.35
+s; the user's 83 mm³ water drop on a 60° floor shed lone particles after 0.45 s). With the rule
+(docs/validation/contact.md, session 11) the 2D 30° drop holds together (37.1° / 35.3°, contact line
+/ fit: the wedge's outermost cell no longer wets, 7° high), the 3D 60° drop settles at 62.2° / 60.0°
+with a foot of particles on the floor but nothing running out (35 mm/s at 1.2 s), and the user's 60°
+drop's largest speed at 0.5 s is 0.05 m/s (0.148 before). Non-wetting supports (k_w > 0) keep every
+facet: there the unbalanced edge force points into the liquid and holds a lone particle instead of
+driving it."""
 
 
 def _liquid_fill(grid, p: Particles, rows: np.ndarray) -> np.ndarray:
