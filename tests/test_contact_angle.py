@@ -460,8 +460,8 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     ``surface_step.WET_FILL`` it broke up: in 0.1 s segments a foot, 0.53 m/s at 0.7 s). The
     contact band's area is a line tension in 3D that raises the angles; without it (tried, session 10,
     docs/validation/contact.md) 90° gave 89.5° / 88.3° and 120° 118.4° / 117.8°. Not here: 150° (33k
-    particles, not run at this commit; 142.6° / 141.9° with the tried band) and 30° (the 2D drop breaks
-    up already). ~10–15 min per angle."""
+    particles, not run at this commit; 142.6° / 141.9° with the tried band) and 30° (not run: the 3D
+    wedge of radius 10 cells is under 3 cells thick). ~5–15 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
