@@ -208,7 +208,9 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
     # a wetting facet (θ < 90°) needs resolved liquid at its parent (WET_FILL): not under a lone particle
-    keep &= (cos <= 0.0) | (_liquid_fill(g, p, parent) >= WET_FILL)
+    wetting = cos > 0.0
+    if wetting.any():
+        keep[wetting] &= _liquid_fill(g, p, parent[wetting]) >= WET_FILL
     # a facet wets the support's face that its liquid lies on: on a collider thinner than the ghosts'
     # reach (2 cells: a shell's default slab) the mirrored liquid reached through it, and its far face
     # got wetted facets (normal n points into the support, so the parent must lie against it)
@@ -276,17 +278,20 @@ def _liquid_fill(grid, p: Particles, rows: np.ndarray) -> np.ndarray:
         return np.zeros(0)
     from scipy import ndimage
 
-    d = grid.dim
-    o = np.asarray(grid.origin, np.float64)
-    ncell = np.asarray(grid.shape) - 1
-    cell = np.clip(np.floor((p.x - o) / grid.dx).astype(np.int64), 0, ncell - 1)
+    cell = _grid_cells(grid, p.x)
     lo = cell[rows].min(axis=0) - 1
     hi = cell[rows].max(axis=0) + 2
     inside = ((cell >= lo) & (cell < hi)).all(axis=1)
     vol = np.zeros(tuple(int(c) for c in hi - lo))
     np.add.at(vol, tuple((cell[inside] - lo).T), (p.vol0 * p.J)[inside])
-    fill = ndimage.uniform_filter(vol, size=3, mode="constant") / grid.dx ** d
+    fill = ndimage.uniform_filter(vol, size=3, mode="constant") / grid.dx ** grid.dim
     return fill[tuple((cell[rows] - lo).T)]
+
+
+def _grid_cells(grid, x: np.ndarray) -> np.ndarray:
+    """(M, d) int64: the MPM grid cell of each point x (M, d) [m], clipped to the grid's cells."""
+    o = np.asarray(grid.origin, np.float64)
+    return np.clip(np.floor((x - o) / grid.dx).astype(np.int64), 0, np.asarray(grid.shape) - 2)
 
 
 def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
@@ -350,11 +355,9 @@ def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, r
     cells (a box), hold them."""
     if not cand.any() or not touching.any():
         return np.zeros(int(cand.sum()), bool)
-    o = np.asarray(grid.origin, float)
     shape = np.asarray(grid.shape) - 1
-    cell = lambda y: np.clip(np.floor((y - o) / grid.dx).astype(np.int64), 0, shape - 1)  # noqa: E731
     mask = np.zeros(tuple(shape), bool)
-    mask[tuple(cell(x[touching]).T)] = True
+    mask[tuple(_grid_cells(grid, x[touching]).T)] = True
     r = int(math.ceil(reach / grid.dx))
     for a in range(mask.ndim):                 # separable box dilation by r cells
         m = mask.copy()
@@ -365,7 +368,7 @@ def _near_contact(grid, x: np.ndarray, touching: np.ndarray, cand: np.ndarray, r
             m[tuple(lo_sl)] |= mask[tuple(hi_sl)]
             m[tuple(hi_sl)] |= mask[tuple(lo_sl)]
         mask = m
-    return mask[tuple(cell(x[cand]).T)]
+    return mask[tuple(_grid_cells(grid, x[cand]).T)]
 
 
 def ghost_reach(opts: SurfaceOptions, dx: float) -> float:
