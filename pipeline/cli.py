@@ -208,6 +208,10 @@ def _ranges(frames: list) -> str:
     return "frames " + _frame_ranges(frames)
 
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff")
+"""``preview --out`` names a folder: a name with one of these suffixes is refused."""
+
+
 def cmd_preview(args) -> int:
     from .errors import SceneError
     from .preview import render
@@ -219,6 +223,11 @@ def cmd_preview(args) -> int:
         raise SceneError(f"--size: expected WIDTHxHEIGHT like 640x480, got {args.size!r}") from None
     frames = parse_frames(args.frames, "--frames") if args.frames else None
     out = args.out or os.path.join(args.cache, "preview")
+    if os.path.isfile(out) or os.path.splitext(out)[1].lower() in IMAGE_SUFFIXES:
+        # a file name would become a folder named like an image (or collide with a file)
+        raise SceneError(f"--out {args.out}: a folder is expected (the frames' surface.<frame>.png and "
+                         f"contact_sheet.png are written into it); give a folder, e.g. --out "
+                         f"{os.path.splitext(out)[0] or 'preview'}")
     pngs = render(os.path.abspath(args.cache), out, frames, (w, h), color=args.color)
     for p in pngs:
         log.info("wrote %s", p)

@@ -91,3 +91,19 @@ def test_preview_colour_by_a_missing_field_is_a_clear_error(baked, tmp_path, cap
     assert cli.main(["preview", baked, "--out", str(tmp_path / "c"), "--color", "concentration", "-q"]) == 4
     err = capsys.readouterr().err
     assert "no 'concentration' grid to colour by concentration" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("name", ["sheet.png", "existing"])
+def test_preview_out_must_be_a_folder(baked, tmp_path, capsys, name):
+    """``--out sheet.png`` (a user naming the contact sheet) or an existing file is refused with the
+    fix instead of making a folder named like an image; nothing is written."""
+    out = tmp_path / name
+    if name == "existing":
+        out.write_text("not a folder")
+    assert cli.main(["preview", baked, "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "a folder is expected" in err and "contact_sheet.png" in err and "Traceback" not in err
+    if name == "existing":
+        assert out.read_text() == "not a folder"
+    else:
+        assert not out.exists()
