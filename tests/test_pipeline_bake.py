@@ -429,7 +429,9 @@ def test_a_busy_cache_is_refused(tmp_path, capsys):
 
 
 def test_sigterm_stops_cleanly_with_exit_143(tmp_path):
-    scene = tiny_scene(str(tmp_path), frames="1001-1012", dt_max=5e-4, name="term.toml")
+    # frames to spare: the signal goes out once frame 1002 is checkpointed; with 12 frames a warm bake
+    # sometimes finished first and the test skipped (CI, 24 Dec 2026)
+    scene = tiny_scene(str(tmp_path), frames="1001-1200", dt_max=5e-4, name="term.toml")
     cache = str(tmp_path / "cache")
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "bake", scene, "--cache", cache],
                             cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
