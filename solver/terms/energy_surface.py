@@ -647,6 +647,79 @@ def surface_stencil(s, origin, dx, shape, node_idx, idx, gw):
                         q += 1
 
 
+@njit(cache=True)
+def surface_stencil_floor(s, origin, dx, scale, rows, idx, gw):
+    """Scale the light nodes' entries in the rows ``rows`` (int64) of the stencil table (idx, gw) of
+    :func:`surface_stencil` down (in place), keeping every row's gradients summing to zero.
+
+    scale : (n_act,) per compact node, in [0, 1] (1: a node that takes its full share of the points'
+    force; :data:`solver.terms.BAND_NODE_FLOOR`). In each listed row r whose stencil holds a node with
+    scale < 1 (inactive entries, idx = −1, count as 0), with the quadratic B-spline weights N at s_r
+    (s (R, d) [m], grid ``origin`` [m], ``dx`` [m]) and c_i the scale of node i:
+
+        ∇N′_i = c_i ∇N_i − Ñ_i Σ_j c_j ∇N_j,    Ñ_i = c_i N_i / Σ_j c_j N_j
+
+    so Σ_i ∇N′_i = 0 (the point's force conserves momentum); a row whose nodes share one scale c is c
+    times the plain row (its point's force and stiffness scaled by c); entries with c_i = 0 are dropped
+    (idx = −1). Rows of full-scale nodes are left as they are."""
+    d = s.shape[1]
+    inv_dx = 1.0 / dx
+    nq = idx.shape[1]
+    N = np.empty(nq)
+    c = np.empty(nq)
+    for r in rows:
+        hit = False
+        for q in range(nq):
+            i = idx[r, q]
+            if i >= 0 and scale[i] < 1.0:
+                hit = True
+                break
+        if not hit:
+            continue
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[r, 0] - origin[0]) * inv_dx)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[r, 1] - origin[1]) * inv_dx)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        if d == 2:
+            q = 0
+            for a in range(3):
+                for b in range(3):
+                    N[q] = wx[a] * wy[b]
+                    q += 1
+        else:
+            bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[r, 2] - origin[2]) * inv_dx)
+            wz = (wz0, wz1, wz2)
+            q = 0
+            for a in range(3):
+                for b in range(3):
+                    for k in range(3):
+                        N[q] = wx[a] * wy[b] * wz[k]
+                        q += 1
+        tot = 0.0
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        for q in range(nq):
+            i = idx[r, q]
+            c[q] = 0.0 if i < 0 else scale[i]
+            tot += c[q] * N[q]
+            g0 += c[q] * gw[r, q, 0]
+            g1 += c[q] * gw[r, q, 1]
+            if d == 3:
+                g2 += c[q] * gw[r, q, 2]
+        for q in range(nq):
+            if c[q] <= 0.0:
+                idx[r, q] = -1
+                for k in range(d):
+                    gw[r, q, k] = 0.0
+                continue
+            w = c[q] * N[q] / tot
+            gw[r, q, 0] = c[q] * gw[r, q, 0] - w * g0
+            gw[r, q, 1] = c[q] * gw[r, q, 1] - w * g1
+            if d == 3:
+                gw[r, q, 2] = c[q] * gw[r, q, 2] - w * g2
+
+
 # L_r = Σ_s v[idx[r, s]] ⊗ gw[r, s] (R, d, d) [1/s] from compact node velocities v (n_act, d): the
 # integrator's particle gather serves the surface points too (same table layout, parallel per point)
 surface_gather = gather_grad
