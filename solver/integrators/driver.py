@@ -14,8 +14,7 @@ The bound of a substep is the integrator's (advection CFL; explicit: also the ac
 limits) and every stage's (explicit surface tension: the capillary limit). Failures are retried at
 dt/2 from the restored state (:mod:`solver.integrators.stepping`; an implicit step whose surface stage chose the
 exact surface and pressure forms is first retried at the same dt with the convex ones, :func:`convex_fallback`,
-which then stay for the rest of the advance; one with held colliders is otherwise first retried at
-the same dt with the contact band inside them kept off their nearly massless nodes, :func:`band_fallback`),
+which then stay for the rest of the advance),
 empty particle sets and bad times are refused here once. A stage has ``begin(model, p, t0, t1)``, ``bound(model, integrator)``,
 ``before(model, p, dt, t, ws, integrator) -> (q, terms, ctx)`` and ``after(model, q, ctx, ws) -> p``.
 """
@@ -35,7 +34,7 @@ from solver.errors import InputError
 from solver.state import Model, Particles, StepStats
 from solver.integrators.stepping import copy_into, substeps
 from solver.surface.surface_law import SurfaceTensionLaw, from_materials
-from solver.surface.surface_step import HELD, SurfaceStage, auto_surface_fix
+from solver.surface.surface_step import SurfaceStage, auto_surface_fix
 from solver.heat.heat_stage import scene_heat_stage
 from solver.phase.phase_stage import scene_phase_stage
 
@@ -81,27 +80,6 @@ def convex_fallback(model: Model, stages, dt: float):
                 and auto_surface_fix(model.dim, dt, model.grid.dx, st.k_max, st.rho_min) != "convex"):
             st = copy.copy(st)
             st.surface_fix = "convex"
-            changed = True
-        out.append(st)
-    return out if changed else None
-
-
-def band_fallback(model: Model, stages):
-    """The stages with every surface stage's contact band inside colliders floored on light nodes
-    (:data:`solver.terms.BAND_NODE_FLOOR`), or None when the model has no held collider or the stages
-    are floored already. The driver redoes a step whose implicit solve failed with these stages once
-    at the same dt before halving it: Newton's cycle on the nearly massless nodes under a collider's
-    edge (frames 1002–1005 of ``assets/scenes/ramps.toml``: 13 of 79 steps halved) then converges
-    at the step's own size (``docs/benchmarks-implicit.md``, session 12)."""
-    from solver.terms import BAND_NODE_FLOOR
-
-    if not any(c.boundary in HELD for c in model.colliders):
-        return None
-    out, changed = [], False
-    for st in stages:
-        if isinstance(st, SurfaceStage) and not st.band_floor:
-            st = copy.copy(st)
-            st.band_floor = BAND_NODE_FLOOR
             changed = True
         out.append(st)
     return out if changed else None
@@ -178,51 +156,30 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     # after a step that needed the convex fallback, the rest of this advance (a frame) starts convex:
     # the exact forms fail on the same liquid again, and every failed try costs a diverging Newton
-    # solve (the candle scene's frame 1014: four failed tries, 86 % of its 138 s). Likewise the band
-    # fallback: the drop on the ramp's edge stalls Newton step after step (26 of 30 steps in frames
-    # 1002–1005 of the ramps scene when it was redone per step). {"convex" | "band": why} once set
+    # solve (the candle scene's frame 1014: four failed tries, 86 % of its 138 s). {"why": ...} once set
     sticky: dict = {}
-
-    def current(dt):
-        out = stages
-        if "convex" in sticky:
-            out = convex_fallback(model, out, dt) or out
-        if "band" in sticky:
-            out = band_fallback(model, out) or out
-        return out
 
     def one(q, dt, t):
         rep: dict = {}
-        fallback = "; ".join(f"{k}: {w}" for k, w in sticky.items()) or None
         try:
-            r, info = step(model, q, dt, t, ws, integrator, current(dt), rep)
+            if sticky:
+                alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+                r, info = step(model, q, dt, t, ws, integrator, alt or stages, rep)
+                fallback = sticky["why"] if alt is not None else None
+            else:
+                r, info = step(model, q, dt, t, ws, integrator, stages, rep)
+                fallback = None
         except implicit.SolveFailure as exc:
-            if integrator != "implicit":
+            alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+            if alt is None or sticky:
                 raise
-            r, why, tried = None, exc, []
-            if "convex" not in sticky and convex_fallback(model, current(dt), dt) is not None:
-                # the stages left q and the warm start as they were: the same step with the convex forms
-                log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
-                         "surface and pressure terms, and taking them for the rest of the frame", t, dt, why)
-                sticky["convex"] = f"the exact forms failed at t = {t:.6g} s"
-                tried.append("convex: " + str(why))
-                rep = {}
-                try:
-                    r, info = step(model, q, dt, t, ws, integrator, current(dt), rep)
-                except implicit.SolveFailure as exc2:
-                    why = exc2
-            if r is None and "band" not in sticky and band_fallback(model, current(dt)) is not None:
-                # the same step with the contact band inside the colliders kept off their light nodes
-                log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the contact "
-                         "band inside the colliders kept off their nearly massless nodes, and taking that for "
-                         "the rest of the frame", t, dt, why)
-                sticky["band"] = f"a solve failed at t = {t:.6g} s"
-                tried.append("band: " + str(why))
-                rep = {}
-                r, info = step(model, q, dt, t, ws, integrator, current(dt), rep)
-            if r is None:
-                raise why
-            fallback = "; ".join(tried)
+            # the stages left q and the warm start as they were: the same step with the convex forms
+            log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
+                     "surface and pressure terms, and taking them for the rest of the frame", t, dt, exc)
+            fallback = str(exc)
+            sticky["why"] = f"the exact forms failed at t = {t:.6g} s"
+            rep = {}
+            r, info = step(model, q, dt, t, ws, integrator, alt, rep)
         if r is not q:
             copy_into(q, r)
         ev = None
@@ -240,7 +197,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             ev = ev or {"event": "implicit_step", "t": t, "dt": dt}
             ev.update(newton=rep["newton"], cg=rep["cg"], residual=rep["residual"], tol=rep["tol"])
             if fallback is not None:
-                ev["fallback"] = fallback
+                ev["fallback"] = "convex: " + fallback
         return info["max_speed"], ev
 
     def too_small(dt, t, vmax):

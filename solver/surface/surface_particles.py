@@ -707,9 +707,6 @@ class SurfaceParticles:
     cl_s, cl_m, cl_n, cl_len, cl_half : None, or with hysteresis the contact line's points (C, d) [m],
         in-plane unit normals towards the dry side (C, d), support normals (C, d), lengths (C,) [m in 3D;
         1 per unit depth in 2D] and ½ k (cos θ_r − cos θ_a) (C,) [N/m]
-    band : None, or (R,) bool: the contact band's facets inside a collider
-        (:func:`solver.surface.surface_step.drop_contact`), whose stencils the driver's band fallback
-        floors on light nodes (:data:`solver.terms.BAND_NODE_FLOOR`)
     """
 
     s: np.ndarray
@@ -724,7 +721,6 @@ class SurfaceParticles:
     cl_n: np.ndarray | None = None
     cl_len: np.ndarray | None = None
     cl_half: np.ndarray | None = None
-    band: np.ndarray | None = None
 
     @property
     def n_surface(self) -> int:

@@ -558,15 +558,12 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     89.6° with it (``docs/validation/contact.md``). Its energy is a constant per contact point (its
     length is set by the band), so it leaves the equilibrium angle alone. Other contact angles add
     the wetted interface's energy (:func:`wetting_facets`) and turn the band along the support's
-    normal (:func:`_band_along_support`). The band's facets inside a collider are marked in the result's
-    ``band`` (None without any), for the light-node floor of their stencils in the driver's band
-    fallback (:data:`solver.terms.BAND_NODE_FLOOR`).
+    normal (:func:`_band_along_support`).
     """
     if surf.n_surface == 0 or (model.walls is None and not model.colliders):
         return surf
     band = CONTACT_BAND * (0.5 * model.grid.dx if h is None else float(h))
     keep = _balance_inside(model, p, surf.s, surf.parent, t, band)
-    inband = None            # the collider band's facets (SurfaceParticles.band)
     if model.walls is not None:
         lo, hi = model.grid.walls_bounds()
         s = surf.s
@@ -582,21 +579,16 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
         inside = phi < 0.0
         cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < BAND_NORMAL_NEUTRAL) & (c.boundary in HELD)
         keep &= ~inside | cont
-        if (inside & cont).any():
-            inband = (inside & cont) if inband is None else inband | (inside & cont)
         if c.boundary in HELD:
             # the far side of a collider thinner than the ghosts' reach: the mirrored liquid reaches
             # through it and closes a free surface there, whose parent lies across the collider
             across = ~inside & (_sdf_sample(c, 0.5 * (surf.s + p.x[surf.parent]), t)[0] < 0.0)
             keep &= ~across
-    if inband is not None:
-        inband &= keep
     if keep.all():
-        return surf if inband is None else dataclasses.replace(surf, band=inband)
+        return surf
     return dataclasses.replace(surf, s=np.ascontiguousarray(surf.s[keep]), n=np.ascontiguousarray(surf.n[keep]),
                                dA=np.ascontiguousarray(surf.dA[keep]), parent=np.ascontiguousarray(surf.parent[keep]),
-                               k=np.ascontiguousarray(surf.k[keep]),
-                               band=None if inband is None else np.ascontiguousarray(inband[keep]))
+                               k=np.ascontiguousarray(surf.k[keep]))
 
 
 def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> SurfaceParticles:
@@ -705,7 +697,6 @@ class SurfaceStage:
             raise InputError(f"surface_fix must be auto, clamp, abs, gauss-newton or convex, got {surface_fix!r}")
         self.k, self.opts, self.surface_fix = k, opts, surface_fix
         self.pressure_geometric, self.capillary_cfl = bool(pressure_geometric), float(capillary_cfl)
-        self.band_floor = None  # the driver's band fallback sets solver.terms.BAND_NODE_FLOOR on a copy
         self.k_max = None       # set by :meth:`begin`
 
     def begin(self, model: Model, p: Particles, t0: float, t1: float) -> None:
@@ -775,7 +766,7 @@ class SurfaceStage:
                 fix = auto_surface_fix(g.dim, dt, g.dx, km, rho)
             geo = _terms.PressureGeometric(convex=fix == "convex", exact_hessian=fix == "none")
             terms = ([geo] if self.pressure_geometric else []) + [
-                _terms.SurfaceTension(surf, fix, self.band_floor)] + _terms.wetting_terms(wet, model.hysteresis_creep) + held
+                _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet, model.hysteresis_creep) + held
         return q, terms, (smap, surf, wet)
 
     def after(self, model: Model, q: Particles, ctx, ws) -> Particles:

@@ -43,7 +43,7 @@ from solver.terms import energy_viscous as _vi
 from solver.grid import implicit_grid as _ig
 from solver.terms.energy_surface import SurfaceEnergy as _SurfaceGrid
 from solver.terms.energy_surface import SurfaceTerm as _SurfacePoints
-from solver.terms.energy_surface import surface_scatter, surface_stencil, surface_stencil_floor
+from solver.terms.energy_surface import surface_scatter, surface_stencil
 from solver.terms.energy_contact import contact_eval, hysteresis_eval, line_stencil
 from solver.terms.energy_surface import surface_diag, surface_hvp
 from solver.errors import InputError
@@ -269,32 +269,12 @@ class PressureGeometric(Term):
 # surface-point terms
 
 
-BAND_NODE_FLOOR = 0.1
-"""The driver's band fallback (:func:`solver.integrators.driver.band_fallback`): a step whose Newton
-solve stalled is redone once at the same dt with the contact band's facets inside a collider
-(``SurfaceParticles.band``) differentiating the velocity with their stencil's entries on nodes lighter
-than this fraction of the heaviest node scaled by m_i / (BAND_NODE_FLOOR m_max), renormalised to a zero
-sum (:func:`solver.terms.energy_surface.surface_stencil_floor`). Those facets lie up to a level-set cell
-inside the collider and their stencils reach 1.5 cells deeper, onto nodes that hold almost nothing: at
-a B-spline stencil's edge a node a fraction δ of a cell inside its reach gets a mass ∝ δ² but a gradient
-∝ δ, so its velocity in the step's minimiser grows as 1/δ (25 m/s on a node of 1e-7 of the heaviest
-node's mass near the upper end of the 60° ramp of ``assets/scenes/ramps.toml``, the step's largest node
-speed 461 m/s), the facets there are crushed within a Newton step, and Newton wandered between iterates
-(3.8e-3 / 4.4e-3 m/s against a tolerance of 2.4e-4) until the slow-convergence guard failed the step;
-floored at 0.1 it converged in 4 iterations (0.03: 7; 1: 3). Not on every step: the band's force on
-those nodes carries part of the contact line's balance, and floored always the 2D drop on a flat 60°
-collider settled at 65.8° / 63.3° instead of 62.2° / 60.6° (``docs/benchmarks-implicit.md``,
-session 12)."""
-
-
 class SurfaceTension(Term):
     """Ψ_σ = Σ_r k_r dA_r |cof(I + dt ∇v̂(s_r)) n_r| over the surface particles ``surf``
     (:class:`solver.surface.surface_particles.SurfaceParticles`: s (R, d) [m], n (R, d), dA (R,) [m or m²],
     k (R,) [N/m]; Chen et al. 2021 eq. 5). ``fix``: the definiteness fix of the 3D blocks ("clamp",
     "abs", "gauss-newton", "convex" (the convex surrogate, exact PSD Hessian), False = exact) — see
-    :func:`solver.surface.surface_step.auto_surface_fix` for the choice. ``band_floor`` (None: off): the
-    light-node floor of the contact band's facets inside a collider (``surf.band``,
-    :data:`BAND_NODE_FLOOR`; implicit only, the driver's band fallback).
+    :func:`solver.integrators.implicit_surface.auto_surface_fix` for the choice.
 
     Only ∇v̂ enters, so a uniform translation leaves it unchanged (``exact_translation``)."""
 
@@ -302,21 +282,15 @@ class SurfaceTension(Term):
     quadratic = False
     exact_translation = True
 
-    def __init__(self, surf, fix="clamp", band_floor=None):
+    def __init__(self, surf, fix="clamp"):
         self.surf = surf
         self.fix = fix
-        self.band_floor = band_floor
 
     def prepare(self, prob) -> None:
         surf, d = self.surf, prob.d
         fix = self.fix if (prob.project_hessian or self.fix == "convex") else False
         self.points = _SurfacePoints(surf.n, surf.dA, surf.k, prob.dt, fix)
         self.idx, self.gw = prob.stencil_at(surf.s)
-        band = surf.band
-        if self.band_floor and band is not None and band.any() and prob.m.size:
-            scale = np.minimum(1.0, prob.m / (float(self.band_floor) * float(prob.m.max())))
-            surface_stencil_floor(np.ascontiguousarray(surf.s, np.float64), prob.ws.origin, float(prob.model.grid.dx),
-                                  scale, np.flatnonzero(band).astype(np.int64), self.idx, self.gw)
         self._L = np.empty((surf.n_surface, d, d))
 
     def _eval(self, v, want):
