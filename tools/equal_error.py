@@ -6,7 +6,7 @@ largest stable step and the implicit run at ω₀dt = 0.125, errors against the 
 seconds), fits power laws to the measured runs and prints, for a range of target errors ε, the
 explicit cost against the *best case* of backward Euler:
 
-* explicit: |error| = e₈ (8/R)^b and CPU = c₈ (R/8)^a, both fitted to the explicit rows (its error is
+* explicit: |error| = e₈ (R/8)^b (b < 0) and CPU = c₈ (R/8)^a, both fitted to the explicit rows (its error is
   the spatial one: the explicit step's time error is below 0.01 % here);
 * implicit, best case: the same spatial error as explicit at its R (no convex-surrogate floor: the
   exact surface forms at every step size), plus backward Euler's frequency lag
@@ -82,6 +82,9 @@ def explicit_cost(eps: float, f: dict) -> tuple:
 def implicit_best_case(eps: float, f: dict, step: float = 1e-3) -> tuple:
     """(ω₀dt, R [cells], CPU [s]) of the cheapest implicit run whose spatial error (the explicit one at
     its R) plus backward Euler's lag is eps [%], over ω₀dt on a grid of ``step``."""
+    if lag(step) >= eps:
+        raise SystemExit(f"a target error of {eps} % is below backward Euler's lag at ω₀dt = {step}; "
+                         "give a smaller step")
     best = None
     x = step
     while lag(x) < eps:
