@@ -31,7 +31,7 @@ from .scene_phase import PhaseScene, check_scene as check_phase, take_phase_keys
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 BOUNDARIES = ("sticky", "slip", "separate")
-INTEGRATORS = ("explicit", "implicit")
+INTEGRATORS = ("explicit", "implicit", "midpoint")
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ def parse_frames(text, where: str = "--frames") -> FrameRange:
 
 @dataclass(frozen=True)
 class SceneInfo:
-    """[scene]: name, frames ("1001-1020"), fps, integrator ("explicit" | "implicit")."""
+    """[scene]: name, frames ("1001-1020"), fps, integrator ("explicit" | "implicit" | "midpoint")."""
 
     name: str = "fluid"
     frames: str = "1001-1020"
@@ -471,7 +471,7 @@ def _contact_angles_usable(scene, file: str) -> None:
     cols += [(f"collider[{i}].contact_angle_advancing", c.contact_angle_advancing, c.boundary)
              for i, c in enumerate(scene.collider) if c.contact_angle_advancing != c.contact_angle_receding]
     hyst = [q[0] for q in faces + cols if "_advancing" in q[0]]
-    if hyst and scene.scene.integrator != "implicit":
+    if hyst and scene.scene.integrator == "explicit":
         raise SceneError(f"{file}: {hyst[0]} sets contact angle hysteresis, which needs the implicit integrator "
                          "(a pinned contact line is the minimiser of the implicit step at a kink of the wetting "
                          "energy; an explicit force cannot hold it): set scene.integrator = \"implicit\" or "

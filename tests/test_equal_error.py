@@ -66,3 +66,28 @@ def test_a_report_without_the_table_is_refused_with_the_fix(ee, tmp_path):
     path.write_text("# nothing here\n")
     with pytest.raises(SystemExit, match="report_surface_tension.py --big"):
         ee.read_rows(path)
+
+
+def test_the_midpoint_columns_are_read_and_priced_at_equal_error(ee, tmp_path):
+    """The table's midpoint columns (``tools/report_surface_tension.py``, session 13) come back per
+    resolution and ω₀dt, and a midpoint run at the explicit fit's own error and CPU prices at 1.0."""
+    head = ("| R [cells] | explicit: error vs ω₀, wall [s], CPU [s] | implicit ω₀dt = 0.125: error vs ω₀, wall [s], "
+            "CPU [s] | explicit wall / implicit wall | explicit CPU / implicit CPU | midpoint ω₀dt = 0.125: error vs ω₀, "
+            "wall [s], CPU [s] | explicit CPU at equal error / midpoint CPU | midpoint ω₀dt = 0.25: error vs ω₀, "
+            "wall [s], CPU [s] | explicit CPU at equal error / midpoint CPU |")
+    lines = ["**Where implicit overtakes explicit.** ...", "", head, "|---|---|---|---|---|---|---|---|---|"]
+    for R in (8, 12, 16):
+        e, c = 2.0 * (8 / R) ** 1.5, 50.0 * (R / 8) ** 4
+        lines.append(f"| {R} | -{e:.6f}%, 1.0, {c:.6f} | -3.0%, 1.0, {0.5 * c:.6f} | 1.00 | 2.00 | -{e:.6f}%, 2.0, "
+                     f"{c:.6f} | 1.00 | -{2 * e:.6f}%, 1.0, {0.1 * c:.6f} | 9.9 |")
+    lines += ["", "text"]
+    path = tmp_path / "big.md"
+    path.write_text("\n".join(lines) + "\n")
+    mid = ee.read_midpoint(path)
+    assert [(R, m) for R, m, _, _ in mid] == [(8, 0.125), (8, 0.25), (12, 0.125), (12, 0.25), (16, 0.125), (16, 0.25)]
+    f = ee.fits(ee.read_rows(path))
+    for R, m, err, cpu in mid:
+        if m == 0.125:
+            Re, ce = ee.explicit_cost(err, f)
+            assert Re == pytest.approx(R, rel=1e-5) and ce / cpu == pytest.approx(1.0, rel=1e-5)
+    assert ee.read_midpoint(_report(tmp_path, [(8, 2.0, 50.0, 3.0, 30.0), (12, 1.0, 200.0, 2.0, 90.0)])) == []

@@ -319,3 +319,25 @@ def test_blob_falling_on_the_floor_bakes_with_surface_tension(tmp_path):
     floor = 2 * 0.0025
     assert np.isfinite(p.x).all() and p.x[:, 2].min() >= floor - 1e-12
     assert p.x[:, 2].min() < floor + 1e-9           # it reached the floor
+
+
+def test_midpoint_surface_tension_scene_bakes_and_resims_bit_identically(tmp_path):
+    """``integrator = "midpoint"`` from the scene file: the cube rounds and oscillates about the ball, less
+    damped than with backward Euler (corner excess measured 1.658 → 1.350 → 1.449 over the frames, backward
+    Euler 1.365 → 1.326, both at dt = 0.0417 s; at dt = 0.0104 s midpoint 1.366 → 1.407 → 1.331 → 1.392 and
+    backward Euler 1.366 → 1.370 → 1.324 → 1.366), the momentum stays zero, and re-simulating frames
+    1002–1003 from the checkpoint gives the uninterrupted bake's bits."""
+    import shutil
+    scene = drop_scene(str(tmp_path), integrator="midpoint")
+    cache = str(tmp_path / "cache")
+    assert cli.main(["bake", scene, "--cache", cache, "-q", "--threads", "1"]) == 0
+    p = final_state(cache)
+    assert np.isfinite(p.v).all() and corner_excess(final_state(cache, 1002)) < 1.40 and corner_excess(p) < 1.5
+    assert np.abs((p.mass[:, None] * p.v).sum(0)).max() < 1e-9 * p.mass.sum()
+    sums = lambda root: {n: sha256_file(os.path.join(d, n)) for d, _, names in os.walk(os.path.join(root, "simulate"))  # noqa: E731
+                         for n in names if n.endswith(".npz")}
+    ref = sums(cache)
+    copy = str(tmp_path / "copy")
+    shutil.copytree(cache, copy)
+    assert cli.main(["bake", scene, "--cache", copy, "--frames", "1002-1003", "--resim", "-q", "--threads", "1"]) == 0
+    assert sums(copy) == ref and len(ref) >= 3

@@ -24,7 +24,7 @@ def _square(dt_max=0.05):
     return model, p, dx
 
 
-@pytest.mark.parametrize("integrator", ["explicit", "implicit"])
+@pytest.mark.parametrize("integrator", ["explicit", "implicit", "midpoint"])
 def test_advance_lands_on_the_frame_with_equal_steps_and_conserves_momentum(integrator):
     model, p, dx = _square()
     k = 50.0    # capillary limit 9.9 ms at dx = 1/32 m

@@ -317,31 +317,19 @@ def test_oscillating_drop_2d_frequency():
     ω₀² = (n³ − n) k/(ρR³) (measured −1.54 % at dt = 0.1 s = 4 × the capillary limit; −1.6 % before
     the pressure geometric term of solver.integrators.implicit_surface)."""
     from solver.integrators import implicit_surface
+    from validation import oscillation_2d as osc
 
-    dx = 1.0 / 64
-    R = 10 * dx
-    n = 34
-    grid = GridSpec((0.0, 0.0), dx, (n, n))
-    c = np.full(2, n * dx / 2)
-    x = lattice(c - R, c + R, dx / 2)
-    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
-    A = 0.1
-    rel = p.x - c
-    p.v[:, 0], p.v[:, 1] = A * rel[:, 0], -A * rel[:, 1]
-    p.C[:] = np.diag([A, -A])
+    model, p = osc.disc()
     k, dt = 1.0, 0.1
-    model = Model(grid, materials=(Material(bulk=1e4, viscosity=0.0),), gravity=(0.0, 0.0), walls=None,
-                  newton_max_iter=100)
-    om0 = np.sqrt(6 * k / (1000.0 * R ** 3))
+    om0 = np.sqrt(6 * k / (1000.0 * osc.R ** 3))
     om_be = np.arctan(om0 * dt) / dt
     ts, ds = [], []
     t = 0.0
     for i in range(int(round(10.5 / dt))):
         p, info = implicit_surface.step(model, p, dt, t, k)
         t += dt
-        r = p.x - (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
         ts.append(t)
-        ds.append(float((p.mass * (r[:, 0] ** 2 - r[:, 1] ** 2)).sum() / p.mass.sum()))
+        ds.append(osc.moment(p))
     ts, ds = np.array(ts), np.array(ds)
     i = np.flatnonzero(ds[:-1] * ds[1:] < 0)
     zc = ts[i] - ds[i] * (ts[i + 1] - ts[i]) / (ds[i + 1] - ds[i])

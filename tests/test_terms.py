@@ -86,7 +86,7 @@ def test_a_term_without_a_compiled_product_takes_the_numpy_cg_to_the_same_soluti
     assert set(parts) == {"inertia", "elastic", "viscous", "pressure_geometric", "slow_surface"}
 
 
-@pytest.mark.parametrize("integrator", ["explicit", "implicit"])
+@pytest.mark.parametrize("integrator", ["explicit", "implicit", "midpoint"])
 def test_the_driver_with_a_surface_stage_conserves_mass_momentum_and_ids(integrator):
     model, p, dx = _disc()
     p.v[:, 0] = 0.02                                   # a drifting drop: momentum must be kept exactly

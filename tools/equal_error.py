@@ -98,6 +98,30 @@ def implicit_best_case(eps: float, f: dict, step: float = 1e-3) -> tuple:
 
 TARGETS = (2.0, 1.5, 1.0, 0.7, 0.5, 0.3, 0.2, 0.1)
 
+CELL = re.compile(r"\s*([-+0-9.]+)%,\s*([0-9.]+),\s*([0-9.]+)\s*")
+
+
+def read_midpoint(path: Path) -> list:
+    """[(R, ω₀dt, midpoint |err| [%], midpoint CPU [s])] from the table's "midpoint ω₀dt = X" columns
+    (written since the implicit midpoint rule, session 13), [] when the report has none."""
+    cols, out, on = None, [], False
+    for line in path.read_text().splitlines():
+        if line.startswith("**Where implicit overtakes explicit.**"):
+            on = True
+        elif on and line.startswith("| R [cells]"):
+            heads = [h.strip() for h in line.strip().strip("|").split("|")]
+            cols = [(i, float(re.search(r"ω₀dt = ([0-9.]+)", h).group(1))) for i, h in enumerate(heads)
+                    if h.startswith("midpoint ω₀dt")]
+        elif on and cols is not None and ROW.match(line):
+            cells = [c for c in line.strip().strip("|").split("|")]
+            for i, m in cols:
+                c = CELL.fullmatch(cells[i]) if i < len(cells) else None
+                if c:
+                    out.append((int(cells[0]), m, abs(float(c.group(1))), float(c.group(3))))
+        elif on and out and not line.startswith("|"):
+            break
+    return out
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -114,6 +138,18 @@ def main():
         Re, ce = explicit_cost(eps, f)
         x, Ri, ci = implicit_best_case(eps, f)
         print(f"| {eps:.1f} | {Re:.1f}, {ce:.0f} | {x:.3f}, {Ri:.1f}, {ci:.0f} | {ce / ci:.2f} |")
+    mid = read_midpoint(Path(args.report))
+    if mid:
+        print()
+        print("measured, the implicit midpoint rule (explicit at the same |error| from the fits):")
+        print("| R [cells] | ω₀dt | midpoint |error| [%], CPU [s] | explicit R, CPU [s] at that error | explicit / midpoint CPU |")
+        print("|---|---|---|---|---|")
+        best = 0.0
+        for R, m, err, cpu in mid:
+            Re, ce = explicit_cost(err, f)
+            best = max(best, ce / cpu)
+            print(f"| {R} | {m:g} | {err:.2f}, {cpu:.1f} | {Re:.1f}, {ce:.0f} | {ce / cpu:.2f} |")
+        print(f"midpoint_vs_explicit_at_equal_error: {best:.2f}")
 
 
 if __name__ == "__main__":

@@ -91,21 +91,12 @@ def laplace_2d(steps=8, after=2):
 
 
 def oscillation_2d(T_end=10.5, dt=0.1):
-    dx = 1.0 / 64
-    R = 10 * dx
-    n = 34
-    grid = GridSpec((0.0, 0.0), dx, (n, n))
-    c = np.full(2, n * dx / 2)
-    x = lattice(c - R, c + R, dx / 2)
-    p = Particles.create(x[np.linalg.norm(x - c, axis=1) < R], 1000.0, vol0=(dx / 2) ** 2)
-    A = 0.1
-    rel = p.x - c
-    p.v[:, 0], p.v[:, 1] = A * rel[:, 0], -A * rel[:, 1]
-    p.C[:] = np.diag([A, -A])
+    from validation import oscillation_2d as osc
+
+    model, p = osc.disc()
+    dx = osc.DX
     k = 1.0
-    model = Model(grid, materials=(Material(bulk=1e4, viscosity=0.0),), gravity=(0.0, 0.0), walls=None,
-                  newton_max_iter=100)
-    om0 = math.sqrt(6 * k / (1000.0 * R ** 3))
+    om0 = math.sqrt(6 * k / (1000.0 * osc.R ** 3))
     om_be = math.atan(om0 * dt) / dt
     ts, ds = [0.0], [0.0]
     t = 0.0
@@ -113,9 +104,8 @@ def oscillation_2d(T_end=10.5, dt=0.1):
     for i in range(int(round(T_end / dt))):
         p, info = implicit_surface.step(model, p, dt, t, k)
         t += dt
-        r = p.x - (p.mass[:, None] * p.x).sum(0) / p.mass.sum()
         ts.append(t)
-        ds.append(float((p.mass * (r[:, 0] ** 2 - r[:, 1] ** 2)).sum() / p.mass.sum()))
+        ds.append(osc.moment(p))
     wall = time.perf_counter() - t0
     om, gamma, fit_res = fit_frequency(np.array(ts), np.array(ds), om_be)
     return {"name": "2D oscillating drop n = 2, ω vs atan(ω₀dt)/dt",
@@ -162,6 +152,8 @@ def main():
                     "instead (about 40 minutes), into docs/validation/surface_tension_big.md")
     ap.add_argument("--resolutions", type=int, nargs="+", default=None,
                     help="drop radii in cells to run instead of the sweep's (e.g. --big --resolutions 8 12)")
+    ap.add_argument("--integrators", default="explicit,implicit,midpoint",
+                    help="comma-separated subset of the integrators to run (e.g. to split --big over processes)")
     ap.add_argument("--out", default=None, help="markdown to write (default docs/validation/surface_tension.md, "
                     "with --big surface_tension_big.md)")
     ap.add_argument("--from-dump", nargs="+", help="rewrite the markdown and plot from the REPORT_DUMP pickles of "
@@ -191,6 +183,7 @@ def main():
 
     # warm-up compile of every kernel on a tiny drop (not timed)
     drop3d(3, "implicit", 0.2, periods=0.1)
+    drop3d(3, "midpoint", 0.2, periods=0.1)
     drop3d(3, "explicit", explicit_dt(3), periods=0.01)
 
     resolutions = (4, 6) if args.quick else BIG_RESOLUTIONS if args.big else RESOLUTIONS
@@ -207,7 +200,7 @@ def main():
             log(f"  FAILED {a}: {e}")
             failures.append({"nc": a[0], "integrator": a[1], "dt": a[2], "omega_dt": a[2] * OMEGA0,
                              "why": str(e), "kw": kw})
-            if retry and a[1] == "implicit" and "newton_tol" not in kw:
+            if retry and a[1] != "explicit" and "newton_tol" not in kw:
                 r = attempt(*a, retry=False, vfrac=NEWTON_VFRAC_RETRY, **kw)
                 if r:
                     r["retried"] = True
@@ -217,13 +210,18 @@ def main():
     # --big: the solver's own choice of surface forms (what a bake uses), exact below 2.5 × the capillary
     # limit and convex above; the sweep keeps its exact / clamped rule (validation.drop.drop3d)
     fix = {"surface_fix": "auto"} if args.big else {}
+    which = set(args.integrators.split(","))
     for nc in resolutions:
         omdts = (0.5,) if args.quick else IMPLICIT_OMEGA_DT_BIG if args.big else IMPLICIT_OMEGA_DT
-        for w in omdts:
+        for w in (omdts if "implicit" in which else ()):
             r = attempt(nc, "implicit", w / OMEGA0, **fix)
             if r:
                 runs.append(r)
-        for f in ((1.0,) if args.quick or args.big else EXPLICIT_FRACTIONS[nc]):
+        for w in ((MIDPOINT_OMEGA_DT_BIG if args.big else MIDPOINT_OMEGA_DT) if "midpoint" in which else ()):
+            r = attempt(nc, "midpoint", w / OMEGA0, **fix)
+            if r:
+                runs.append(r)
+        for f in ((1.0,) if args.quick or args.big else EXPLICIT_FRACTIONS[nc]) if "explicit" in which else ():
             r = attempt(nc, "explicit", f * explicit_dt(nc), periods=EXPLICIT_PERIODS)
             if r:
                 runs.append(r)
@@ -255,6 +253,8 @@ RESOLUTIONS = (4, 6, 8)
 BIG_RESOLUTIONS = (8, 12, 16)            # --big
 IMPLICIT_OMEGA_DT = (0.125, 0.25, 0.5)   # ω₀ dt of the implicit runs (0.75 and 1.0 fail at R = 8 cells)
 IMPLICIT_OMEGA_DT_BIG = (0.125, 0.5)     # --big (R = 16: 137k particles, 75 steps at 0.125)
+MIDPOINT_OMEGA_DT = (0.25,)              # the implicit midpoint rule (solver.integrators.implicit.core)
+MIDPOINT_OMEGA_DT_BIG = (0.125, 0.25)    # --big
 # fractions of the explicit stable step per resolution (explicit is acoustic-limited: ~700 steps per
 # period at R = 8 cells, 63 ms per step there, so the smaller fractions run at the coarse resolutions)
 EXPLICIT_FRACTIONS = {4: (1.0, 0.5, 0.25), 6: (1.0, 0.5), 8: (1.0,), 12: (1.0,), 16: (1.0,)}
@@ -272,7 +272,7 @@ def plot(path, runs):
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     markers = {4: "o", 5: "v", 6: "s", 8: "^", 10: "D", 12: "P", 16: "*"}
     tkey = "cpu" if all("cpu" in r for r in runs) else "wall"      # CPU time: steadier on a shared machine
-    for integ, col in (("implicit", "tab:blue"), ("explicit", "tab:red")):
+    for integ, col in (("implicit", "tab:blue"), ("midpoint", "tab:green"), ("explicit", "tab:red")):
         for nc in sorted({r["nc"] for r in runs}):
             rr = [r for r in runs if r["integrator"] == integ and r["nc"] == nc]
             if not rr:
@@ -281,7 +281,8 @@ def plot(path, runs):
                          color=col, label=f"{integ}, R = {nc} dx")
             ax[1].loglog([r[tkey] for r in rr], [max(abs(r["err_vs_omega0"]), 1e-5) for r in rr],
                          "-" + markers.get(nc, "x"), color=col, label=f"{integ}, R = {nc} dx")
-    ax[0].set_title("error against the integrator's own reference\n(implicit: atan(ω₀dt)/dt, explicit: ω₀)")
+    ax[0].set_title("error against the integrator's own reference\n(implicit: atan(ω₀dt)/dt, midpoint: "
+                    "2 atan(ω₀dt/2)/dt, explicit: ω₀)", fontsize=9)
     ax[1].set_title("error against the continuum ω₀ (no BE correction)")
     for a in ax:
         a.set_xlabel(("CPU" if tkey == "cpu" else "wall") + " time [s] (1 Numba thread)")
@@ -294,6 +295,24 @@ def plot(path, runs):
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
+
+
+def explicit_law(runs):
+    """The explicit CPU time [s] at a target |error| against ω₀ (a fraction), from power laws
+    |error| = e (R/8)^b and CPU = c (R/8)^a fitted to the explicit runs at their largest stable step (one
+    per resolution, at least two resolutions), or None."""
+    ex = {}
+    for r in runs:
+        if r["integrator"] == "explicit" and r["cpu"] > 0:
+            if r["nc"] not in ex or r["dt"] > ex[r["nc"]]["dt"]:
+                ex[r["nc"]] = r
+    if len(ex) < 2:
+        return None
+    from equal_error import fit
+    Rs = sorted(ex)
+    b, e8 = fit(Rs, [abs(ex[R]["err_vs_omega0"]) for R in Rs])
+    a, c8 = fit(Rs, [ex[R]["cpu"] for R in Rs])
+    return lambda eps: c8 * ((eps / e8) ** (1.0 / b)) ** a
 
 
 def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()):
@@ -328,9 +347,13 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
       f"Analytic: ω₀² = l(l−1)(l+2) k/(ρR³) with R from the particle volume (ω₀ = {OMEGA0:.4f} rad/s "
       f"at R = {R_DROP} m, period {2 * math.pi / OMEGA0:.3f} s); the implicit integrator is compared "
       "with the backward-Euler value ω_BE = atan(ω₀ dt)/dt (the discrete frequency of backward Euler on a "
-      "harmonic oscillator), the explicit one with ω₀. Implicit: "
+      "harmonic oscillator), the implicit midpoint rule (`integrator=\"midpoint\"`: the backward-Euler solve "
+      "of the half step, second order, no numerical damping) with 2 atan(ω₀dt/2)/dt, the explicit one with "
+      "ω₀. Implicit: "
       f"{PERIODS} periods of ω_BE at ω₀dt = "
       f"{', '.join(str(v) for v in sorted({round(OMEGA0 * r['dt'], 6) for r in runs if r['integrator'] == 'implicit'}))}"
+      ", midpoint at ω₀dt = "
+      f"{', '.join(str(v) for v in sorted({round(OMEGA0 * r['dt'], 6) for r in runs if r['integrator'] == 'midpoint'}))}"
       ", Newton stopping "
       f"rule: velocity error estimate below {NEWTON_VFRAC:g} × the initial velocity amplitude 2AR "
       "(newton_tol set to that in cells per step, newton_rtol = 0.5); a run whose Newton solve hits the "
@@ -352,20 +375,27 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
         w(f"| {r['integrator']} | {r['nc']} | {r['particles']} | {r['surface']} | {r['dt']:.4g} | "
           f"{r['dt'] / r['dt_cap']:.2f} | {r['omega0'] * r['dt']:.3f} | {r['steps']} | "
           f"{r['newton_mean']:.1f} | "
-          + (f"{r['newton_vtol']:.1e}" + (" *retried*" if r.get("retried") else "") if r["integrator"] == "implicit" else "–")
+          + (f"{r['newton_vtol']:.1e}" + (" *retried*" if r.get("retried") else "") if r["integrator"] != "explicit" else "–")
           + f" | {r['omega']:.4f} | {r['omega_ref']:.4f} | {r['err']:+.2%} | "
           f"{r['err_vs_omega0']:+.2%} | {r['gamma']:+.3f}"
-          + (f" ({math.log(1 + (r['omega0'] * r['dt']) ** 2) / (2 * r['dt']):.3f})" if r["integrator"] == "implicit" else "")
+          + (f" ({math.log(1 + (r['omega0'] * r['dt']) ** 2) / (2 * r['dt']):.3f})" if r["integrator"] == "implicit"
+             else " (0)" if r["integrator"] == "midpoint" else "")
           + f" | {r['fit_res']:.1e} | {r['wall']:.1f} | {r['resample'] / r['wall']:.0%} |"
           .replace("| 0.0 |", "| – |"))
     w("")
     w("**Where implicit overtakes explicit.** Per resolution, the explicit run at its largest stable step "
-      "against the implicit run at ω₀dt = 0.125, both against the continuum ω₀ (the error a user sees), "
-      "and their wall times:")
+      "against the implicit run at ω₀dt = 0.125 (backward Euler) and the midpoint runs, all against the "
+      "continuum ω₀ (the error a user sees), and their wall and CPU times; the last columns price equal "
+      "error: the CPU time explicit needs for the midpoint run's |error|, from the power laws fitted to "
+      "the explicit rows (|error| and CPU against R, `tools/equal_error.py`), over the midpoint run's:")
     w("")
+    mids = sorted({round(OMEGA0 * r["dt"], 6) for r in runs if r["integrator"] == "midpoint"})
     w("| R [cells] | explicit: error vs ω₀, wall [s], CPU [s] | implicit ω₀dt = 0.125: error vs ω₀, wall [s], CPU [s] "
-      "| explicit wall / implicit wall | explicit CPU / implicit CPU |")
-    w("|---|---|---|---|---|")
+      "| explicit wall / implicit wall | explicit CPU / implicit CPU | "
+      + " | ".join(f"midpoint ω₀dt = {m:g}: error vs ω₀, wall [s], CPU [s] | explicit CPU at equal error / midpoint CPU"
+                   for m in mids) + " |")
+    w("|---|---|---|---|---|" + "---|---|" * len(mids))
+    law = explicit_law(runs)
     for nc in resolutions:
         ex = [r for r in runs if r["nc"] == nc and r["integrator"] == "explicit"]
         im = [r for r in runs if r["nc"] == nc and r["integrator"] == "implicit" and abs(OMEGA0 * r["dt"] - 0.125) < 1e-6]
@@ -373,8 +403,18 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
             e = min(ex, key=lambda r: r["wall"])
             i = im[0]
             ec, ic = e.get("cpu", math.nan), i.get("cpu", math.nan)
-            w(f"| {nc} | {e['err_vs_omega0']:+.2%}, {e['wall']:.1f}, {ec:.1f} | {i['err_vs_omega0']:+.2%}, {i['wall']:.1f}, "
-              f"{ic:.1f} | {e['wall'] / i['wall']:.2f} | {ec / ic:.2f} |")
+            row = (f"| {nc} | {e['err_vs_omega0']:+.2%}, {e['wall']:.1f}, {ec:.1f} | {i['err_vs_omega0']:+.2%}, "
+                   f"{i['wall']:.1f}, {ic:.1f} | {e['wall'] / i['wall']:.2f} | {ec / ic:.2f} |")
+            for m in mids:
+                mm = [r for r in runs if r["nc"] == nc and r["integrator"] == "midpoint" and abs(OMEGA0 * r["dt"] - m) < 1e-6]
+                if not mm:
+                    row += " – | – |"
+                    continue
+                q = mm[0]
+                eq = law(abs(q["err_vs_omega0"])) if law else math.nan
+                row += (f" {q['err_vs_omega0']:+.2%}, {q['wall']:.1f}, {q['cpu']:.1f} | "
+                        + (f"{eq / q['cpu']:.2f}" if math.isfinite(eq) else "–") + " |")
+            w(row)
     w("")
     for r in extra:
         same = [q for q in runs if q["integrator"] == r["integrator"] and q["nc"] == r["nc"]

@@ -129,17 +129,20 @@ def fit_frequency(ts, qs, om_guess):
 def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=None,
            vfrac: float = NEWTON_VFRAC, newton_tol: float | None = None, newton_rtol: float = 0.5,
            warm: bool = True, surface_fix: str | None = None):
-    """One run: R = nc cells; returns a dict of results (ω measured / analytic / BE, errors, timings).
+    """One run: R = nc cells; returns a dict of results (ω measured / analytic / the integrator's own
+    reference: backward Euler atan(ω₀dt)/dt, the implicit midpoint rule 2 atan(ω₀dt/2)/dt; errors, timings).
+    integrator : "explicit", "implicit" (backward Euler) or "midpoint".
 
     surface_fix : the implicit runs' 3D surface Hessian treatment; None: the exact blocks ("none")
     while the node masses outweigh their negative curvature (k dt² ≤ ρ dx³, where the Newton system
     stays positive definite), clamped eigenvalues ("clamp") beyond; both minimise the exact area."""
     dx = R_DROP / nc
+    hs = 0.5 * dt if integrator == "midpoint" else dt     # the implicit solve's step
     if surface_fix is None:
-        surface_fix = "none" if K * dt * dt <= RHO * dx ** 3 else "clamp"
+        surface_fix = "none" if K * hs * hs <= RHO * dx ** 3 else "clamp"
     elif surface_fix == "auto":                 # the solver's choice (exact, or convex at large steps)
         from solver.surface.surface_step import auto_surface_fix
-        surface_fix = auto_surface_fix(3, dt, dx, K, RHO)
+        surface_fix = auto_surface_fix(3, hs, dx, K, RHO)
     n = 2 * nc + 8
     grid = GridSpec((0.0,) * 3, dx, (n,) * 3)
     c = np.full(3, n * dx / 2)
@@ -161,6 +164,9 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     if integrator == "implicit":
         om_ref = math.atan(om0 * dt) / dt
         stepf = implicit_surface.step
+    elif integrator == "midpoint":
+        om_ref = 2.0 * math.atan(0.5 * om0 * dt) / dt
+        stepf = implicit_surface.step
     else:
         om_ref = om0
         stepf = surface_step.step
@@ -172,12 +178,12 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     t0 = time.perf_counter()
     c0 = time.process_time()
     # one workspace for the run, as solver.integrators.driver.advance keeps within a frame (warm starts)
-    ws = ImplicitWorkspace(model, p.n) if (integrator == "implicit" and warm) else None
+    ws = ImplicitWorkspace(model, p.n) if (integrator != "explicit" and warm) else None
     with timers.active():
         for i in range(steps):
-            if integrator == "implicit":
+            if integrator != "explicit":
                 rep = {}
-                p, info = stepf(model, p, dt, t, K, ws=ws, report=rep, surface_fix=surface_fix)
+                p, info = stepf(model, p, dt, t, K, ws=ws, report=rep, surface_fix=surface_fix, integrator=integrator)
                 newton.append(rep.get("newton", 0))
             else:
                 p, info = stepf(model, p, dt, t, K)

@@ -258,7 +258,7 @@ class HeatStage:
             q = Particles(**{a: getattr(p, a) for a in Particles.ARRAYS},
                           fields={**p.fields, "surface_tension": k})
             ctx.restore = {"surface_tension": own}
-            if integrator == "implicit" and hasattr(ws, "velocity_tol"):
+            if integrator != "explicit" and hasattr(ws, "velocity_tol"):
                 # the Newton tolerance must resolve the Marangoni motion: at newton_tol = 1e-2 cells
                 # (the drop scene's) the RMS residual over all nodes hid it and half the flow was lost
                 um = marangoni_velocity(model, p.x, k, p.mass, p.J * p.vol0, dt)

@@ -40,7 +40,17 @@ from solver.phase.phase_stage import scene_phase_stage
 
 log = logging.getLogger(__name__)
 
-INTEGRATORS = ("explicit", "implicit")
+INTEGRATORS = ("explicit", "implicit", "midpoint")
+"""The integrators: "explicit" (symplectic Euler), "implicit" (backward Euler) and "midpoint" (the implicit
+midpoint rule: the backward-Euler solve of the half step, second order and without numerical damping,
+:func:`solver.integrators.implicit.core`). The two implicit ones share everything but that."""
+IMPLICIT = ("implicit", "midpoint")
+
+
+def solve_dt(integrator: str, dt: float) -> float:
+    """The step [s] that the implicit solve of a step dt of ``integrator`` sees (dt/2 for "midpoint"): the
+    one that chooses its surface and pressure forms."""
+    return 0.5 * dt if integrator == "midpoint" else dt
 
 
 def scene_stages(model: Model, p: Particles | None = None) -> list:
@@ -63,7 +73,7 @@ def scene_stages(model: Model, p: Particles | None = None) -> list:
 
 
 def convex_fallback(model: Model, stages, dt: float):
-    """3D: the stages with every surface stage whose ``surface_fix="auto"`` chose the exact forms at this dt
+    """3D (dt: the solve's step, :func:`solve_dt`): the stages with every surface stage whose ``surface_fix="auto"`` chose the exact forms at this dt
     switched to the convex ones (the convex surface surrogate and Ψ_p⁺,
     :func:`solver.surface.surface_step.auto_surface_fix`), or None when there is none to switch.
 
@@ -102,8 +112,8 @@ def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, s
         for ctx in ctxs:   # a stage context with surface = None gets the step's surface particles (heat)
             if getattr(ctx, "surface", False) is None:
                 ctx.surface = surf
-        if integrator == "implicit":
-            implicit.core(model, q, implicit._check_dt(dt), t, ws, terms, report)
+        if integrator in IMPLICIT:
+            implicit.core(model, q, implicit._check_dt(dt), t, ws, terms, report, midpoint=integrator == "midpoint")
         else:
             explicit.core(model, q, dt, t, ws, terms)
         for st, ctx in zip(reversed(stages), reversed(ctxs)):
@@ -120,7 +130,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             stats: StepStats | None = None, *, integrator: str = "explicit", stages=None) -> StepStats:
     """Step ``particles`` in place from ``t0`` to exactly ``t1`` [s] (module docstring).
 
-    integrator : "explicit" or "implicit"; stages : the step stages (default :func:`scene_stages`,
+    integrator : "explicit", "implicit" or "midpoint" (:data:`INTEGRATORS`); stages : the step stages (default :func:`scene_stages`,
     what the model's materials need). Particles are reordered once by block at the start (ids stay
     attached). Raises :class:`InputError` on bad times, an empty particle set or an unknown
     integrator; :class:`StepFailure` when dt would drop below ``model.dt_min`` or ``model.max_retries``
@@ -139,7 +149,9 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
     stats = stats if stats is not None else StepStats()
     stages = scene_stages(model, particles) if stages is None else list(stages)
     p = particles
-    ws = (implicit.ImplicitWorkspace if integrator == "implicit" else explicit.Workspace)(model, p.n, p.x.dtype)
+    implicit_kind = integrator in IMPLICIT
+    kind = "implicit" if implicit_kind else "explicit"     # the events' and the bounds' kind
+    ws = (implicit.ImplicitWorkspace if implicit_kind else explicit.Workspace)(model, p.n, p.x.dtype)
     order = transfer.sort_particles(p.x, ws.origin, 1.0 / model.grid.dx, ws.shape, transfer.BLOCK)[0]
     p.permute(order)
     for st in stages:
@@ -153,6 +165,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
 
     surface = any(st.name == "surface" for st in stages)
     name = integrator + (" surface-tension" if surface else "")
+    hdt = lambda dt: solve_dt(integrator, dt)   # noqa: E731
 
     # after a step that needed the convex fallback, the rest of this advance (a frame) starts convex:
     # the exact forms fail on the same liquid again, and every failed try costs a diverging Newton
@@ -163,14 +176,14 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
         rep: dict = {}
         try:
             if sticky:
-                alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+                alt = convex_fallback(model, stages, hdt(dt)) if implicit_kind else None
                 r, info = step(model, q, dt, t, ws, integrator, alt or stages, rep)
                 fallback = sticky["why"] if alt is not None else None
             else:
                 r, info = step(model, q, dt, t, ws, integrator, stages, rep)
                 fallback = None
         except implicit.SolveFailure as exc:
-            alt = convex_fallback(model, stages, dt) if integrator == "implicit" else None
+            alt = convex_fallback(model, stages, hdt(dt)) if implicit_kind else None
             if alt is None or sticky:
                 raise
             # the stages left q and the warm start as they were: the same step with the convex forms
@@ -189,12 +202,14 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
         for st in stages:
             extra = st.report() if hasattr(st, "report") else {}
             if extra:
-                ev = ev or {"event": integrator + "_step", "t": t, "dt": dt}
+                ev = ev or {"event": kind + "_step", "t": t, "dt": dt}
                 ev.update(extra)
-        if integrator == "implicit":
+        if implicit_kind:
             log.debug("implicit step t=%.6g dt=%.3g newton=%d cg=%d residual=%.3g m/s (tol %.3g)", t, dt,
                       rep["newton"], rep["cg"], rep["residual"], rep["tol"])
             ev = ev or {"event": "implicit_step", "t": t, "dt": dt}
+            if integrator == "midpoint":
+                ev["rule"] = "midpoint"
             ev.update(newton=rep["newton"], cg=rep["cg"], residual=rep["residual"], tol=rep["tol"])
             if fallback is not None:
                 ev["fallback"] = "convex: " + fallback
@@ -205,7 +220,7 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             return (f"the surface-tension step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = "
                     f"{t:.6g} s (dx = {model.grid.dx:.4g} m, capillary bound {cap:.3g} s); use the implicit "
                     "integrator or lower dt_min")
-        if integrator == "implicit":
+        if implicit_kind:
             return (f"the implicit step needs dt = {dt:.3g} s < dt_min = {model.dt_min:.3g} s at t = {t:.6g} s "
                     f"(max speed {vmax:.4g} m/s, dx = {model.grid.dx:.4g} m)")
         i = int(np.argmax((p.v * p.v).sum(axis=1)))

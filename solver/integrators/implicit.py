@@ -720,11 +720,22 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
 
 
 def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace, terms=(),
-         report: dict | None = None) -> Problem:
+         report: dict | None = None, midpoint: bool = False) -> Problem:
     """Steps 1–4 of the module docstring on ``p`` in place, without the particle projections: the
     Problem of the materials' terms plus ``terms`` (e.g. the surface energy of a split state), its
     solve, the warm-start correction (``ws.warm_dv``, (N, d), when ``model.warm_start``) and G2P.
-    Returns the Problem; raises :class:`SolveFailure` with ``p`` untouched when the solve fails."""
+    Returns the Problem; raises :class:`SolveFailure` with ``p`` untouched when the solve fails.
+
+    ``midpoint``: the implicit midpoint rule instead of backward Euler (second order, no numerical
+    damping). The solve is the backward-Euler one of the half step dt/2, whose minimiser is the
+    midpoint velocity v̂ = v_{n+½} = v_n + (dt/2) a(x_n + (dt/2) v̂) (every term evaluated at the
+    midpoint configuration F̂ = I + (dt/2) ∇v̂); then x, J and F move over the whole step with v̂
+    (x ← x + dt v̂, F ← (I + dt ∇v̂) F) and the particles' velocity and affine matrix are G2P'd from
+    v_{n+1} = v̂ + P (v̂ − v_n) on the grid: 2 v̂ − v_n on the free components, the wall's v̂ on the
+    constrained ones (P the constraint projector, :meth:`Problem.project`; extrapolating the constrained
+    components would bounce a liquid off every wall it lands on). For y' = iωy its amplification is
+    (1 + iωdt/2)/(1 − iωdt/2): |R| = 1 and the frequency 2 atan(ωdt/2)/dt, a lag of (ωdt)²/12 against
+    backward Euler's (ωdt)²/3 and its decay log(1 + (ωdt)²)/(2 dt)."""
     ws.resize(p.n)
     g = model.grid
     d = g.dim
@@ -735,19 +746,29 @@ def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
         raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, "
                           f"first id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. "
                           f"{hi.tolist()}); enable walls or enlarge the domain")
-    prob = Problem(model, p, dt, t, ws, _terms.material_terms(model) + list(terms))
+    h = 0.5 * dt if midpoint else dt                   # the solve's step
+    prob = Problem(model, p, h, t, ws, _terms.material_terms(model) + list(terms))
     v, rep = solve(prob)
     if report is not None:
         if report.get("want_energy"):
             rep["energy_parts"] = prob.energy_parts(v)     # one more evaluation of every term
         report.update(rep)
     ws.warm_dv = prob.correction_to_particles(v) if model.warm_start else None
-    ws.warm_dt = dt
+    ws.warm_dt = h
     Gf = ws.G.reshape(-1, d + 1)
-    Gf[prob.act, 1:] = v
     F = p.F if p.F is not None else np.zeros((0, d, d), p.x.dtype)
     g2p = transfer.g2p_3d if d == 3 else transfer.g2p_2d
+    if midpoint:
+        # v_{n+1} at the particles' start-of-step positions (dt = 0: x, J and F are left bit for bit)
+        Gf[prob.act, 1:] = v + prob.project(v - prob.v)
+        g2p(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, 0.0, ws.speed2)
+        v1, C1 = p.v.copy(), p.C.copy()
+    Gf[prob.act, 1:] = v
     g2p(ws.G, p.x, p.v, p.C, p.J, F, ws.origin, g.dx, dt, ws.speed2)
+    if midpoint:
+        p.v[:] = v1
+        p.C[:] = C1
+        ws.speed2[:p.n] = (v1 * v1).sum(axis=1)
     return prob
 
 

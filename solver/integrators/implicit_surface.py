@@ -39,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from solver import terms as _terms
+from solver.errors import InputError
 from solver.integrators.implicit import ImplicitWorkspace, Problem, _check_dt
 from solver.state import Model, Particles
 from solver.surface.surface_particles import SurfaceParticles
@@ -62,8 +63,8 @@ def surface_problem(model: Model, p: Particles, dt: float, t: float, ws: Implici
 
 def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspace | None = None,
          opts: SurfaceOptions = SurfaceOptions(), report: dict | None = None, surface_fix="clamp",
-         pressure_geometric: bool = True, energy: bool = False):
-    """One backward-Euler step with surface tension k (:class:`solver.surface.surface_step.SurfaceStage` in
+         pressure_geometric: bool = True, energy: bool = False, integrator: str = "implicit"):
+    """One backward-Euler step (``integrator="midpoint"``: one implicit-midpoint step) with surface tension k (:class:`solver.surface.surface_step.SurfaceStage` in
     :func:`solver.integrators.driver.step`); returns (new Particles, info dict); ``p`` is left unchanged.
 
     k : [N/m] number or callable k(s (R, d), t) or a law. ``report`` receives the Newton/CG report.
@@ -83,7 +84,9 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     stages = [] if (not callable(k) and float(k) == 0.0) else [SurfaceStage(k, opts, surface_fix, pressure_geometric)]
     rep = {} if report is None else report
     rep["want_energy"] = bool(energy)
-    r, info = drive_step(model, q, dt, t, ws, "implicit", stages, rep)
+    if integrator not in ("implicit", "midpoint"):
+        raise InputError(f"integrator must be 'implicit' or 'midpoint', got {integrator!r}")
+    r, info = drive_step(model, q, dt, t, ws, integrator, stages, rep)
     rep.pop("want_energy", None)
     info["energy"] = rep.pop("energy_parts", None)
     return r, info
