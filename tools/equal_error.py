@@ -13,8 +13,13 @@ explicit cost against the *best case* of backward Euler:
   1 − atan(ω₀dt)/(ω₀dt) ≈ (ω₀dt)²/3, at CPU = c′₈ (R/8)^a′ (0.125/ω₀dt) fitted to the implicit rows
   (the Newton count per step held at the measured one); for each ε the ω₀dt that minimises the cost.
 
-The best case is optimistic for implicit (the measured implicit errors include the surrogate's floor,
-−1.0 % at R = 12 and 16), so where it does not overtake, the solver does not either.
+The best case is optimistic for backward Euler (the measured implicit errors include the surrogate's
+floor, −1.0 % at R = 12 and 16), so where it does not overtake, backward Euler does not either.
+
+Where the table has the implicit midpoint rule's columns (``integrator="midpoint"``, session 13), the
+measured midpoint runs are priced too: per run, the explicit CPU at the same |error| from the explicit
+fits, over the run's CPU; the last line is the best of these ratios,
+``midpoint_vs_explicit_at_equal_error: X``.
 
     .venv/bin/python tools/equal_error.py [--report docs/validation/surface_tension_big.md]
 """

@@ -154,6 +154,8 @@ def main():
                     help="drop radii in cells to run instead of the sweep's (e.g. --big --resolutions 8 12)")
     ap.add_argument("--integrators", default="explicit,implicit,midpoint",
                     help="comma-separated subset of the integrators to run (e.g. to split --big over processes)")
+    ap.add_argument("--midpoint-omega-dt", type=float, nargs="+", default=None,
+                    help="ω₀dt of the midpoint runs instead of the sweep's (e.g. to add one to an earlier --big run)")
     ap.add_argument("--out", default=None, help="markdown to write (default docs/validation/surface_tension.md, "
                     "with --big surface_tension_big.md)")
     ap.add_argument("--from-dump", nargs="+", help="rewrite the markdown and plot from the REPORT_DUMP pickles of "
@@ -217,7 +219,8 @@ def main():
             r = attempt(nc, "implicit", w / OMEGA0, **fix)
             if r:
                 runs.append(r)
-        for w in ((MIDPOINT_OMEGA_DT_BIG if args.big else MIDPOINT_OMEGA_DT) if "midpoint" in which else ()):
+        mids = args.midpoint_omega_dt or (MIDPOINT_OMEGA_DT_BIG if args.big else MIDPOINT_OMEGA_DT)
+        for w in (mids if "midpoint" in which else ()):
             r = attempt(nc, "midpoint", w / OMEGA0, **fix)
             if r:
                 runs.append(r)
@@ -254,7 +257,8 @@ BIG_RESOLUTIONS = (8, 12, 16)            # --big
 IMPLICIT_OMEGA_DT = (0.125, 0.25, 0.5)   # ω₀ dt of the implicit runs (0.75 and 1.0 fail at R = 8 cells)
 IMPLICIT_OMEGA_DT_BIG = (0.125, 0.5)     # --big (R = 16: 137k particles, 75 steps at 0.125)
 MIDPOINT_OMEGA_DT = (0.25,)              # the implicit midpoint rule (solver.integrators.implicit.core)
-MIDPOINT_OMEGA_DT_BIG = (0.125, 0.25)    # --big
+MIDPOINT_OMEGA_DT_BIG = (0.0625, 0.125, 0.25)   # --big (at R = 16 the half step of 0.125 is 3.5 × the
+# capillary limit, beyond the exact surface forms' 2.5 ×: the convex surrogate's floor; 0.0625 keeps them)
 # fractions of the explicit stable step per resolution (explicit is acoustic-limited: ~700 steps per
 # period at R = 8 cells, 63 ms per step there, so the smaller fractions run at the coarse resolutions)
 EXPLICIT_FRACTIONS = {4: (1.0, 0.5, 0.25), 6: (1.0, 0.5), 8: (1.0,), 12: (1.0,), 16: (1.0,)}
@@ -267,6 +271,7 @@ def plot(path, runs):
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         return False
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -281,6 +286,12 @@ def plot(path, runs):
                          color=col, label=f"{integ}, R = {nc} dx")
             ax[1].loglog([r[tkey] for r in rr], [max(abs(r["err_vs_omega0"]), 1e-5) for r in rr],
                          "-" + markers.get(nc, "x"), color=col, label=f"{integ}, R = {nc} dx")
+    law = explicit_law(runs)
+    if law is not None:   # explicit's cost against error across resolutions: left of it, implicit wins
+        errs = np.geomspace(0.004, 0.03, 40)
+        ax[1].loglog([law(e) for e in errs], errs, "--", color="tab:red", lw=1,
+                     label="explicit over R (fitted): equal-error frontier")
+        ax[1].legend(fontsize=6, loc="lower left")
     ax[0].set_title("error against the integrator's own reference\n(implicit: atan(ω₀dt)/dt, midpoint: "
                     "2 atan(ω₀dt/2)/dt, explicit: ω₀)", fontsize=9)
     ax[1].set_title("error against the continuum ω₀ (no BE correction)")
@@ -289,6 +300,7 @@ def plot(path, runs):
         a.set_ylabel("|relative frequency error|")
         a.axhline(0.02, color="gray", ls=":", lw=1)
         a.grid(True, which="both", alpha=0.3)
+        a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax[0].legend(fontsize=7)
     fig.suptitle("3D oscillating drop l = 2: speed against error")
     fig.tight_layout()
@@ -316,6 +328,8 @@ def explicit_law(runs):
 
 
 def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()):
+    order = {"implicit": 0, "midpoint": 1, "explicit": 2}
+    runs = sorted(runs, key=lambda r: (r["nc"], order.get(r["integrator"], 3), r["dt"]))   # merged dumps too
     path.parent.mkdir(parents=True, exist_ok=True)
     png = path.with_suffix(".png")
     have_plot = plot(png, runs)
@@ -436,7 +450,8 @@ def write_report(path: Path, runs, v2, total, resolutions, failures=(), extra=()
         w(f"![speed against error]({png.name})")
         w("")
         w(f"`{png.name}`: left, |error| against the integrator's own reference; right, against the continuum "
-          "ω₀ (what a user sees: backward Euler's numerical frequency lag grows with ω₀dt). The dotted line "
+          "ω₀ (what a user sees: backward Euler's numerical frequency lag grows with ω₀dt, the midpoint rule's "
+          "a quarter as fast). Blue backward Euler, green the midpoint rule, red explicit. The dotted line "
           "is 2 %.")
     else:
         w("(no plot: matplotlib is not installed)")
