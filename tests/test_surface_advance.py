@@ -55,7 +55,7 @@ def test_bad_input_is_named():
     model, p, _ = _square()
     with pytest.raises(InputError, match=r"surface tension k must be positive and finite \[N/m\], got 0.0"):
         driver.advance(model, p, 0.0, 0.01, integrator="implicit", stages=[SurfaceStage(0.0)])
-    with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, got 'rk4'"):
+    with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, midpoint, got 'rk4'"):
         driver.advance(model, p, 0.0, 0.01, integrator="rk4", stages=[SurfaceStage(1.0)])
     with pytest.raises(InputError, match=r"t1 > t0"):
         driver.advance(model, p, 0.01, 0.01, integrator="implicit", stages=[SurfaceStage(1.0)])

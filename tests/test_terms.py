@@ -104,7 +104,7 @@ def test_the_driver_with_a_surface_stage_conserves_mass_momentum_and_ids(integra
 
 def test_the_driver_refuses_bad_integrators_and_surface_laws():
     model, p, _ = _disc()
-    with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, got 'rk4'"):
+    with pytest.raises(InputError, match=r"integrator must be one of explicit, implicit, midpoint, got 'rk4'"):
         driver.advance(model, p, 0.0, 0.01, integrator="rk4")
     with pytest.raises(InputError, match=r"surface tension k must be positive and finite \[N/m\], got -1.0"):
         SurfaceStage(-1.0)
