@@ -344,9 +344,10 @@ def test_momentum_along_the_wall(theta):
     assert abs(float(q.mass @ q.v[:, 0]) - P0) <= 1e-5 * float(q.mass @ np.abs(q.v[:, 0]))
 
 
+@pytest.mark.parametrize("integrator", ["implicit", "midpoint"])
 @pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 57.0, 63.0, False), (120.0, 116.0, 124.0, False),
                                                    (60.0, 57.0, 63.0, True)])
-def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
+def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, integrator):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
     spreads it, a non-wetting one beads it, to within 3–4° of θ by the contact line's h/a
     (:func:`contact_angle_from_contact_line`) and the circle fit on a box wall (measured 60.3° / 59.2°
@@ -354,10 +355,12 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider):
     row ¼ dx above the wall is wider than the footprint); the area within 1 %; the lowest layer stays
     on the floor. The same on a flat slip collider (walls off): 62.2° / 60.6° at 60°. With straight
     ghosts (before surface_step._shear_ghosts) the bottom row / fit read 66.2° / 64.2° and 119.4° /
-    112.3° (collider: 66.3° / 64.3°)."""
+    112.3° (collider: 66.3° / 64.3°). The implicit midpoint rule (``integrator="midpoint"``) reaches the
+    same band: 59.4° / 58.6°, 119.7° / 118.2°, on the collider 61.6° / 60.4° (with a particle still at
+    84 mm/s there, against 6.7 mm/s: nothing damps it but the viscosity)."""
     model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
-    driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])
+    driver.advance(model, p, 0.0, 0.4, integrator=integrator, stages=[SurfaceStage(K)])
     th_ha, th_fit = cap_angle(model, p, floor)
     th_cl = contact_angle_from_contact_line(model, p, floor)
     print(f"theta {theta}: h/a (bottom row) {th_ha:.1f}, contact line {th_cl:.1f}, fit {th_fit:.1f}")

@@ -314,7 +314,7 @@ def test_no_surface_tension_skips_the_surface_work():
 def test_oscillating_drop_2d_frequency():
     """2D drop R = 10 dx, k = 1 N/m, η = 0, started with the n = 2 potential flow v = A (x, −y):
     the oscillation of Σ m (x² − y²) has ω within 2 % of the backward-Euler value atan(ω₀ dt)/dt,
-    ω₀² = (n³ − n) k/(ρR³) (measured −1.54 % at dt = 0.1 s = 4 × the capillary limit; −1.6 % before
+    ω₀² = (n³ − n) k/(ρR³) (measured −1.51 % at dt = 0.1 s = 4 × the capillary limit, 24 Dec 2026; −1.6 % before
     the pressure geometric term of solver.integrators.implicit_surface)."""
     from solver.integrators import implicit_surface
     from validation import oscillation_2d as osc
