@@ -453,9 +453,9 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     pytest.param(120.0, marks=pytest.mark.xfail(strict=True, reason=(
         "settles at 123.2° / 122.5° (contact line / fit): the contact band's line tension in 3D"))),
     pytest.param(150.0, marks=pytest.mark.xfail(reason=(
-        "in 0.2 s segments 150.8° / 152.0° at 1.2 s, within the 2° by 0.02°, but still moving at 28 mm/s "
-        "(the angle swung 152°, 142.7°, 149.3°, 149.9°, 149.1° at 0.2 s intervals; the test itself, one "
-        "1.2 s run, not run at this commit; 33k particles, ~12 min)"))),
+        "one 1.2 s run (24 Dec 2026, 13 min): 148.9° / 147.2° (contact line / fit), still moving at 66 mm/s; "
+        "in 0.2 s segments 150.8° / 152.0° at 1.2 s and 28 mm/s (the angle swung 152°, 142.7°, 149.3°, "
+        "149.9°, 149.1° at 0.2 s intervals; 33k particles)"))),
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
@@ -466,7 +466,9 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     122.5° (120.1°), 6.9 mm/s; 60° → 62.2° / 60.0° but a foot (31.0°), 35 mm/s (before
     ``surface_step.WET_FILL`` it broke up: in 0.1 s segments a foot, 0.53 m/s at 0.7 s). The
     contact band's area is a line tension in 3D that raises the angles; without it (tried, session 10,
-    docs/validation/contact.md) 90° gave 89.5° / 88.3° and 120° 118.4° / 117.8°. 150° (33k particles):
+    docs/validation/contact.md) 90° gave 89.5° / 88.3° and 120° 118.4° / 117.8°; with a line-free band
+    that keeps its Hessian (tried, session 13) 120° gave 118.9° / 117.9° (6.6 mm/s) but 60° 58.9° / 57.1°
+    and 150° 142.5° / 142.3° (159 mm/s). 150° (33k particles): 148.9° / 147.2°, 66 mm/s in one run;
     150.8° / 152.0° in 0.2 s segments, 28 mm/s (142.6° / 141.9° with the tried band). Not here: 30°
     (not run: the 3D wedge of radius 10 cells is under 3 cells thick). ~5–15 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
