@@ -5,12 +5,15 @@
 1. 3D oscillating drop, mode l = 2, zero gravity, inviscid: a ball of radius R started with the l = 2
    potential flow v = A (−x, −y, 2z) (C = ∇v). The second moment Q(t) = Σ m (2z² − x² − y²) / Σ m is
    fitted by a damped sinusoid; its angular frequency is compared with
-   ω₀² = l(l−1)(l+2) k / (ρ R³) (explicit) and with the backward-Euler value atan(ω₀ dt)/dt
-   (implicit). Sweep: three resolutions (R in cells) × three time steps, implicit and explicit, with
+   ω₀² = l(l−1)(l+2) k / (ρ R³) (explicit), with the backward-Euler value atan(ω₀ dt)/dt
+   (implicit) and with the implicit midpoint rule's 2 atan(ω₀dt/2)/dt (midpoint). Sweep: three
+   resolutions (R in cells) × three time steps, implicit and explicit (midpoint at ω₀dt = 0.25), with
    wall times (speed against error). ``--big`` (the slow tier of the report, about 40 minutes on one
-   free core) runs R = 8, 12 and 16 cells instead, implicit at ω₀dt = 0.125 and 0.5 and explicit at its
-   largest stable step, into ``docs/validation/surface_tension_big.md``: where the implicit integrator
-   overtakes the acoustic-limited explicit one.
+   free core) runs R = 8, 12 and 16 cells instead, implicit at ω₀dt = 0.125 and 0.5, midpoint at
+   0.0625, 0.125 and 0.25 and explicit at its largest stable step, into
+   ``docs/validation/surface_tension_big.md``: where the implicit integrators overtake the
+   acoustic-limited explicit one at equal error (``--integrators`` / ``--midpoint-omega-dt`` split the
+   runs over processes, ``--from-dump`` merges them).
 2. Cost of resampling (level set, isocontour, nearest particle, split, merge) as a share of the step,
    timed by wrapping those functions (the step functions' ``info`` carries no timings).
 3. The fast 2D validations (Laplace pressure, n = 2 oscillation, square → circle radius).
@@ -320,7 +323,12 @@ def explicit_law(runs):
                 ex[r["nc"]] = r
     if len(ex) < 2:
         return None
-    from equal_error import fit
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("equal_error", Path(__file__).with_name("equal_error.py"))
+    ee = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ee)
+    fit = ee.fit
     Rs = sorted(ex)
     b, e8 = fit(Rs, [abs(ex[R]["err_vs_omega0"]) for R in Rs])
     a, c8 = fit(Rs, [ex[R]["cpu"] for R in Rs])
