@@ -187,8 +187,8 @@ def advance(model: Model, particles: Particles, t0: float, t1: float, nthreads: 
             if alt is None or sticky:
                 raise
             # the stages left q and the warm start as they were: the same step with the convex forms
-            log.info("implicit step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
-                     "surface and pressure terms, and taking them for the rest of the frame", t, dt, exc)
+            log.info("%s step at t = %.6g s, dt = %.3g s failed (%s); retrying it with the convex "
+                     "surface and pressure terms, and taking them for the rest of the frame", integrator, t, dt, exc)
             fallback = str(exc)
             sticky["why"] = f"the exact forms failed at t = {t:.6g} s"
             rep = {}
