@@ -91,3 +91,20 @@ def test_the_midpoint_columns_are_read_and_priced_at_equal_error(ee, tmp_path):
             Re, ce = ee.explicit_cost(err, f)
             assert Re == pytest.approx(R, rel=1e-5) and ce / cpu == pytest.approx(1.0, rel=1e-5)
     assert ee.read_midpoint(_report(tmp_path, [(8, 2.0, 50.0, 3.0, 30.0), (12, 1.0, 200.0, 2.0, 90.0)])) == []
+
+
+def test_the_reports_equal_error_law_reads_the_explicit_runs(tmp_path):
+    """``tools/report_surface_tension.py``'s equal-error column: explicit runs made from exact power laws
+    (|error| 2 % (8/R)^1.5, CPU 50 s (R/8)^4, one per resolution; a smaller-step run at R = 8 ignored)
+    give back the explicit CPU at any |error| on that law; one resolution is not enough (None)."""
+    spec = importlib.util.spec_from_file_location("report_surface_tension", ROOT / "tools" / "report_surface_tension.py")
+    rst = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rst)
+    runs = [{"integrator": "explicit", "nc": R, "dt": 1.0 / R, "cpu": 50.0 * (R / 8) ** 4,
+             "err_vs_omega0": -0.02 * (8 / R) ** 1.5} for R in (8, 12, 16)]
+    runs.append({"integrator": "explicit", "nc": 8, "dt": 0.05, "cpu": 999.0, "err_vs_omega0": -0.001})
+    runs.append({"integrator": "midpoint", "nc": 12, "dt": 0.1, "cpu": 1.0, "err_vs_omega0": -0.5})
+    law = rst.explicit_law(runs)
+    for R in (9.0, 14.0, 20.0):
+        assert law(0.02 * (8 / R) ** 1.5) == pytest.approx(50.0 * (R / 8) ** 4, rel=1e-9)
+    assert rst.explicit_law(runs[:1]) is None
