@@ -20,7 +20,7 @@ import numpy as np
 from solver import GridSpec, Material, Model, Particles
 from solver.integrators import implicit_surface
 from solver.surface import surface_particles, surface_step
-from solver.integrators.implicit import ImplicitWorkspace
+from solver.integrators.implicit import ImplicitWorkspace, solve_dt
 from solver.surface.surface_step import capillary_dt
 
 # ------------------------------------------------------------------------------------------------
@@ -137,7 +137,7 @@ def drop3d(nc: int, integrator: str, dt: float, periods: float = PERIODS, log=No
     while the node masses outweigh their negative curvature (k dt² ≤ ρ dx³, where the Newton system
     stays positive definite), clamped eigenvalues ("clamp") beyond; both minimise the exact area."""
     dx = R_DROP / nc
-    hs = 0.5 * dt if integrator == "midpoint" else dt     # the implicit solve's step
+    hs = solve_dt(integrator, dt)                          # the implicit solve's step
     if surface_fix is None:
         surface_fix = "none" if K * hs * hs <= RHO * dx ** 3 else "clamp"
     elif surface_fix == "auto":                 # the solver's choice (exact, or convex at large steps)

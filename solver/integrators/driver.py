@@ -45,12 +45,7 @@ INTEGRATORS = ("explicit", "implicit", "midpoint")
 midpoint rule: the backward-Euler solve of the half step, second order and without numerical damping,
 :func:`solver.integrators.implicit.core`). The two implicit ones share everything but that."""
 IMPLICIT = ("implicit", "midpoint")
-
-
-def solve_dt(integrator: str, dt: float) -> float:
-    """The step [s] that the implicit solve of a step dt of ``integrator`` sees (dt/2 for "midpoint"): the
-    one that chooses its surface and pressure forms."""
-    return 0.5 * dt if integrator == "midpoint" else dt
+solve_dt = implicit.solve_dt      # the step the implicit solve sees (dt/2 for "midpoint")
 
 
 def scene_stages(model: Model, p: Particles | None = None) -> list:

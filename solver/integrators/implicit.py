@@ -719,6 +719,12 @@ def step(model: Model, p: Particles, dt: float, t: float = 0.0, ws: ImplicitWork
     return finish(model, p, dt, t, ws)
 
 
+def solve_dt(integrator: str, dt: float) -> float:
+    """The step [s] that the implicit solve of a step dt of ``integrator`` sees: dt/2 for "midpoint"
+    (:func:`core`), dt for "implicit". It is the step that chooses the surface and pressure forms."""
+    return 0.5 * dt if integrator == "midpoint" else dt
+
+
 def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace, terms=(),
          report: dict | None = None, midpoint: bool = False) -> Problem:
     """Steps 1–4 of the module docstring on ``p`` in place, without the particle projections: the
@@ -746,7 +752,7 @@ def core(model: Model, p: Particles, dt: float, t: float, ws: ImplicitWorkspace,
         raise StepFailure(f"{max(out.size, 1)} particle(s) left the simulation domain at t = {t:.6g} s, "
                           f"first id {int(p.ids[i])} at {p.x[i].tolist()} m (interior {lo.tolist()} .. "
                           f"{hi.tolist()}); enable walls or enlarge the domain")
-    h = 0.5 * dt if midpoint else dt                   # the solve's step
+    h = solve_dt("midpoint" if midpoint else "implicit", dt)     # the solve's step
     prob = Problem(model, p, h, t, ws, _terms.material_terms(model) + list(terms))
     v, rep = solve(prob)
     if report is not None:

@@ -75,7 +75,7 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     ``model.warm_start``, Newton starts from v* plus the previous step's correction. A constant k == 0
     runs the plain implicit step. Raises :class:`solver.integrators.implicit.SolveFailure` (input untouched).
     """
-    from solver.integrators.driver import step as drive_step
+    from solver.integrators.driver import IMPLICIT, step as drive_step
 
     dt = _check_dt(dt)
     q = p.copy()
@@ -84,7 +84,7 @@ def step(model: Model, p: Particles, dt: float, t: float, k, ws: ImplicitWorkspa
     stages = [] if (not callable(k) and float(k) == 0.0) else [SurfaceStage(k, opts, surface_fix, pressure_geometric)]
     rep = {} if report is None else report
     rep["want_energy"] = bool(energy)
-    if integrator not in ("implicit", "midpoint"):
+    if integrator not in IMPLICIT:
         raise InputError(f"integrator must be 'implicit' or 'midpoint', got {integrator!r}")
     r, info = drive_step(model, q, dt, t, ws, integrator, stages, rep)
     rep.pop("want_energy", None)

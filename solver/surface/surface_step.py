@@ -30,6 +30,7 @@ from solver.grid import boundary
 from solver import terms as _terms
 from solver.errors import InputError, StepFailure
 from solver.integrators.explicit import Workspace
+from solver.integrators.implicit import solve_dt
 from solver.surface.resample import CONSERVATIVE, merge, split
 from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
@@ -763,7 +764,7 @@ class SurfaceStage:
                 km = self.k_max if self.k_max is not None and math.isfinite(self.k_max) else float(
                     np.max(surf.k, initial=0.0))
                 rho = self.rho_min if self.k_max is not None else min(m.density for m in model.materials)
-                fix = auto_surface_fix(g.dim, 0.5 * dt if integrator == "midpoint" else dt, g.dx, km, rho)
+                fix = auto_surface_fix(g.dim, solve_dt(integrator, dt), g.dx, km, rho)
             geo = _terms.PressureGeometric(convex=fix == "convex", exact_hessian=fix == "none")
             terms = ([geo] if self.pressure_geometric else []) + [
                 _terms.SurfaceTension(surf, fix)] + _terms.wetting_terms(wet, model.hysteresis_creep) + held
