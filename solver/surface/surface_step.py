@@ -28,6 +28,7 @@ import numpy as np
 
 from solver.grid import boundary
 from solver import terms as _terms
+from solver.terms.energy_wall import TENT
 from solver.errors import InputError, StepFailure
 from solver.integrators.explicit import Workspace
 from solver.integrators.implicit import solve_dt
@@ -604,13 +605,17 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
     band's contour already runs along the normal; it is left as it is (the same bits)."""
     n = surf.n
     new = None
+    sin = np.ones(surf.n_surface) if BAND_SIN else None
     if model.walls in HELD:
         lo, hi = model.grid.walls_bounds()
         for a in range(model.dim):
             for side, sel in ((0, surf.s[:, a] < lo[a]), (1, surf.s[:, a] > hi[a])):
-                if model.contact_angle[2 * a + side] != 90.0 and sel.any():
+                th = model.contact_angle[2 * a + side]
+                if th != 90.0 and sel.any():
                     new = n.copy() if new is None else new
                     new[sel, a] = 0.0
+                    if sin is not None and th > 90.0:
+                        sin[sel] = math.sin(math.radians(th))
     for c in model.colliders:
         if c.boundary in HELD and c.wets:
             phi, g = _sdf_sample(c, surf.s, t)
@@ -618,13 +623,149 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
             if sel.any():
                 new = n.copy() if new is None else new
                 new[sel] -= (new[sel] * g[sel]).sum(axis=1)[:, None] * g[sel]
+                if sin is not None:
+                    th = c.contact_angle
+                    if c.contact_angle_grid is not None:
+                        val, _, ok = multilinear(c.contact_angle_grid, c.origin, c.spacing, surf.s[sel], shift=c.offset(t))
+                        th = np.where(ok, val, c.contact_angle)
+                    th = np.broadcast_to(np.asarray(th, np.float64), (int(sel.sum()),))
+                    sin[sel] = np.where(th > 90.0, np.sin(np.radians(th)), 1.0)
     if new is None:
         return surf
     ln = np.linalg.norm(new, axis=1)
     ok = ln > 1e-6
     new[ok] /= ln[ok, None]
     new[~ok] = n[~ok]
-    return dataclasses.replace(surf, n=np.ascontiguousarray(new))
+    k = surf.k if sin is None else np.ascontiguousarray(surf.k * sin)
+    return dataclasses.replace(surf, n=np.ascontiguousarray(new), k=k)
+
+
+BAND_SIN = True
+"""The contact band of a support whose contact angle θ is not 90° carries k sin θ instead of k
+(:func:`_band_along_support`): its tension, turned along the support's normal, then balances the free
+surface's pull there, k sin θ; with k its top end pulled the first free node row (N = 1/8 at the
+support) towards the support by k (1 − sin θ) per contact point, which the bottom layer's pressure
+took (0.06 k at 150°: the 2D sessile drop settled 4–5° low, docs/validation/contact.md, session 14).
+False only to measure what it changes."""
+
+WALL_TRACTION = True
+"""Add the wall's normal traction on the liquid next to a held box wall (:class:`solver.terms.WallTraction`,
+:mod:`solver.terms.energy_wall`) to every surface-tension step; False only to measure what it changes."""
+
+BAND_LINE = True
+"""In 3D, take the contact band's stretch along the contact line out of the surface energy
+(:func:`band_line_facets`, :class:`solver.terms.BandLine`); False only to measure what it changes."""
+
+
+def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
+    """The points of the wall's traction (:mod:`solver.terms.energy_wall`, :class:`solver.terms.WallTraction`)
+    under the liquid particles of ``p`` within the tent's reach (one cell) of a box wall plane or of a
+    collider's surface that holds the liquid (:data:`HELD`), near liquid that touches it
+    (:func:`_near_contact`, :data:`TOUCH`: as the ghosts, so a separating support pushes only where it
+    holds the liquid): (s (B, d) [m] on the support, m (B, d) unit normals into the liquid, tan (B, d)
+    unit vectors normal to m, w (B,) = −p A [N in 3D, N/m in 2D]) with p = −λ (J − 1) the particle's
+    pressure and A = V ω(z)/h its share of the support's area (z its distance, h = dx/2, ω the tent).
+    On a collider the point is x − φ∇φ with m = ∇φ (exact for a flat one). Deterministic: box faces in
+    order −x, +x, −y, ..., then colliders, particles in order."""
+    from solver.terms.materials import liquid_pressure
+    from solver.surface.contact_state import _liquid
+
+    g = model.grid
+    d = g.dim
+    empty = (np.zeros((0, d)), np.zeros((0, d)), np.zeros((0, d)), np.zeros(0))
+    cols = [c for c in model.colliders if c.boundary in HELD]
+    if p.n == 0 or (model.walls not in HELD and not cols):
+        return empty
+    liquid = _liquid(model, p)
+    if not liquid.any():
+        return empty
+    x = np.ascontiguousarray(p.x, np.float64)
+    h = 0.5 * g.dx
+    reach = TENT * h
+    pr = liquid_pressure(p.J, p.material, model.material_table())
+    vol = p.vol0 * p.J
+    out = []
+
+    def add(dist, s, m, tan):
+        om = np.clip(1.0 - dist / reach, 0.0, 1.0)
+        cand = liquid & (om > 0.0) & (dist >= 0.0)
+        sel = np.flatnonzero(cand)[_near_contact(g, x, liquid & (dist >= 0.0) & (dist < TOUCH * g.dx), cand, reach)]
+        if sel.size:
+            out.append((s(sel), m(sel), tan(sel), -pr[sel] * vol[sel] * om[sel] / h))
+
+    if model.walls in HELD:
+        lo, hi = g.walls_bounds()
+        for a in range(d):
+            for plane, sign in ((lo[a], 1.0), (hi[a], -1.0)):
+                def on_plane(sel, a=a, plane=plane):
+                    q = x[sel].copy()
+                    q[:, a] = plane
+                    return q
+
+                def axis(sel, a, sign=1.0):
+                    e = np.zeros((sel.size, d))
+                    e[:, a] = sign
+                    return e
+                add(sign * (x[:, a] - plane), on_plane, lambda sel, a=a, sign=sign: axis(sel, a, sign),
+                    lambda sel, a=a: axis(sel, (a + 1) % d))
+    for c in cols:
+        phi, n = _sdf_sample(c, x, t)
+        phi = np.where(np.abs(n).sum(axis=1) > 0.0, phi, np.inf)      # no gradient: no surface to push
+        if d == 2:
+            tan = lambda sel, n=n: np.stack([-n[sel, 1], n[sel, 0]], axis=1)
+        else:
+            def tan(sel, n=n):
+                e = np.zeros((sel.size, 3))
+                e[np.arange(sel.size), np.argmin(np.abs(n[sel]), axis=1)] = 1.0
+                q = np.cross(n[sel], e)
+                return q / np.linalg.norm(q, axis=1)[:, None]
+        add(phi, lambda sel, phi=phi, n=n: x[sel] - phi[sel, None] * n[sel], lambda sel, n=n: n[sel], tan)
+    if not out:
+        return empty
+    return tuple(np.ascontiguousarray(np.concatenate([q[i] for q in out])) for i in range(4))
+
+
+def band_line_facets(model: Model, surf: SurfaceParticles, t: float) -> SurfaceParticles:
+    """3D: the points of :class:`solver.terms.BandLine` for the contact band's facets of ``surf`` (the free
+    surface of :func:`make_surfaces`; its facets beyond a held box wall plane): per facet r (normal n
+    projected onto the wall's plane, b; the wall's normal n_w; t = n_w × b along the contact line) three
+    points at s_r with normals n_w, t, b and coefficients −½ k_r, +½ k_r, −½ k_r, whose linear forms
+    sum to −k_r dA_r dt tᵀ ∇v̂ t: the band's area energy k dA |cof(F̂) n| keeps its pull across the
+    line and its Newton stiffness, and loses its first-order stretch along the line, a line tension of
+    k times the band's width (about half a cell) that raised every 3D angle (docs/validation/contact.md).
+    Empty in 2D (no line) and without a band."""
+    d = model.dim
+    if d != 3 or surf.n_surface == 0 or model.walls not in HELD:
+        return _empty(d)
+    lo, hi = model.grid.walls_bounds()
+    rows, nws = [], []
+    for a in range(d):
+        for sel, sign in ((surf.s[:, a] < lo[a], 1.0), (surf.s[:, a] > hi[a], -1.0)):
+            r = np.flatnonzero(sel)
+            if r.size:
+                nw = np.zeros((r.size, d))
+                nw[:, a] = sign
+                rows.append(r)
+                nws.append(nw)
+    if not rows:
+        return _empty(d)
+    r = np.concatenate(rows)
+    nw = np.concatenate(nws)
+    order = np.argsort(r, kind="stable")
+    r, nw = r[order], nw[order]
+    keep = np.r_[True, r[1:] != r[:-1]]         # a facet beyond two planes (a corner): the first
+    r, nw = r[keep], nw[keep]
+    b = surf.n[r] - (surf.n[r] * nw).sum(axis=1)[:, None] * nw
+    lb = np.linalg.norm(b, axis=1)
+    ok = lb > 1e-6
+    r, nw, b = r[ok], nw[ok], b[ok] / lb[ok, None]
+    tl = np.cross(nw, b)
+    k, dA, s, par = surf.k[r], surf.dA[r], surf.s[r], surf.parent[r]
+    return SurfaceParticles(s=np.ascontiguousarray(np.concatenate([s, s, s])),
+                            n=np.ascontiguousarray(np.concatenate([nw, tl, b])),
+                            dA=np.ascontiguousarray(np.concatenate([dA, dA, dA])),
+                            parent=np.ascontiguousarray(np.concatenate([par, par, par])),
+                            k=np.ascontiguousarray(np.concatenate([-0.5 * k, 0.5 * k, -0.5 * k])))
 
 
 def _balance_inside(model: Model, p: Particles, s, parent, t: float, band: float = 0.0) -> np.ndarray:
@@ -756,6 +897,15 @@ class SurfaceStage:
 
         hold = hold_masks(model, q, t, ghost_reach(self.opts, g.dx))   # the split state: the children too
         held = [] if hold is None else [_terms.ContactHold(*hold)]
+        # the wall's traction on the liquid beside it (the pressure strut), the band's line tension out
+        if WALL_TRACTION:
+            pts = wall_traction_points(model, p, t)
+            if pts[0].shape[0]:
+                held.append(_terms.WallTraction(pts))
+        if BAND_LINE:
+            line = band_line_facets(model, surf, t)
+            if line.n_surface:
+                held.append(_terms.BandLine(line))
         if integrator == "explicit":
             terms = [_terms.SurfaceTension(surf)] + _terms.wetting_terms(wet) + held
         else:

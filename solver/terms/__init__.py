@@ -45,6 +45,7 @@ from solver.terms.energy_surface import SurfaceEnergy as _SurfaceGrid
 from solver.terms.energy_surface import SurfaceTerm as _SurfacePoints
 from solver.terms.energy_surface import surface_scatter, surface_stencil
 from solver.terms.energy_contact import contact_eval, hysteresis_eval, line_stencil
+from solver.terms import energy_wall as _wall
 from solver.terms.energy_surface import surface_diag, surface_hvp
 from solver.errors import InputError
 
@@ -337,13 +338,17 @@ class Wetting(Term):
         self.surf = wet
 
     def prepare(self, prob) -> None:
-        surf, d = self.surf, prob.d
+        surf = self.surf
         self.n = np.ascontiguousarray(surf.n, np.float64)
         self.wk = np.ascontiguousarray(surf.k * surf.dA, np.float64)
         self.idx, self.gw = prob.stencil_at(surf.s)
-        self._L = np.empty((surf.n_surface, d, d))
-        self._psi = np.empty(surf.n_surface)
-        self.S = np.empty((surf.n_surface, d, d))
+        self._buffers(prob, surf.n_surface)
+
+    def _buffers(self, prob, R: int) -> None:
+        d = prob.d
+        self._L = np.empty((R, d, d))
+        self._psi = np.empty(R)
+        self.S = np.empty((R, d, d))
         m = 2 if d == 2 else 6
         self._none = (np.zeros((0, 3 ** d), np.int64), np.zeros((0, 3 ** d, d)), np.zeros((0, d)), prob.dt,
                       np.zeros((0, m, m)))
@@ -367,6 +372,50 @@ class Wetting(Term):
     def explicit_force(self, model, ws, dt):
         """−∂Ψ_w/∂x̂ = −Σ_r k_w,r dA_r (I − n_r n_rᵀ) ∇N_i(s_r) on the grid nodes, (*grid.shape, d) [N]."""
         return _SurfaceGrid.from_surface(self.surf, model.grid, dt).explicit_force()
+
+
+class WallTraction(Wetting):
+    """Ψ_t = Σ_b w_b [1 + dt m_b · v̂(s_b)], w_b = −p_b A_b: the wall's normal traction on the liquid
+    next to it (:mod:`solver.terms.energy_wall`: the boundary term that the wall's node constraints
+    leave out, whose absence compresses the liquid's bottom layer into a strut along the support).
+    ``pts`` = (s, m, tan, w) of :func:`solver.surface.surface_step.wall_traction_points`. Linear in v̂
+    (zero Hessian, ``quadratic``); it sees v̂ itself at the wall, so no ``exact_translation`` (a
+    translation along the wall leaves it unchanged: m · v̂ is the wall-normal speed). Its points run
+    through the wetting term's kernels with the stencil N_i(s_b) m_b
+    (:func:`solver.terms.energy_contact.line_stencil`) and the normal ``tan`` ⊥ m_b, so that
+    tr((I − tan tanᵀ) L_b) = m_b · v̂(s_b)."""
+
+    name = "wall_traction"
+    exact_translation = False
+
+    def __init__(self, pts):
+        self.s, self.m, self.tan, self.w = (np.ascontiguousarray(a, np.float64) for a in pts)
+
+    def prepare(self, prob) -> None:
+        d, B = prob.d, self.s.shape[0]
+        self.n, self.wk = self.tan, self.w
+        self.idx, _ = prob.stencil_at(self.s)
+        self.gw = np.empty((B, 3 ** d, d))
+        line_stencil(self.s, self.m, prob.ws.origin, float(prob.model.grid.dx), self.gw)
+        self._buffers(prob, B)
+
+    def explicit_force(self, model, ws, dt):
+        """p_b A_b N_i(s_b) m_b on the grid nodes, (*grid.shape, d) [N]."""
+        g = model.grid
+        F = np.zeros(tuple(int(c) for c in g.shape) + (g.dim,))
+        kern = _wall.traction_force_3d if g.dim == 3 else _wall.traction_force_2d
+        kern(self.s, self.m, self.w, np.asarray(g.origin, np.float64), float(g.dx), F)
+        return F
+
+
+class BandLine(Wetting):
+    """The contact band's stretch along the contact line taken out of Ψ_σ (3D): Wetting's linear
+    form Σ_r k_r dA_r [1 + dt tr((I − n_r n_rᵀ) ∇v̂(s_r))] over ``line``
+    (:func:`solver.surface.surface_step.band_line_facets`: three points per band facet whose
+    coefficients make −k dA dt tᵀ∇v̂ t, t along the contact line), so that at v̂ = 0 the band's pull
+    acts across the line only and its area is no line tension (docs/validation/contact.md)."""
+
+    name = "band_line"
 
 
 class WettingHysteresis(Term):
@@ -552,7 +601,7 @@ def wetting_terms(wet, creep: float = 1.0e-3) -> list:
 
 TERMS = {"elastic": Elastic, "viscous": Viscous, "pressure_geometric": PressureGeometric,
          "surface": SurfaceTension, "wetting": Wetting, "wetting_hysteresis": WettingHysteresis,
-         "contact_hold": ContactHold}
+         "contact_hold": ContactHold, "wall_traction": WallTraction, "band_line": BandLine}
 
 
 def make(name: str, *args, **kw) -> Term:

@@ -1,0 +1,88 @@
+"""The wall's normal traction on the liquid next to it: the boundary term of the weak form that the
+node constraints of a wall leave out (the MPM boundary layer).
+
+MPM's internal force f_i = −Σ_p V_p σ_p ∇N_i(x_p) is the weak form of ∇·σ with a traction-free
+boundary. A wall is imposed only on the nodes on or beyond its plane (their normal velocity is
+removed, so they take the wall's reaction); the first node row inside the liquid is free, and its
+quadratic B-spline N_1 still reaches the plane (N_1 = 1/8 there). A uniform pressure p then does not
+balance on that row: the particles above it push it towards the wall, nothing pushes back where the
+liquid's mirror image would, a net p N_1(wall) per unit of wall area (the missing boundary integral
+∮ p N_i n dA). In equilibrium the particles of the bottom layer carry the difference: they are
+compressed above the interior pressure (measured on a 2D sessile drop at 150°, radius 10 cells: about
+1.56 p over its half-cell height), and that compressed layer is a strut along the support. Its force
+per unit of contact line, (p_b − p) × its height, is a spreading force the Laplace pressure sets: it
+adds Δ ≈ 0.03 k to the horizontal balance of the drop (Young's cos θ' = cos θ + Δ/k), the bias towards
+wetting measured on every contact angle and present at 90° with no wetting term at all
+(docs/validation/contact.md, "The wall's traction", session 14).
+
+The term gives every node the wall's traction on the liquid, distributed with the B-spline weights of
+the boundary points, over the points b of the wall under the liquid:
+
+    Ψ_t(v̂) = Σ_b w_b [1 + dt m_b · v̂(s_b)],   w_b = −p_b A_b                                   [J]
+
+s_b the point on the wall plane under a particle near it, m_b the wall's unit normal into the liquid,
+p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`), A_b its
+share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane, h = dx/2
+the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent whose first moments make Σ_p V_p ω/h the wall area under a
+lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on node i is p_b A_b N_i(s_b) m_b: the rows on or beyond the wall plane lose its
+normal part to the wall's constraint, the first free row gets the push that balances the uniform
+pressure. p_b is frozen at the start of the step (explicit in the pressure, like the surface
+coefficients), so Ψ_t is linear in v̂: gradient w_b dt N_i(s_b) m_b, zero Hessian, no definiteness
+question; its explicit force is the same push. Only the wall-normal velocity at the wall enters, so
+it does no work on a velocity field that meets the wall tangentially, and in the continuum limit
+(v̂ · m = 0 on the wall) none at all.
+
+It changes nothing away from walls (no point), and only the liquid particles within one cell of a box
+wall plane or of a held collider's surface give points (on a collider: at x − φ∇φ, m = ∇φ, the tent
+over φ; exact for a flat one). It is added by the surface stage (:class:`solver.surface.surface_step.SurfaceStage`),
+the physics whose equilibrium the strut biased (the contact angle, from the balance of the capillary
+pressure against the surface's ends); a scene without surface tension keeps its pressure boundary layer
+at the walls (a few tenths of the pressure in the bottom half cell).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from solver.grid.transfer import _weights
+
+TENT = 2.0
+"""The tent's reach ω(z) = max(0, 1 − z / (TENT h)) in particle spacings h = dx/2 (one cell). The
+points are made by :func:`solver.surface.surface_step.wall_traction_points`."""
+
+
+@njit(cache=True)
+def traction_force_2d(s, m, w, origin, dx, F):
+    """F[i] += −w_b N_i(s_b) m_b: the explicit force −∂Ψ_t/∂x̂ of the points (module docstring) on the
+    2D grid F (nx, ny, 2) [N/m]. s, m : (B, 2); w : (B,). Serial (points share nodes): the same bits
+    on any thread count."""
+    inv = 1.0 / dx
+    for b in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[b, 1] - origin[1]) * inv)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        for i in range(3):
+            for j in range(3):
+                c = -w[b] * wx[i] * wy[j]
+                for k in range(2):
+                    F[bx + i, by + j, k] += c * m[b, k]
+
+
+@njit(cache=True)
+def traction_force_3d(s, m, w, origin, dx, F):
+    """:func:`traction_force_2d` on the 3D grid F (nx, ny, nz, 3) [N]."""
+    inv = 1.0 / dx
+    for b in range(s.shape[0]):
+        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
+        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[b, 1] - origin[1]) * inv)
+        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[b, 2] - origin[2]) * inv)
+        wx = (wx0, wx1, wx2)
+        wy = (wy0, wy1, wy2)
+        wz = (wz0, wz1, wz2)
+        for i in range(3):
+            for j in range(3):
+                for e in range(3):
+                    c = -w[b] * wx[i] * wy[j] * wz[e]
+                    for k in range(3):
+                        F[bx + i, by + j, bz + e, k] += c * m[b, k]
