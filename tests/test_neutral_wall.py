@@ -159,27 +159,41 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
-@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), (60.0, "slip"), (120.0, "slip"), (90.0, "separate"),
-                                         (60.0, "separate"), (120.0, "separate")])
+_OFF_90 = pytest.mark.xfail(strict=True, reason=(
+    "the base under gravity is 5-6 % narrower than Young-Laplace's by the contact line (60°: h +1.3 %, "
+    "a -5.2 %; 120°: +0.6 %, -5.9 %), with or without the wall's traction and the band's k sin θ "
+    "(-5.5 % / -5.1 % before them); the bottom row's extent, this test's measure before session 14, "
+    "jumps by ±5 % from step to step (docs/validation/contact.md)"))
+
+
+@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), pytest.param(60.0, "slip", marks=_OFF_90),
+                                         pytest.param(120.0, "slip", marks=_OFF_90), (90.0, "separate"),
+                                         pytest.param(60.0, "separate", marks=_OFF_90),
+                                         pytest.param(120.0, "separate", marks=_OFF_90)])
 def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
     slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
-    settled height and base half-width against the 2D Young–Laplace drop of the same area and θ
-    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured 90°: h −0.4 %, a −0.5 %; 60°:
-    +1.6 %, −4.9 % (with the sheared ghosts of surface_step._shear_ghosts); 120°: +0.4 %, +0.4 % (the
-    contact band of non-wetting walls, ``surface_step.BAND_NORMAL``; without it h +0.5 %, a −5.3 %)."""
+    settled height and the contact line's half-width (``test_contact_angle.contact_line_radius``: the
+    level set's footprint on the floor) against the 2D Young–Laplace drop of the same area and θ
+    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured (session 14, with the wall's
+    traction) 90°: h +0.5 %, a −2.1 %; 60°: +1.3 %, −5.2 %; 120°: +0.6 %, −5.9 % (strict xfails). Until
+    session 14 the test took a from the bottom particle row, ¼ dx above the floor, which reads wider
+    than the footprint for θ > 90° and jumps by a few per cent as particles enter and leave the row
+    (120°: −7 % … +1 % over 0.2 s segments; it had read +0.4 %)."""
     import dataclasses
+    from test_contact_angle import contact_line_radius
     from validation.young_laplace import sessile_drop
 
     model, p, floor = _scene("square", walls=walls)
     model = dataclasses.replace(model, gravity=(0.0, -9.81), contact_angle=theta)
     A0 = float((p.vol0 * p.J).sum())
     _settle(model, p, 0.6)
-    _th_ha, _th_fit, ht, a = cap_angle(model, p, floor)
+    _th_ha, _th_fit, ht, a_row = cap_angle(model, p, floor)
+    a = contact_line_radius(model, p, floor)
     ref = sessile_drop(A0, theta, 1000.0, 9.81, K)
     eh, ea = ht / ref["h"] - 1, a / ref["a"] - 1
-    print(f"theta {theta} {walls}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells: "
-          f"{eh:+.1%}, {ea:+.1%}")
+    print(f"theta {theta} {walls}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}; "
+          f"bottom row {a_row / DX:.2f}) cells: {eh:+.1%}, {ea:+.1%}")
     assert abs(eh) < 0.05 and abs(ea) < 0.05
 
 

@@ -32,8 +32,9 @@ def _disc(viscosity=0.5, n=28, R_cells=6):
 def test_unknown_duplicate_and_missing_terms_are_named():
     model, p, _ = _disc()
     ws = ImplicitWorkspace(model, p.n)
-    with pytest.raises(InputError, match=r"unknown energy term 'adhesion'; the terms are contact_hold, elastic, "
-                                         r"pressure_geometric, surface, viscous, wetting"):
+    with pytest.raises(InputError, match=r"unknown energy term 'adhesion'; the terms are band_line, contact_hold, "
+                                         r"elastic, pressure_geometric, surface, viscous, wall_traction, wetting, "
+                                         r"wetting_hysteresis$"):
         terms.make("adhesion")
     with pytest.raises(InputError, match=r"needs the 'elastic' term"):
         Problem(model, p, 1e-3, 0.0, ws, [terms.Viscous()])

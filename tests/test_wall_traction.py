@@ -18,11 +18,11 @@ def _block(dim, J=0.999, walls="slip", collider=False):
     side walls (or on a flat slip collider 3 cells above the floor, the walls off), on the particle
     lattice (h = dx/2, the lowest row ¼ dx above the support), at rest with a uniform J: pressure
     p = −λ (J − 1) [Pa]."""
-    n = 24 if dim == 2 else 18
+    n = 25 if dim == 2 else 19          # wall planes at 2 and n − 3 cells: the block 2 cells from both
     grid = GridSpec((0.0,) * dim, DX, (n,) * (dim - 1) + (16,))
     floor = grid.walls_bounds()[0][-1] + (3 * DX if collider else 0.0)
     lo = np.r_[[4 * DX] * (dim - 1), floor]
-    hi = np.r_[[(n - 4) * DX] * (dim - 1), floor + 6 * DX]
+    hi = np.r_[[(n - 5) * DX] * (dim - 1), floor + 6 * DX]
     x = lattice(lo, hi, DX / 2)
     cols = (flat_collider(grid, floor, DX / 2, name="table"),) if collider else ()
     model = Model(grid, materials=(Material(bulk=LAM, viscosity=0.0),), gravity=(0.0,) * dim,
@@ -58,9 +58,10 @@ def test_a_uniform_pressure_balances_on_the_nodes_above_the_wall(dim, collider):
     assert r1.sum() >= 3
     np.testing.assert_allclose(f0[r1, -1], -pr * cell / 8, rtol=1e-9)
     assert np.abs(f1[r1]).max() < 1e-9 * pr * cell
-    for r in (-1, 0):   # the wall's rows: the same push without it (the constraint takes it), none with it
+    for r in (-1, 0):   # the wall's rows: the same push with it (the constraint takes it and gives the reaction)
         sel = inner & (row == r)
-        assert np.abs(f0[sel, -1]).min() > 0.1 * pr * cell and np.abs(f1[sel]).max() < 1e-9 * pr * cell
+        assert np.abs(f0[sel, -1]).min() > 0.1 * pr * cell
+        np.testing.assert_array_equal(f1[sel], f0[sel])
     for r in (2, 3):
         sel = inner & (row == r)
         assert np.abs(f0[sel]).max() < 1e-9 * pr * cell and np.abs(f1[sel]).max() < 1e-9 * pr * cell
@@ -70,7 +71,8 @@ def test_a_uniform_pressure_balances_on_the_nodes_above_the_wall(dim, collider):
 def test_the_traction_is_linear_and_its_explicit_force_is_its_gradient(dim):
     """Ψ_t is linear in v̂ (central differences of its gradient vanish, its Hessian product is zero), its
     gradient matches central differences of its value, and its explicit force is −∂Ψ_t/∂v̂ / dt on the
-    same nodes; the wall-normal force sums to the wall's p × area (2D: per unit depth)."""
+    same nodes; on the free nodes only (the first row above the floor): p/8 × the wall's area (2D: per
+    unit depth), the share N_1 = 1/8 of the boundary integral that no constraint supplies."""
     model, p, floor = _block(dim)
     pts = wall_traction_points(model, p, 0.0)
     term = T.WallTraction(pts)
@@ -92,7 +94,7 @@ def test_the_traction_is_linear_and_its_explicit_force_is_its_gradient(dim):
     np.testing.assert_allclose(F[tuple(idx.T)], -g / dt, rtol=1e-12, atol=1e-15 * np.abs(g).max() / dt)
     assert F.sum() == pytest.approx(float(F[tuple(idx.T)].sum()))         # nothing off the active nodes
     width = 16 * DX if dim == 2 else (10 * DX) ** 2
-    assert F[..., -1].sum() == pytest.approx(LAM * 1e-3 * 0.999 * width, rel=1e-9)
+    assert F[..., -1].sum() == pytest.approx(LAM * 1e-3 * 0.999 * width / 8, rel=1e-9)
     assert abs(F[..., 0].sum()) < 1e-12 * F[..., -1].sum()
 
 

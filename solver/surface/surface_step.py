@@ -660,7 +660,7 @@ BAND_LINE = True
 def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     """The points of the wall's traction (:mod:`solver.terms.energy_wall`, :class:`solver.terms.WallTraction`)
     under the liquid particles of ``p`` within the tent's reach (one cell) of a box wall plane or of a
-    collider's surface that holds the liquid (:data:`HELD`), near liquid that touches it
+    collider's surface that holds the liquid (:data:`HELD`) without Coulomb friction, near liquid that touches it
     (:func:`_near_contact`, :data:`TOUCH`: as the ghosts, so a separating support pushes only where it
     holds the liquid): (s (B, d) [m] on the support, m (B, d) unit normals into the liquid, tan (B, d)
     unit vectors normal to m, w (B,) = −p A [N in 3D, N/m in 2D]) with p = −λ (J − 1) the particle's
@@ -673,8 +673,12 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     g = model.grid
     d = g.dim
     empty = (np.zeros((0, d)), np.zeros((0, d)), np.zeros((0, d)), np.zeros(0))
-    cols = [c for c in model.colliders if c.boundary in HELD]
-    if p.n == 0 or (model.walls not in HELD and not cols):
+    # frictionless supports only: Coulomb friction is derived from the normal velocity the support's
+    # constraint removes, and the traction takes part of the reaction off the constrained nodes (on the
+    # 20° ramps of ramps.toml, μ 0.25, the drops slid twice as far in 0.1 s with it)
+    walls = model.walls in HELD and model.wall_friction == 0.0
+    cols = [c for c in model.colliders if c.boundary in HELD and c.friction == 0.0]
+    if p.n == 0 or (not walls and not cols):
         return empty
     liquid = _liquid(model, p)
     if not liquid.any():
@@ -686,46 +690,46 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     vol = p.vol0 * p.J
     out = []
 
-    def add(dist, s, m, tan):
+    def near(dist):
+        """The particles within the tent's reach of the support, near liquid touching it, and their ω."""
         om = np.clip(1.0 - dist / reach, 0.0, 1.0)
         cand = liquid & (om > 0.0) & (dist >= 0.0)
         sel = np.flatnonzero(cand)[_near_contact(g, x, liquid & (dist >= 0.0) & (dist < TOUCH * g.dx), cand, reach)]
-        if sel.size:
-            out.append((s(sel), m(sel), tan(sel), -pr[sel] * vol[sel] * om[sel] / h))
+        return sel, -pr[sel] * vol[sel] * om[sel] / h
 
-    if model.walls in HELD:
+    if walls:
         lo, hi = g.walls_bounds()
         for a in range(d):
             for plane, sign in ((lo[a], 1.0), (hi[a], -1.0)):
-                def on_plane(sel, a=a, plane=plane):
-                    q = x[sel].copy()
-                    q[:, a] = plane
-                    return q
-
-                def axis(sel, a, sign=1.0):
-                    e = np.zeros((sel.size, d))
-                    e[:, a] = sign
-                    return e
-                add(sign * (x[:, a] - plane), on_plane, lambda sel, a=a, sign=sign: axis(sel, a, sign),
-                    lambda sel, a=a: axis(sel, (a + 1) % d))
+                sel, w = near(sign * (x[:, a] - plane))
+                if sel.size:
+                    foot = x[sel].copy()
+                    foot[:, a] = plane
+                    m = np.zeros((sel.size, d))
+                    m[:, a] = sign
+                    tan = np.zeros((sel.size, d))
+                    tan[:, (a + 1) % d] = 1.0
+                    out.append((foot, m, tan, w))
     for c in cols:
         phi, n = _sdf_sample(c, x, t)
         phi = np.where(np.abs(n).sum(axis=1) > 0.0, phi, np.inf)      # no gradient: no surface to push
-        if d == 2:
-            tan = lambda sel, n=n: np.stack([-n[sel, 1], n[sel, 0]], axis=1)
-        else:
-            def tan(sel, n=n):
+        sel, w = near(phi)
+        if sel.size:
+            m = n[sel]
+            if d == 2:
+                tan = np.stack([-m[:, 1], m[:, 0]], axis=1)
+            else:                       # m × e, e the axis least aligned with m
                 e = np.zeros((sel.size, 3))
-                e[np.arange(sel.size), np.argmin(np.abs(n[sel]), axis=1)] = 1.0
-                q = np.cross(n[sel], e)
-                return q / np.linalg.norm(q, axis=1)[:, None]
-        add(phi, lambda sel, phi=phi, n=n: x[sel] - phi[sel, None] * n[sel], lambda sel, n=n: n[sel], tan)
+                e[np.arange(sel.size), np.argmin(np.abs(m), axis=1)] = 1.0
+                tan = np.cross(m, e)
+                tan /= np.linalg.norm(tan, axis=1)[:, None]
+            out.append((x[sel] - phi[sel, None] * m, m, tan, w))
     if not out:
         return empty
     return tuple(np.ascontiguousarray(np.concatenate([q[i] for q in out])) for i in range(4))
 
 
-def band_line_facets(model: Model, surf: SurfaceParticles, t: float) -> SurfaceParticles:
+def band_line_facets(model: Model, surf: SurfaceParticles) -> SurfaceParticles:
     """3D: the points of :class:`solver.terms.BandLine` for the contact band's facets of ``surf`` (the free
     surface of :func:`make_surfaces`; its facets beyond a held box wall plane): per facet r (normal n
     projected onto the wall's plane, b; the wall's normal n_w; t = n_w × b along the contact line) three
@@ -903,7 +907,7 @@ class SurfaceStage:
             if pts[0].shape[0]:
                 held.append(_terms.WallTraction(pts))
         if BAND_LINE:
-            line = band_line_facets(model, surf, t)
+            line = band_line_facets(model, surf)
             if line.n_surface:
                 held.append(_terms.BandLine(line))
         if integrator == "explicit":

@@ -392,19 +392,27 @@ class WallTraction(Wetting):
         self.s, self.m, self.tan, self.w = (np.ascontiguousarray(a, np.float64) for a in pts)
 
     def prepare(self, prob) -> None:
+        from solver.integrators.explicit import sample_colliders
+
         d, B = prob.d, self.s.shape[0]
         self.n, self.wk = self.tan, self.w
         self.idx, _ = prob.stencil_at(self.s)
         self.gw = np.empty((B, 3 ** d, d))
         line_stencil(self.s, self.m, prob.ws.origin, float(prob.model.grid.dx), self.gw)
+        sample_colliders(prob.model, prob.ws, prob.t)
+        held = _wall.held_nodes(prob.model, prob.ws).reshape(-1)
+        on = self.idx >= 0
+        skip = np.zeros(self.idx.shape, bool)
+        skip[on] = held[prob.act[self.idx[on]]]
+        self.gw[skip] = 0.0                         # the supports' nodes: their constraint's reaction
         self._buffers(prob, B)
 
     def explicit_force(self, model, ws, dt):
-        """p_b A_b N_i(s_b) m_b on the grid nodes, (*grid.shape, d) [N]."""
+        """p_b A_b N_i(s_b) m_b on the grid nodes that carry no support condition, (*grid.shape, d) [N]."""
         g = model.grid
         F = np.zeros(tuple(int(c) for c in g.shape) + (g.dim,))
         kern = _wall.traction_force_3d if g.dim == 3 else _wall.traction_force_2d
-        kern(self.s, self.m, self.w, np.asarray(g.origin, np.float64), float(g.dx), F)
+        kern(self.s, self.m, self.w, np.asarray(g.origin, np.float64), float(g.dx), _wall.held_nodes(model, ws), F)
         return F
 
 

@@ -16,7 +16,9 @@ wetting measured on every contact angle and present at 90° with no wetting term
 (docs/validation/contact.md, "The wall's traction", session 14).
 
 The term gives every node the wall's traction on the liquid, distributed with the B-spline weights of
-the boundary points, over the points b of the wall under the liquid:
+the boundary points, over the points b of the wall under the liquid, on the nodes that do not carry the
+support's condition (:func:`held_nodes`; on those the constraint already supplies the reaction, and
+with it the Coulomb friction it derives from the normal velocity it removes):
 
     Ψ_t(v̂) = Σ_b w_b [1 + dt m_b · v̂(s_b)],   w_b = −p_b A_b                                   [J]
 
@@ -24,9 +26,8 @@ s_b the point on the wall plane under a particle near it, m_b the wall's unit no
 p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`), A_b its
 share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane, h = dx/2
 the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent whose first moments make Σ_p V_p ω/h the wall area under a
-lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on node i is p_b A_b N_i(s_b) m_b: the rows on or beyond the wall plane lose its
-normal part to the wall's constraint, the first free row gets the push that balances the uniform
-pressure. p_b is frozen at the start of the step (explicit in the pressure, like the surface
+lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on a free node i is p_b A_b N_i(s_b) m_b: the first free row gets the push that
+balances the uniform pressure (p/8 per node cell of a flat wall on a node plane). p_b is frozen at the start of the step (explicit in the pressure, like the surface
 coefficients), so Ψ_t is linear in v̂: gradient w_b dt N_i(s_b) m_b, zero Hessian, no definiteness
 question; its explicit force is the same push. Only the wall-normal velocity at the wall enters, so
 it does no work on a velocity field that meets the wall tangentially, and in the continuum limit
@@ -46,16 +47,38 @@ from numba import njit
 
 from solver.grid.transfer import _weights
 
+def held_nodes(model, ws) -> np.ndarray:
+    """(*grid.shape) bool: the nodes that carry a support's condition, the box walls' bands (``wall_cells``
+    nodes from each face, the face's node included) and the nodes inside a collider (φ ≤ its
+    ``node_band``; the colliders sampled at the nodes, ``ws.node_phi``). The traction skips them: their
+    normal part goes to the support's constraint, which supplies the reaction there (and with it
+    Coulomb friction, from the normal velocity it removes)."""
+    g = model.grid
+    shape = tuple(int(c) for c in g.shape)
+    held = np.zeros(shape, bool)
+    if model.walls is not None:
+        w = int(g.wall_cells) + 1
+        for a in range(g.dim):
+            lo = [slice(None)] * g.dim
+            hi = [slice(None)] * g.dim
+            lo[a], hi[a] = slice(0, w), slice(shape[a] - w, shape[a])
+            held[tuple(lo)] = True
+            held[tuple(hi)] = True
+    if model.colliders and ws.node_phi.shape == shape:
+        held |= (ws.node_id >= 0) & (ws.node_phi <= 0.0)
+    return held
+
+
 TENT = 2.0
 """The tent's reach ω(z) = max(0, 1 − z / (TENT h)) in particle spacings h = dx/2 (one cell). The
 points are made by :func:`solver.surface.surface_step.wall_traction_points`."""
 
 
 @njit(cache=True)
-def traction_force_2d(s, m, w, origin, dx, F):
-    """F[i] += −w_b N_i(s_b) m_b: the explicit force −∂Ψ_t/∂x̂ of the points (module docstring) on the
-    2D grid F (nx, ny, 2) [N/m]. s, m : (B, 2); w : (B,). Serial (points share nodes): the same bits
-    on any thread count."""
+def traction_force_2d(s, m, w, origin, dx, held, F):
+    """F[i] += −w_b N_i(s_b) m_b on the nodes not ``held`` (nx, ny) bool: the explicit force −∂Ψ_t/∂x̂ of
+    the points (module docstring) on the 2D grid F (nx, ny, 2) [N/m]. s, m : (B, 2); w : (B,). Serial
+    (points share nodes): the same bits on any thread count."""
     inv = 1.0 / dx
     for b in range(s.shape[0]):
         bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
@@ -64,14 +87,16 @@ def traction_force_2d(s, m, w, origin, dx, F):
         wy = (wy0, wy1, wy2)
         for i in range(3):
             for j in range(3):
+                if held[bx + i, by + j]:
+                    continue
                 c = -w[b] * wx[i] * wy[j]
                 for k in range(2):
                     F[bx + i, by + j, k] += c * m[b, k]
 
 
 @njit(cache=True)
-def traction_force_3d(s, m, w, origin, dx, F):
-    """:func:`traction_force_2d` on the 3D grid F (nx, ny, nz, 3) [N]."""
+def traction_force_3d(s, m, w, origin, dx, held, F):
+    """:func:`traction_force_2d` on the 3D grid F (nx, ny, nz, 3) [N], ``held`` (nx, ny, nz)."""
     inv = 1.0 / dx
     for b in range(s.shape[0]):
         bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
@@ -83,6 +108,8 @@ def traction_force_3d(s, m, w, origin, dx, F):
         for i in range(3):
             for j in range(3):
                 for e in range(3):
+                    if held[bx + i, by + j, bz + e]:
+                        continue
                     c = -w[b] * wx[i] * wy[j] * wz[e]
                     for k in range(3):
                         F[bx + i, by + j, bz + e, k] += c * m[b, k]
