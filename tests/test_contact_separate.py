@@ -95,7 +95,8 @@ def test_the_users_water_drop_settles_on_the_default_floor_to_young_laplace(tmp_
     """Issue 11's user drop, coarser (``assets/scenes/floor_drop.toml``: 83 mm³ of water, σ = 0.072 N/m,
     η = 0.05 Pa s, released as a cube on the default separating floor, dx = 0.5 mm, 0.5 s), baked
     through the CLI: height and base radius within 5 % of the Young–Laplace drop of its volume at
-    90° (measured 2.92 / 3.65 mm against 2.85 / 3.81 for the baked volume; at the previous commit it beaded
+    90° (measured 2.933 / 3.686 mm against 2.849 / 3.814 for the baked volume with the wall's traction of
+    session 14, 2.92 / 3.65 mm before it; when separating walls lacked the contact treatment it beaded
     up to 3.95 / 2.50 mm), the drop on
     the floor, its mass exact."""
     from test_wetting_scenes import SCENES, _bake, _shapes

@@ -602,7 +602,9 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
     slip wall) outwards for θ < 90° and inwards for θ > 90°, with the opposite pull at the contact
     line: a shear couple that drove the bottom layer ahead of the drop (2D, θ = 60°, R = 10: a foot of
     lone particles and a neck, 0.1 m/s after 0.6 s; ``docs/validation/contact.md``). At 90° the
-    band's contour already runs along the normal; it is left as it is (the same bits)."""
+    band's contour already runs along the normal; it is left as it is (the same bits). On a
+    non-wetting support (θ > 90°; a patterned collider's θ read at each facet) the band's coefficient
+    becomes k sin θ, the free surface's pull along the normal (:data:`BAND_SIN`)."""
     n = surf.n
     new = None
     sin = np.ones(surf.n_surface) if BAND_SIN else None
@@ -641,12 +643,14 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
 
 
 BAND_SIN = True
-"""The contact band of a support whose contact angle θ is not 90° carries k sin θ instead of k
+"""The contact band of a non-wetting support (θ > 90°) carries k sin θ instead of k
 (:func:`_band_along_support`): its tension, turned along the support's normal, then balances the free
 surface's pull there, k sin θ; with k its top end pulled the first free node row (N = 1/8 at the
 support) towards the support by k (1 − sin θ) per contact point, which the bottom layer's pressure
-took (0.06 k at 150°: the 2D sessile drop settled 4–5° low, docs/validation/contact.md, session 14).
-False only to measure what it changes."""
+took (0.06 k at 150°: with the wall's traction alone the 2D sessile drop settled at 144.6°, with this
+at 149.0°; docs/validation/contact.md, session 14). Wetting supports keep k: there it changed nothing
+at radius 10 cells, and with the implicit midpoint rule the 60° drop of radius 6 over-spread (43.5° /
+34.2° at 0.4 s). False only to measure what it changes."""
 
 WALL_TRACTION = True
 """Add the wall's normal traction on the liquid next to a held box wall (:class:`solver.terms.WallTraction`,

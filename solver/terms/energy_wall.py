@@ -15,7 +15,7 @@ adds Δ ≈ 0.03 k to the horizontal balance of the drop (Young's cos θ' = cos 
 wetting measured on every contact angle and present at 90° with no wetting term at all
 (docs/validation/contact.md, "The wall's traction", session 14).
 
-The term gives every node the wall's traction on the liquid, distributed with the B-spline weights of
+The term gives the nodes the wall's traction on the liquid, distributed with the B-spline weights of
 the boundary points, over the points b of the wall under the liquid, on the nodes that do not carry the
 support's condition (:func:`held_nodes`; on those the constraint already supplies the reaction, and
 with it the Coulomb friction it derives from the normal velocity it removes):
@@ -24,10 +24,11 @@ with it the Coulomb friction it derives from the normal velocity it removes):
 
 s_b the point on the wall plane under a particle near it, m_b the wall's unit normal into the liquid,
 p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`), A_b its
-share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane, h = dx/2
-the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent whose first moments make Σ_p V_p ω/h the wall area under a
-lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on a free node i is p_b A_b N_i(s_b) m_b: the first free row gets the push that
-balances the uniform pressure (p/8 per node cell of a flat wall on a node plane). p_b is frozen at the start of the step (explicit in the pressure, like the surface
+share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane,
+h = dx/2 the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent that makes Σ_p V_p ω/h the wall
+area under a lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on a free node i is p_b A_b N_i(s_b) m_b:
+the first free row gets the push that balances the uniform pressure (p/8 per node cell of a flat wall
+on a node plane). p_b is frozen at the start of the step (explicit in the pressure, like the surface
 coefficients), so Ψ_t is linear in v̂: gradient w_b dt N_i(s_b) m_b, zero Hessian, no definiteness
 question; its explicit force is the same push. Only the wall-normal velocity at the wall enters, so
 it does no work on a velocity field that meets the wall tangentially, and in the continuum limit
@@ -35,7 +36,9 @@ it does no work on a velocity field that meets the wall tangentially, and in the
 
 It changes nothing away from walls (no point), and only the liquid particles within one cell of a box
 wall plane or of a held collider's surface give points (on a collider: at x − φ∇φ, m = ∇φ, the tent
-over φ; exact for a flat one). It is added by the surface stage (:class:`solver.surface.surface_step.SurfaceStage`),
+over φ; exact for a flat one), and only on supports without Coulomb friction: friction is derived from
+the normal velocity a support's constraint removes, and the traction takes part of the reaction off
+the constrained nodes (the drops of ``ramps.toml``, μ 0.25, slid twice as far with it). It is added by the surface stage (:class:`solver.surface.surface_step.SurfaceStage`),
 the physics whose equilibrium the strut biased (the contact angle, from the balance of the capillary
 pressure against the surface's ends); a scene without surface tension keeps its pressure boundary layer
 at the walls (a few tenths of the pressure in the bottom half cell).
@@ -46,6 +49,7 @@ import numpy as np
 from numba import njit
 
 from solver.grid.transfer import _weights
+
 
 def held_nodes(model, ws) -> np.ndarray:
     """(*grid.shape) bool: the nodes that carry a support's condition, the box walls' bands (``wall_cells``
