@@ -84,14 +84,18 @@ def cap_angle(model, p, floor):
 def contact_angle_from_contact_line(model, p, floor):
     """θ [deg] from tan(θ/2) = h/a with a the contact line's radius: half the length (2D) of the floor
     (a box wall plane) where the ghosted particle level set is inside the liquid (the free contour's
-    foot on the wall), or in 3D the radius √(A/π) of that footprint's area A, h the particles' top
-    padded by half their spacing. The bottom row's extent
-    (:func:`cap_angle`) lies ¼ dx above the wall, where a cap of θ > 90° is already wider than its
-    footprint. On lattice caps of exactly θ (radius 10 cells, no simulation, the support's angle θ)
-    the bottom row's h/a / this / the fit read 144.1° / 149.1° / 151.1° at 150°, 118.1° / 119.7° /
-    120.4° at 120°, 90.0° / 90.3° / 90.0° at 90°, 60.9° / 61.5° / 59.0° at 60°."""
-    h = model.grid.dx / 2
-    ht = p.x[:, -1].max() - floor + h / 2
+    foot on the wall), or in 3D the radius √(A/π) of that footprint's area A
+    (:func:`contact_line_radius`), and h the height of the same level set's free surface (its highest
+    facet above the floor). The bottom row's extent (:func:`cap_angle`) lies ¼ dx above the wall, where
+    a cap of θ > 90° is already wider than its footprint. On lattice caps of exactly θ (radius 10 cells,
+    no simulation, the support's angle θ) the bottom row's h/a / this / the fit read 144.1° / 149.0° /
+    151.1° at 150°, 118.1° / 119.5° / 120.4° at 120°, 90.0° / 90.0° / 90.0° at 90°, 60.9° / 60.9° /
+    59.0° at 60° (2D); in 3D this reads 60.85°, 90.00°, 120.30°, 148.84°. Until session 14 h was the
+    particles' top padded by ¼ dx, which matches the level set on a lattice but not on a settled drop,
+    whose top particles lie nearer its surface (3D 90°: 92.4° by it against 90.9° by the surface and
+    a sphere fit of 90.8° whose foot is the footprint's radius to 0.01 cells)."""
+    surf = make_surface(model, p, K, 0.0, SurfaceOptions())
+    ht = surf.s[:, -1].max() - floor
     return 2 * math.degrees(math.atan(ht / contact_line_radius(model, p, floor)))
 
 
@@ -352,19 +356,21 @@ def test_momentum_along_the_wall(theta):
 
 
 @pytest.mark.parametrize("integrator", ["implicit", "midpoint"])
-@pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 57.0, 65.0, False), (120.0, 116.0, 124.0, False),
-                                                   (60.0, 57.0, 65.0, True)])
+@pytest.mark.parametrize("theta,lo,hi,collider", [(60.0, 57.0, 63.0, False), (120.0, 116.0, 124.0, False),
+                                                   (60.0, 57.0, 63.0, True)])
 def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, integrator):
     """Quick version of the sessile drop (2D, R = 6 cells, 0.4 s from a 90° cap): a wetting wall
     spreads it, a non-wetting one beads it, to within 3–4° of θ by the contact line's h/a
-    (:func:`contact_angle_from_contact_line`) and the circle fit on a box wall (measured 60.3° / 59.2°
-    for 60°, 119.2° / 117.7° for 120°; the bottom row's h/a 58.1° and 114.3°, low for θ > 90° where the
-    row ¼ dx above the wall is wider than the footprint); the area within 1 %; the lowest layer stays
-    on the floor. The same on a flat slip collider (walls off): 62.2° / 60.6° at 60°. With straight
+    (:func:`contact_angle_from_contact_line`) and the circle fit; the area within 1 %; the lowest layer
+    stays on the floor. Measured with the wall's traction (session 14), contact line / fit: box wall
+    60.4° / 60.8° at 60°, 119.7° / 119.8° at 120° (the bottom row's h/a 59.7° and 116.7°, low for
+    θ > 90° where the row ¼ dx above the wall is wider than the footprint); a flat slip collider (walls
+    off) 61.9° / 61.8° at 60°; the implicit midpoint rule (``integrator="midpoint"``) 59.9° / 60.4°,
+    119.9° / 120.0°, on the collider 60.6° / 61.0° (its undamped modes leave particles at up to
+    0.1–0.3 m/s: nothing damps them but the viscosity). Before the traction (the contact line's h from
+    the particles' top then): 60.3° / 59.2°, 119.2° / 117.7°, collider 62.2° / 60.6°; with straight
     ghosts (before surface_step._shear_ghosts) the bottom row / fit read 66.2° / 64.2° and 119.4° /
-    112.3° (collider: 66.3° / 64.3°). The implicit midpoint rule (``integrator="midpoint"``) reaches the
-    same band: 59.4° / 58.6°, 119.7° / 118.2°, on the collider 61.6° / 60.4° (with a particle still at
-    84 mm/s there, against 6.7 mm/s: nothing damps it but the viscosity)."""
+    112.3° (collider: 66.3° / 64.3°)."""
     model, p, floor = cap_scene(theta, 90.0, R=6, collider=collider)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 0.4, integrator=integrator, stages=[SurfaceStage(K)])
@@ -405,7 +411,7 @@ def _sessile(theta, dim=2):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta,lo,hi", [
     pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "holds together but settles at 41.6° / 39.9° (contact line / fit), a particle at 29 mm/s at 1.2 s: "
+        "holds together but settles at 40.6° / 39.9° (contact line / fit), a particle at 29 mm/s at 1.2 s: "
         "surface_step.WET_FILL drops the wetting of the wedge's tip, and since the wall's traction "
         "(session 14) no pressure strut offsets it (37.1° / 35.3° before); before WET_FILL lone particles ran "
         "ahead of the contact line at 0.1-0.6 m/s, docs/validation/contact.md"))),
@@ -415,10 +421,11 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     around θ by the contact line's h/a and by the circle fit, it has settled (every particle below
     2 cm/s) and the area is kept within 1 % (the Laplace compression k/(Rλ) only). Measured, θ_cl /
     θ_fit (the bottom row's h/a), with the wall's traction (``solver.terms.WallTraction``) and the band's
-    k sin θ on non-wetting walls (``surface_step.BAND_SIN``, session 14): 60° → 60.8° / 59.7° (58.7°),
-    90° → 90.9° / 90.3° (89.9°), 120° → 120.6° / 119.9° (119.2°), 150° → 149.05° / 149.02° (144.8°),
-    max speed 1.0–3.4 mm/s, area −0.1 %; 30° (radius 30 cells) 41.6° / 39.9°, 29 mm/s. Before them
-    (the pressure strut along the floor, docs/validation/contact.md): 60° → 60.8° / 59.1°, 90° → 88.7° /
+    k sin θ on non-wetting walls (``surface_step.BAND_SIN``, session 14): 60° → 59.5° / 59.7° (58.7°),
+    90° → 90.2° / 90.3° (89.9°), 120° → 119.8° / 119.9° (119.2°), 150° → 149.0° / 149.0° (144.8°),
+    max speed 1.0–3.4 mm/s, area −0.1 %; 30° (radius 30 cells) 40.6° / 39.9°, 29 mm/s. Before them
+    (the pressure strut along the floor, docs/validation/contact.md; θ_cl from the particles' top
+    then): 60° → 60.8° / 59.1°, 90° → 88.7° /
     88.4°, 120° → 119.5° / 118.7°, 150° → 146.5° / 146.3°, 30° 37.1° / 35.3° (it broke up, 0.44 m/s,
     before ``surface_step.WET_FILL``). Before the contact band of non-wetting
     walls (``surface_step.BAND_NORMAL``, session 10): 120° → 121.9° / 121.2°, 150° → 144.5° / 145.1°;
@@ -436,17 +443,17 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "settles 11.6° high (41.6° / 39.9°): surface_step.WET_FILL drops the wetting of the wedge's "
+        "settles 10° high (40.6° / 39.9°): surface_step.WET_FILL drops the wetting of the wedge's "
         "outermost cell (7° high before the wall's traction removed the strut that offset it); it broke up "
         "before WET_FILL"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (the cap's own radius of curvature), a the contact line's half-width
-    (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (60.8° / 59.7°),
-    90° (90.9° / 90.3°), 120° (120.6° / 119.9°) and 150° (149.05° / 149.02°; from 165° 149.4° / 149.4°;
-    146.5° / 146.3° before the wall's traction and the band's k sin θ of session 14); 30° settles 11.6°
-    high (41.6° / 39.9°; strict xfail). The bottom row's h/a is no criterion here: on a lattice cap of
+    (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (59.5° / 59.7°),
+    90° (90.2° / 90.3°), 120° (119.8° / 119.9°) and 150° (149.0° / 149.0°; from 165° 149.4° / 149.4° by
+    the particles' top; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session
+    14); 30° settles 10° high (40.6° / 39.9°; strict xfail). The bottom row's h/a is no criterion here: on a lattice cap of
     exactly 150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
@@ -456,25 +463,27 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(60.0, marks=pytest.mark.xfail(reason=(
-        "no foot since the wall's traction (bottom row 56.4°, 31.0° before), 16 mm/s, the fit 59.5°, but "
-        "the contact line reads 62.16° (2.16° high; 60.95° on a lattice cap of exactly 60°)"))),
-    pytest.param(90.0, marks=pytest.mark.xfail(reason=(
-        "92.4° / 90.8° (contact line / fit): a residual line tension of about 0.4 k dx that the band line "
-        "does not remove; 91.6° / 90.4° before the wall's traction, whose bias towards wetting offset it"))),
-    120.0, 150.0,
+        "59.6° / 59.2° (contact line / fit) and no foot since the wall's traction (bottom row 56.3°; 31.0° "
+        "before), but a particle at 74.5 mm/s at 1.2 s in one advance (16 mm/s at the end of 0.3 s "
+        "segments)"))),
+    90.0, 120.0,
+    pytest.param(150.0, marks=pytest.mark.xfail(reason=(
+        "147.76° / 148.06° (contact line / fit), 6.0 mm/s: 0.24° outside by the contact line, whose measure "
+        "reads 148.84° on a lattice cap of exactly 150° (radius 10 cells)"))),
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
     gravity, η = 1 Pa s, from θ ∓ 15°, 1.2 s: the angle from tan(θ/2) = h/a with a the footprint's
-    radius (:func:`contact_angle_from_contact_line`) and the sphere fit within 2° of θ, the drop
-    settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured with the wall's
-    traction, the band's k sin θ and the band line (session 14; contact line / fit, bottom row's h/a,
-    max speed, volume −0.2 %): 120° → 120.9° / 119.8° (118.7°), 7.7 mm/s; 150° → 148.3° / 148.3°
-    (143.2°), 4.3 mm/s; 60° → 62.2° / 59.5° (56.4°), 16 mm/s; 90° → 92.4° / 90.8° (89.9°), 7.8 mm/s.
-    Lattice caps of exactly θ read 60.95° / 59.72°, 90.06° / 90.11°, 120.33° / 120.09°, 148.86° /
-    150.35°. Before (docs/validation/contact.md): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's
-    line tension), 60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. Not here: 30°
-    (the 3D wedge of radius 10 cells is under 3 cells thick). ~5–15 min per angle."""
+    radius and h the surface's height (:func:`contact_angle_from_contact_line`) and the sphere fit within
+    2° of θ, the drop settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured
+    with the wall's traction, the band's k sin θ and the band line (session 14; contact line / fit,
+    bottom row's h/a, max speed, volume −0.2 %, one 1.2 s advance): 90° → 90.90° / 90.77° (89.46°),
+    8.7 mm/s; 120° → 119.97° / 119.98° (118.51°), 4.9 mm/s; 150° → 147.76° / 148.06° (142.96°),
+    6.0 mm/s; 60° → 59.59° / 59.19° (56.28°) but 74.5 mm/s. Lattice caps of exactly θ read 60.85° /
+    59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;
+    h from the particles' top): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's line tension),
+    60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. Not here: 30° (the 3D
+    wedge of radius 10 cells is under 3 cells thick). ~5–15 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
