@@ -394,26 +394,40 @@ class WallTraction(Wetting):
     def prepare(self, prob) -> None:
         from solver.integrators.explicit import sample_colliders
 
-        d, B = prob.d, self.s.shape[0]
         self.n, self.wk = self.tan, self.w
         self.idx, _ = prob.stencil_at(self.s)
-        self.gw = np.empty((B, 3 ** d, d))
-        line_stencil(self.s, self.m, prob.ws.origin, float(prob.model.grid.dx), self.gw)
         sample_colliders(prob.model, prob.ws, prob.t)
-        held = _wall.held_nodes(prob.model, prob.ws).reshape(-1)
-        on = self.idx >= 0
-        skip = np.zeros(self.idx.shape, bool)
-        skip[on] = held[prob.act[self.idx[on]]]
-        self.gw[skip] = 0.0                         # the supports' nodes: their constraint's reaction
-        self._buffers(prob, B)
+        self.gw = self._stencil(prob.model, prob.ws, self.idx, prob.act)
+        self._buffers(prob, self.s.shape[0])
+
+    def _stencil(self, model, ws, idx, flat):
+        """gw (B, 3^d, d) = N_i(s_b) m_b over the stencil ``idx`` (node numbers, −1 inactive; ``flat``
+        maps them to grid nodes), zero on the nodes that carry a support condition
+        (:func:`solver.terms.energy_wall.held_nodes`: there the constraint supplies the reaction)."""
+        B, d = self.s.shape
+        gw = np.empty((B, 3 ** d, d))
+        line_stencil(self.s, self.m, ws.origin, float(model.grid.dx), gw)
+        held = _wall.held_nodes(model, ws).reshape(-1)
+        on = idx >= 0
+        skip = np.zeros(idx.shape, bool)
+        skip[on] = held[flat[idx[on]]]
+        gw[skip] = 0.0
+        return gw
 
     def explicit_force(self, model, ws, dt):
-        """p_b A_b N_i(s_b) m_b on the grid nodes that carry no support condition, (*grid.shape, d) [N]."""
+        """p_b A_b N_i(s_b) m_b on the grid nodes that carry no support condition, (*grid.shape, d) [N]:
+        −∂Ψ_t/∂v̂ / dt through the same stencil and scatter as the implicit gradient, over all nodes."""
         g = model.grid
-        F = np.zeros(tuple(int(c) for c in g.shape) + (g.dim,))
-        kern = _wall.traction_force_3d if g.dim == 3 else _wall.traction_force_2d
-        kern(self.s, self.m, self.w, np.asarray(g.origin, np.float64), float(g.dx), _wall.held_nodes(model, ws), F)
-        return F
+        shape = np.asarray(g.shape, np.int64)
+        nodes = np.arange(int(shape.prod()), dtype=np.int64)
+        B, d = self.s.shape
+        idx = np.empty((B, 3 ** d), np.int64)
+        surface_stencil(self.s, ws.origin, float(g.dx), shape, nodes, idx, np.empty((B, 3 ** d, d)))
+        gw = self._stencil(model, ws, idx, nodes)
+        S = -self.w[:, None, None] * (np.eye(d)[None] - self.tan[:, :, None] * self.tan[:, None, :])
+        F = np.zeros((nodes.size, d))
+        surface_scatter(np.ascontiguousarray(S), idx, gw, F)
+        return F.reshape(tuple(int(c) for c in shape) + (d,))
 
 
 class BandLine(Wetting):

@@ -30,7 +30,8 @@ area under a lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on 
 the first free row gets the push that balances the uniform pressure (p/8 per node cell of a flat wall
 on a node plane). p_b is frozen at the start of the step (explicit in the pressure, like the surface
 coefficients), so Ψ_t is linear in v̂: gradient w_b dt N_i(s_b) m_b, zero Hessian, no definiteness
-question; its explicit force is the same push. Only the wall-normal velocity at the wall enters, so
+question; its explicit force is the same push (both through the wetting term's stencil and scatter,
+:class:`solver.terms.WallTraction`). Only the wall-normal velocity at the wall enters, so
 it does no work on a velocity field that meets the wall tangentially, and in the continuum limit
 (v̂ · m = 0 on the wall) none at all.
 
@@ -46,9 +47,6 @@ at the walls (a few tenths of the pressure in the bottom half cell).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
-
-from solver.grid.transfer import _weights
 
 
 def held_nodes(model, ws) -> np.ndarray:
@@ -76,44 +74,3 @@ def held_nodes(model, ws) -> np.ndarray:
 TENT = 2.0
 """The tent's reach ω(z) = max(0, 1 − z / (TENT h)) in particle spacings h = dx/2 (one cell). The
 points are made by :func:`solver.surface.surface_step.wall_traction_points`."""
-
-
-@njit(cache=True)
-def traction_force_2d(s, m, w, origin, dx, held, F):
-    """F[i] += −w_b N_i(s_b) m_b on the nodes not ``held`` (nx, ny) bool: the explicit force −∂Ψ_t/∂x̂ of
-    the points (module docstring) on the 2D grid F (nx, ny, 2) [N/m]. s, m : (B, 2); w : (B,). Serial
-    (points share nodes): the same bits on any thread count."""
-    inv = 1.0 / dx
-    for b in range(s.shape[0]):
-        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
-        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[b, 1] - origin[1]) * inv)
-        wx = (wx0, wx1, wx2)
-        wy = (wy0, wy1, wy2)
-        for i in range(3):
-            for j in range(3):
-                if held[bx + i, by + j]:
-                    continue
-                c = -w[b] * wx[i] * wy[j]
-                for k in range(2):
-                    F[bx + i, by + j, k] += c * m[b, k]
-
-
-@njit(cache=True)
-def traction_force_3d(s, m, w, origin, dx, held, F):
-    """:func:`traction_force_2d` on the 3D grid F (nx, ny, nz, 3) [N], ``held`` (nx, ny, nz)."""
-    inv = 1.0 / dx
-    for b in range(s.shape[0]):
-        bx, fx, wx0, wx1, wx2, gx0, gx1, gx2 = _weights((s[b, 0] - origin[0]) * inv)
-        by, fy, wy0, wy1, wy2, gy0, gy1, gy2 = _weights((s[b, 1] - origin[1]) * inv)
-        bz, fz, wz0, wz1, wz2, gz0, gz1, gz2 = _weights((s[b, 2] - origin[2]) * inv)
-        wx = (wx0, wx1, wx2)
-        wy = (wy0, wy1, wy2)
-        wz = (wz0, wz1, wz2)
-        for i in range(3):
-            for j in range(3):
-                for e in range(3):
-                    if held[bx + i, by + j, bz + e]:
-                        continue
-                    c = -w[b] * wx[i] * wy[j] * wz[e]
-                    for k in range(3):
-                        F[bx + i, by + j, bz + e, k] += c * m[b, k]
