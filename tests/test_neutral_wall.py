@@ -159,35 +159,30 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
     assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
-_OFF_90 = pytest.mark.xfail(strict=True, reason=(
-    "the base under gravity is 5-6 % narrower than Young-Laplace's by the contact line (60°: h +1.3 %, "
-    "a -5.2 %; 120°: +0.6 %, -5.9 %), with or without the wall's traction and the band's k sin θ "
-    "(-5.5 % / -5.1 % before them); the bottom row's extent, this test's measure before session 14, "
-    "jumps by ±5 % from step to step (docs/validation/contact.md)"))
-
-
-@pytest.mark.parametrize("theta,walls", [(90.0, "slip"), pytest.param(60.0, "slip", marks=_OFF_90),
-                                         pytest.param(120.0, "slip", marks=_OFF_90), (90.0, "separate"),
-                                         pytest.param(60.0, "separate", marks=_OFF_90),
-                                         pytest.param(120.0, "separate", marks=_OFF_90)])
-def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls):
+@pytest.mark.parametrize("theta,walls,shape,T", [
+    (90.0, "slip", "square", 0.6), (60.0, "slip", "half", 2.4), (120.0, "slip", "half", 2.4),
+    (90.0, "separate", "square", 0.6), (60.0, "separate", "half", 2.4), (120.0, "separate", "half", 2.4)])
+def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls, shape, T):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
-    slip floor with contact angle θ, the square block of the 90° cap's area, implicit, 0.6 s: the
-    settled height and the contact line's half-width (``test_contact_angle.contact_line_radius``: the
-    level set's footprint on the floor) against the 2D Young–Laplace drop of the same area and θ
-    (:func:`validation.young_laplace.sessile_drop`) within 5 %: measured (session 14, with the wall's
-    traction) 90°: h +0.5 %, a −2.1 %; 60°: +1.3 %, −5.2 %; 120°: +0.6 %, −5.9 % (strict xfails). Until
-    session 14 the test took a from the bottom particle row, ¼ dx above the floor, which reads wider
-    than the footprint for θ > 90° and jumps by a few per cent as particles enter and leave the row
-    (120°: −7 % … +1 % over 0.2 s segments; it had read +0.4 %)."""
+    slip floor with contact angle θ: the settled height and the contact line's half-width
+    (``test_contact_angle.contact_line_radius``: the level set's footprint on the floor) against the 2D
+    Young–Laplace drop of the same area and θ (:func:`validation.young_laplace.sessile_drop`) within
+    5 %. 90°: the square block of the 90° cap's area, 0.6 s (h +0.5 %, a −2.1 %). 60° and 120°: the
+    90° cap (half-disc R = 10 cells), 2.4 s, whose contact line spreads (60°) or recedes (120°) to the
+    drop's: measured (session 15) 60° h +1.0 %, a −2.3 %; 120° +0.4 %, −0.7 % (the same on the
+    separating floor: the drop does not lift). From the square block a spreading line creeps: after 0.6 s
+    a is −5.2 % (60°) and −5.9 % (120°), after 4 s −4.2 % and −3.3 %; the receding line of the
+    half-disc is at −1.0 % by 1.2 s and stays (docs/validation/contact.md, "Drops under gravity").
+    Until session 14 the test took a from the bottom particle row, ¼ dx above the floor, which reads
+    wider than the footprint for θ > 90° and jumps by a few per cent as particles enter and leave it."""
     import dataclasses
     from test_contact_angle import contact_line_radius
     from validation.young_laplace import sessile_drop
 
-    model, p, floor = _scene("square", walls=walls)
+    model, p, floor = _scene(shape, walls=walls)
     model = dataclasses.replace(model, gravity=(0.0, -9.81), contact_angle=theta)
     A0 = float((p.vol0 * p.J).sum())
-    _settle(model, p, 0.6)
+    _settle(model, p, T)
     _th_ha, _th_fit, ht, a_row = cap_angle(model, p, floor)
     a = contact_line_radius(model, p, floor)
     ref = sessile_drop(A0, theta, 1000.0, 9.81, K)
@@ -216,20 +211,27 @@ def test_the_young_laplace_reference_is_the_cap_without_gravity_and_flattens_wit
 
 
 @pytest.mark.slow
-def test_3d_drop_under_gravity_against_the_young_laplace_profile():
-    """3D: the cube of the 90° cap's volume (R = 6 cells of 1 mm, 3375 particles, k = 1 N/m, Bond ≈ 0.35)
-    on a neutral slip floor under gravity, 0.4 s: height and base radius against the axisymmetric
-    Young–Laplace drop of the same volume within 5 % (measured +1.3 %, −0.9 %; ~60 s)."""
+@pytest.mark.parametrize("theta,shape,T", [(90.0, "square", 0.4), (60.0, "half", 0.9), (120.0, "half", 0.6)])
+def test_3d_drop_under_gravity_against_the_young_laplace_profile(theta, shape, T):
+    """3D, R = 6 cells of 1 mm, k = 1 N/m (Bond ≈ 0.35), slip floor with contact angle θ under gravity:
+    height and footprint radius (``test_contact_angle.contact_line_radius``) against the axisymmetric
+    Young–Laplace drop of the same volume within 5 %. 90°: the cube of the 90° cap's volume (3375
+    particles), 0.4 s; 60° / 120°: the hemisphere (3604 particles) spreading / receding, 0.9 / 0.6 s.
+    Measured (session 15): 90° h +2.3 %, a −4.8 % (the footprint; the bottom particle row, this test's
+    measure before, read +1.3 %, −0.9 %); 60° +0.7 %, −1.8 %; 120° +0.7 %, −1.5 %; ~1 min each. From
+    the cube the spreading lines creep (60°: a −5.2 % after 0.4 s; 120°: −4.5 % after 1.2 s)."""
     import dataclasses
+    from test_contact_angle import contact_line_radius
     from validation.young_laplace import sessile_drop
 
-    model, p, floor = _scene("square", R=6, dim=3)
-    model = dataclasses.replace(model, gravity=(0.0, 0.0, -9.81))
+    model, p, floor = _scene(shape, R=6, dim=3)
+    model = dataclasses.replace(model, gravity=(0.0, 0.0, -9.81), contact_angle=theta)
     V0 = float((p.vol0 * p.J).sum())
-    _settle(model, p, 0.4)
-    _th_ha, _th_fit, ht, a = cap_angle(model, p, floor)
-    ref = sessile_drop(V0, 90.0, 1000.0, 9.81, K, dim=3)
-    print(f"3D: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells")
+    _settle(model, p, T)
+    _th_ha, _th_fit, ht, _a_row = cap_angle(model, p, floor)
+    a = contact_line_radius(model, p, floor)
+    ref = sessile_drop(V0, theta, 1000.0, 9.81, K, dim=3)
+    print(f"3D {theta}: h {ht / DX:.2f} (YL {ref['h'] / DX:.2f}) a {a / DX:.2f} (YL {ref['a'] / DX:.2f}) cells")
     assert abs(ht / ref["h"] - 1) < 0.05 and abs(a / ref["a"] - 1) < 0.05
 
 
