@@ -23,9 +23,9 @@ with it the Coulomb friction it derives from the normal velocity it removes):
     Ψ_t(v̂) = Σ_b w_b [1 + dt m_b · v̂(s_b)],   w_b = −p_b A_b                                   [J]
 
 s_b the point on the wall plane under a particle near it, m_b the wall's unit normal into the liquid,
-p_b [Pa] the liquid's pressure at s_b as the grid sees it (:func:`grid_pressure` of the particles'
-−λ (J − 1), :func:`solver.terms.materials.liquid_pressure`; the particle's own pressure carries row
-patterns the nodes do not see, which reached the traction: session 15), A_b its
+p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`; or, with
+``surface_step.TRACTION_PRESSURE = "grid"``, the pressure at s_b as the grid sees it,
+:func:`grid_pressure`: the particles' own carries row patterns that the nodes do not see, session 15), A_b its
 share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane,
 h = dx/2 the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent that makes Σ_p V_p ω/h the wall
 area under a lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on a free node i is p_b A_b N_i(s_b) m_b:
