@@ -219,7 +219,10 @@ def test_3d_drop_under_gravity_against_the_young_laplace_profile(theta, shape, T
     particles), 0.4 s; 60° / 120°: the hemisphere (3604 particles) spreading / receding, 0.9 / 0.6 s.
     Measured (session 15): 90° h +2.3 %, a −4.8 % (the footprint; the bottom particle row, this test's
     measure before, read +1.3 %, −0.9 %); 60° +0.7 %, −1.8 %; 120° +0.7 %, −1.5 %; ~1 min each. From
-    the cube the spreading lines creep (60°: a −5.2 % after 0.4 s; 120°: −4.5 % after 1.2 s)."""
+    the cube the spreading lines creep (60°: a −5.2 % after 0.4 s; 120°: −4.5 % after 1.2 s), and the
+    90° case is at the edge of the 5 %: a −5.15 % at 0.6 s, −5.3 % at 0.8 s; from the hemisphere
+    instead a −1.4 % but h +3.6 … +4.0 % over 0.3–0.9 s (the drop flattens only as far as its line
+    spreads; the footprint measure reads −1.1 % on the lattice hemisphere itself)."""
     import dataclasses
     from test_contact_angle import contact_line_radius
     from validation.young_laplace import sessile_drop
