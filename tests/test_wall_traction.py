@@ -102,7 +102,6 @@ def test_the_traction_is_linear_and_its_explicit_force_is_its_gradient(dim):
     assert abs(F[..., 0].sum()) < 1e-12 * F[..., -1].sum()
 
 
-
 def test_nothing_changes_away_from_walls_and_on_a_free_liquid():
     """No walls, or a liquid more than a cell from every wall: no point."""
     model, p, floor = _block(2)
