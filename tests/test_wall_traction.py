@@ -41,16 +41,12 @@ def _node_forces(model, p, extra):
     return np.asarray(ws.origin) + idx * DX, -prob.gradient(np.zeros_like(prob.vstar)) / dt
 
 
-@pytest.mark.parametrize("source", ["particle", "grid"])
 @pytest.mark.parametrize("dim,collider", [(2, False), (3, False), (2, True), (3, True)])
-def test_a_uniform_pressure_balances_on_the_nodes_above_the_wall(dim, collider, source, monkeypatch):
+def test_a_uniform_pressure_balances_on_the_nodes_above_the_wall(dim, collider):
     """A block at a uniform pressure p on a slip floor (or a flat slip collider): without the wall's
     traction the first free node row (one cell above the support) is pushed towards it by
     p N_1(wall) = p/8 per node cell of wall (the boundary integral the constraints leave out); with it
-    the row is in balance, like every row above it (interior columns, 3 cells from the block's sides),
-    with the particles' pressure or the grid's (``surface_step.TRACTION_PRESSURE``)."""
-    import solver.surface.surface_step as ss
-    monkeypatch.setattr(ss, "TRACTION_PRESSURE", source)
+    the row is in balance, like every row above it (interior columns, 3 cells from the block's sides)."""
     model, p, floor = _block(dim, collider=collider)
     pr = LAM * 1e-3 * 0.999            # p V / V0: the particles' force is V0 τ = V0 J λ (J − 1)
     xn, f0 = _node_forces(model, p, [])
@@ -109,33 +105,3 @@ def test_nothing_changes_away_from_walls_and_on_a_free_liquid():
     assert wall_traction_points(model, p, 0.0)[0].shape[0] == 0
     model2, p2, _ = _block(2, walls=None)
     assert wall_traction_points(model2, p2, 0.0)[0].shape[0] == 0
-
-
-@pytest.mark.parametrize("dim", [2, 3])
-def test_the_traction_reads_the_pressure_the_grid_sees(dim):
-    """energy_wall.grid_pressure on a lattice block (h = dx/2): a uniform pressure is returned exactly,
-    on the support's plane and inside; a linear one exactly at points whose stencil the lattice fills
-    (the B-spline's linear reproduction); the pattern of rows alternating by ±P (period dx, the B-spline
-    transform's zero) vanishes there too and at the plane reads 0.34 P, against 0.5 P from the two rows'
-    own pressures under the tent (¾, ¼): the part of a particle's pressure the nodes see."""
-    from solver.terms.energy_wall import grid_pressure
-
-    h = DX / 2
-    x = lattice(np.zeros(dim), np.r_[[8 * DX] * dim], h)
-    vol = np.full(x.shape[0], h ** dim)
-    row = np.rint((x[:, -1] - h / 2) / h).astype(int)
-    mid = [4 * DX] * (dim - 1)
-    wall = np.array([mid + [0.0]])
-    inside = np.array([mid + [z * DX] for z in (2.0, 3.3, 4.0)])
-    p0, P, G = 50.0, 1000.0, 2.0e4
-    for pts in (wall, inside):
-        np.testing.assert_allclose(grid_pressure(np.zeros(dim), DX, x, np.full(x.shape[0], p0), vol, pts), p0,
-                                   rtol=1e-12)
-    filled = inside[1:]                 # (at 2 cells the stencil's lowest node reaches below the block)
-    np.testing.assert_allclose(grid_pressure(np.zeros(dim), DX, x, p0 + G * x[:, -1], vol, filled),
-                               p0 + G * filled[:, -1], rtol=1e-12)
-    alt = p0 + P * (-1.0) ** row
-    np.testing.assert_allclose(grid_pressure(np.zeros(dim), DX, x, alt, vol, filled), p0, rtol=1e-12)
-    at_wall = grid_pressure(np.zeros(dim), DX, x, alt, vol, wall)[0]
-    tent = 0.75 * (p0 + P) + 0.25 * (p0 - P)
-    assert 0.3 * P < at_wall - p0 < 0.4 * P < tent - p0

@@ -28,7 +28,6 @@ import numpy as np
 
 from solver.grid import boundary
 from solver import terms as _terms
-from solver.terms import energy_wall as _wall
 from solver.terms.energy_wall import TENT
 from solver.errors import InputError, StepFailure
 from solver.integrators.explicit import Workspace
@@ -662,18 +661,6 @@ BAND_LINE = True
 (:func:`band_line_facets`, :class:`solver.terms.BandLine`); False only to measure what it changes."""
 
 
-TRACTION_PRESSURE = "particle"
-"""The pressure p_b of the wall's traction (:func:`wall_traction_points`): "particle", the particle's own
-−λ (J − 1) (the default); "grid", the particles' volume-weighted pressure as the nodes see it, at the
-wall point (:func:`solver.terms.energy_wall.grid_pressure`). The particles' pressure carries row
-patterns the nodes do not see (±0.5–1 kPa on a settled drop against a Laplace pressure of 33–100 Pa),
-and through the particles they reach the traction. With the grid's, the 2D 30° drop (radius 30 cells)
-settled at 36.6° / 36.0° (contact line / fit; 40.6° / 39.9° with the particles') and the 3D 60° drop's
-fastest particle was 20.5 mm/s (74.5), the other angles within 0.2–1°; but under the implicit midpoint
-rule the 60° drops of radius 6 cells blew up (0.98 m/s at 0.35 s, box wall and collider), so it is not
-the default (docs/validation/contact.md, session 15)."""
-
-
 def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     """The points of the wall's traction (:mod:`solver.terms.energy_wall`, :class:`solver.terms.WallTraction`)
     under the liquid particles of ``p`` within the tent's reach (one cell) of a box wall plane or of a
@@ -681,8 +668,7 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     (:func:`_near_contact`, :data:`TOUCH`: as the ghosts, so a separating support pushes only where it
     holds the liquid): (s (B, d) [m] on the support, m (B, d) unit normals into the liquid, tan (B, d)
     unit vectors normal to m, w (B,) = −p A [N in 3D, N/m in 2D]) with p = −λ (J − 1) the particle's
-    pressure (or the grid's at the point, :data:`TRACTION_PRESSURE`) and A = V ω(z)/h the particle's
-    share of the support's area (z its distance, h = dx/2, ω the tent).
+    pressure and A = V ω(z)/h its share of the support's area (z its distance, h = dx/2, ω the tent).
     On a collider the point is x − φ∇φ with m = ∇φ (exact for a flat one). Deterministic: box faces in
     order −x, +x, −y, ..., then colliders, particles in order."""
     from solver.terms.materials import liquid_pressure
@@ -706,7 +692,6 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     reach = TENT * h
     pr = liquid_pressure(p.J, p.material, model.material_table())
     vol = p.vol0 * p.J
-    xl, prl, voll = x[liquid], pr[liquid], vol[liquid]
     out = []
 
     def near(dist):
@@ -714,19 +699,13 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
         om = np.clip(1.0 - dist / reach, 0.0, 1.0)
         cand = liquid & (om > 0.0) & (dist >= 0.0)
         sel = np.flatnonzero(cand)[_near_contact(g, x, liquid & (dist >= 0.0) & (dist < TOUCH * g.dx), cand, reach)]
-        return sel, om[sel]
-
-    def weight(foot, sel, om):
-        """w = −p A = −p V ω/h, p the particles' own pressure or the grid's at the feet (TRACTION_PRESSURE)."""
-        if TRACTION_PRESSURE == "grid":
-            return -_wall.grid_pressure(g.origin, g.dx, xl, prl, voll, foot) * vol[sel] * om / h
-        return -pr[sel] * vol[sel] * om / h
+        return sel, -pr[sel] * vol[sel] * om[sel] / h
 
     if walls:
         lo, hi = g.walls_bounds()
         for a in range(d):
             for plane, sign in ((lo[a], 1.0), (hi[a], -1.0)):
-                sel, om = near(sign * (x[:, a] - plane))
+                sel, w = near(sign * (x[:, a] - plane))
                 if sel.size:
                     foot = x[sel].copy()
                     foot[:, a] = plane
@@ -734,11 +713,11 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
                     m[:, a] = sign
                     tan = np.zeros((sel.size, d))
                     tan[:, (a + 1) % d] = 1.0
-                    out.append((foot, m, tan, weight(foot, sel, om)))
+                    out.append((foot, m, tan, w))
     for c in cols:
         phi, n = _sdf_sample(c, x, t)
         phi = np.where(np.abs(n).sum(axis=1) > 0.0, phi, np.inf)      # no gradient: no surface to push
-        sel, om = near(phi)
+        sel, w = near(phi)
         if sel.size:
             m = n[sel]
             if d == 2:
@@ -748,8 +727,7 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
                 e[np.arange(sel.size), np.argmin(np.abs(m), axis=1)] = 1.0
                 tan = np.cross(m, e)
                 tan /= np.linalg.norm(tan, axis=1)[:, None]
-            foot = x[sel] - phi[sel, None] * m
-            out.append((foot, m, tan, weight(foot, sel, om)))
+            out.append((x[sel] - phi[sel, None] * m, m, tan, w))
     if not out:
         return empty
     return tuple(np.ascontiguousarray(np.concatenate([q[i] for q in out])) for i in range(4))

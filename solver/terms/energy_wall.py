@@ -23,9 +23,9 @@ with it the Coulomb friction it derives from the normal velocity it removes):
     Ψ_t(v̂) = Σ_b w_b [1 + dt m_b · v̂(s_b)],   w_b = −p_b A_b                                   [J]
 
 s_b the point on the wall plane under a particle near it, m_b the wall's unit normal into the liquid,
-p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`; or, with
-``surface_step.TRACTION_PRESSURE = "grid"``, the pressure at s_b as the grid sees it,
-:func:`grid_pressure`: the particles' own carries row patterns that the nodes do not see, session 15), A_b its
+p_b = −λ (J − 1) the particle's pressure [Pa] (:func:`solver.terms.materials.liquid_pressure`; it carries
+row patterns that the nodes do not see, and a pressure sampled from the grid instead was tried in
+session 15, docs/validation/contact.md), A_b its
 share of the wall area [m²; m in 2D]: V_p ω(z_p)/h with z_p the particle's distance to the plane,
 h = dx/2 the particle spacing and ω(z) = max(0, 1 − z/(2h)) a tent that makes Σ_p V_p ω/h the wall
 area under a lattice block (rows at h/2 and 3h/2: ω = ¾ and ¼). Its force on a free node i is p_b A_b N_i(s_b) m_b:
@@ -77,69 +77,3 @@ def held_nodes(model, ws) -> np.ndarray:
 TENT = 2.0
 """The tent's reach ω(z) = max(0, 1 − z / (TENT h)) in particle spacings h = dx/2 (one cell). The
 points are made by :func:`solver.surface.surface_step.wall_traction_points`."""
-
-
-def _bspline(u: np.ndarray) -> tuple:
-    """Quadratic B-spline weights of the fractional node coordinates u (M,) [cells]: (base node (M,)
-    int64, weights (M, 3) on base, base + 1, base + 2; each row sums to 1)."""
-    b = np.floor(u - 0.5).astype(np.int64)
-    f = u - b
-    return b, np.stack([0.5 * (1.5 - f) ** 2, 0.75 - (f - 1.0) ** 2, 0.5 * (f - 0.5) ** 2], axis=1)
-
-
-def grid_pressure(origin, dx: float, x: np.ndarray, pressure: np.ndarray, vol: np.ndarray,
-                  pts: np.ndarray) -> np.ndarray:
-    """(B,) the liquid's pressure [Pa] at the points ``pts`` (B, d) [m] as the grid sees it: the particles'
-    (x (N, d) [m], pressure (N,) [Pa], volume (N,) [m³]) volume-weighted pressure transferred to the
-    nodes with the quadratic B-spline N_i and interpolated back with it,
-
-        p(s) = Σ_i N_i(s) P_i / Σ_i N_i(s) V_i,   P_i = Σ_p N_i(x_p) V_p p_p,   V_i = Σ_p N_i(x_p) V_p
-
-    (0 where no particle reaches). The nodes' forces see the particles' pressure only through such
-    sums, and the particles' own pressure carries patterns that they do not see: on a settled drop,
-    rows alternating by ±0.5–1 kPa against a Laplace pressure of 33–100 Pa, the alternation of a
-    lattice at h = dx/2 being the B-spline transform's zero. Read through the particles, such a
-    pattern in the two rows next to a wall gave the wall's traction a pull of several hundred Pa
-    (docs/validation/contact.md, session 15). A uniform pressure is returned exactly. Only the
-    particles within 3 cells of the points' bounding box are transferred (a dense box of nodes,
-    ``np.bincount``: deterministic)."""
-    import itertools
-
-    B, d = pts.shape
-    if B == 0:
-        return np.zeros(0)
-    o = np.asarray(origin, np.float64)
-    lo = np.floor((pts.min(axis=0) - o) / dx).astype(np.int64) - 2
-    hi = np.floor((pts.max(axis=0) - o) / dx).astype(np.int64) + 4
-    shape = hi - lo
-    u = (x - o) / dx
-    inside = ((u >= lo - 1) & (u < hi + 1)).all(axis=1)
-    u, pv, vv = u[inside], (pressure * vol)[inside], vol[inside]
-    n = int(np.prod(shape))
-    strides = np.r_[np.cumprod(shape[::-1])[::-1][1:], 1]
-    P = np.zeros(n)
-    V = np.zeros(n)
-    bw = [_bspline(u[:, a]) for a in range(d)]
-    for off in itertools.product(range(3), repeat=d):
-        flat = np.zeros(u.shape[0], np.int64)
-        ok = np.ones(u.shape[0], bool)
-        w = np.ones(u.shape[0])
-        for a in range(d):
-            i = bw[a][0] + off[a] - lo[a]
-            ok &= (i >= 0) & (i < shape[a])
-            flat += i * strides[a]
-            w = w * bw[a][1][:, off[a]]
-        P += np.bincount(flat[ok], weights=w[ok] * pv[ok], minlength=n)
-        V += np.bincount(flat[ok], weights=w[ok] * vv[ok], minlength=n)
-    bp = [_bspline((pts[:, a] - o[a]) / dx) for a in range(d)]
-    num = np.zeros(B)
-    den = np.zeros(B)
-    for off in itertools.product(range(3), repeat=d):
-        flat = np.zeros(B, np.int64)
-        w = np.ones(B)
-        for a in range(d):
-            flat += (bp[a][0] + off[a] - lo[a]) * strides[a]
-            w = w * bp[a][1][:, off[a]]
-        num += w * P[flat]
-        den += w * V[flat]
-    return np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), 0.0)
