@@ -171,9 +171,9 @@ def test_a_lone_particle_on_a_wetting_support_does_not_wet_it(dim, theta, monkey
     """A particle alone on the floor 4 cells beyond the footprint of a cap of θ on a support of θ
     (2D radius 10 cells, 3D 6; the thin 30° caps lose their tips' facets too): on a
     wetting support (θ < 90°) no wetted facet lies under it (``surface_step.WET_FILL``: the liquid
-    around its parent fills 1/36 (2D) or 1/216 (3D) of the 3^d cells, against 0.12 needed) while the
-    cap's own footprint keeps its facets; without the rule the lone particle's ghosted blob wets the
-    floor under it. On a non-wetting support (120°) its facets stay."""
+    around its parent fills 1/36 (2D) or 1/216 (3D) of the 3^d cells, against 0.10 where the wetting
+    starts) while the cap's own footprint keeps its facets at full wetting; without the rule the lone
+    particle's ghosted blob wets the floor under it. On a non-wetting support (120°) its facets stay."""
     import solver.surface.surface_step as ss
 
     R = 10 if dim == 2 else 6
@@ -188,13 +188,45 @@ def test_a_lone_particle_on_a_wetting_support_does_not_wet_it(dim, theta, monkey
         monkeypatch.setattr(ss, "WET_FILL", fill)
         _, wet = make_surfaces(model, q, K, 0.0, SurfaceOptions())
         near = np.linalg.norm(wet.s[:, :-1] - lone[:-1], axis=1) < 1.5 * DX
-        return int(near.sum()), float(wet.dA[~near].sum())
+        return int(near.sum()), float(wet.dA[~near].sum()), float((wet.k * wet.dA)[~near].sum())
 
-    n_rule, foot_rule = under_lone(0.12)
-    n_none, foot_none = under_lone(0.0)
+    n_rule, foot_rule, e_rule = under_lone(ss.WET_FILL)
+    n_none, foot_none, e_none = under_lone((0.0, 0.0))
     assert n_none > 0                                   # the lone particle's blob wets the floor
     assert foot_rule == pytest.approx(foot_none, rel=1e-12)   # the cap's footprint is untouched
+    assert e_rule == pytest.approx(e_none, rel=1e-12)         # and wets in full
     assert n_rule == (n_none if theta > 90 else 0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_liquid_fill_is_continuous_and_reads_one_in_the_bulk(dim):
+    """``surface_step._liquid_fill`` (the wetting's share of a facet, ``surface_step.WET_FILL``): a
+    uniform lattice block (2 particles per cell and axis, J = 1) reads 1 at its interior particles; a
+    lone particle reads 1/3^d of its own cell's fill (1/36 in 2D, 1/216 in 3D) wherever it sits; and a
+    particle of the block's edge moved across a cell face by ±1e-7 cells changes every fill by less than
+    1e-5 (continuous in the positions; the fill binned by the particle's cell, the rule until session
+    16, jumped there by 1/6 in 2D and 1/12 in 3D)."""
+    import solver.surface.surface_step as ss
+
+    g = GridSpec((0.0,) * dim, DX, (16,) * dim)
+    h = DX / 2
+    x = lattice(np.full(dim, 4 * DX + h / 2), np.full(dim, 10 * DX), h)
+    p = Particles.create(x, 1000.0, vol0=h ** dim)
+    interior = np.flatnonzero((np.abs(x - 7 * DX) < 0.6 * DX).all(axis=1))   # 2.5 cells inside
+    assert interior.size > 0
+    np.testing.assert_allclose(ss._liquid_fill(g, p, interior), 1.0, rtol=1e-12)
+    for at in (0.5, 0.27, 0.93):
+        one = Particles.create(np.full((1, dim), (3 + at) * DX), 1000.0, vol0=h ** dim)
+        assert ss._liquid_fill(g, one, np.array([0]))[0] == pytest.approx(0.5 ** dim / 3 ** dim, rel=1e-12)
+    edge = int(np.argmax(x[:, 0]))           # a particle of the block's last column, on x = 10 dx
+    rows = np.arange(p.n)
+
+    def fills(shift):
+        q = p.copy()
+        q.x[edge, 0] = 10 * DX + shift * DX     # across the cell face x = 10 dx
+        return ss._liquid_fill(g, q, rows)
+
+    assert np.abs(fills(1e-7) - fills(-1e-7)).max() < 1e-5
 
 
 def test_a_thin_30_degree_drop_holds_together():

@@ -209,22 +209,25 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
-    # a wetting facet (θ < 90°) needs resolved liquid at its parent (WET_FILL): not under a lone particle
+    # a wetting facet (θ < 90°) wets in proportion to the resolved liquid at its parent (WET_FILL): not
+    # under a lone particle, and smoothly in the particles' positions at a thin wedge's tip
     wetting = cos > 0.0
+    scale = np.ones(s.shape[0])
     if wetting.any():
-        keep[wetting] &= _liquid_fill(g, p, parent[wetting]) >= WET_FILL
+        scale[wetting] = fill_scale(_liquid_fill(g, p, parent[wetting]))
+        keep &= scale > 0.0
     # a facet wets the support's face that its liquid lies on: on a collider thinner than the ghosts'
     # reach (2 cells: a shell's default slab) the mirrored liquid reached through it, and its far face
     # got wetted facets (normal n points into the support, so the parent must lie against it)
     keep &= ~on_collider | (((p.x[parent] - s) * n).sum(axis=1) < 0.0)
     out = SurfaceParticles(s=np.ascontiguousarray(s[keep]), n=np.ascontiguousarray(n[keep]),
                            dA=np.ascontiguousarray(dA[keep]), parent=np.ascontiguousarray(parent[keep]),
-                           k=np.ascontiguousarray(-(kk * cos)[keep]))
+                           k=np.ascontiguousarray(-(kk * scale * cos)[keep]))
     if any(q[4] != q[5] for q in parts):
         # hysteresis (solver.terms.WettingHysteresis): k_w at the advancing and the receding angle on
         # the facets, and the contact line with ½ k (cos θ_r − cos θ_a) at its points
-        out.k_adv = np.ascontiguousarray(-(kk * cosines(4))[keep])
-        out.k_rec = np.ascontiguousarray(-(kk * cosines(5))[keep])
+        out.k_adv = np.ascontiguousarray(-(kk * scale * cosines(4))[keep])
+        out.k_rec = np.ascontiguousarray(-(kk * scale * cosines(5))[keep])
         lines = [q for q in lines if q[0].shape[0]]
         if lines:
             cs = np.ascontiguousarray(np.concatenate([q[0] for q in lines]))
@@ -246,15 +249,14 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     return out
 
 
-WET_FILL = 0.12
-"""A wetted facet of a wetting support (θ < 90°, k_w < 0) is kept only where the liquid fills at
-least this fraction of the 3^d grid cells around its parent particle's cell (:func:`_liquid_fill`):
-a little more than a ninth, i.e. more than one cell's worth of liquid in 2D (4 particles at 2 per
-cell and axis give 1/9 J, 5 give 5/36 J) and about 26 particles in 3D, against 1/36 (2D) or 1/216
-(3D) for a lone particle. The parents of the wetted facets of exact lattice caps fill at least 0.22
-(2D, 60°), 0.144 (3D, 60°) and 1/9 (2D 30° at radius 30 cells: its tip, whose J < 1 put it below a
-ninth in every run, and 0.1 kept it: the same drop then jumped to 0.29 m/s at 1.0 s); in 3D at
-30° (radius 20 cells) 5 % of them lie below 0.111, so a thin 3D wedge loses its outermost facets.
+WET_FILL = (0.10, 0.14)
+"""A wetted facet of a wetting support (θ < 90°, k_w < 0) wets in proportion to the liquid resolved
+at its parent particle: k_w × clip((f − f₀) / (f₁ − f₀), 0, 1) with (f₀, f₁) = ``WET_FILL`` and f the
+fraction of the 3^d grid cells around the parent that the liquid fills (:func:`_liquid_fill`; a
+uniform liquid reads 1, a half space on the support ½); facets below f₀ are dropped (f₀ = f₁: a
+threshold). A lone particle fills about 1/36 (2D) or 1/216 (3D); the parents of the wetted facets of
+exact lattice caps fill at least 0.22 (2D, 60°) and 0.144 (3D, 60°); the 4-particle tip of the 2D 30°
+wedge (radius 30 cells) about a ninth, below it when J < 1.
 
 A lone particle on the support (or a sparse cluster) is below the resolution of a contact angle: its
 ghosted level set is nearly symmetric about the support, so its own contour meets it at about 90°
@@ -263,31 +265,56 @@ pushes the edge outwards by |k_w| = k cos θ, on grid nodes that only that parti
 particles, pushed onto the plane ahead of a spreading contact line, ran out along the support (2D
 sessile drop at 30°, radius 30 cells: a particle 2 cells ahead of the bottom row accelerated from
 0.05 to 0.6 m/s in 5 ms and the drop broke up by 0.2 s; 3D at 60°, radius 10 cells: 0.78 m/s at 0.35
-s; the user's 83 mm³ water drop on a 60° floor shed lone particles after 0.45 s). With the rule
-(docs/validation/contact.md, session 11) the 2D 30° drop holds together (37.1° / 35.3°, contact line
-/ fit: the wedge's outermost cell no longer wets, 7° high), the 3D 60° drop settles at 62.2° / 60.0°
-with a foot of particles on the floor but nothing running out (35 mm/s at 1.2 s), and the user's 60°
-drop's largest speed at 0.5 s is 0.05 m/s (0.148 before). Non-wetting supports (k_w > 0) keep every
-facet: there the unbalanced edge force points into the liquid and holds a lone particle instead of
-driving it."""
+s; the user's 83 mm³ water drop on a 60° floor shed lone particles after 0.45 s). Non-wetting
+supports (k_w > 0) keep every facet: there the unbalanced edge force points into the liquid and holds
+a lone particle instead of driving it.
+
+Until session 16 the rule was a threshold (f ≥ 0.12) on a fill binned by the parent's cell. Both
+jumped: as the wedge's tip particle crossed a cell face its fill crossed 0.12, its wetting switched
+off and on, and the tip cycled with a period of 4 steps at 20–50 mm/s (2D 30°, radius 30 cells), the
+drop settling 10° high (40.6° / 39.9°) in one 1.2 s advance and anywhere from 32.7° to 36.9° in 0.3 s
+segments. With the ramp on the continuous fill the tip rests (0.5 mm/s) and the one advance reads
+32.4° / 33.1° (docs/validation/contact.md, session 16)."""
+
+
+def fill_scale(fill: np.ndarray) -> np.ndarray:
+    """(R,) the wetting's share clip((f − f₀) / (f₁ − f₀), 0, 1) of the fills ``fill`` (R,) (:data:`WET_FILL`)."""
+    f0, f1 = WET_FILL
+    if f1 <= f0:
+        return (fill >= f0).astype(np.float64)
+    return np.clip((fill - f0) / (f1 - f0), 0.0, 1.0)
 
 
 def _liquid_fill(grid, p: Particles, rows: np.ndarray) -> np.ndarray:
-    """(R,) the fraction of the 3^d MPM grid cells around the cell of each particle ``p.x[rows]`` that
-    the liquid fills: Σ vol0 J of the particles in those cells / (3^d dx^d), over the bounding box
-    of those cells only (deterministic: NumPy scatter-add and box filter)."""
+    """(R,) the fraction of the 3^d MPM grid cells around each particle ``p.x[rows]`` that the liquid
+    fills, continuous in the particles' positions: Σ vol0 J deposited on the cells with cloud-in-cell
+    (multilinear) weights, averaged over 3^d cells (a box filter) and read at each particle with the
+    same weights, / dx^d (a uniform liquid reads 1). Over the bounding box of those cells only
+    (deterministic: NumPy scatter-add and box filter)."""
     if rows.size == 0:
         return np.zeros(0)
+    import itertools
     from scipy import ndimage
 
-    cell = _grid_cells(grid, p.x)
-    lo = cell[rows].min(axis=0) - 1
-    hi = cell[rows].max(axis=0) + 2
-    inside = ((cell >= lo) & (cell < hi)).all(axis=1)
+    d = grid.dim
+    u = (p.x - np.asarray(grid.origin, np.float64)) / grid.dx - 0.5      # in cell-centre units
+    base = np.floor(u).astype(np.int64)
+    frac = u - base
+    lo = base[rows].min(axis=0) - 3
+    hi = base[rows].max(axis=0) + 5
+    inside = ((base >= lo) & (base + 1 < hi)).all(axis=1)
     vol = np.zeros(tuple(int(c) for c in hi - lo))
-    np.add.at(vol, tuple((cell[inside] - lo).T), (p.vol0 * p.J)[inside])
-    fill = ndimage.uniform_filter(vol, size=3, mode="constant") / grid.dx ** grid.dim
-    return fill[tuple((cell[rows] - lo).T)]
+    v_in = (p.vol0 * p.J)[inside]
+    corners = [np.asarray(c) for c in itertools.product((0, 1), repeat=d)]
+    for c in corners:
+        w = np.prod(np.where(c == 1, frac[inside], 1.0 - frac[inside]), axis=1)
+        np.add.at(vol, tuple((base[inside] + c - lo).T), v_in * w)
+    fill = ndimage.uniform_filter(vol, size=3, mode="constant") / grid.dx ** d
+    out = np.zeros(rows.size)
+    for c in corners:
+        w = np.prod(np.where(c == 1, frac[rows], 1.0 - frac[rows]), axis=1)
+        out += w * fill[tuple((base[rows] + c - lo).T)]
+    return out
 
 
 def _grid_cells(grid, x: np.ndarray) -> np.ndarray:
