@@ -234,9 +234,10 @@ def test_a_thin_30_degree_drop_holds_together():
     45° on a slip floor, 0.6 s in 0.1 s segments: at every segment's end no particle moves faster than
     0.1 m/s and no particle of the bottom row lies more than 1.5 cells beyond the contact line (no
     foot). Without ``surface_step.WET_FILL`` (lone particles wetting the floor) a particle 2 cells
-    ahead of the bottom row ran out at 0.6 m/s by 0.2 s and the drop broke up; with it the segment ends
-    read 0.028 m/s at 0.1 s and at most 0.006 m/s after, the angle 37.0° / 36.1° (contact line / fit)
-    at 0.6 s (the rule drops the wetting of the wedge's outermost cell: 7° high)."""
+    ahead of the bottom row ran out at 0.6 m/s by 0.2 s and the drop broke up. With the continuous rule
+    (session 16) the segment ends read 1.2–7.1 mm/s and the bottom row lies 0.25–0.3 cells inside the
+    contact line (13.49 against 13.80 cells at 0.6 s); with the threshold on the binned fill before it,
+    0.028 m/s at 0.1 s and at most 0.006 m/s after."""
     model, p, floor = cap_scene(30.0, 45.0, eta=1.0, Rfinal=SESSILE_R[30.0])
     t = 0.0
     for _ in range(6):
@@ -442,12 +443,7 @@ def _sessile(theta, dim=2):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("theta,lo,hi", [
-    pytest.param(30.0, 25.0, 40.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "holds together but settles at 40.6° / 39.9° (contact line / fit), a particle at 29 mm/s at 1.2 s: "
-        "surface_step.WET_FILL drops the wetting of the wedge's tip, and since the wall's traction "
-        "(session 14) no pressure strut offsets it (37.1° / 35.3° before); before WET_FILL lone particles ran "
-        "ahead of the contact line at 0.1-0.6 m/s, docs/validation/contact.md"))),
-    (60.0, 57.0, 63.0), (90.0, 88.0, 92.0), (120.0, 118.0, 122.0), (150.0, 147.0, 151.0)])
+    (30.0, 25.0, 36.0), (60.0, 57.0, 63.0), (90.0, 88.0, 92.0), (120.0, 118.0, 122.0), (150.0, 147.0, 151.0)])
 def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     """Zero gravity, slip floor, the drop of radius 10 cells relaxes from θ ∓ 15° to the measured band
     around θ by the contact line's h/a and by the circle fit, it has settled (every particle below
@@ -455,7 +451,9 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     θ_fit (the bottom row's h/a), with the wall's traction (``solver.terms.WallTraction``) and the band's
     k sin θ on non-wetting walls (``surface_step.BAND_SIN``, session 14): 60° → 59.5° / 59.7° (58.7°),
     90° → 90.2° / 90.3° (89.9°), 120° → 119.8° / 119.9° (119.2°), 150° → 149.0° / 149.0° (144.8°),
-    max speed 1.0–3.4 mm/s, area −0.1 %; 30° (radius 30 cells) 40.6° / 39.9°, 29 mm/s. Before them
+    max speed 1.0–4.1 mm/s, area −0.1 %; 30° (radius 30 cells) 32.4° / 33.1°, 9.8 mm/s with the
+    continuous fill rule (``surface_step.WET_FILL``, session 16; 40.6° / 39.9° and 29 mm/s with the
+    threshold on the binned fill before it, its tip cycling on and off, a strict xfail). Before them
     (the pressure strut along the floor, docs/validation/contact.md; θ_cl from the particles' top
     then): 60° → 60.8° / 59.1°, 90° → 88.7° /
     88.4°, 120° → 119.5° / 118.7°, 150° → 146.5° / 146.3°, 30° 37.1° / 35.3° (it broke up, 0.44 m/s,
@@ -475,9 +473,9 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "settles 10° high (40.6° / 39.9°): surface_step.WET_FILL drops the wetting of the wedge's "
-        "outermost cell (7° high before the wall's traction removed the strut that offset it); it broke up "
-        "before WET_FILL"))),
+        "settles 2.4° / 3.1° high (32.4° / 33.1°, contact line / fit), and 32-36° in other runs (segments, "
+        "radius 45 and 60 cells: not a resolution effect that shrinks with the drop); 40.6° / 39.9° with the "
+        "threshold on the binned fill before session 16, docs/validation/contact.md"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
@@ -485,7 +483,7 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (59.5° / 59.7°),
     90° (90.2° / 90.3°), 120° (119.8° / 119.9°) and 150° (149.0° / 149.0°; from 165° 149.4° / 149.4° by
     the particles' top; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session
-    14); 30° settles 10° high (40.6° / 39.9°; strict xfail). The bottom row's h/a is no criterion here: on a lattice cap of
+    14); 30° settles 2.4° / 3.1° high (32.4° / 33.1°; strict xfail). The bottom row's h/a is no criterion here: on a lattice cap of
     exactly 150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
@@ -494,11 +492,7 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
-    pytest.param(60.0, marks=pytest.mark.xfail(reason=(
-        "59.6° / 59.2° (contact line / fit) and no foot since the wall's traction (bottom row 56.3°; 31.0° "
-        "before), but a particle at 74.5 mm/s at 1.2 s in one advance (16 mm/s at the end of 0.3 s "
-        "segments)"))),
-    90.0, 120.0,
+    60.0, 90.0, 120.0,
     pytest.param(150.0, marks=pytest.mark.xfail(reason=(
         "147.76° / 148.06° (contact line / fit), 6.0 mm/s: 0.24° outside by the contact line, whose measure "
         "reads 148.84° on a lattice cap of exactly 150° (radius 10 cells)"))),
@@ -511,7 +505,9 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     with the wall's traction, the band's k sin θ and the band line (session 14; contact line / fit,
     bottom row's h/a, max speed, volume −0.2 %, one 1.2 s advance): 90° → 90.90° / 90.77° (89.46°),
     8.7 mm/s; 120° → 119.97° / 119.98° (118.51°), 4.9 mm/s; 150° → 147.76° / 148.06° (142.96°),
-    6.0 mm/s; 60° → 59.59° / 59.19° (56.28°) but 74.5 mm/s. Lattice caps of exactly θ read 60.85° /
+    6.0 mm/s; 60° → 59.64° / 59.76° (56.26°), 14.1 mm/s with the continuous fill rule
+    (``surface_step.WET_FILL``, session 16; 59.59° / 59.19° and 74.5 mm/s before it, an xfail), though lone
+    particles by the contact line still reach 139 mm/s during the run. Lattice caps of exactly θ read 60.85° /
     59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;
     h from the particles' top): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's line tension),
     60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. Not here: 30° (the 3D
