@@ -235,7 +235,7 @@ def test_a_thin_30_degree_drop_holds_together():
     0.1 m/s and no particle of the bottom row lies more than 1.5 cells beyond the contact line (no
     foot). Without ``surface_step.WET_FILL`` (lone particles wetting the floor) a particle 2 cells
     ahead of the bottom row ran out at 0.6 m/s by 0.2 s and the drop broke up. With the continuous rule
-    (session 16) the segment ends read 1.2–7.1 mm/s and the bottom row lies 0.25–0.3 cells inside the
+    (session 16) the segment ends read 1.2–7.1 mm/s and the bottom row lies 0.2–0.35 cells inside the
     contact line (13.49 against 13.80 cells at 0.6 s); with the threshold on the binned fill before it,
     0.028 m/s at 0.1 s and at most 0.006 m/s after."""
     model, p, floor = cap_scene(30.0, 45.0, eta=1.0, Rfinal=SESSILE_R[30.0])

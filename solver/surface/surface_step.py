@@ -253,10 +253,10 @@ WET_FILL = (0.10, 0.14)
 """A wetted facet of a wetting support (θ < 90°, k_w < 0) wets in proportion to the liquid resolved
 at its parent particle: k_w × clip((f − f₀) / (f₁ − f₀), 0, 1) with (f₀, f₁) = ``WET_FILL`` and f the
 fraction of the 3^d grid cells around the parent that the liquid fills (:func:`_liquid_fill`; a
-uniform liquid reads 1, a half space on the support ½); facets below f₀ are dropped (f₀ = f₁: a
-threshold). A lone particle fills about 1/36 (2D) or 1/216 (3D); the parents of the wetted facets of
-exact lattice caps fill at least 0.22 (2D, 60°) and 0.144 (3D, 60°); the 4-particle tip of the 2D 30°
-wedge (radius 30 cells) about a ninth, below it when J < 1.
+uniform liquid reads 1); facets below f₀ are dropped (f₀ = f₁: a threshold). A lone particle fills
+1/36 (2D) or 1/216 (3D); the parents of the wetted facets of exact lattice caps fill at least 0.188
+(3D 60°, radius 10 cells) and 0.142 (2D 30°, radius 30 cells: its 4-particle tip), so they wet in
+full (``tools/bench_wet_fill.py``).
 
 A lone particle on the support (or a sparse cluster) is below the resolution of a contact angle: its
 ghosted level set is nearly symmetric about the support, so its own contour meets it at about 90°
@@ -273,7 +273,7 @@ Until session 16 the rule was a threshold (f ≥ 0.12) on a fill binned by the p
 jumped: as the wedge's tip particle crossed a cell face its fill crossed 0.12, its wetting switched
 off and on, and the tip cycled with a period of 4 steps at 20–50 mm/s (2D 30°, radius 30 cells), the
 drop settling 10° high (40.6° / 39.9°) in one 1.2 s advance and anywhere from 32.7° to 36.9° in 0.3 s
-segments. With the ramp on the continuous fill the tip rests (0.5 mm/s) and the one advance reads
+segments. With the ramp on the continuous fill the tip rests (under 1 mm/s) and the one advance reads
 32.4° / 33.1° (docs/validation/contact.md, session 16)."""
 
 
