@@ -511,7 +511,8 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;
     h from the particles' top): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's line tension),
     60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. Not here: 30° (the 3D
-    wedge of radius 10 cells is under 3 cells thick). ~5–15 min per angle."""
+    wedge of radius 10 cells is under 3 cells thick; at radius 30 cells it holds together at 34.7° /
+    33.8° after 1.2 s but grows a foot and moves at 265 mm/s, session 16). ~5–15 min per angle."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
