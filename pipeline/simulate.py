@@ -32,7 +32,7 @@ from . import vdb as vdbio
 from .cache import load_npz_verified, npz_bytes, sha256_bytes
 from .errors import CacheError, InternalError, SceneError, SimulationError, is_bug
 from .geometry import SceneDesc
-from .scene import Scene
+from .scene import Scene, SolverConfig
 from .voxelize import ANGLE_GRID, collider_velocity, crop_box, dense_sdf
 
 log = logging.getLogger(__name__)
@@ -338,9 +338,8 @@ def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, 
         st = advance(model, p, t0, t1, threads) if p.n else StepStats()
     except StepFailure as exc:
         raise SimulationError(f"simulate frame {f} ({t0:.4g}-{t1:.4g} s): {exc}. Frames up to {f - 1} are "
-                              "kept and exported. To get past it, change the scene and bake again: a smaller "
-                              "[solver] dt_max, a larger or finer [domain], or check its units and "
-                              "velocities") from None
+                              "kept and exported. To get past it, change the scene and bake again: "
+                              f"{step_failure_fixes(model)}") from None
     except InputError as exc:
         raise SimulationError(f"simulate frame {f}: the solver rejected its input: {exc}") from None
     if st.retries:
@@ -353,6 +352,21 @@ def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, 
     log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
             f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
     return p, next_id
+
+
+def step_failure_fixes(model: Model) -> str:
+    """What to change in the scene when a frame's steps fail (the end of the
+    :class:`pipeline.errors.SimulationError` message): a smaller ``[solver] dt_max``, a larger or finer
+    ``[domain]``, the units; and where the model has contact angle hysteresis with ``[solver]
+    hysteresis_creep`` below its default (1e-3 m/s), a larger one first: a sharper kink of the hysteresis
+    term can stall Newton (at 1e-4 m/s a 2D drop of radius 10 cells failed after 9 halvings of dt,
+    docs/validation/contact.md, session 16)."""
+    fixes = "a smaller [solver] dt_max, a larger or finer [domain], or check its units and velocities"
+    default = SolverConfig.hysteresis_creep
+    if model.hysteresis and model.hysteresis_creep < default:
+        return (f"a larger [solver] hysteresis_creep (now {model.hysteresis_creep:.3g} m/s, default {default:g}: "
+                f"a sharper contact angle hysteresis kink can stall Newton), {fixes}")
+    return fixes
 
 
 def _contact_state(model: Model, p: Particles, t: float) -> None:

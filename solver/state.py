@@ -581,7 +581,9 @@ class Model:
         |x| < ε = u_ε dt, so a pinned contact line creeps at most about u_ε (times the fraction of the
         band its drive uses; :mod:`solver.terms.energy_contact`; a 3D drop held at 63 % of its band crept
         at 0.51 mm/s at the default). A sharper kink can stall Newton: at 1e-4 m/s a 2D drop of radius
-        10 cells failed at 0.22 s after 9 halvings of dt (docs/validation/contact.md, session 16)
+        10 cells failed at 0.22 s after 9 halvings of dt (docs/validation/contact.md, session 16); a bake
+        whose steps fail with it below the default names a larger one as the first fix
+        (:func:`pipeline.simulate.step_failure_fixes`)
     """
 
     grid: GridSpec

@@ -418,3 +418,33 @@ def test_a_hysteresis_collider_bakes_and_bad_input_keeps_the_cache(tmp_path, cap
     assert "pinned.toml" in err and "collider[0].contact_angle_receding = 120 exceeds" in err and "swap" in err
     assert {os.path.join(d, n): os.path.getmtime(os.path.join(d, n)) for d, _, ns in os.walk(cache) for n in ns
             if not n.startswith("crash")} == files
+
+
+def test_a_failed_hysteresis_step_names_the_creep_speed_as_the_fix(tmp_path, capsys, monkeypatch):
+    """A frame whose steps fail ends the bake with the frame, the stage and what to change; with
+    contact angle hysteresis and ``[solver] hysteresis_creep`` below its default (a sharper kink, which
+    stalled Newton at 1e-4 m/s, docs/validation/contact.md) the first fix named is a larger creep speed,
+    otherwise the usual ones only (the pinned table scene, its step made to fail)."""
+    from pipeline import cli, simulate
+    from solver.errors import StepFailure
+
+    def failing(name):
+        def advance(model, p, t0, t1, threads):
+            raise StepFailure(f"the implicit surface-tension step at t = {t0:.6g} s failed 9 times in a row")
+        return advance
+
+    monkeypatch.setattr(simulate, "get_advance", failing)
+    path = tmp_path / "pinned.toml"
+    for creep, named in ((1e-4, True), (1e-3, False)):
+        path.write_text(_table_scene(120, 60).replace("[solver]", f"[solver]\nhysteresis_creep = {creep}"))
+        assert "[solver]\nhysteresis_creep" in path.read_text()
+        capsys.readouterr()
+        assert cli.main(["bake", str(path), "--cache", str(tmp_path / f"cache{creep}"), "-q", "--threads", "1"]) != 0
+        err = capsys.readouterr().err
+        assert "simulate frame 1002" in err and "a smaller [solver] dt_max" in err and "Traceback" not in err
+        assert ("a larger [solver] hysteresis_creep (now 0.0001 m/s, default 0.001" in err) == named
+    # without hysteresis a small creep speed is no cause
+    g = GridSpec((0.0, 0.0), DX, (20, 20))
+    assert "hysteresis_creep" not in simulate.step_failure_fixes(Model(g, walls="slip", hysteresis_creep=1e-5))
+    assert "hysteresis_creep" in simulate.step_failure_fixes(
+        Model(g, walls="slip", contact_angle_advancing=120.0, contact_angle_receding=60.0, hysteresis_creep=1e-5))
