@@ -473,9 +473,10 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "settles 2.4° / 3.1° high (32.4° / 33.1°, contact line / fit), and 32-36° in other runs (segments, "
-        "radius 45 and 60 cells: not a resolution effect that shrinks with the drop); 40.6° / 39.9° with the "
-        "threshold on the binned fill before session 16, docs/validation/contact.md"))),
+        "32.4° / 33.1° (contact line / fit) after 1.2 s, and it does not settle: over 6 s it wanders between "
+        "31.5° and 35.8° from 45° and from 20° alike (about 33°; the measure reads 30.6° on the exact cap), "
+        "loose tip particles swinging at up to 0.45 m/s, the floor's node rows out of balance by 0.02 k "
+        "(static at 60°-150°); radius 45 and 60 cells no better; docs/validation/contact.md, session 17"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
@@ -492,6 +493,11 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
+    pytest.param(30.0, marks=pytest.mark.xfail(reason=(
+        "the 3D drop whose settled cap has radius 30 cells (4 cells thick) throws particles: after the one "
+        "1.2 s advance one moves at 302 mm/s and the surface's top and the fit read 85.9° / 152.5° (session "
+        "17); in 0.6 s segments 34.7° / 33.8° with a foot (the bottom row at 20.9°) and 265 mm/s (session 16); "
+        "docs/validation/contact.md"))),
     60.0, 90.0, 120.0,
     pytest.param(150.0, marks=pytest.mark.xfail(reason=(
         "147.76° / 148.06° (contact line / fit), 6.0 mm/s: 0.24° outside by the contact line, whose measure "
@@ -510,9 +516,11 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     particles by the contact line still reach 139 mm/s during the run. Lattice caps of exactly θ read 60.85° /
     59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;
     h from the particles' top): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's line tension),
-    60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. Not here: 30° (the 3D
-    wedge of radius 10 cells is under 3 cells thick; at radius 30 cells it holds together at 34.7° /
-    33.8° after 1.2 s but grows a foot and moves at 265 mm/s, session 16). ~5–15 min per angle."""
+    60° 62.2° / 60.0° with a foot (31.0°), 150° 148.9° / 147.2° at 66 mm/s. 30° runs the drop whose
+    settled cap has radius 30 cells (:data:`SESSILE_R`; at radius 10 cells the 3D wedge is under 3 cells
+    thick), an xfail: after the one 1.2 s advance a particle moves at 302 mm/s and the surface's top and
+    the fit read 85.9° / 152.5° (the bottom row 61.4°, session 17); in 0.6 s segments it held together
+    at 34.7° / 33.8° with a foot and 265 mm/s (session 16). ~5–15 min per angle, ~16 min at 30°."""
     th_ha, th_fit, th_cl, dV, vmax = _sessile(theta, dim=3)
     print(f"3D theta {theta}: h/a (bottom row) {th_ha:.2f}, contact line {th_cl:.2f}, fit {th_fit:.2f}, "
           f"volume {dV:+.4f}, max speed {vmax * 1e3:.1f} mm/s")
