@@ -439,7 +439,7 @@ def test_a_failed_hysteresis_step_names_the_creep_speed_as_the_fix(tmp_path, cap
         path.write_text(_table_scene(120, 60).replace("[solver]", f"[solver]\nhysteresis_creep = {creep}"))
         assert "[solver]\nhysteresis_creep" in path.read_text()
         capsys.readouterr()
-        assert cli.main(["bake", str(path), "--cache", str(tmp_path / f"cache{creep}"), "-q", "--threads", "1"]) != 0
+        assert cli.main(["bake", str(path), "--cache", str(tmp_path / f"cache{creep}"), "-q", "--threads", "1"]) == 3
         err = capsys.readouterr().err
         assert "simulate frame 1002" in err and "a smaller [solver] dt_max" in err and "Traceback" not in err
         assert ("a larger [solver] hysteresis_creep (now 0.0001 m/s, default 0.001" in err) == named
