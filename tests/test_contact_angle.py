@@ -473,8 +473,9 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "32.4° / 33.1° (contact line / fit) after 1.2 s, and it does not settle: over 6 s it wanders between "
-        "31.5° and 35.8° from 45° and from 20° alike (about 33°; the measure reads 30.6° on the exact cap), "
+        "32.4° / 33.1° (contact line / fit) after 1.2 s, and it does not settle: over 6 s from 45° it wanders "
+        "between 31.9° and 35.8° (33.4° on average; the measure reads 30.6° on the exact cap), and from 20° it "
+        "recedes into 31.5-33.0°, then grows a foot; "
         "loose tip particles swinging at up to 0.45 m/s, the floor's node rows out of balance by 0.02 k "
         "(static at 60°-150°); radius 45 and 60 cells no better; docs/validation/contact.md, session 17"))),
     60.0, 90.0, 120.0, 150.0])
