@@ -502,7 +502,8 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     60.0, 90.0, 120.0,
     pytest.param(150.0, marks=pytest.mark.xfail(reason=(
         "147.76° / 148.06° (contact line / fit), 6.0 mm/s: 0.24° outside by the contact line, whose measure "
-        "reads 148.84° on a lattice cap of exactly 150° (radius 10 cells)"))),
+        "reads 148.84° on a lattice cap of exactly 150° (radius 10 cells); the floor rows carry a strut of "
+        "about 0.026 k, and from 165° the drop ends as low (148.08° / 147.17°, session 17)"))),
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
