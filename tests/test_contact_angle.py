@@ -485,7 +485,8 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (59.5° / 59.7°),
     90° (90.2° / 90.3°), 120° (119.8° / 119.9°) and 150° (149.0° / 149.0°; from 165° 149.4° / 149.4° by
     the particles' top; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session
-    14); 30° settles 2.4° / 3.1° high (32.4° / 33.1°; strict xfail). The bottom row's h/a is no criterion here: on a lattice cap of
+    14); 30° reads 2.4° / 3.1° high after 1.2 s (32.4° / 33.1°) and does not settle (strict xfail). The bottom row's h/a is no
+    criterion here: on a lattice cap of
     exactly 150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2

@@ -23,9 +23,9 @@ def binned_fill(grid, p, rows):
     """The rule until session 16: Σ vol0 J of the particles in the 3^d cells around each particle's
     cell (binned by cell), / (3^d dx^d)."""
     from scipy import ndimage
+    from solver.surface.surface_step import _grid_cells
 
-    o = np.asarray(grid.origin, np.float64)
-    cell = np.clip(np.floor((p.x - o) / grid.dx).astype(np.int64), 0, np.asarray(grid.shape) - 2)
+    cell = _grid_cells(grid, p.x)
     lo = cell[rows].min(axis=0) - 1
     hi = cell[rows].max(axis=0) + 2
     inside = ((cell >= lo) & (cell < hi)).all(axis=1)
