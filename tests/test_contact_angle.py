@@ -260,11 +260,12 @@ def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monke
     on beyond the wall at both ends of the footprint as the contact band
     (:func:`solver.surface.surface_step.drop_contact`): on a non-wetting wall (θ > 90°, the ghosts
     continue the contour straight) each end's band is about h / sin θ long, the straight continuation
-    across one level-set cell h = dx/2 (measured 0.60 / 0.82 dx against 0.58 / 1.0 dx at 120° / 150°);
-    on a wetting wall (once-sheared ghosts, the continuation bent towards the mirror image, the
-    neutral limit on the band's normals) between 0.9 h and h / sin θ (1.00 / 1.03 h at 30° / 60°).
-    With the neutral limit (:data:`~solver.surface.surface_step.BAND_NORMAL_NEUTRAL`) the band of 120°
-    and 150° was empty."""
+    across one level-set cell h = dx/2 (measured 0.60 / 0.82 dx against 0.58 / 1.0 dx at 120° / 150°),
+    and the strip it is projected to (:data:`~solver.surface.surface_step.BAND_AREA`) is the cell's
+    depth h (measured 1.000 h at both); on a wetting wall (once-sheared ghosts, the continuation bent
+    towards the mirror image, the neutral limit on the band's normals) between 0.9 h and h / sin θ
+    (1.00 / 1.03 h at 30° / 60°), and it is left as it is. With the neutral limit
+    (:data:`~solver.surface.surface_step.BAND_NORMAL_NEUTRAL`) the band of 120° and 150° was empty."""
     from solver.surface import surface_step as ss
     model, p, floor = cap_scene(theta, theta, Rfinal=SESSILE_R.get(theta, 10.0))
     centre = float(p.x[:, 0].mean())
@@ -277,10 +278,16 @@ def test_the_contact_band_continues_the_free_surface_at_every_angle(theta, monke
 
     h = 0.5 * DX
     straight = h / math.sin(math.radians(theta))
+    strip = band_lengths()
+    monkeypatch.setattr(ss, "BAND_AREA", False)
     lo, hi = (0.75 * straight, 1.25 * straight) if theta > 90.0 else (0.9 * h, straight)
-    for length in band_lengths():
-        print(f"theta {theta}: band {length / h:.3f} h (straight {straight / h:.3f} h)")
+    for length, projected in zip(band_lengths(), strip):
+        print(f"theta {theta}: band {length / h:.3f} h (straight {straight / h:.3f} h), projected {projected / h:.3f} h")
         assert lo < length < hi
+        if theta > 90.0:
+            assert abs(projected - h) < 0.02 * h
+        else:
+            assert projected == length
     monkeypatch.setattr(ss, "BAND_NORMAL", ss.BAND_NORMAL_NEUTRAL)
     if theta > 90.0:
         assert band_lengths() == (0.0, 0.0)
@@ -416,6 +423,36 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, i
 
 
 # ------------------------------------------------------------------------------------------------
+# the static balance (validation.contact_mode)
+
+MODE_ZERO = {}
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("theta", [60.0, 90.0, 120.0, 150.0])
+def test_lattice_caps_balance_within_2_degrees_of_young(theta, dim):
+    """The generalized force of the volume-preserving affine mode (:mod:`validation.contact_mode`) on
+    lattice caps of θ − 6° … θ + 6° (radius 10 cells, a slip floor of θ, the Laplace pressure) falls
+    through zero within 2° of Young's θ, where the sessile drops settle (it predicted the 1.2 s runs
+    within about 1°). Measured zeros, 2D / 3D: 60° 59.0 / 58.8, 90° 90.2 / 90.1, 120° 120.0 / 120.2,
+    150° 148.8 / 149.1; without the band's projected area (:data:`~solver.surface.surface_step.BAND_AREA`,
+    session 18) 150° read 147.9° / 147.7°, as the 3D drop settled (147.8° by its contact line). At 90°
+    the total itself is zero to 0.005 k dx per unit of line at the 90° cap."""
+    from validation.contact_mode import mode_power, zero_crossing
+    angles = np.arange(theta - 6.0, theta + 6.5, 2.0)
+    totals = []
+    for th in angles:
+        model, p, floor = cap_scene(theta, th, dim=dim, Rfinal=10.0)
+        totals.append(mode_power(model, p, floor, K, (dim - 1) * K / (10.0 * DX))["total"])
+    zero = zero_crossing(angles, totals)
+    print(f"{dim}D {theta}: zero at {zero:.2f} deg; totals {np.round(totals, 3).tolist()}")
+    assert totals[0] > 0 > totals[-1]
+    assert abs(zero - theta) < 2.0
+    if theta == 90.0:
+        assert abs(totals[3]) < 0.005
+
+
+# ------------------------------------------------------------------------------------------------
 # the sessile drop (slow tier)
 
 SESSILE = {}
@@ -450,8 +487,9 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
     2 cm/s) and the area is kept within 1 % (the Laplace compression k/(Rλ) only). Measured, θ_cl /
     θ_fit (the bottom row's h/a), with the wall's traction (``solver.terms.WallTraction``) and the band's
     k sin θ on non-wetting walls (``surface_step.BAND_SIN``, session 14): 60° → 59.5° / 59.7° (58.7°),
-    90° → 90.2° / 90.3° (89.9°), 120° → 119.8° / 119.9° (119.2°), 150° → 149.0° / 149.0° (144.8°),
-    max speed 1.0–4.1 mm/s, area −0.1 %; 30° (radius 30 cells) 32.4° / 33.1°, 9.8 mm/s with the
+    90° → 90.2° / 90.3° (89.9°), 120° → 119.9° / 119.9° (118.8°), 150° → 148.7° / 149.1° (146.4°)
+    with the band's projected area (``surface_step.BAND_AREA``, session 18; 119.8° / 119.9° and 149.0° /
+    149.0° before it), max speed 0.8–4.1 mm/s, area −0.1 %; 30° (radius 30 cells) 32.4° / 33.1°, 9.8 mm/s with the
     continuous fill rule (``surface_step.WET_FILL``, session 16; 40.6° / 39.9° and 29 mm/s with the
     threshold on the binned fill before it, its tip cycling on and off, a strict xfail). Before them
     (the pressure strut along the floor, docs/validation/contact.md; θ_cl from the particles' top
@@ -483,9 +521,9 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
     (the cap's own radius of curvature), a the contact line's half-width
     (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (59.5° / 59.7°),
-    90° (90.2° / 90.3°), 120° (119.8° / 119.9°) and 150° (149.0° / 149.0°; from 165° 149.4° / 149.4° by
-    the particles' top; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session
-    14); 30° reads 2.4° / 3.1° high after 1.2 s (32.4° / 33.1°) and does not settle (strict xfail). The bottom row's h/a is no
+    90° (90.2° / 90.3°), 120° (119.9° / 119.9°) and 150° (148.7° / 149.1°, from 165° 150.2° / 150.5°,
+    with the band's projected area of session 18; 149.0° / 149.0° and from 165° 149.1° / 149.3° before
+    it; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session 14); 30° reads 2.4° / 3.1° high after 1.2 s (32.4° / 33.1°) and does not settle (strict xfail). The bottom row's h/a is no
     criterion here: on a lattice cap of
     exactly 150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
@@ -500,11 +538,7 @@ def test_sessile_drop_2d_within_2_degrees(theta):
         "1.2 s advance one moves at 302 mm/s and the surface's top and the fit read 85.9° / 152.5° (session "
         "17); in 0.6 s segments 34.7° / 33.8° with a foot (the bottom row at 20.9°) and 265 mm/s (session 16); "
         "docs/validation/contact.md"))),
-    60.0, 90.0, 120.0,
-    pytest.param(150.0, marks=pytest.mark.xfail(reason=(
-        "147.76° / 148.06° (contact line / fit), 6.0 mm/s: 0.24° outside by the contact line, whose measure "
-        "reads 148.84° on a lattice cap of exactly 150° (radius 10 cells); the floor rows carry a strut of "
-        "about 0.026 k, and from 165° the drop ends as low (148.08° / 147.17°, session 17)"))),
+    60.0, 90.0, 120.0, 150.0,
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
     """Issue 11's criterion in 3D: the drop whose settled cap has radius 10 cells on a slip floor, zero
@@ -513,8 +547,9 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     2° of θ, the drop settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured
     with the wall's traction, the band's k sin θ and the band line (session 14; contact line / fit,
     bottom row's h/a, max speed, volume −0.2 %, one 1.2 s advance): 90° → 90.90° / 90.77° (89.46°),
-    8.7 mm/s; 120° → 119.97° / 119.98° (118.51°), 4.9 mm/s; 150° → 147.76° / 148.06° (142.96°),
-    6.0 mm/s; 60° → 59.64° / 59.76° (56.26°), 14.1 mm/s with the continuous fill rule
+    8.7 mm/s; 120° → 120.02° / 120.07° (118.30°), 7.1 mm/s and 150° → 150.03° / 150.37° (144.21°),
+    5.2 mm/s with the band's projected area (``surface_step.BAND_AREA``, session 18; 119.97° / 119.98°
+    and 147.76° / 148.06°, an xfail, before it); 60° → 59.64° / 59.76° (56.26°), 14.1 mm/s with the continuous fill rule
     (``surface_step.WET_FILL``, session 16; 59.59° / 59.19° and 74.5 mm/s before it, an xfail), though lone
     particles by the contact line still reach 139 mm/s during the run. Lattice caps of exactly θ read 60.85° /
     59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;

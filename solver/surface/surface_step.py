@@ -631,10 +631,16 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
     lone particles and a neck, 0.1 m/s after 0.6 s; ``docs/validation/contact.md``). At 90° the
     band's contour already runs along the normal; it is left as it is (the same bits). On a
     non-wetting support (θ > 90°; a patterned collider's θ read at each facet) the band's coefficient
-    becomes k sin θ, the free surface's pull along the normal (:data:`BAND_SIN`)."""
+    becomes k sin θ, the free surface's pull along the normal (:data:`BAND_SIN`), and each band facet
+    is replaced by its projection onto the plane normal to the support and to its projected normal:
+    area dA |n − (n·n_s) n_s| (:data:`BAND_AREA`), so that the band is a strip across the mirrored
+    cell's depth h, whose tension along n_s is its coefficient (the area per unit of contact line is
+    h, not h / |n · b|: 0.82 dx at 150°, a pull of 0.84 k where the free surface pulls with k sin θ =
+    ½ k)."""
     n = surf.n
     new = None
     sin = np.ones(surf.n_surface) if BAND_SIN else None
+    nonwet = np.zeros(surf.n_surface, bool)
     if model.walls in HELD:
         lo, hi = model.grid.walls_bounds()
         for a in range(model.dim):
@@ -643,6 +649,7 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
                 if th != 90.0 and sel.any():
                     new = n.copy() if new is None else new
                     new[sel, a] = 0.0
+                    nonwet[sel] = th > 90.0
                     if sin is not None and th > 90.0:
                         sin[sel] = math.sin(math.radians(th))
     for c in model.colliders:
@@ -652,12 +659,13 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
             if sel.any():
                 new = n.copy() if new is None else new
                 new[sel] -= (new[sel] * g[sel]).sum(axis=1)[:, None] * g[sel]
+                th = c.contact_angle
+                if c.contact_angle_grid is not None:
+                    val, _, on = multilinear(c.contact_angle_grid, c.origin, c.spacing, surf.s[sel], shift=c.offset(t))
+                    th = np.where(on, val, c.contact_angle)
+                th = np.broadcast_to(np.asarray(th, np.float64), (int(sel.sum()),))
+                nonwet[sel] = th > 90.0
                 if sin is not None:
-                    th = c.contact_angle
-                    if c.contact_angle_grid is not None:
-                        val, _, ok = multilinear(c.contact_angle_grid, c.origin, c.spacing, surf.s[sel], shift=c.offset(t))
-                        th = np.where(ok, val, c.contact_angle)
-                    th = np.broadcast_to(np.asarray(th, np.float64), (int(sel.sum()),))
                     sin[sel] = np.where(th > 90.0, np.sin(np.radians(th)), 1.0)
     if new is None:
         return surf
@@ -666,8 +674,26 @@ def _band_along_support(model: Model, surf: SurfaceParticles, t: float) -> Surfa
     new[ok] /= ln[ok, None]
     new[~ok] = n[~ok]
     k = surf.k if sin is None else np.ascontiguousarray(surf.k * sin)
-    return dataclasses.replace(surf, n=np.ascontiguousarray(new), k=k)
+    dA = surf.dA
+    if BAND_AREA and nonwet.any():
+        dA = np.ascontiguousarray(np.where(nonwet & ok, surf.dA * ln, surf.dA))
+    return dataclasses.replace(surf, n=np.ascontiguousarray(new), k=k, dA=dA)
 
+
+BAND_AREA = True
+"""A non-wetting support's contact band facet is replaced by its projection onto the plane normal to the
+support (area dA |n − (n·n_s) n_s|, with the projected normal; :func:`_band_along_support`), so that its
+tension along the support's normal is its coefficient k sin θ: the band's facets continue the free
+surface across the mirrored cell at about 180° − θ to the support, area h / |n · b| per unit of contact
+line (0.82 dx at 150°, 0.60 dx at 120°), and with the normal alone projected they pulled the first free
+node row towards the support by 0.84 k / 8 per unit of line at 150°, where the free surface pulls it
+away with k sin θ / 8. The projected band has area h per unit of line (0.500 dx at 120° and 150°, 2D and
+3D). Measured (docs/validation/contact.md, session 18; sessile drops of radius 10 cells, 1.2 s,
+contact line / fit): 3D 150° 147.8° / 148.1° → 150.0° / 150.4°, 3D 120° 120.0° / 120.0° → 120.0° /
+120.1°, 2D 150° 149.0° / 149.0° → 148.7° / 149.1°; the static balance's zero
+(:mod:`validation.contact_mode`) at 150° 147.7° → 149.1° (3D), 147.9° → 148.8° (2D). Wetting supports
+(θ < 90°) keep their band as it is: its facets there leave the support at 77–88°, within 3 % of the
+strip. False only to measure what it changes."""
 
 BAND_SIN = True
 """The contact band of a non-wetting support (θ > 90°) carries k sin θ instead of k

@@ -1,0 +1,55 @@
+"""The angle a discretization holds a sessile drop at, from lattice caps in seconds
+(:mod:`validation.contact_mode`): the affine mode's generalized force on caps of θ_Y − 6° … θ_Y + 6° on a
+slip floor of θ_Y, and where it crosses zero.
+
+    .venv/bin/python tools/contact_mode.py --dim 3 --theta 150 [--radius 10] [--set BAND_AREA=False]
+
+``--set NAME=VALUE`` (repeatable) sets a module constant of :mod:`solver.surface.surface_step` first
+(its switches that exist "only to measure what they change"). Prints per cap the terms' powers (k dx per
+unit of contact line) and the zero of their total's linear fit. Session 18's figures are in
+docs/validation/contact.md.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
+
+from solver.surface import surface_step  # noqa: E402
+from test_contact_angle import DX, K, cap_scene  # noqa: E402
+from validation.contact_mode import mode_power, zero_crossing  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dim", type=int, default=3, choices=(2, 3))
+    ap.add_argument("--theta", type=float, default=150.0, help="the floor's contact angle [deg]")
+    ap.add_argument("--radius", type=float, default=10.0, help="the settled cap's radius [cells]")
+    ap.add_argument("--span", type=float, default=6.0, help="caps from theta - span to theta + span [deg]")
+    ap.add_argument("--step", type=float, default=2.0)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    a = ap.parse_args(argv)
+    for kv in a.set:
+        name, _, val = kv.partition("=")
+        if not hasattr(surface_step, name):
+            ap.error(f"solver.surface.surface_step has no {name!r}")
+        setattr(surface_step, name, eval(val, {}, {}))
+    n = int(round(2 * a.span / a.step)) + 1
+    angles = [a.theta - a.span + i * a.step for i in range(n)]
+    totals = []
+    for th in angles:
+        model, p, floor = cap_scene(a.theta, th, dim=a.dim, Rfinal=a.radius)
+        out = mode_power(model, p, floor, K, (a.dim - 1) * K / (a.radius * DX))
+        totals.append(out["total"])
+        print(f"cap {th:6.1f}: " + "  ".join(f"{k} {v:+.4f}" for k, v in out.items() if v != 0.0), flush=True)
+    print(f"{a.dim}D, floor {a.theta:g} deg, radius {a.radius:g} cells{', ' + ', '.join(a.set) if a.set else ''}: "
+          f"zero of the total at {zero_crossing(angles, totals):.2f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""The static balance of a drop's contact angle, in seconds instead of a settled run: the generalized
+force of the surface stage's terms on the volume-preserving affine mode that raises a cap on a
+support.
+
+A spherical cap of contact angle θ on a wall of Young angle θ_Y is in equilibrium, so the first
+variation of its energy vanishes along every volume-preserving velocity field that the wall admits.
+The affine field v = ε A (x − c), A = diag(−1/(d−1), ..., −1/(d−1), 1), c on the support under the
+cap's centroid, stretches the cap upwards and draws its footprint in; it is admissible on a slip
+floor (v_z = 0 at z = 0). Its power is
+
+    P = −(1/dt) Σ_i g_i · v_i   [W per unit ε],
+
+g_i = ∂E/∂v̂_i the gradient at v̂ = 0 of every term of the implicit step (the surface tension, the
+wetting, the wall's traction, the band line, the bulk), with v_i's normal component zeroed on the
+nodes that carry the support's condition, like the solver's constraint. For the continuum cap
+P = k π R² sin² θ (cos θ − cos θ_Y) in 3D, so P > 0 below θ_Y (the forces raise the cap) and P < 0
+above it; the discrete P of lattice caps of θ around θ_Y crosses zero at the angle the discretization
+holds in equilibrium. It predicted the settled angles of the 1.2 s sessile runs within about 1°
+(3D, radius 10 cells: 59.0°, 90.2°, 119.9°, 147.7° against 59.6°, 90.9°, 120.0°, 147.8° by the
+contact line; 150° without the band's k sin θ 144.9° against 145.7°, and without the band line 153°
+against 151.6°; docs/validation/contact.md, session 18). At 30° it does not: the lattice caps cross
+zero near 28°, and the drop is held high by the dynamics of its tip.
+
+P is normalised by k × the contact line's length (2π a in 3D, a = R sin θ_Y the footprint's radius;
+2 contact points in 2D) and by dx: units k dx per unit of line and of ε.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e-3) -> dict:
+    """{term name: P} and ``"total"`` for the cap ``p`` on the floor plane z = ``floor`` [m] of
+    ``model`` (a slip box floor), surface tension k [N/m] (a number), the particles' J set to the
+    uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R) and their velocity to zero.
+    ``"bulk"`` is everything not in the stage's terms (the bulk's pressure and the inertia, zero at
+    v̂ = v* = 0). Units: k dx per unit of contact line (module docstring). ``p`` is not changed."""
+    from solver.integrators.implicit import ImplicitWorkspace, Problem
+    from solver import terms as T
+    from solver.terms import energy_wall
+    from solver.surface.surface_step import SurfaceStage
+
+    g = model.grid
+    d, dx = g.dim, float(g.dx)
+    q = p.copy()
+    q.v[:] = 0.0
+    q.C[:] = 0.0
+    lam = model.materials[0].bulk
+    q.J[:] = 1.0 - pressure / lam
+    stage = SurfaceStage(k)
+    stage.begin(model, q, 0.0, 1.0)
+    ws = ImplicitWorkspace(model, q.n)
+    split, terms, _ = stage.before(model, q, dt, 0.0, ws, "implicit")
+    prob = Problem(model, split, dt, 0.0, ws, T.material_terms(model) + terms)
+    idx = np.array(np.unravel_index(prob.act, ws.shape)).T
+    xn = np.asarray(ws.origin) + idx * dx
+    c = (q.mass[:, None] * q.x).sum(0) / q.mass.sum()
+    c[-1] = floor
+    A = np.full(d, -1.0 / (d - 1))
+    A[-1] = 1.0
+    v = (xn - c) * A
+    held = energy_wall.held_nodes(model, ws).reshape(-1)[prob.act]
+    v[held, -1] = 0.0
+    zero = np.zeros_like(prob.vstar)
+    total = prob.gradient(zero)
+    # the contact line's length: the footprint of the wetted or free surface at the floor
+    bottom = q.x[:, -1] < floor + 0.5 * dx
+    a = float(np.linalg.norm(q.x[bottom, :-1] - c[:-1], axis=1).max()) + 0.25 * dx if bottom.any() else dx
+    line = 2.0 * math.pi * a if d == 3 else 2.0
+    norm = -1.0 / (dt * k * line * dx)
+    out: dict = {}
+    rest = total.copy()
+    for term in prob.terms:
+        gt = np.zeros_like(zero)
+        term.add_gradient(prob, zero, gt)
+        rest -= gt
+        out[type(term).__name__] = out.get(type(term).__name__, 0.0) + float((gt * v).sum()) * norm
+    out["bulk"] = float((rest * v).sum()) * norm
+    out["total"] = float((total * v).sum()) * norm
+    return out
+
+
+def zero_crossing(angles, totals) -> float:
+    """The angle [deg] where the linear least-squares fit of the totals over the angles crosses zero."""
+    slope, icpt = np.polyfit(np.asarray(angles, float), np.asarray(totals, float), 1)
+    return float(-icpt / slope)
