@@ -428,24 +428,35 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, i
 MODE_ZERO = {}
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("theta", [60.0, 90.0, 120.0, 150.0])
-def test_lattice_caps_balance_within_2_degrees_of_young(theta, dim):
+_LINE_KEPT = pytest.mark.xfail(strict=True, reason=(
+    "a wetting or neutral collider's 3D band keeps its line tension (no band line): measured 63.2° at 60°, "
+    "92.9° at 90° (session 18)"))
+
+
+@pytest.mark.parametrize("theta,dim,collider", [
+    pytest.param(th, d, c, id=f"{th:g}-{d}d-{'collider' if c else 'wall'}",
+                 marks=[_LINE_KEPT] if (c and d == 3 and th <= 90.0) else [])
+    for th in (60.0, 90.0, 120.0, 150.0) for d in (2, 3) for c in (False, True)])
+def test_lattice_caps_balance_within_2_degrees_of_young(theta, dim, collider):
     """The generalized force of the volume-preserving affine mode (:mod:`validation.contact_mode`) on
     lattice caps of θ − 6° … θ + 6° (radius 10 cells, a slip floor of θ, the Laplace pressure) falls
     through zero within 2° of Young's θ, where the sessile drops settle (it predicted the 1.2 s runs
     within about 1°). Measured zeros, 2D / 3D: 60° 59.0 / 58.8, 90° 90.2 / 90.1, 120° 120.0 / 120.2,
     150° 148.8 / 149.1; without the band's projected area (:data:`~solver.surface.surface_step.BAND_AREA`,
-    session 18) 150° read 147.9° / 147.7°, as the 3D drop settled (147.8° by its contact line). At 90°
-    the total itself is zero to 0.005 k dx per unit of line at the 90° cap."""
+    session 18) 150° read 147.9° / 147.7°, as the 3D drop settled (147.8° by its contact line). On a
+    flat collider 3 cells above the floor the same figures (to 0.1°) at 120° and 150°, and in 2D at
+    every angle, since session 18's twice-sheared ghosts and band line on non-wetting colliders (before:
+    2D 119.5° and 147.6°, 3D 122.4° and 148.6°); a 3D wetting or neutral collider keeps its band's line
+    tension and balances at 63.2° (60°) and 92.9° (90°), an xfail. At 90° the total itself is zero to
+    0.005 k dx per unit of line at the 90° cap."""
     from validation.contact_mode import mode_power, zero_crossing
     angles = np.arange(theta - 6.0, theta + 6.5, 2.0)
     totals = []
     for th in angles:
-        model, p, floor = cap_scene(theta, th, dim=dim, Rfinal=10.0)
+        model, p, floor = cap_scene(theta, th, dim=dim, Rfinal=10.0, collider=collider)
         totals.append(mode_power(model, p, floor, K, (dim - 1) * K / (10.0 * DX))["total"])
     zero = zero_crossing(angles, totals)
-    print(f"{dim}D {theta}: zero at {zero:.2f} deg; totals {np.round(totals, 3).tolist()}")
+    print(f"{dim}D {'collider' if collider else 'wall'} {theta}: zero at {zero:.2f} deg; totals {np.round(totals, 3).tolist()}")
     assert totals[0] > 0 > totals[-1]
     assert abs(zero - theta) < 2.0
     if theta == 90.0:
@@ -531,6 +542,28 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     assert abs(dA) < 0.01
 
 
+@pytest.mark.parametrize("theta", [120.0, 150.0])
+def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta):
+    """A non-wetting collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box
+    floor (walls off), zero gravity, η = 1 Pa s, the drop whose settled cap has radius 10 cells from
+    θ − 15°, one 1.2 s advance: the contact line's h/a and the circle fit within 2° of θ, settled (every
+    particle below 2 cm/s), the area within 1 %. Measured (session 18: the collider's ghosts sheared
+    twice and its band's normal limit as a box wall's, :func:`solver.surface.surface_step._shear_depths`,
+    ``_collider_band_normal``): 120° → 119.92° / 119.94°, 0.8 mm/s; 150° → 149.06° / 149.42°, 1.8 mm/s,
+    the box wall's figures. With the ghosts sheared once, as before, 117.25° / 117.52° at 29 mm/s and
+    157.95° / 141.68° at 74 mm/s."""
+    model, p, floor = cap_scene(theta, theta - 15.0, eta=1.0, Rfinal=10.0, collider=True)
+    A0 = float((p.vol0 * p.J).sum())
+    driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
+    th_fit = cap_angle(model, p, floor)[1]
+    th_cl = contact_angle_from_contact_line(model, p, floor)
+    vmax = float(np.linalg.norm(p.v, axis=1).max())
+    print(f"collider {theta}: contact line {th_cl:.2f}, fit {th_fit:.2f}, max speed {vmax * 1e3:.1f} mm/s")
+    assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
+    assert vmax < 0.02
+    assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(reason=(
@@ -547,7 +580,7 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     2° of θ, the drop settled (every particle below 2 cm/s) and the volume kept within 1 %. Measured
     with the wall's traction, the band's k sin θ and the band line (session 14; contact line / fit,
     bottom row's h/a, max speed, volume −0.2 %, one 1.2 s advance): 90° → 90.90° / 90.77° (89.46°),
-    8.7 mm/s; 120° → 120.02° / 120.07° (118.30°), 7.1 mm/s and 150° → 150.03° / 150.37° (144.21°),
+    8.7 mm/s; 120° → 120.02° / 120.07° (118.30°), 7.1 mm/s and 150° → 150.04° / 150.38° (144.21°),
     5.2 mm/s with the band's projected area (``surface_step.BAND_AREA``, session 18; 119.97° / 119.98°
     and 147.76° / 148.06°, an xfail, before it); 60° → 59.64° / 59.76° (56.26°), 14.1 mm/s with the continuous fill rule
     (``surface_step.WET_FILL``, session 16; 59.59° / 59.19° and 74.5 mm/s before it, an xfail), though lone

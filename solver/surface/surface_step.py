@@ -461,7 +461,8 @@ def contact_ghosts(model: Model, x: np.ndarray, reach: float, t: float) -> np.nd
             if c.wets and c.contact_angle_grid is None:
                 # (a collider whose angle varies over it keeps straight ghosts: sheared across its
                 # angle's jumps, the drop on a 120° | 60° border blew up, surface particles leaving the domain)
-                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid)
+                _shear_collider_ghosts(g, x[near], phi[near], n[near], c.contact_angle, model.grid,
+                                       _shear_depths(c.contact_angle, c.hysteresis))
             out.append(g)
     if not out:
         return np.zeros((0, d))
@@ -494,24 +495,27 @@ def _shear_depths(theta: float, hysteresis: bool = False) -> float:
     Measured, 2D sessile drop of radius 10 cells, 1.2 s: 150° (from 135°) settled at 137.5° / 136.9°
     (h/a, fit) with once, 141.7° / 144.6° with twice; 120° (from 105°) 117.8° / 117.4° with once,
     119.5° / 120.7° with twice (docs/validation/contact.md, session 9); a flat 2D collider sheared
-    twice gave the wall's numbers, but the 3D settle scene (a 3 mm water drop on a 120° plate,
-    ``tests/test_wetting_scenes.py``) then lost a particle from the domain at 0.40 s, so colliders keep
-    once (:func:`_shear_collider_ghosts`). A wall face with contact angle hysteresis keeps once: its
+    twice gave the wall's numbers (session 9; the 3D settle scene then lost a particle from the domain,
+    before the band of non-wetting supports and the wall's traction). Colliders of one angle follow
+    the same rule since session 18 (:func:`_shear_collider_ghosts`: with once a flat 2D collider's
+    sessile drop of radius 10 cells read 117.3° / 117.5° at 120° and 158.0° / 141.7° at 150°, still
+    moving at 29 and 74 mm/s; with twice the wall's 119.9° / 119.9° and 149.1° / 149.4°). A patterned
+    collider keeps straight ghosts (:func:`contact_ghosts`). A wall face with contact angle hysteresis keeps once: its
     contour's angle lies anywhere in [θ_r, θ_a], and twice at the mean angle pulled a drop past its
     receding limit (R = 6 cells, band [110°, 140°], from 90°: 133.4° / 137.9° against 113.6° / 112.4°
     with once, ``tests/test_contact_hysteresis.py``)."""
     return 2.0 if theta > 90.0 and not hysteresis else 1.0
 
 
-def _shear_collider_ghosts(g, near, depth, n, theta, grid) -> None:
+def _shear_collider_ghosts(g, near, depth, n, theta, grid, times: float = 1.0) -> None:
     """:func:`_shear_ghosts` for a collider: the images ``g`` (M, d) of the particles ``near`` at
     distance ``depth`` (M,) [m] outside it, mirrored along its unit normal n (M, d), shifted by
-    depth · cot θ (θ [degrees]; once for every θ, unlike a box wall's, :func:`_shear_depths`) along
+    ``times`` · depth · cot θ (θ [degrees]; ``times`` from :func:`_shear_depths`, as a box wall's) along
     its tangent plane, outwards (:func:`_outwards` over the MPM grid's cells, projected onto the
     tangent plane). Exact in direction for a flat collider; on a curved one the tangent plane is the
     particle's own (2D, R = 6 cells, flat 60° collider: 66.3° / 64.3° with straight ghosts)."""
     u = _outwards(near, np.asarray(grid.origin, np.float64), np.asarray(grid.shape), grid.dx, n)
-    g += (depth / math.tan(math.radians(theta)))[:, None] * u
+    g += (times * depth / math.tan(math.radians(theta)))[:, None] * u
 
 
 def _outwards(x, origin, shape, dx: float, normals=None) -> np.ndarray:
@@ -548,9 +552,11 @@ the neutral limit ½ every band facet of such a wall was dropped (none kept on t
 its pull on the wall nodes: the 2D sessile drop settled at 144.5° for 150° (146.5° with the band)
 and 121.9° for 120° (119.5°), and the 2D 120° drop under gravity was 5.3 % narrower than
 Young–Laplace (+0.4 % with it; ``docs/validation/contact.md``, session 10). Where the ghosts are
-sheared once (θ < 90°, hysteresis, colliders) the band keeps ½: on the 30° wall the implicit step
-at 100 × the capillary limit then crawled (``tests/test_contact_angle.py``), and a flat 2D collider
-at 150° settled lower and still moving (135.8°, 24 mm/s, against 139.3°)."""
+sheared once (θ < 90°, hysteresis, a patterned collider) the band keeps ½: on the 30° wall the implicit
+step at 100 × the capillary limit then crawled (``tests/test_contact_angle.py``), and a flat 2D collider
+sheared once at 150° settled lower and still moving (135.8°, 24 mm/s, against 139.3°; session 10). A
+collider of one non-wetting angle without hysteresis is sheared twice and takes this limit too
+(:func:`_collider_band_normal`, session 18)."""
 
 BAND_NORMAL_NEUTRAL = 0.5
 """The same limit on the other box wall faces and on colliders (the contact band of the neutral wall)."""
@@ -562,6 +568,14 @@ def _band_normal(model: Model, face: int) -> float:
     :data:`BAND_NORMAL_NEUTRAL`."""
     hysteresis = model.theta_advancing[face] != model.theta_receding[face]
     return BAND_NORMAL if _shear_depths(model.contact_angle[face], hysteresis) > 1.0 else BAND_NORMAL_NEUTRAL
+
+
+def _collider_band_normal(c) -> float:
+    """The contact band's limit on |n · ∇φ| inside collider ``c``: :data:`BAND_NORMAL` where its ghosts
+    are sheared twice (one non-wetting angle over it, no hysteresis; :func:`_shear_depths`), else
+    :data:`BAND_NORMAL_NEUTRAL`."""
+    twice = c.contact_angle_grid is None and _shear_depths(c.contact_angle, c.hysteresis) > 1.0
+    return BAND_NORMAL if twice else BAND_NORMAL_NEUTRAL
 
 
 def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
@@ -606,7 +620,18 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
     for c in model.colliders:
         phi, g = _sdf_sample(c, surf.s, t)
         inside = phi < 0.0
-        cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < BAND_NORMAL_NEUTRAL) & (c.boundary in HELD)
+        cont = (phi >= -band) & (np.abs((surf.n * g).sum(axis=1)) < _collider_band_normal(c)) & (c.boundary in HELD)
+        if cont.any():
+            # within the band below the face the liquid is on: its depth from the parent's side (the SDF
+            # extrapolated from the parent, φ_p − (x_p − s)·∇φ_p), not from the nearest face; near the far
+            # face of a plate thinner than the ghosts' reach φ is small again (a 2-cell plate at 150°
+            # kept facets 1.8 cells below its top). Without the slack the 60° mesh ramp of ramps.toml lost
+            # band facets and its drop did not streak (3.81 × 3.73 mm against 5.24 × 3.68)
+            i = np.flatnonzero(cont)
+            xp = p.x[surf.parent[i]]
+            php, gp = _sdf_sample(c, xp, t)
+            depth = php - ((xp - surf.s[i]) * gp).sum(axis=1)
+            cont[i] = depth >= -(band + 0.5 * model.grid.dx)   # half a cell of slack for a mesh's sampled SDF
         keep &= ~inside | cont
         if c.boundary in HELD:
             # the far side of a collider thinner than the ghosts' reach: the mirrored liquid reaches
@@ -786,28 +811,44 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     return tuple(np.ascontiguousarray(np.concatenate([q[i] for q in out])) for i in range(4))
 
 
-def band_line_facets(model: Model, surf: SurfaceParticles) -> SurfaceParticles:
+def band_line_facets(model: Model, surf: SurfaceParticles, t: float = 0.0) -> SurfaceParticles:
     """3D: the points of :class:`solver.terms.BandLine` for the contact band's facets of ``surf`` (the free
-    surface of :func:`make_surfaces`; its facets beyond a held box wall plane): per facet r (normal n
-    projected onto the wall's plane, b; the wall's normal n_w; t = n_w × b along the contact line) three
+    surface of :func:`make_surfaces`; its facets beyond a held box wall plane or inside a held collider
+    at time t [s]): per facet r (normal n projected onto the support's plane, b; the support's normal
+    n_w, a collider's ∇φ at s_r; t = n_w × b along the contact line) three
     points at s_r with normals n_w, t, b and coefficients −½ k_r, +½ k_r, −½ k_r, whose linear forms
     sum to −k_r dA_r dt tᵀ ∇v̂ t: the band's area energy k dA |cof(F̂) n| keeps its pull across the
     line and its Newton stiffness, and loses its first-order stretch along the line, a line tension of
-    k times the band's width (about half a cell) that raised every 3D angle (docs/validation/contact.md).
-    Empty in 2D (no line) and without a band."""
+    k times the band's width (about half a cell) that raised every 3D angle (docs/validation/contact.md;
+    on non-wetting colliders since session 18, with their ghosts sheared twice: a flat collider's
+    lattice caps then balance where the wall's do, 120.2° / 149.0° against 122.4° / 148.6° before,
+    :mod:`validation.contact_mode`). Empty in 2D (no line) and without a band."""
     d = model.dim
-    if d != 3 or surf.n_surface == 0 or model.walls not in HELD:
+    if d != 3 or surf.n_surface == 0:
         return _empty(d)
-    lo, hi = model.grid.walls_bounds()
     rows, nws = [], []
-    for a in range(d):
-        for sel, sign in ((surf.s[:, a] < lo[a], 1.0), (surf.s[:, a] > hi[a], -1.0)):
-            r = np.flatnonzero(sel)
+    if model.walls in HELD:
+        lo, hi = model.grid.walls_bounds()
+        for a in range(d):
+            for sel, sign in ((surf.s[:, a] < lo[a], 1.0), (surf.s[:, a] > hi[a], -1.0)):
+                r = np.flatnonzero(sel)
+                if r.size:
+                    nw = np.zeros((r.size, d))
+                    nw[:, a] = sign
+                    rows.append(r)
+                    nws.append(nw)
+    for c in model.colliders:
+        # the colliders whose band is the free surface's straight continuation (one non-wetting angle, no
+        # hysteresis: sheared twice, :func:`_collider_band_normal`), as every box wall face; on the others
+        # the band keeps its line tension (3D lattice caps on a flat collider balance at 63.2° for 60°
+        # and 92.9° for 90°, against 58.8° / 90.1° with it, but with it the settle scene's 90° control
+        # read 5.6 % above Young–Laplace at its last frame: not adopted, session 18)
+        if c.boundary in HELD and _collider_band_normal(c) == BAND_NORMAL:
+            phi, g = _sdf_sample(c, surf.s, t)
+            r = np.flatnonzero((phi < 0.0) & (np.abs(g).sum(axis=1) > 0.0))   # (no normal: a thin plate's middle)
             if r.size:
-                nw = np.zeros((r.size, d))
-                nw[:, a] = sign
                 rows.append(r)
-                nws.append(nw)
+                nws.append(np.ascontiguousarray(g[r]))
     if not rows:
         return _empty(d)
     r = np.concatenate(rows)
@@ -964,7 +1005,7 @@ class SurfaceStage:
             if pts[0].shape[0]:
                 held.append(_terms.WallTraction(pts))
         if BAND_LINE:
-            line = band_line_facets(model, surf)
+            line = band_line_facets(model, surf, t)
             if line.n_surface:
                 held.append(_terms.BandLine(line))
         if integrator == "explicit":
