@@ -2,7 +2,7 @@
 (:mod:`validation.contact_mode`): the affine mode's generalized force on caps of θ_Y − 6° … θ_Y + 6° on a
 slip floor of θ_Y, and where it crosses zero.
 
-    .venv/bin/python tools/contact_mode.py --dim 3 --theta 150 [--radius 10] [--set BAND_AREA=False]
+    .venv/bin/python tools/contact_mode.py --dim 3 --theta 150 [--radius 10] [--collider] [--set BAND_AREA=False]
 
 ``--set NAME=VALUE`` (repeatable) sets a module constant of :mod:`solver.surface.surface_step` first
 (its switches that exist "only to measure what they change"). Prints per cap the terms' powers (k dx per
@@ -31,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=10.0, help="the settled cap's radius [cells]")
     ap.add_argument("--span", type=float, default=6.0, help="caps from theta - span to theta + span [deg]")
     ap.add_argument("--step", type=float, default=2.0)
+    ap.add_argument("--collider", action="store_true", help="a flat slip collider 3 cells above the box floor")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     a = ap.parse_args(argv)
     for kv in a.set:
@@ -42,11 +43,11 @@ def main(argv=None) -> int:
     angles = [a.theta - a.span + i * a.step for i in range(n)]
     totals = []
     for th in angles:
-        model, p, floor = cap_scene(a.theta, th, dim=a.dim, Rfinal=a.radius)
+        model, p, floor = cap_scene(a.theta, th, dim=a.dim, Rfinal=a.radius, collider=a.collider)
         out = mode_power(model, p, floor, K, (a.dim - 1) * K / (a.radius * DX))
         totals.append(out["total"])
         print(f"cap {th:6.1f}: " + "  ".join(f"{k} {v:+.4f}" for k, v in out.items() if v != 0.0), flush=True)
-    print(f"{a.dim}D, floor {a.theta:g} deg, radius {a.radius:g} cells{', ' + ', '.join(a.set) if a.set else ''}: "
+    print(f"{a.dim}D, {'collider' if a.collider else 'floor'} {a.theta:g} deg, radius {a.radius:g} cells{', ' + ', '.join(a.set) if a.set else ''}: "
           f"zero of the total at {zero_crossing(angles, totals):.2f} deg")
     return 0
 
