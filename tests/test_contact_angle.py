@@ -425,9 +425,6 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, i
 # ------------------------------------------------------------------------------------------------
 # the static balance (validation.contact_mode)
 
-MODE_ZERO = {}
-
-
 _LINE_KEPT = pytest.mark.xfail(strict=True, reason=(
     "a wetting or neutral collider's 3D band keeps its line tension (no band line): measured 63.2° at 60°, "
     "92.9° at 90° (session 18)"))

@@ -34,7 +34,8 @@ import numpy as np
 def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e-3) -> dict:
     """{term name: P} and ``"total"`` for the cap ``p`` on the floor plane z = ``floor`` [m] of
     ``model`` (a slip box floor), surface tension k [N/m] (a number), the particles' J set to the
-    uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R) and their velocity to zero.
+    uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R; through the first material's
+    bulk modulus, one liquid) and their velocity to zero.
     ``"bulk"`` is everything not in the stage's terms (the bulk's pressure and the inertia, zero at
     v̂ = v* = 0). Units: k dx per unit of contact line (module docstring). ``p`` is not changed."""
     from solver.integrators.implicit import ImplicitWorkspace, Problem
