@@ -597,6 +597,25 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     assert abs(dV) < 0.01
 
 
+@pytest.mark.slow
+def test_sessile_drop_3d_on_a_flat_collider_within_2_degrees():
+    """3D, 150° on a flat slip collider 3 cells above the box floor (walls off), the drop whose settled
+    cap has radius 10 cells, from 135°, zero gravity, η = 1 Pa s, one 1.2 s advance: the contact line's
+    h/a and the sphere fit within 2° of 150°, settled (every particle below 2 cm/s), the volume within
+    1 %. Measured (session 18, a non-wetting collider treated as a box wall face: ghosts sheared twice,
+    the wall's band limit, the band line): 150.46° / 150.93°, 4.8 mm/s, volume −0.2 %, ~18 min."""
+    model, p, floor = cap_scene(150.0, 135.0, eta=1.0, dim=3, Rfinal=10.0, collider=True)
+    V0 = float((p.vol0 * p.J).sum())
+    driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
+    th_fit = cap_angle(model, p, floor)[1]
+    th_cl = contact_angle_from_contact_line(model, p, floor)
+    vmax = float(np.linalg.norm(p.v, axis=1).max())
+    print(f"3D collider 150: contact line {th_cl:.2f}, fit {th_fit:.2f}, max speed {vmax * 1e3:.1f} mm/s")
+    assert abs(th_cl - 150.0) < 2 and abs(th_fit - 150.0) < 2
+    assert vmax < 0.02
+    assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
+
+
 # ------------------------------------------------------------------------------------------------
 # bad input
 
