@@ -539,8 +539,8 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     assert abs(dA) < 0.01
 
 
-@pytest.mark.parametrize("theta", [120.0, 150.0])
-def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta):
+@pytest.mark.parametrize("theta,dim", [(120.0, 2), (150.0, 2), pytest.param(150.0, 3, marks=pytest.mark.slow)])
+def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     """A non-wetting collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box
     floor (walls off), zero gravity, η = 1 Pa s, the drop whose settled cap has radius 10 cells from
     θ − 15°, one 1.2 s advance: the contact line's h/a and the circle fit within 2° of θ, settled (every
@@ -548,14 +548,15 @@ def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta):
     twice and its band's normal limit as a box wall's, :func:`solver.surface.surface_step._shear_depths`,
     ``_collider_band_normal``): 120° → 119.92° / 119.94°, 0.8 mm/s; 150° → 149.06° / 149.42°, 1.8 mm/s,
     the box wall's figures. With the ghosts sheared once, as before, 117.25° / 117.52° at 29 mm/s and
-    157.95° / 141.68° at 74 mm/s."""
-    model, p, floor = cap_scene(theta, theta - 15.0, eta=1.0, Rfinal=10.0, collider=True)
+    157.95° / 141.68° at 74 mm/s. 3D 150° (slow tier, ~18 min; the band line on the collider too):
+    150.46° / 150.93° by the contact line / sphere fit, 4.8 mm/s, volume −0.2 %."""
+    model, p, floor = cap_scene(theta, theta - 15.0, eta=1.0, dim=dim, Rfinal=10.0, collider=True)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
     th_fit = cap_angle(model, p, floor)[1]
     th_cl = contact_angle_from_contact_line(model, p, floor)
     vmax = float(np.linalg.norm(p.v, axis=1).max())
-    print(f"collider {theta}: contact line {th_cl:.2f}, fit {th_fit:.2f}, max speed {vmax * 1e3:.1f} mm/s")
+    print(f"{dim}D collider {theta}: contact line {th_cl:.2f}, fit {th_fit:.2f}, max speed {vmax * 1e3:.1f} mm/s")
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
     assert vmax < 0.02
     assert abs(float((p.vol0 * p.J).sum()) / A0 - 1) < 0.01
@@ -595,25 +596,6 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     assert abs(th_cl - theta) < 2 and abs(th_fit - theta) < 2
     assert vmax < 0.02
     assert abs(dV) < 0.01
-
-
-@pytest.mark.slow
-def test_sessile_drop_3d_on_a_flat_collider_within_2_degrees():
-    """3D, 150° on a flat slip collider 3 cells above the box floor (walls off), the drop whose settled
-    cap has radius 10 cells, from 135°, zero gravity, η = 1 Pa s, one 1.2 s advance: the contact line's
-    h/a and the sphere fit within 2° of 150°, settled (every particle below 2 cm/s), the volume within
-    1 %. Measured (session 18, a non-wetting collider treated as a box wall face: ghosts sheared twice,
-    the wall's band limit, the band line): 150.46° / 150.93°, 4.8 mm/s, volume −0.2 %, ~18 min."""
-    model, p, floor = cap_scene(150.0, 135.0, eta=1.0, dim=3, Rfinal=10.0, collider=True)
-    V0 = float((p.vol0 * p.J).sum())
-    driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
-    th_fit = cap_angle(model, p, floor)[1]
-    th_cl = contact_angle_from_contact_line(model, p, floor)
-    vmax = float(np.linalg.norm(p.v, axis=1).max())
-    print(f"3D collider 150: contact line {th_cl:.2f}, fit {th_fit:.2f}, max speed {vmax * 1e3:.1f} mm/s")
-    assert abs(th_cl - 150.0) < 2 and abs(th_fit - 150.0) < 2
-    assert vmax < 0.02
-    assert abs(float((p.vol0 * p.J).sum()) / V0 - 1) < 0.01
 
 
 # ------------------------------------------------------------------------------------------------
