@@ -12,7 +12,6 @@ docs/validation/contact.md.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 
