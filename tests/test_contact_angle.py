@@ -425,14 +425,8 @@ def test_a_small_drop_moves_towards_its_contact_angle(theta, lo, hi, collider, i
 # ------------------------------------------------------------------------------------------------
 # the static balance (validation.contact_mode)
 
-_LINE_KEPT = pytest.mark.xfail(strict=True, reason=(
-    "a wetting or neutral collider's 3D band keeps its line tension (no band line): measured 63.2° at 60°, "
-    "92.9° at 90° (session 18)"))
-
-
 @pytest.mark.parametrize("theta,dim,collider", [
-    pytest.param(th, d, c, id=f"{th:g}-{d}d-{'collider' if c else 'wall'}",
-                 marks=[_LINE_KEPT] if (c and d == 3 and th <= 90.0) else [])
+    pytest.param(th, d, c, id=f"{th:g}-{d}d-{'collider' if c else 'wall'}")
     for th in (60.0, 90.0, 120.0, 150.0) for d in (2, 3) for c in (False, True)])
 def test_lattice_caps_balance_within_2_degrees_of_young(theta, dim, collider):
     """The generalized force of the volume-preserving affine mode (:mod:`validation.contact_mode`) on
@@ -441,11 +435,10 @@ def test_lattice_caps_balance_within_2_degrees_of_young(theta, dim, collider):
     within about 1°). Measured zeros, 2D / 3D: 60° 59.0 / 58.8, 90° 90.2 / 90.1, 120° 120.0 / 120.2,
     150° 148.8 / 149.1; without the band's projected area (:data:`~solver.surface.surface_step.BAND_AREA`,
     session 18) 150° read 147.9° / 147.7°, as the 3D drop settled (147.8° by its contact line). On a
-    flat collider 3 cells above the floor the same figures (to 0.1°) at 120° and 150°, and in 2D at
-    every angle, since session 18's twice-sheared ghosts and band line on non-wetting colliders (before:
-    2D 119.5° and 147.6°, 3D 122.4° and 148.6°); a 3D wetting or neutral collider keeps its band's line
-    tension and balances at 63.2° (60°) and 92.9° (90°), an xfail. At 90° the total itself is zero to
-    0.005 k dx per unit of line at the 90° cap."""
+    flat collider 3 cells above the floor the same figures (to 0.1°), since session 18's twice-sheared
+    ghosts and band line on non-wetting colliders (before: 2D 119.5° and 147.6°, 3D 122.4° and 148.6°)
+    and session 19's band line on every held collider (before: 3D 63.2° at 60° and 92.9° at 90°). At
+    90° the total itself is zero to 0.005 k dx per unit of line at the 90° cap."""
     from validation.contact_mode import mode_power, zero_crossing
     angles = np.arange(theta - 6.0, theta + 6.5, 2.0)
     totals = []

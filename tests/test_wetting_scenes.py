@@ -6,8 +6,8 @@ their physical signatures (``docs/gallery.md``; measures of :mod:`validation.ses
   angle, higher than the same drop on a 90° plate (its control), which reaches its own;
 * rebound.toml: a 2 mm drop hitting a 170° plate at 0.6 m/s leaves it (its lowest particle above the
   plate, no particle wetted) and goes up; on a 90° plate it stays down;
-* ramps.toml (a USD shot): on a 60° ramp the drop spreads into a streak, with a longer and wider
-  footprint and more wetted particles than the bead on the 120° ramp, which slides further down.
+* ramps.toml (a USD shot): on a 60° ramp the drop spreads, with a larger footprint, a lower cap and
+  more wetted particles than the bead on the 120° ramp, which slides further down.
 
 Every scene keeps its liquid out of the colliders and its mass exactly.
 """
@@ -104,7 +104,14 @@ def test_a_drop_rebounds_from_a_superhydrophobic_plate_and_not_from_a_neutral_on
     assert lift90[2:].max() < 0.5 * dx                    # the neutral plate keeps it
 
 
-def test_drops_streak_on_a_wetting_ramp_and_bead_on_a_hydrophobic_one(tmp_path):
+def test_drops_spread_on_a_wetting_ramp_and_bead_and_slide_on_a_hydrophobic_one(tmp_path):
+    """ramps.toml: the 60° drop's footprint (its lowest layer, fringe particles left out) covers more
+    than 1.4 times the 120° bead's area, its cap angle 2 atan(h/a) is 20° lower, it wets 1.5 times as
+    many particles, and the bead slides further down. Measured (session 19): 3.88 × 3.74 mm against
+    2.98 × 2.85 mm (1.71 ×), cap angles 63° and 97°, 1038 and 548 wetted, moved 1.64 and 4.01 mm. Not a
+    streak: a drop of one contact angle, without hysteresis, slides as a cap (until session 19 the test
+    asked for one, and three fringe particles 2 mm ahead of and behind the 60° drop's contact line
+    gave its lowest layer a length of 6.05 mm; without them 3.68 × 3.61 mm then)."""
     scene = os.path.join(SCENES, "ramps.toml")
     st = _bake(scene, str(tmp_path / "ramps"))
     _common(st)
@@ -116,9 +123,11 @@ def test_drops_streak_on_a_wetting_ramp_and_bead_on_a_hydrophobic_one(tmp_path):
     down = [float((d["centroid"] - e["centroid"]) @ slope) for d, e in ((dry, dry0), (wet, wet0))]
     w = st[-1]["wetted"]
     print(f"ramps, {len(st) - 1} frames: 60 deg footprint {wet['length'] * 1e3:.2f} x {wet['width'] * 1e3:.2f} mm, "
-          f"{int(w[sel_wet].sum())} wetted, moved {down[1] * 1e3:.2f} mm down; 120 deg {dry['length'] * 1e3:.2f} x "
-          f"{dry['width'] * 1e3:.2f} mm, {int(w[sel_dry].sum())} wetted, moved {down[0] * 1e3:.2f} mm down")
-    assert wet["length"] > 1.5 * dry["length"] and wet["width"] > 1.1 * dry["width"] and wet["length"] > 1.2 * wet["width"]
+          f"cap angle {wet['angle']:.1f}, {int(w[sel_wet].sum())} wetted, moved {down[1] * 1e3:.2f} mm down; 120 deg "
+          f"{dry['length'] * 1e3:.2f} x {dry['width'] * 1e3:.2f} mm, cap angle {dry['angle']:.1f}, "
+          f"{int(w[sel_dry].sum())} wetted, moved {down[0] * 1e3:.2f} mm down")
+    assert wet["length"] * wet["width"] > 1.4 * dry["length"] * dry["width"]
+    assert wet["angle"] < dry["angle"] - 20.0
     assert w[sel_wet].sum() > 1.5 * w[sel_dry].sum()
     assert down[0] > 1e-3 and down[1] > 5e-4 and down[0] > down[1]
     # out of the ramps: no particle more than a tenth of a cell below a ramp's top plane

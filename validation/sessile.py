@@ -19,17 +19,23 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
     leaving out the lone particles (no other within 2 sp; counted in ``stray``):
 
     ``volume`` Σ vol [m³]; ``centroid`` (3,) [m]; ``height`` h: the highest particle above the plane
-    + sp/2; ``base`` a: the 95th percentile of the distances, in the plane, from the centroid's foot to
-    the particles of the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2 (the
+    with at least three others within 2 sp, + sp/2 (a pair riding above the surface, as the 3D fringe
+    particles do, does not set the apex: one pair 0.2 mm above a settled drop's surface once read +3 %);
+    ``base`` a: the 95th percentile of the distances, in the plane, from the centroid's foot to the particles of the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2 (the
     few particles that creep ahead of the contact line, a foot, do not set it); ``angle`` 2 atan(h/a)
     [deg] (a spherical cap's contact angle); ``lift`` the lowest particle's height above the plane
     (> 0: the drop has left the support); and, given the unit vector ``slope`` in the plane (down a
-    ramp), ``length`` and ``width``: the lowest layer's extent along it and across it + sp."""
+    ramp), ``length`` and ``width``: the extent along it and across it of the lowest layer's particles
+    with at least three others within 2 sp, + sp (the 60° drop of ``ramps.toml`` read 6.05 mm long with
+    all of them, 3.6 mm without three fringe particles 2 mm ahead of and behind its contact line)."""
     from scipy.spatial import cKDTree
 
     up = np.asarray(up, float) / np.linalg.norm(up)
     # lone particles (none of the others within 2 sp) have left the drop: not part of its shape
-    lone = cKDTree(x).query(x, k=2)[0][:, 1] > 2.0 * sp if len(x) > 1 else np.zeros(len(x), bool)
+    tree = cKDTree(x)
+    lone = tree.query(x, k=2)[0][:, 1] > 2.0 * sp if len(x) > 1 else np.zeros(len(x), bool)
+    few = tree.query(x, k=4, distance_upper_bound=2.0 * sp)[0][:, -1] > 2.0 * sp if len(x) > 3 else lone
+    few = few[~lone]
     stray = int(lone.sum())
     x, vol = x[~lone], vol[~lone]
     z = (x - np.asarray(point, float)) @ up
@@ -39,7 +45,7 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
     rel = x[low] - c
     rel -= np.outer(rel @ up, up)
     a = float(np.percentile(np.linalg.norm(rel, axis=1), 95)) + sp / 2
-    h = float(z.max()) + sp / 2
+    h = float(z[~few].max() if (~few).any() else z.max()) + sp / 2
     out = {"volume": float(vol.sum()), "centroid": c, "height": h, "base": a,
            "angle": 2 * math.degrees(math.atan2(h, a)), "lift": float(z.min()), "n_low": int(low.sum()), "stray": stray}
     if slope is not None:
@@ -47,8 +53,9 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
         s = s - (s @ up) * up
         s /= np.linalg.norm(s)
         across = np.cross(up, s)
-        out["length"] = float(np.ptp(x[low] @ s)) + sp
-        out["width"] = float(np.ptp(x[low] @ across)) + sp
+        foot = x[low & ~few] if (low & ~few).any() else x[low]
+        out["length"] = float(np.ptp(foot @ s)) + sp
+        out["width"] = float(np.ptp(foot @ across)) + sp
     return out
 
 

@@ -626,7 +626,8 @@ def drop_contact(model: Model, p: Particles, surf: SurfaceParticles, t: float,
             # extrapolated from the parent, φ_p − (x_p − s)·∇φ_p), not from the nearest face; near the far
             # face of a plate thinner than the ghosts' reach φ is small again (a 2-cell plate at 150°
             # kept facets 1.8 cells below its top). Without the slack the 60° mesh ramp of ramps.toml lost
-            # band facets and its drop did not streak (3.81 × 3.73 mm against 5.24 × 3.68)
+            # band facets (its lowest layer then 3.81 × 3.73 mm against 5.24 × 3.68, lengths that fringe
+            # particles set until session 19's measure, validation.sessile.drop_shape)
             i = np.flatnonzero(cont)
             xp = p.x[surf.parent[i]]
             php, gp = _sdf_sample(c, xp, t)
@@ -820,8 +821,8 @@ def band_line_facets(model: Model, surf: SurfaceParticles, t: float = 0.0) -> Su
     sum to −k_r dA_r dt tᵀ ∇v̂ t: the band's area energy k dA |cof(F̂) n| keeps its pull across the
     line and its Newton stiffness, and loses its first-order stretch along the line, a line tension of
     k times the band's width (about half a cell) that raised every 3D angle (docs/validation/contact.md;
-    on non-wetting colliders since session 18, with their ghosts sheared twice: a flat collider's
-    lattice caps then balance where the wall's do, 120.2° / 149.0° against 122.4° / 148.6° before,
+    on every held collider since session 19: a flat collider's 3D lattice caps then balance where the
+    wall's do, 58.8° / 90.05° / 120.2° / 149.0° against 63.2° / 92.9° / 122.4° / 148.6° before,
     :mod:`validation.contact_mode`). Empty in 2D (no line) and without a band."""
     d = model.dim
     if d != 3 or surf.n_surface == 0:
@@ -838,12 +839,11 @@ def band_line_facets(model: Model, surf: SurfaceParticles, t: float = 0.0) -> Su
                     rows.append(r)
                     nws.append(nw)
     for c in model.colliders:
-        # the colliders whose band is the free surface's straight continuation (one non-wetting angle, no
-        # hysteresis: sheared twice, :func:`_collider_band_normal`), as every box wall face; on the others
-        # the band keeps its line tension (3D lattice caps on a flat collider balance at 63.2° for 60°
-        # and 92.9° for 90°, against 58.8° / 90.1° with it, but with it the settle scene's 90° control
-        # read 5.6 % above Young–Laplace at its last frame: not adopted, session 18)
-        if c.boundary in HELD and _collider_band_normal(c) == BAND_NORMAL:
+        # every held collider, as every box wall face: on a wetting or neutral one the band kept its line
+        # tension until session 19 (3D lattice caps on a flat collider balanced at 63.2° for 60° and
+        # 92.9° for 90°, 58.8° / 90.05° with it; the settle scene's 90° control base 1.83 mm against
+        # Young–Laplace's 1.95, 1.88 with it)
+        if c.boundary in HELD:
             phi, g = _sdf_sample(c, surf.s, t)
             r = np.flatnonzero((phi < 0.0) & (np.abs(g).sum(axis=1) > 0.0))   # (no normal: a thin plate's middle)
             if r.size:
