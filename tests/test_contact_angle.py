@@ -532,18 +532,27 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     assert abs(dA) < 0.01
 
 
-@pytest.mark.parametrize("theta,dim", [(120.0, 2), (150.0, 2), pytest.param(150.0, 3, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("theta,dim", [(120.0, 2), (150.0, 2)] + [
+    pytest.param(60.0, 3, marks=[pytest.mark.slow, pytest.mark.xfail(reason=(
+        "3D 60° on a flat collider (no side walls) throws particles: with the band line they leave the grid at "
+        "0.24 s; without it (session 18) 62.78° / 63.08° at 82.9 mm/s after 1.2 s; docs/validation/contact.md"))]),
+    pytest.param(90.0, 3, marks=pytest.mark.slow), pytest.param(150.0, 3, marks=pytest.mark.slow)])
 def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
-    """A non-wetting collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box
+    """A collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box
     floor (walls off), zero gravity, η = 1 Pa s, the drop whose settled cap has radius 10 cells from
-    θ − 15°, one 1.2 s advance: the contact line's h/a and the circle fit within 2° of θ, settled (every
+    θ ∓ 15° (the side of 90°), one 1.2 s advance: the contact line's h/a and the circle fit within 2° of θ, settled (every
     particle below 2 cm/s), the area within 1 %. Measured (session 18: the collider's ghosts sheared
     twice and its band's normal limit as a box wall's, :func:`solver.surface.surface_step._shear_depths`,
     ``_collider_band_normal``): 120° → 119.92° / 119.94°, 0.8 mm/s; 150° → 149.06° / 149.42°, 1.8 mm/s,
     the box wall's figures. With the ghosts sheared once, as before, 117.25° / 117.52° at 29 mm/s and
     157.95° / 141.68° at 74 mm/s. 3D 150° (slow tier, ~18 min; the band line on the collider too):
-    150.46° / 150.93° by the contact line / sphere fit, 4.8 mm/s, volume −0.2 %."""
-    model, p, floor = cap_scene(theta, theta - 15.0, eta=1.0, dim=dim, Rfinal=10.0, collider=True)
+    150.46° / 150.93° by the contact line / sphere fit, 4.8 mm/s, volume −0.2 %. 3D 90° (slow, from 105°,
+    the band line on every held collider since session 19): 90.90° / 90.77°, 9.0 mm/s, the box wall's
+    figures; 3D 60° (from 75°) throws particles off the grid at 0.24 s, an xfail (62.78° / 63.08° at
+    82.9 mm/s without the band line). The wetting and neutral cases start from the side of 90°, as
+    :func:`_sessile`."""
+    th0 = theta + 15.0 if theta <= 90 else theta - 15.0           # from the side of 90°, as :func:`_sessile`
+    model, p, floor = cap_scene(theta, th0, eta=1.0, dim=dim, Rfinal=10.0, collider=True)
     A0 = float((p.vol0 * p.J).sum())
     driver.advance(model, p, 0.0, 1.2, integrator="implicit", stages=[SurfaceStage(K)])
     th_fit = cap_angle(model, p, floor)[1]
