@@ -20,14 +20,16 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
 
     ``volume`` Σ vol [m³]; ``centroid`` (3,) [m]; ``height`` h: the highest particle above the plane
     with at least three others within 2 sp, + sp/2 (a pair riding above the surface, as the 3D fringe
-    particles do, does not set the apex: one pair 0.2 mm above a settled drop's surface once read +3 %);
-    ``base`` a: the 95th percentile of the distances, in the plane, from the centroid's foot to the particles of the lowest layer (within 1.01 sp of the plane's lowest particle) + sp/2 (the
-    few particles that creep ahead of the contact line, a foot, do not set it); ``angle`` 2 atan(h/a)
-    [deg] (a spherical cap's contact angle); ``lift`` the lowest particle's height above the plane
-    (> 0: the drop has left the support); and, given the unit vector ``slope`` in the plane (down a
-    ramp), ``length`` and ``width``: the extent along it and across it of the lowest layer's particles
-    with at least three others within 2 sp, + sp (the 60° drop of ``ramps.toml`` read 6.05 mm long with
-    all of them, 3.6 mm without three fringe particles 2 mm ahead of and behind its contact line)."""
+    particles do, does not set the apex: one pair 0.2 mm above the settle scene's 90° control read
+    1.862 mm for its 1.808); ``base`` a: the 95th percentile of the distances, in the plane, from the
+    centroid's foot to the particles of the lowest layer (within 1.01 sp of the plane's lowest
+    particle) + sp/2 (the few particles that creep ahead of the contact line, a foot, do not set it);
+    ``angle`` 2 atan(h/a) [deg] (a spherical cap's contact angle); ``lift`` the lowest particle's height
+    above the plane (> 0: the drop has left the support); and, given the unit vector ``slope`` in the
+    plane (down a ramp), ``length`` and ``width``: the extent along it and across it of the lowest
+    layer's particles with at least three others within 2 sp, + sp (the 60° drop of ``ramps.toml`` read
+    6.05 mm long with all of them, 3.6 mm without three fringe particles 2 mm ahead of and behind its
+    contact line)."""
     from scipy.spatial import cKDTree
 
     up = np.asarray(up, float) / np.linalg.norm(up)
