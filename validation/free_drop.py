@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from solver import GridSpec, Material, Model, Particles
+from validation.drop import lattice
+from validation.sessile import fringe
 
 DX = 3.0e-4           # grid spacing [m]
 SIGMA = 0.072         # surface tension [N/m]
@@ -23,8 +25,7 @@ def free_drop(dim: int = 2, radius: float = 10.0, bulk: float = 2.0e4, eta: floa
     grid = GridSpec((0.0,) * dim, DX, (n,) * dim)
     c = np.full(dim, n * DX / 2)
     sp = DX / 2
-    ax = [c[i] - radius * DX + (np.arange(int(round(2 * radius * DX / sp))) + 0.5) * sp for i in range(dim)]
-    x = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, dim)
+    x = lattice(c - radius * DX, c + radius * DX, sp)
     x = x[np.linalg.norm(x - c, axis=1) < radius * DX]
     model = Model(grid, materials=(Material(bulk=bulk, viscosity=eta),), gravity=(0.0,) * dim, walls=None,
                   dt_max=dt_max)
@@ -35,8 +36,6 @@ def rest_measures(model: Model, p: Particles, t: float, bulk: float, opts=None) 
     """``energy`` E = KE + σ A + ½ λ Σ (J − 1)² V⁰ [J in 3D, J/m in 2D] (A the free surface's area or
     length, :func:`solver.surface.surface_step.make_surface`); ``rms`` and ``max`` speeds [m/s];
     ``fringe``: the particles with fewer than three others within 2 particle spacings."""
-    from scipy.spatial import cKDTree
-
     from solver.surface.surface_step import SurfaceOptions, make_surface
 
     opts = SurfaceOptions() if opts is None else opts
@@ -44,7 +43,5 @@ def rest_measures(model: Model, p: Particles, t: float, bulk: float, opts=None) 
     ke = 0.5 * float((p.mass * speed ** 2).sum())
     area = float(make_surface(model, p, SIGMA, t, opts).dA.sum())
     elastic = 0.5 * bulk * float(((p.J - 1.0) ** 2 * p.vol0).sum())
-    sp = DX / 2
-    fringe = int((cKDTree(p.x).query(p.x, k=4, distance_upper_bound=2 * sp)[0][:, -1] > 2 * sp).sum())
     return {"energy": ke + SIGMA * area + elastic, "ke": ke, "rms": float(np.sqrt((speed ** 2).mean())),
-            "max": float(speed.max()), "fringe": fringe}
+            "max": float(speed.max()), "fringe": int(fringe(p.x, DX / 2).sum())}

@@ -14,6 +14,14 @@ import os
 import numpy as np
 
 
+def fringe(x: np.ndarray, sp: float) -> np.ndarray:
+    """(N,) bool: the particles at x (N, d) [m] with fewer than three others within 2 sp (sp the
+    particle spacing [m]): lone particles and the pairs and triples that ride off a drop's surface."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(x).query(x, k=4, distance_upper_bound=2.0 * sp)[0][:, -1] > 2.0 * sp
+
+
 def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None) -> dict:
     """Measures of the liquid at x (N, 3) [m] of volumes vol (N,) [m³] on the plane (point, up),
     leaving out the lone particles (no other within 2 sp; counted in ``stray``):
@@ -34,9 +42,8 @@ def drop_shape(x: np.ndarray, vol: np.ndarray, point, up, sp: float, slope=None)
 
     up = np.asarray(up, float) / np.linalg.norm(up)
     # lone particles (none of the others within 2 sp) have left the drop: not part of its shape
-    tree = cKDTree(x)
-    lone = tree.query(x, k=2)[0][:, 1] > 2.0 * sp if len(x) > 1 else np.zeros(len(x), bool)
-    few = tree.query(x, k=4, distance_upper_bound=2.0 * sp)[0][:, -1] > 2.0 * sp if len(x) > 3 else lone
+    lone = cKDTree(x).query(x, k=2)[0][:, 1] > 2.0 * sp if len(x) > 1 else np.zeros(len(x), bool)
+    few = fringe(x, sp) if len(x) > 3 else lone
     few = few[~lone]
     stray = int(lone.sum())
     x, vol = x[~lone], vol[~lone]
