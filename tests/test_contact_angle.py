@@ -535,7 +535,9 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 @pytest.mark.parametrize("theta,dim", [(120.0, 2), (150.0, 2)] + [
     pytest.param(60.0, 3, marks=[pytest.mark.slow, pytest.mark.xfail(reason=(
         "3D 60° on a flat collider (no side walls) throws particles: with the band line they leave the grid at "
-        "0.24 s; without it (session 18) 62.78° / 63.08° at 82.9 mm/s after 1.2 s; docs/validation/contact.md"))]),
+        "0.24 s; without it (session 18) 62.78° / 63.08° at 82.9 mm/s after 1.2 s; with one surface particle per "
+        "facet and its cell's normal (SurfaceOptions(cell_normals=True), session 20) it holds, 59.31° / 59.42°, "
+        "but its fastest particle moves at 24.5 mm/s; docs/validation/contact.md"))]),
     pytest.param(90.0, 3, marks=pytest.mark.slow), pytest.param(150.0, 3, marks=pytest.mark.slow)])
 def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     """A collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box

@@ -158,3 +158,25 @@ def test_one_surface_particle_per_cell_keeps_the_area():
     assert np.allclose(np.linalg.norm(S2.n, axis=1), 1.0)
     r = np.linalg.norm(S2.s - c, axis=1)
     assert (np.sum(S2.n * (S2.s - c), axis=1) / r > 0.95).all()
+
+
+def test_cell_normals_keep_each_facet_with_its_cells_merged_normal():
+    """Ball of R = 10 dx, h = dx/2: ``cell_normal`` keeps every facet (its position and area) and gives
+    it the normal of its level-set cell's merged surface particle (:func:`merge_facets_per_cell`), so
+    per cell Σ dA_f (I − n nᵀ) is the merged particle's A (I − n nᵀ), spread over the facets."""
+    dx = 0.01
+    x, c = _filled_ball(3, 10 * dx, dx)
+    S1 = sp.sample_surface(x, dx)
+    S2 = sp.sample_surface(x, dx, cell_normal=True)
+    S3 = sp.sample_surface(x, dx, per_cell=True)
+    assert np.array_equal(S2.s, S1.s) and np.array_equal(S2.dA, S1.dA)
+    assert np.allclose(np.linalg.norm(S2.n, axis=1), 1.0)
+    assert not np.allclose(S2.n, S1.n)
+    h = dx / 2
+    o, _ = sp.level_set_grid(x, 2 * dx, h, 2 * h)          # the smoothed level set's grid (support 4 r)
+    cell = np.floor((S2.s - o) / h).astype(np.int64)
+    cm = np.floor((S3.s - o) / h).astype(np.int64)
+    lut = {tuple(v): i for i, v in enumerate(cm)}
+    j = np.array([lut[tuple(v)] for v in cell])
+    assert np.allclose(S2.n, S3.n[j], atol=1e-12)
+    assert np.bincount(j, S2.dA) == pytest.approx(S3.dA, rel=1e-12)

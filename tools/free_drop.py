@@ -10,7 +10,7 @@ energy would keep E and the speeds flat (docs/validation/contact.md, "A free wat
 particles").
 
     .venv/bin/python tools/free_drop.py --dim 2 --radius 10 --time 1.5 [--bulk 2e4] [--eta 1e-3]
-        [--dt-max 2e-3] [--h 0.5] [--per-cell auto|on|off] [--threads 1]
+        [--dt-max 2e-3] [--h 0.5] [--per-cell auto|on|off|normals] [--threads 1]
 """
 from __future__ import annotations
 
@@ -32,8 +32,9 @@ def main(argv=None) -> int:
     ap.add_argument("--eta", type=float, default=1.0e-3, help="viscosity [Pa s]")
     ap.add_argument("--dt-max", type=float, default=2.0e-3, help="largest step [s]")
     ap.add_argument("--h", type=float, default=0.5, help="level-set spacing [dx]")
-    ap.add_argument("--per-cell", choices=("auto", "on", "off"), default="auto",
-                    help="one surface particle per level-set cell (auto: on in 3D)")
+    ap.add_argument("--per-cell", choices=("auto", "on", "off", "normals"), default="auto",
+                    help="one surface particle per level-set cell (auto: on in 3D); normals: one per facet "
+                         "with its cell's normal (SurfaceOptions(cell_normals=True))")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
 
@@ -47,7 +48,8 @@ def main(argv=None) -> int:
     numba.set_num_threads(a.threads)
     d = a.dim
     model, p = free_drop(d, a.radius, a.bulk, a.eta, a.dt_max)
-    opts = SurfaceOptions(h=a.h, per_cell={"auto": None, "on": True, "off": False}[a.per_cell])
+    opts = SurfaceOptions(h=a.h, per_cell={"auto": None, "on": True, "off": False, "normals": None}[a.per_cell],
+                          cell_normals=a.per_cell == "normals")
     unit = SIGMA * DX ** (d - 1)
     print(f"{d}D free drop, radius {a.radius:g} cells, {p.n} particles, bulk {a.bulk:g} Pa, eta {a.eta:g} Pa s, "
           f"dt <= {a.dt_max:g} s, h {a.h:g} dx, {a.threads} thread(s)")

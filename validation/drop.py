@@ -78,6 +78,7 @@ class Timers:
         targets = [(surface_particles, "particle_level_set", "level_set"),
                    (surface_particles, "isocontour", "isocontour"),
                    (surface_particles, "merge_facets_per_cell", "per_cell"),
+                   (surface_particles, "cell_normals", "per_cell"),
                    (surface_particles, "nearest_particle", "nearest"),
                    (surface_step, "split", "split"), (surface_step, "merge", "merge")]
         for mod, attr, name in targets:

@@ -847,6 +847,27 @@ def merge_facets_per_cell(s, n, dA, origin, h):
             np.ascontiguousarray(A[keep]))
 
 
+def cell_normals(s, n, dA, origin, h):
+    """Each facet's normal replaced by its level-set cell's area-weighted mean, n_f ← Σ_c n_g dA_g /
+    |Σ_c n_g dA_g| over the facets g of the cell c that holds f's centroid (the normal of
+    :func:`merge_facets_per_cell`), positions and areas kept: (R, d) unit normals in facet order.
+    The per-cell merge's stress A (I − n nᵀ) at F̂ = I, spread over the facets' own positions."""
+    s = np.asarray(s, np.float64)
+    if s.shape[0] == 0:
+        return np.asarray(n, np.float64)
+    d = s.shape[1]
+    cell = np.floor((s - np.asarray(origin, np.float64)) / h).astype(np.int64)
+    cell -= cell.min(axis=0)
+    key = np.ravel_multi_index(cell.T, tuple(cell.max(axis=0) + 1))
+    _, inv = np.unique(key, return_inverse=True)
+    nv = np.stack([np.bincount(inv, np.asarray(n)[:, a] * dA) for a in range(d)], axis=1)
+    ln = np.linalg.norm(nv, axis=1)
+    out = np.asarray(n, np.float64).copy()
+    ok = (ln > 1e-12 * np.bincount(inv, dA))[inv]
+    out[ok] = (nv / np.where(ln > 0, ln, 1.0)[:, None])[inv][ok]
+    return np.ascontiguousarray(out)
+
+
 def evaluate_k(k, s: np.ndarray, t: float = 0.0) -> np.ndarray:
     """Surface tension coefficient per surface particle, (R,) [N/m].
 
@@ -864,15 +885,16 @@ def evaluate_k(k, s: np.ndarray, t: float = 0.0) -> np.ndarray:
 
 def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: float | None = None,
                    h: float | None = None, method: str = "smooth", support: float | None = None,
-                   anchor=None, per_cell: bool = False) -> SurfaceParticles:
+                   anchor=None, per_cell: bool = False, cell_normal: bool = False) -> SurfaceParticles:
     """Surface particles of the particle cloud x (N, d) [m] for an MPM grid of spacing dx [m].
 
     Parameters (lengths in m): ``radius`` r of the particle level set (default dx/2, the particle
     spacing at 2 particles per cell per axis); ``h`` level-set spacing,
     ≤ dx (default dx/2); ``method`` "smooth" (Zhu & Bridson 2005, default) or "union" (union of spheres);
     ``support`` smoothing kernel radius (default 4 r = 2 dx); ``per_cell`` one surface particle per
-    level-set cell (:func:`merge_facets_per_cell`) instead of one per facet; ``k`` number or callable k(s, t) [N/m], see
-    :func:`evaluate_k`.
+    level-set cell (:func:`merge_facets_per_cell`) instead of one per facet; ``cell_normal`` one per
+    facet with its cell's normal (:func:`cell_normals`; ignored with ``per_cell``); ``k`` number or
+    callable k(s, t) [N/m], see :func:`evaluate_k`.
 
     Measured on a disc/ball of radius R = 10 dx filled at 2 particles per cell per axis
     (``tests/test_surface_particles.py``): "smooth" with the defaults gives a contour length/area within
@@ -890,5 +912,7 @@ def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: floa
     s, n, dA = isocontour(phi, origin, h)
     if per_cell:
         s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
+    elif cell_normal:
+        n = cell_normals(s, n, dA, origin, h)
     parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
     return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t))

@@ -35,8 +35,9 @@ from solver.integrators.implicit import solve_dt
 from solver.surface.resample import CONSERVATIVE, merge, split
 from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
-from solver.surface.surface_particles import (SurfaceParticles, evaluate_k, isocontour, merge_facets_per_cell,
-                                              nearest_particle, particle_level_set, sample_surface)
+from solver.surface.surface_particles import (SurfaceParticles, cell_normals, evaluate_k, isocontour,
+                                              merge_facets_per_cell, nearest_particle, particle_level_set,
+                                              sample_surface)
 from solver.surface.wetting import (collider_contact_line, collider_facets, multilinear, wall_contact_line,
                                     wall_facets)
 
@@ -49,6 +50,13 @@ class SurfaceOptions:
     per_cell : one surface particle per level-set cell rather than per facet; None = automatic, on in
     3D (marching cubes makes ~2x, marching tetrahedra ~6x more triangles than cut cells; same area to
     0.03 % on a ball of R = 10 dx, ``tests/test_surface_particles.py``), off in 2D (segments ≈ cells);
+    cell_normals : unless per_cell is True, one surface particle per facet at its own centroid with
+    its cell's merged normal (:func:`cell_normals`), the wetted interface's facets merged per cell as
+    with per_cell. A free 3D drop's energy then falls across steps, where with per_cell it rises (the
+    merged particles' positions do the work, not their normals), and the 60° drop on a flat collider
+    holds; but the 60° drop on the box floor leaves twice the fringe particles at its contact line,
+    and it costs 1.37× (docs/validation/contact.md, "One surface particle per facet with its cell's
+    normal"). Off by default;
     resampling : "conservative" (Chen et al. 2021) or "massless" (Hyde et al. 2020).
     """
 
@@ -57,6 +65,7 @@ class SurfaceOptions:
     h: float = 0.5
     support: float | None = None
     per_cell: bool | None = None
+    cell_normals: bool = False
     resampling: str = CONSERVATIVE
 
 
@@ -92,21 +101,24 @@ def make_surfaces(model: Model, p: Particles, k, t: float, opts: SurfaceOptions)
     radius, h = opts.radius * dx, opts.h * dx
     support = 4.0 * radius if opts.support is None else opts.support * dx
     per_cell = (g.dim == 3) if opts.per_cell is None else bool(opts.per_cell)
+    cell_normal = bool(opts.cell_normals) and opts.per_cell is not True
+    per_cell = per_cell and not cell_normal
     law = isinstance(k, SurfaceTensionLaw)
     ghosts = contact_ghosts(model, p.x, ghost_reach(opts, dx), t)
     phi = origin = None
     if ghosts.shape[0] == 0:
         surf = sample_surface(p.x, dx, k=0.0 if law else k, t=t, radius=radius, h=h, method=opts.method,
-                              support=support, anchor=np.asarray(g.origin), per_cell=per_cell)
+                              support=support, anchor=np.asarray(g.origin), per_cell=per_cell,
+                              cell_normal=cell_normal)
     else:
         surf, phi, origin = _surface_with_ghosts(p.x, ghosts, dx, 0.0 if law else k, t, radius, h, opts.method,
-                                                 support, np.asarray(g.origin), per_cell)
+                                                 support, np.asarray(g.origin), per_cell, cell_normal)
     surf.k = _coefficient(p, k, t, surf.s, surf.parent, surf.k)
     free = drop_contact(model, p, surf, t, h)
     if phi is None:
         return free, _empty(g.dim)
     free = _band_along_support(model, free, t)
-    return free, wetting_facets(model, p, k, t, phi, origin, h, max(radius, h), per_cell)
+    return free, wetting_facets(model, p, k, t, phi, origin, h, max(radius, h), per_cell or cell_normal)
 
 
 def _empty(d):
@@ -323,7 +335,7 @@ def _grid_cells(grid, x: np.ndarray) -> np.ndarray:
     return np.clip(np.floor((x - o) / grid.dx).astype(np.int64), 0, np.asarray(grid.shape) - 2)
 
 
-def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell):
+def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor, per_cell, cell_normal=False):
     """:func:`solver.surface.surface_particles.sample_surface` of the particles x (N, d) with ghost
     particles (G, d) added to the level set only: (facets from the level set of both, each parent the
     nearest real particle; the level set φ; its origin)."""
@@ -335,6 +347,8 @@ def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor
     s, n, dA = isocontour(phi, origin, h)
     if per_cell:
         s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
+    elif cell_normal:
+        n = cell_normals(s, n, dA, origin, h)
     parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
     return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t)), phi, origin
 
