@@ -55,7 +55,7 @@ class SurfaceOptions:
     with per_cell. A free 3D drop's energy then falls across steps, where with per_cell it rises (the
     merged particles' positions do the work, not their normals), and the 60° drop on a flat collider
     holds; but the 60° drop on the box floor leaves twice the fringe particles at its contact line,
-    and it costs 1.37× (docs/validation/contact.md, "One surface particle per facet with its cell's
+    and it costs 1.27–1.37× (docs/validation/contact.md, "One surface particle per facet with its cell's
     normal"). Off by default;
     resampling : "conservative" (Chen et al. 2021) or "massless" (Hyde et al. 2020).
     """
