@@ -772,7 +772,8 @@ def wall_traction_points(model: Model, p: Particles, t: float) -> tuple:
     empty = (np.zeros((0, d)), np.zeros((0, d)), np.zeros((0, d)), np.zeros(0))
     # frictionless supports only: Coulomb friction is derived from the normal velocity the support's
     # constraint removes, and the traction takes part of the reaction off the constrained nodes (on the
-    # 20° ramps of ramps.toml, μ 0.25, the drops slid twice as far in 0.1 s with it)
+    # 20° ramps of ramps.toml, μ 0.25, the drops slid twice as far in 0.1 s with it; with the friction
+    # counting the traction's share as well, the 60° drop threw particles, session 21)
     walls = model.walls in HELD and model.wall_friction == 0.0
     cols = [c for c in model.colliders if c.boundary in HELD and c.friction == 0.0]
     if p.n == 0 or (not walls and not cols):

@@ -42,7 +42,10 @@ wall plane or of a held collider's surface give points (on a collider: at x − 
 over φ; exact for a flat one), and only on supports without Coulomb friction: friction is derived from
 the normal velocity a support's constraint removes, and the traction takes part of the reaction off
 the constrained nodes (the drops of ``ramps.toml``, μ 0.25, slid twice as far with it; counting the
-traction's part in the friction, session 15, let particles through the ramps). It is added by the surface stage (:class:`solver.surface.surface_step.SurfaceStage`),
+traction's part in the friction made the friction exact on a block, 0.997 of μ p A dt against 0.872,
+but on the ramps the 60° drop threw particles at up to 0.64 m/s, sessions 15 and 21). Friction pins a
+sessile drop's contact line by more than the strut biases it (2D 90° from 105°, μ 0.25: 95.4°;
+docs/validation/contact.md). It is added by the surface stage (:class:`solver.surface.surface_step.SurfaceStage`),
 the physics whose equilibrium the strut biased (the contact angle, from the balance of the capillary
 pressure against the surface's ends); a scene without surface tension keeps its pressure boundary layer
 at the walls (a few tenths of the pressure in the bottom half cell).
