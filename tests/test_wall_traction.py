@@ -105,3 +105,30 @@ def test_nothing_changes_away_from_walls_and_on_a_free_liquid():
     assert wall_traction_points(model, p, 0.0)[0].shape[0] == 0
     model2, p2, _ = _block(2, walls=None)
     assert wall_traction_points(model2, p2, 0.0)[0].shape[0] == 0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_pressurised_block_accelerates_only_at_its_free_faces(dim):
+    """validation.contact_mode.particle_accelerations (the instrument of ``rim_balance``): the block at a
+    uniform pressure on a slip floor, with the wall's traction, is in balance inside, so its particles
+    two cells or more from its free faces get no acceleration (bottom layer included: the floor's
+    reaction, the normal part on the held nodes, is the constraint's), while the particles of its side
+    and top faces are pushed outwards."""
+    from validation.contact_mode import particle_accelerations
+
+    model, p, floor = _block(dim)
+    dt = 1e-3
+    ws = ImplicitWorkspace(model, p.n)
+    term = T.WallTraction(wall_traction_points(model, p, 0.0))
+    prob = Problem(model, p, dt, 0.0, ws, T.material_terms(model) + [term])
+    grads = {"total": prob.gradient(np.zeros_like(prob.vstar))}
+    a = particle_accelerations(model, prob, ws, grads, p.x)["total"]
+    lo, hi = p.x.min(axis=0), p.x.max(axis=0)
+    inner = np.all((p.x[:, :-1] > lo[:-1] + 2 * DX) & (p.x[:, :-1] < hi[:-1] - 2 * DX), axis=1) & (
+        p.x[:, -1] < hi[-1] - 2 * DX)
+    scale = LAM * 1e-3 / (1000.0 * DX)          # p / (ρ dx): the order of a face particle's acceleration
+    assert inner.sum() > 20 and (p.x[inner, -1] < floor + DX / 2).any()
+    assert np.abs(a[inner]).max() < 1e-9 * scale
+    top = p.x[:, -1] > hi[-1] - 1e-9
+    side = p.x[:, 0] > hi[0] - 1e-9
+    assert a[top, -1].min() > 0.01 * scale and a[side & ~top, 0].min() > 0.01 * scale

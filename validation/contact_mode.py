@@ -31,20 +31,14 @@ import math
 import numpy as np
 
 
-def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e-3) -> dict:
-    """{term name: P} and ``"total"`` for the cap ``p`` on the floor plane z = ``floor`` [m] of
-    ``model`` (a slip box floor), surface tension k [N/m] (a number), the particles' J set to the
-    uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R; through the first material's
-    bulk modulus, one liquid) and their velocity to zero.
-    ``"bulk"`` is everything not in the stage's terms (the bulk's pressure and the inertia, zero at
-    v̂ = v* = 0). Units: k dx per unit of contact line (module docstring). ``p`` is not changed."""
+def _stage_gradients(model, p, k: float, pressure: float, dt: float):
+    """(q, prob, ws, {term name: ∂E/∂v̂ at v̂ = 0 (n_act, d)}, ``"bulk"``: the rest, ``"total"``) for
+    the cap ``p`` with J set to the uniform ``pressure`` [Pa] and v = 0, through the surface stage's
+    split state and terms (:func:`mode_power`, :func:`rim_balance`). ``p`` is not changed."""
     from solver.integrators.implicit import ImplicitWorkspace, Problem
     from solver import terms as T
-    from solver.terms import energy_wall
     from solver.surface.surface_step import SurfaceStage
 
-    g = model.grid
-    d, dx = g.dim, float(g.dx)
     q = p.copy()
     q.v[:] = 0.0
     q.C[:] = 0.0
@@ -55,6 +49,33 @@ def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e
     ws = ImplicitWorkspace(model, q.n)
     split, terms, _ = stage.before(model, q, dt, 0.0, ws, "implicit")
     prob = Problem(model, split, dt, 0.0, ws, T.material_terms(model) + terms)
+    zero = np.zeros_like(prob.vstar)
+    total = prob.gradient(zero)
+    grads: dict = {}
+    rest = total.copy()
+    for term in prob.terms:
+        gt = np.zeros_like(zero)
+        term.add_gradient(prob, zero, gt)
+        rest -= gt
+        name = type(term).__name__
+        grads[name] = grads.get(name, 0.0) + gt
+    grads["bulk"] = rest
+    grads["total"] = total
+    return q, prob, ws, grads
+
+
+def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e-3) -> dict:
+    """{term name: P} and ``"total"`` for the cap ``p`` on the floor plane z = ``floor`` [m] of
+    ``model`` (a slip box floor), surface tension k [N/m] (a number), the particles' J set to the
+    uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R; through the first material's
+    bulk modulus, one liquid) and their velocity to zero.
+    ``"bulk"`` is everything not in the stage's terms (the bulk's pressure and the inertia, zero at
+    v̂ = v* = 0). Units: k dx per unit of contact line (module docstring). ``p`` is not changed."""
+    from solver.terms import energy_wall
+
+    g = model.grid
+    d, dx = g.dim, float(g.dx)
+    q, prob, ws, grads = _stage_gradients(model, p, k, pressure, dt)
     idx = np.array(np.unravel_index(prob.act, ws.shape)).T
     xn = np.asarray(ws.origin) + idx * dx
     c = (q.mass[:, None] * q.x).sum(0) / q.mass.sum()
@@ -64,22 +85,75 @@ def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e
     v = (xn - c) * A
     held = energy_wall.held_nodes(model, ws).reshape(-1)[prob.act]
     v[held, -1] = 0.0
-    zero = np.zeros_like(prob.vstar)
-    total = prob.gradient(zero)
     # the contact line's length: the footprint of the wetted or free surface at the floor
     bottom = q.x[:, -1] < floor + 0.5 * dx
     a = float(np.linalg.norm(q.x[bottom, :-1] - c[:-1], axis=1).max()) + 0.25 * dx if bottom.any() else dx
     line = 2.0 * math.pi * a if d == 3 else 2.0
     norm = -1.0 / (dt * k * line * dx)
-    out: dict = {}
-    rest = total.copy()
-    for term in prob.terms:
-        gt = np.zeros_like(zero)
-        term.add_gradient(prob, zero, gt)
-        rest -= gt
-        out[type(term).__name__] = out.get(type(term).__name__, 0.0) + float((gt * v).sum()) * norm
-    out["bulk"] = float((rest * v).sum()) * norm
-    out["total"] = float((total * v).sum()) * norm
+    return {name: float((gt * v).sum()) * norm for name, gt in grads.items()}
+
+
+def particle_accelerations(model, prob, ws, grads: dict, x: np.ndarray) -> dict:
+    """{name: (N, d) [m/s²]}: each gradient of ``grads`` as the grid's acceleration −∂E/∂v̂_i / (dt m_i)
+    (the normal component removed on the nodes that carry a support's condition, which the constraint
+    takes), interpolated at the points x (N, d) [m] with the quadratic B-spline weights N_i(x): the
+    acceleration that one explicit step of that term alone would give the particles there."""
+    from solver.terms import energy_wall
+    from solver.terms.energy_contact import line_stencil
+
+    d = prob.d
+    idx, _ = prob.stencil_at(np.ascontiguousarray(x, np.float64))
+    w = np.empty(idx.shape + (d,))
+    e0 = np.zeros((x.shape[0], d))
+    e0[:, 0] = 1.0
+    line_stencil(np.ascontiguousarray(x, np.float64), e0, ws.origin, float(model.grid.dx), w)
+    w = np.where(idx >= 0, w[..., 0], 0.0)
+    held = energy_wall.held_nodes(model, ws).reshape(-1)[prob.act]
+    normal = np.zeros(d)
+    normal[-1] = 1.0
+    out = {}
+    for name, gt in grads.items():
+        a = np.divide(-gt / prob.dt, prob.m[:, None], out=np.zeros_like(gt), where=prob.m[:, None] > 0.0)
+        a[held] -= np.outer(a[held] @ normal, normal)     # (box floors and flat colliders: normal along the last axis)
+        out[name] = np.einsum("nk,nkd->nd", w, a[np.maximum(idx, 0)])
+    return out
+
+
+def rim_balance(model, p, floor: float, k: float, pressure: float, dt: float = 1e-3) -> dict:
+    """The local balance at a cap's contact line: {term name: (corners, rim)} of the mean acceleration
+    of the lowest layer's particles along the support, away from the cap's axis (radial; + outwards),
+    from each term and in ``"total"`` (:func:`particle_accelerations`; the cap as :func:`mode_power`
+    sets it). The rim is the lowest layer's particles within a cell of its outermost one; the corners
+    are the rim's particles with at most 2 others within one spacing (the stair-step ends of a lattice
+    footprint; NaN where there are none). Units: k / (ρ dx²), ρ the first material's particle density
+    (mass / vol0). A cap in equilibrium at its contact line reads 0; a total > 0 pushes the rim out
+    along the support, the foot whose outermost particles become fringe particles (3D 60°, radius 10
+    cells: corners +0.16, rim +0.06; 90° −0.02; docs/validation/contact.md, session 21)."""
+    from scipy.spatial import cKDTree
+
+    dx = float(model.grid.dx)
+    q, prob, ws, grads = _stage_gradients(model, p, k, pressure, dt)
+    acc = particle_accelerations(model, prob, ws, grads, q.x)
+    z = q.x[:, -1] - floor
+    low = z < z.min() + 0.01 * dx
+    axis = q.x[low, :-1].mean(axis=0)
+    rvec = q.x[:, :-1] - axis
+    r = np.linalg.norm(rvec, axis=1)
+    er = rvec / np.maximum(r, 1e-300)[:, None]
+    rim = low & (r > r[low].max() - dx)
+    sp = float(np.cbrt(q.vol0.mean())) if q.dim == 3 else float(np.sqrt(q.vol0.mean()))
+    nn = cKDTree(q.x).query_ball_point(q.x, 1.01 * sp, return_length=True) - 1
+    corner = rim & (nn <= 2)
+    rho = float((q.mass / q.vol0).mean())
+    unit = k / (rho * dx * dx)
+
+    def mean(a, sel):
+        return float(a[sel].mean()) / unit if sel.any() else math.nan
+
+    out = {}
+    for name, a in acc.items():
+        ar = (a[:, :-1] * er).sum(axis=1)
+        out[name] = (mean(ar, corner), mean(ar, rim))
     return out
 
 
