@@ -97,7 +97,9 @@ def particle_accelerations(model, prob, ws, grads: dict, x: np.ndarray) -> dict:
     """{name: (N, d) [m/s²]}: each gradient of ``grads`` as the grid's acceleration −∂E/∂v̂_i / (dt m_i)
     (the normal component removed on the nodes that carry a support's condition, which the constraint
     takes), interpolated at the points x (N, d) [m] with the quadratic B-spline weights N_i(x): the
-    acceleration that one explicit step of that term alone would give the particles there."""
+    acceleration that one explicit step of that term alone would give the particles there. The
+    support's normal is taken along the last axis (a box floor or a flat collider): keep the liquid
+    away from the other walls' held nodes."""
     from solver.terms import energy_wall
     from solver.terms.energy_contact import line_stencil
 
@@ -126,9 +128,10 @@ def rim_balance(model, p, floor: float, k: float, pressure: float, dt: float = 1
     sets it). The rim is the lowest layer's particles within a cell of its outermost one; the corners
     are the rim's particles with at most 2 others within one spacing (the stair-step ends of a lattice
     footprint; NaN where there are none). Units: k / (ρ dx²), ρ the first material's particle density
-    (mass / vol0). A cap in equilibrium at its contact line reads 0; a total > 0 pushes the rim out
-    along the support, the foot whose outermost particles become fringe particles (3D 60°, radius 10
-    cells: corners +0.16, rim +0.06; 90° −0.02; docs/validation/contact.md, session 21)."""
+    (mass / vol0). A cap in equilibrium at its contact line reads 0; a total > 0 pushes the rim outwards
+    along the support (3D 60°, radius 10 cells: corners +0.16, rim +0.08; 90° −0.02). It does not by
+    itself predict a run-out: the 2D 60° drop's rim reads +0.12 and settles, and ghosts sheared twice
+    balance the 3D 60° rim (−0.02) while its drop runs out (docs/validation/contact.md, session 21)."""
     from scipy.spatial import cKDTree
 
     dx = float(model.grid.dx)
