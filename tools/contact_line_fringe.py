@@ -5,7 +5,7 @@ within 2 particle spacings, :func:`validation.sessile.fringe`) tracked by id bac
 the starting lattice.
 
     .venv/bin/python tools/contact_line_fringe.py --theta 60 [--dim 3] [--collider] [--segment 0.02]
-        [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2]
+        [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2] [--eta 1.0]
 
 Per segment: the fastest particle (speed, id, height z above the support and distance r from the
 drop's axis [cells], its neighbours within 2 spacings), the number of fringe particles, how many of
@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--theta", type=float, default=60.0, help="the support's contact angle [deg]")
     ap.add_argument("--radius", type=float, default=None,
                     help="the settled cap's radius [cells] (default the tests': 30 at 30 deg, else 10)")
+    ap.add_argument("--eta", type=float, default=1.0, help="the liquid's viscosity [Pa s] (the tests' 1)")
     ap.add_argument("--collider", action="store_true", help="a flat slip collider 3 cells above the box floor")
     ap.add_argument("--segment", type=float, default=0.02, help="the advance per report [s]")
     ap.add_argument("--time", type=float, default=0.3, help="simulated time [s]")
@@ -53,8 +54,8 @@ def main(argv=None) -> int:
                     help="remove the lowest layer's particles with at most N others within a spacing first")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
-    if not (a.segment > 0 and a.time > 0 and 0 < a.theta < 180):
-        ap.error("--segment and --time must be positive and --theta in (0, 180)")
+    if not (a.segment > 0 and a.time > 0 and a.eta > 0 and 0 < a.theta < 180):
+        ap.error("--segment, --time and --eta must be positive and --theta in (0, 180)")
 
     import numba
 
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
     numba.set_num_threads(a.threads)
     d, sp = a.dim, DX / 2
     th0 = a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0
-    model, p, floor = cap_scene(a.theta, th0, eta=1.0, dim=d, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
+    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=d, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
                                 collider=a.collider)
     z0 = (p.x[:, -1] - floor) / DX
     lowest = z0 < z0.min() + 0.01                                   # the lattice's lowest layer

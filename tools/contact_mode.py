@@ -14,6 +14,7 @@ Session 18's and 21's figures are in docs/validation/contact.md.
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import sys
 
@@ -40,7 +41,11 @@ def main(argv=None) -> int:
         name, _, val = kv.partition("=")
         if not hasattr(surface_step, name):
             ap.error(f"solver.surface.surface_step has no {name!r}")
-        setattr(surface_step, name, eval(val, {}, {}))
+        try:
+            value = ast.literal_eval(val)      # a number, True / False or a tuple; no code
+        except (ValueError, SyntaxError):
+            ap.error(f"--set {name}: {val!r} is not a Python literal (a number, True/False or a tuple)")
+        setattr(surface_step, name, value)
     n = int(round(2 * a.span / a.step)) + 1
     angles = [a.theta - a.span + i * a.step for i in range(n)]
     totals = []
