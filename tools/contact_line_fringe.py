@@ -85,7 +85,7 @@ def main(argv=None) -> int:
                           cell_normals=a.per_cell == "normals")
     stage = SurfaceStage(K, opts)
     print(f"{d}D drop, {p.n} particles, {'flat collider' if a.collider else 'box floor'} {a.theta:g} deg from "
-          f"{th0:g} deg, {int(sum(corner.values()))} corner particles in the lowest layer, per-cell {a.per_cell}, "
+          f"{th0:g} deg, eta {a.eta:g} Pa s, {int(sum(corner.values()))} corner particles in the lowest layer, per-cell {a.per_cell}, "
           f"{a.threads} thread(s)", flush=True)
     t, c0 = 0.0, time.perf_counter()
     while t < a.time - 1e-12:
