@@ -166,6 +166,47 @@ def test_the_wetted_interface_is_the_footprint_not_the_mirrored_cap(dim, collide
                                rtol=0, atol=1e-5 * DX)
 
 
+def test_the_wet_part_of_a_triangle_is_exact_for_the_linear_interpolant():
+    """solver.surface.wetting.wet_part_of_triangles against a fine quadrature of the triangle (barycentric
+    points of a 400-division lattice): the fraction and the centroid of where the linear interpolant of
+    the corner values is negative, with none, one, two and three corners negative."""
+    from solver.surface.wetting import wet_part_of_triangles
+
+    tri = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.5]]] * 5)
+    f = np.array([[1.0, 2.0, 0.5], [-0.5, 0.5, 1.0], [-1.0, 0.4, -0.3], [-1.0, -2.0, -0.1], [0.0, -1.0, 1.0]])
+    frac, cen = wet_part_of_triangles(tri, f)
+    m = 400
+    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    ok = i + j < m
+    u, v = (i[ok] + 1 / 3) / m, (j[ok] + 1 / 3) / m      # the centroids of the lattice's upward triangles
+    bary = np.stack([1 - u - v, u, v], axis=1)
+    for r in range(len(f)):
+        wet = bary @ f[r] < 0.0
+        pts = bary @ tri[r]
+        assert frac[r] == pytest.approx(wet.mean(), abs=3e-3)
+        if wet.any():
+            np.testing.assert_allclose(cen[r], pts[wet].mean(axis=0), atol=3e-3)
+    assert frac[0] == 0.0 and frac[3] == 1.0
+
+
+@pytest.mark.parametrize("theta,theta0", [(60.0, 75.0), (120.0, 105.0), (30.0, 45.0)])
+def test_a_flat_collider_wets_as_the_box_floor(theta, theta0):
+    """The wetted facets of a 3D lattice cap on a flat collider (its SDF's zero contour clipped by the
+    level set, solver.surface.wetting.collider_facets) and on the box floor (the floor's node plane,
+    wall_facets) are the same interface: the same count, area and mean and mean-square distance from the
+    axis, to 1e-6 (measured 1e-8). Until session 21 the collider's 3D facets took a linear estimate of
+    their wetted fraction: 792 facets against 812 and the area 1.2e-3 short at 60°, and the 3D 60° drop
+    on the collider threw particles where the floor's did not (docs/validation/contact.md)."""
+    out = []
+    for collider in (False, True):
+        model, p, floor = cap_scene(theta, theta0, dim=3, Rfinal=10.0, collider=collider)
+        wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())[1]
+        r = np.linalg.norm(wet.s[:, :2] - p.x[:, :2].mean(axis=0), axis=1)
+        out.append((wet.n_surface, wet.dA.sum(), (wet.dA * r).sum() / wet.dA.sum(), (wet.dA * r * r).sum() / wet.dA.sum()))
+    assert out[0][0] == out[1][0] > 100
+    np.testing.assert_allclose(out[1][1:], out[0][1:], rtol=1e-6)
+
+
 @pytest.mark.parametrize("dim,theta", [(2, 60.0), (3, 60.0), (2, 120.0)])
 def test_a_lone_particle_on_a_wetting_support_does_not_wet_it(dim, theta, monkeypatch):
     """A particle alone on the floor 4 cells beyond the footprint of a cap of θ on a support of θ
@@ -533,11 +574,7 @@ def test_sessile_drop_2d_within_2_degrees(theta):
 
 
 @pytest.mark.parametrize("theta,dim", [(120.0, 2), (150.0, 2)] + [
-    pytest.param(60.0, 3, marks=[pytest.mark.slow, pytest.mark.xfail(reason=(
-        "3D 60° on a flat collider (no side walls) throws particles: with the band line they leave the grid at "
-        "0.24 s; without it (session 18) 62.78° / 63.08° at 82.9 mm/s after 1.2 s; with one surface particle per "
-        "facet and its cell's normal (SurfaceOptions(cell_normals=True), session 20) it holds, 59.31° / 59.42°, "
-        "but its fastest particle moves at 24.5 mm/s; docs/validation/contact.md"))]),
+    pytest.param(60.0, 3, marks=pytest.mark.slow),
     pytest.param(90.0, 3, marks=pytest.mark.slow), pytest.param(150.0, 3, marks=pytest.mark.slow)])
 def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     """A collider holds the wall's angle: 2D, a flat slip collider 3 cells above the box
@@ -550,9 +587,11 @@ def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     157.95° / 141.68° at 74 mm/s. 3D 150° (slow tier, ~18 min; the band line on the collider too):
     150.46° / 150.93° by the contact line / sphere fit, 4.8 mm/s, volume −0.2 %. 3D 90° (slow, from 105°,
     the band line on every held collider since session 19): 90.90° / 90.77°, 9.0 mm/s, the box wall's
-    figures; 3D 60° (from 75°) throws particles off the grid at 0.24 s, an xfail (62.78° / 63.08° at
-    82.9 mm/s without the band line). The wetting and neutral cases start from the side of 90°, as
-    :func:`_sessile`."""
+    figures; 3D 60° (from 75°): 59.50° / 59.63°, 7.9 mm/s (3.5 min) since the collider's 3D wetted facets
+    are clipped exactly (session 21, ``solver.surface.wetting.wet_part_of_triangles``); before, with a
+    linear estimate of their wetted fraction, particles ran out along the collider and left the grid at
+    0.24 s (an xfail; 62.78° / 63.08° at 82.9 mm/s without the band line). The wetting and neutral cases
+    start from the side of 90°, as :func:`_sessile`."""
     th0 = theta + 15.0 if theta <= 90 else theta - 15.0           # from the side of 90°, as :func:`_sessile`
     model, p, floor = cap_scene(theta, th0, eta=1.0, dim=dim, Rfinal=10.0, collider=True)
     A0 = float((p.vol0 * p.J).sum())

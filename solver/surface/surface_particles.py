@@ -786,28 +786,32 @@ def particle_level_set(x: np.ndarray, radius: float, h: float, band: float | Non
 ISOSURFACE_METHODS = ("auto", "marching_cubes", "marching_tetrahedra")
 
 
-def marching_cubes_facets(phi: np.ndarray, origin: np.ndarray, h: float):
+def marching_cubes_facets(phi: np.ndarray, origin: np.ndarray, h: float, corners: bool = False):
     """Zero isosurface of φ (nx, ny, nz) by scikit-image's marching cubes (Lewiner et al. 2003,
     topologically consistent), as facets: (s (R, 3) centroids [m], n (R, 3) unit outward normals,
-    dA (R,) areas [m²]). Degenerate triangles are dropped (``allow_degenerate=False``); the winding
+    dA (R,) areas [m²]), and with ``corners`` the triangles' corners (R, 3, 3) [m] as a fourth item.
+    Degenerate triangles are dropped (``allow_degenerate=False``); the winding
     (b − a) × (c − a) points towards φ > 0 (checked on a sphere in the tests). About 3× faster than
     :func:`marching_tetrahedra` on level sets of 10⁵–5·10⁵ nodes (``tools/bench_isocontour.py``)."""
     from skimage import measure
 
     if phi.min() >= 0.0 or phi.max() <= 0.0:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+        out = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        return out + (np.zeros((0, 3, 3)),) if corners else out
     v, f, _, _ = measure.marching_cubes(phi, 0.0, spacing=(h, h, h), allow_degenerate=False)
     v = v + np.asarray(origin, np.float64)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     cr = np.cross(b - a, c - a)
     ln = np.linalg.norm(cr, axis=1)
     keep = ln > 2e-14 * h * h
-    return (np.ascontiguousarray((a + b + c)[keep] / 3.0), np.ascontiguousarray(cr[keep] / ln[keep, None]),
-            np.ascontiguousarray(0.5 * ln[keep]))
+    out = (np.ascontiguousarray((a + b + c)[keep] / 3.0), np.ascontiguousarray(cr[keep] / ln[keep, None]),
+           np.ascontiguousarray(0.5 * ln[keep]))
+    return out + (np.ascontiguousarray(np.stack([a, b, c], axis=1)[keep]),) if corners else out
 
 
-def isocontour(phi: np.ndarray, origin: np.ndarray, h: float, method: str = "auto"):
-    """Zero isocontour of φ as facets: (s (R, d), n (R, d), dA (R,)).
+def isocontour(phi: np.ndarray, origin: np.ndarray, h: float, method: str = "auto", corners: bool = False):
+    """Zero isocontour of φ as facets: (s (R, d), n (R, d), dA (R,)); in 3D with ``corners`` also the
+    triangles' corners (R, 3, 3) [m].
 
     2D: :func:`marching_squares`. 3D: ``method`` "marching_cubes" (scikit-image,
     :func:`marching_cubes_facets`), "marching_tetrahedra" (the compiled :func:`marching_tetrahedra`,
@@ -825,9 +829,9 @@ def isocontour(phi: np.ndarray, origin: np.ndarray, h: float, method: str = "aut
         except ImportError:
             method = "marching_tetrahedra"
     if method == "marching_cubes":
-        return marching_cubes_facets(np.ascontiguousarray(phi, np.float64), origin, float(h))
-    s, n, dA, _ = marching_tetrahedra(np.ascontiguousarray(phi, np.float64), origin, float(h))
-    return s, n, dA
+        return marching_cubes_facets(np.ascontiguousarray(phi, np.float64), origin, float(h), corners)
+    s, n, dA, tri = marching_tetrahedra(np.ascontiguousarray(phi, np.float64), origin, float(h))
+    return (s, n, dA, tri) if corners else (s, n, dA)
 
 
 def merge_facets_per_cell(s, n, dA, origin, h):

@@ -24,10 +24,14 @@ facets beyond the support are the liquid's *mirror image* (a hemisphere's mirror
   contour (marching squares / cubes, the same edge interpolation) meets the plane. Normal: the wall's
   outward normal (out of the liquid).
 * Colliders (:func:`collider_facets`): the zero contour of the collider's SDF ψ sampled on the same
-  level-set nodes (marching squares / cubes), each facet kept with its wetted fraction
-  f = clip(½ − φ(s)/(|∇_t φ| L), 0, 1) (φ linear along the facet, L its length in 2D, √area in 3D) and
-  its centroid moved by (1 − f) L/2 towards the wet side. Exact in 2D for a flat collider; in 3D
-  approximate in the cells the contact line crosses.
+  level-set nodes (marching squares / cubes), each facet clipped by the linear interpolant of φ over
+  it, as on a box wall: in 2D its wetted fraction f = clip(½ − φ(s)/(|∇_t φ| L), 0, 1) (L its length)
+  and its centroid moved by (1 − f) L/2 towards the wet side; in 3D the wet part of each triangle
+  from φ at its corners (:func:`wet_part_of_triangles`). Until session 21 the 3D facets took the 2D
+  rule with L = √area: on a flat collider the contact line's cells got 20 fewer wetted facets than the
+  box wall's (792 against 812 on a 60° drop of radius 10 cells, their centroids up to 0.14 dx apart),
+  and the 3D 60° drop on a flat collider threw particles at 94 mm/s by 0.2 s, where the box floor's
+  crept at 6–8 mm/s (docs/validation/contact.md).
 """
 from __future__ import annotations
 
@@ -186,6 +190,37 @@ def multilinear(grid, origin, spacing, x, shift=None):
     return val, grad, ok
 
 
+def wet_part_of_triangles(tri: np.ndarray, f: np.ndarray) -> tuple:
+    """The part of each triangle ``tri`` (R, 3, 3) [m] where the linear interpolant of the corner values
+    f (R, 3) is negative: (its fraction of the triangle's area (R,), its centroid (R, 3) [m]; the
+    triangle's centroid where none of it is). One corner negative: the corner's small triangle, of
+    fraction t_j t_k with t = f_i / (f_i − f_j) along the two edges from it; two: the triangle less the
+    third corner's small triangle. Exact for the interpolant (the box walls' rule, :func:`wall_facets`)."""
+    neg = f < 0.0
+    cnt = neg.sum(axis=1)
+    frac = (cnt == 3).astype(np.float64)
+    cen = tri.mean(axis=1)
+    part = (cnt == 1) | (cnt == 2)
+    if part.any():
+        T, F, one = tri[part], f[part], cnt[part] == 1
+        i = np.where(one, np.argmax(neg[part], axis=1), np.argmin(neg[part], axis=1))   # the lone corner
+        r = np.arange(i.size)
+        j, k = (i + 1) % 3, (i + 2) % 3
+        fi = F[r, i]
+        tj = fi / (fi - F[r, j])
+        tk = fi / (fi - F[r, k])
+        vi = T[r, i]
+        small = tj * tk
+        c_small = (3.0 * vi + tj[:, None] * (T[r, j] - vi) + tk[:, None] * (T[r, k] - vi)) / 3.0
+        whole = T.mean(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c_rest = np.where((1.0 - small)[:, None] > 0.0,
+                              (whole - small[:, None] * c_small) / (1.0 - small)[:, None], whole)
+        frac[part] = np.where(one, small, 1.0 - small)
+        cen[part] = np.where(one[:, None], c_small, c_rest)
+    return frac, cen
+
+
 def collider_facets(phi, origin, h, psi, per_cell: bool):
     """The wetted facets of a collider whose SDF ψ [m] is sampled at the level-set nodes of φ (same
     shape): the zero contour of ψ (normals out of the collider, into the liquid, flipped to point out
@@ -195,18 +230,27 @@ def collider_facets(phi, origin, h, psi, per_cell: bool):
     d = phi.ndim
     if psi.min() >= 0.0 or psi.max() <= 0.0:
         return np.zeros((0, d)), np.zeros((0, d)), np.zeros(0)
-    s, n, dA = isocontour(np.ascontiguousarray(psi, np.float64), origin, h)
-    if s.shape[0] == 0:
-        return s, n, dA
-    val, grad, ok = multilinear(phi, origin, h, s)
-    gt = grad - (grad * n).sum(axis=1)[:, None] * n
-    G = np.linalg.norm(gt, axis=1)
-    L = dA if d == 2 else np.sqrt(dA)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(G * L > 0.0, np.clip(0.5 - val / (G * L), 0.0, 1.0), (val < 0.0).astype(np.float64))
-        shift = np.where(G[:, None] > 0.0, gt / G[:, None], 0.0) * ((1.0 - frac) * 0.5 * L)[:, None]
-    keep = ok & (frac > 1e-12)
-    s = s[keep] - shift[keep]
+    if d == 3:
+        s, n, dA, tri = isocontour(np.ascontiguousarray(psi, np.float64), origin, h, corners=True)
+        if s.shape[0] == 0:
+            return s, n, dA
+        val, _, ok = multilinear(phi, origin, h, tri.reshape(-1, 3))
+        frac, s = wet_part_of_triangles(tri, val.reshape(-1, 3))
+        keep = ok.reshape(-1, 3).all(axis=1) & (frac > 1e-12)
+    else:
+        s, n, dA = isocontour(np.ascontiguousarray(psi, np.float64), origin, h)
+        if s.shape[0] == 0:
+            return s, n, dA
+        val, grad, ok = multilinear(phi, origin, h, s)
+        gt = grad - (grad * n).sum(axis=1)[:, None] * n
+        G = np.linalg.norm(gt, axis=1)
+        L = dA
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(G * L > 0.0, np.clip(0.5 - val / (G * L), 0.0, 1.0), (val < 0.0).astype(np.float64))
+            shift = np.where(G[:, None] > 0.0, gt / G[:, None], 0.0) * ((1.0 - frac) * 0.5 * L)[:, None]
+        s = s - shift
+        keep = ok & (frac > 1e-12)
+    s = s[keep]
     n = -n[keep]
     dA = dA[keep] * frac[keep]
     if per_cell and s.shape[0]:
