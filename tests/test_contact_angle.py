@@ -207,6 +207,27 @@ def test_a_flat_collider_wets_as_the_box_floor(theta, theta0):
     np.testing.assert_allclose(out[1][1:], out[0][1:], rtol=1e-6)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_drop_on_a_collider_against_a_box_wall_wets_only_inside_the_box(dim):
+    """A liquid block on a flat 60° collider, touching the box's slip −x wall: the collider's wetted facets
+    lie inside the walls (beyond a wall the level set is the ghosts' mirror image), and the implicit
+    surface-tension step runs. Until session 21 the collider kept wetted facets up to 0.8 dx beyond the
+    wall's plane, past the grid's interior, and the first step failed ("left the simulation domain"),
+    2D and 3D; the settle scene failed so when a stray particle reached a side wall."""
+    grid = GridSpec((0.0,) * dim, DX, (24,) * dim)
+    lo, hi = grid.walls_bounds()
+    floor = lo[-1] + 3 * DX
+    x = lattice(np.r_[lo[0], [6 * DX] * (dim - 2), floor], np.r_[lo[0] + 5 * DX, [12 * DX] * (dim - 2), floor + 4 * DX],
+                DX / 2)
+    model = Model(grid, materials=(Material(bulk=1e5, viscosity=1.0),), gravity=(0.0,) * dim, walls="slip",
+                  colliders=(flat_collider(grid, floor, DX / 2, name="table", contact_angle=60.0),))
+    p = Particles.create(x, 1000.0, vol0=(DX / 2) ** dim)
+    wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())[1]
+    assert wet.n_surface > 5 and wet.s[:, 0].min() > lo[0] and (wet.s[:, 0] < lo[0] + DX).any()
+    driver.advance(model, p, 0.0, 2e-3, integrator="implicit", stages=[SurfaceStage(K)])
+    assert np.isfinite(p.x).all() and p.x[:, 0].min() >= lo[0]
+
+
 @pytest.mark.parametrize("dim,theta", [(2, 60.0), (3, 60.0), (2, 120.0)])
 def test_a_lone_particle_on_a_wetting_support_does_not_wet_it(dim, theta, monkeypatch):
     """A particle alone on the floor 4 cells beyond the footprint of a cap of θ on a support of θ

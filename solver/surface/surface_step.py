@@ -195,6 +195,14 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
         psi = _sdf_sample(c, nodes, t)[0]
         psi = np.where(np.isfinite(psi), psi, 4.0 * h).reshape(phi.shape)   # outside its grid: no support
         fs, fn, fa = collider_facets(phi, origin, h, psi, per_cell)
+        if model.walls in HELD and fs.shape[0]:
+            # beyond a box wall the level set is the ghosts' mirror image (as wall_facets keeps only the
+            # part of its plane inside the other walls): a drop on a collider against a wall had wetted
+            # facets up to 0.8 dx beyond the wall's plane, past the grid's interior, and the step failed
+            # ("left the simulation domain"; the settle scene's stray particle at a side wall, session 21)
+            lo, hi = g.walls_bounds()
+            inside = ((fs >= lo) & (fs <= hi)).all(axis=1)
+            fs, fn, fa = fs[inside], fn[inside], fa[inside]
         if c.contact_angle_grid is not None and fs.shape[0]:
             # θ over the collider's surface: multilinear on its SDF samples at the facet centroids
             val, _, ok = multilinear(c.contact_angle_grid, c.origin, c.spacing, fs, shift=c.offset(t))
