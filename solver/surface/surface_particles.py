@@ -913,6 +913,15 @@ def sample_surface(x: np.ndarray, dx: float, k=0.0, t: float = 0.0, radius: floa
     if not (0 < h <= dx * (1 + 1e-12)):
         raise InputError(f"level-set spacing h = {h} must be in (0, dx = {dx}]")
     phi, origin = particle_level_set(x, radius, h, anchor=anchor, method=method, support=support)
+    return surface_of_level_set(x, phi, origin, h, radius, k, t, per_cell, cell_normal)
+
+
+def surface_of_level_set(x, phi, origin, h: float, radius: float, k=0.0, t: float = 0.0, per_cell: bool = False,
+                         cell_normal: bool = False) -> SurfaceParticles:
+    """The surface particles of the level set φ (``origin + i h``) of the particles x (N, d) [m]: its
+    zero isocontour's facets (merged per cell with ``per_cell``, or given their cell's normal with
+    ``cell_normal``), each parent the nearest of x within max(radius, h), k evaluated at the facets
+    (:func:`sample_surface`; the surface stage's ghosted level set, whose ghosts are no parents)."""
     s, n, dA = isocontour(phi, origin, h)
     if per_cell:
         s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)

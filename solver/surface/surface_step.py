@@ -35,9 +35,8 @@ from solver.integrators.implicit import solve_dt
 from solver.surface.resample import CONSERVATIVE, merge, split
 from solver.state import Model, Particles
 from solver.surface.surface_law import SurfaceTensionLaw
-from solver.surface.surface_particles import (SurfaceParticles, cell_normals, evaluate_k, isocontour,
-                                              merge_facets_per_cell, nearest_particle, particle_level_set,
-                                              sample_surface)
+from solver.surface.surface_particles import (SurfaceParticles, evaluate_k, nearest_particle, particle_level_set,
+                                              sample_surface, surface_of_level_set)
 from solver.surface.wetting import (collider_contact_line, collider_facets, multilinear, wall_contact_line,
                                     wall_facets)
 
@@ -51,7 +50,7 @@ class SurfaceOptions:
     3D (marching cubes makes ~2x, marching tetrahedra ~6x more triangles than cut cells; same area to
     0.03 % on a ball of R = 10 dx, ``tests/test_surface_particles.py``), off in 2D (segments ≈ cells);
     cell_normals : unless per_cell is True, one surface particle per facet at its own centroid with
-    its cell's merged normal (:func:`cell_normals`), the wetted interface's facets merged per cell as
+    its cell's merged normal (:func:`solver.surface.surface_particles.cell_normals`), the wetted interface's facets merged per cell as
     with per_cell. A free 3D drop's energy then falls across steps, where with per_cell it rises (the
     merged particles' positions do the work, not their normals), and the 60° drop on a flat collider
     holds; but the 60° drop on the box floor leaves twice the fringe particles at its contact line,
@@ -352,13 +351,7 @@ def _surface_with_ghosts(x, ghosts, dx, k, t, radius, h, method, support, anchor
     x = np.ascontiguousarray(x, np.float64)
     xs = np.ascontiguousarray(np.concatenate([x, ghosts]))
     phi, origin = particle_level_set(xs, radius, h, anchor=anchor, method=method, support=support)
-    s, n, dA = isocontour(phi, origin, h)
-    if per_cell:
-        s, n, dA = merge_facets_per_cell(s, n, dA, origin, h)
-    elif cell_normal:
-        n = cell_normals(s, n, dA, origin, h)
-    parent = nearest_particle(x, s, max(radius, h)) if s.shape[0] else np.zeros(0, np.int64)
-    return SurfaceParticles(s=s, n=n, dA=dA, parent=parent, k=evaluate_k(k, s, t)), phi, origin
+    return surface_of_level_set(x, phi, origin, h, radius, k, t, per_cell, cell_normal), phi, origin
 
 
 def _sdf_sample(c, x, t):
