@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from solver import GridSpec, Material, Model, Particles
+from validation.caps import flat_collider  # noqa: F401  (the tests import it from here)
 
 
 def lattice(lo, hi, spacing, jitter=0.0, seed=0):
@@ -21,16 +22,6 @@ def block(dim, lo, hi, dx, density=1000.0, ppc_axis=2, **kw):
     h = dx / ppc_axis
     x = lattice(lo, hi, h)
     return Particles.create(x, density, vol0=h ** dim, **kw)
-
-
-def flat_collider(grid, height, spacing, **kw):
-    """A slip collider whose surface is the plane x[-1] = ``height`` [m] (solid below), as an SDF sampled
-    at ``spacing`` over the grid's node box."""
-    from solver import Collider
-    dim = grid.dim
-    ax = [np.arange(0.0, (grid.shape[a] - 1) * grid.dx + spacing / 2, spacing) for a in range(dim)]
-    X = np.stack(np.meshgrid(*ax, indexing="ij"), -1)
-    return Collider(X[..., -1] - height, (0.0,) * dim, spacing, boundary="slip", **kw)
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ from solver.integrators import driver
 from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
 from solver import terms as T
 from solver.surface.surface_step import SurfaceStage, capillary_dt
-from test_contact_angle import DX, K, cap_scene
+from validation.caps import DX, K, cap_scene
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -186,7 +186,7 @@ def test_a_drop_outside_the_band_moves_to_the_nearest_limit():
     receding angle and (nearly) stops there: at 0.4 s within [108°, 115°] (measured 113.6° / 112.4°, h/a
     / fit, the footprint 11.51 → 8.88 cells; past 110° the blend's creep drifts it towards the band's
     mean; the same drop with θ = 110° and no hysteresis: 108.8° / 107.4°)."""
-    from test_contact_angle import cap_angle
+    from validation.caps import cap_angle
     model, p, floor = cap_scene(125.0, 90.0, R=6, contact_angle_advancing=140.0, contact_angle_receding=110.0)
     w0 = footprint(model, p, floor)
     driver.advance(model, p, 0.0, 0.4, integrator="implicit", stages=[SurfaceStage(K)])

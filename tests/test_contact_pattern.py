@@ -164,7 +164,7 @@ def test_the_solver_refuses_bad_angle_grids():
 def _patterned_cap(left, right):
     """The 2D 90° cap of tests/test_contact_angle.py (R = 6 cells) on a flat slip collider whose angle is
     ``left`` [deg] for x < the cap's centre and ``right`` beyond, the border under the cap's centre."""
-    from test_contact_angle import DX, cap_scene
+    from validation.caps import DX, cap_scene
     model, p, floor = cap_scene(90.0, 90.0, R=6, collider=True)
     c = model.colliders[0]
     xc = float(p.x[:, 0].mean())
@@ -182,7 +182,7 @@ def test_a_drop_on_the_border_of_two_patches_moves_onto_the_wetting_one(left, ri
     centroid moves towards the 60° side (the lateral Young force (cos 60° − cos 120°) k on the drop;
     measured +0.67 dx in 0.4 s, the contact lines creep on this lattice), more than 0.3 dx; the mirrored
     pattern moves it the other way; the area within 1 %."""
-    from test_contact_angle import DX, K
+    from validation.caps import DX, K
     model, p, floor, xc = _patterned_cap(left, right)
     surf, wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())
     kw = wet.k / (K * np.ones_like(wet.k))

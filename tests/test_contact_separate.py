@@ -18,7 +18,7 @@ from conftest import flat_collider
 from solver.integrators import driver
 from solver.surface.contact_state import hold_masks
 from solver.surface.surface_step import SurfaceOptions, SurfaceStage, ghost_reach
-from test_contact_angle import DX, cap_scene
+from validation.caps import DX, cap_scene
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -82,7 +82,7 @@ def test_without_surface_tension_a_separating_floor_still_lets_the_liquid_go():
 def test_a_contact_angle_on_a_separating_floor_moves_the_drop_towards_it():
     """60° and 120° on a separating floor (they were refused): from the 90° cap the drop spreads /
     beads up, as on a slip floor (``test_contact_angle.test_a_small_drop_moves_towards_its_contact_angle``)."""
-    from test_contact_angle import cap_angle
+    from validation.caps import cap_angle
     got = {}
     for theta in (60.0, 120.0):
         model, p, floor = cap_scene(theta, 90.0, R=6, walls="separate")

@@ -165,7 +165,7 @@ def test_3d_drop_on_a_slip_floor_settles_at_90_degrees():
 def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls, shape, T):
     """Gravity 9.81 m/s², k = 1 N/m, ρ = 1000 (Bond ρ g R² / k ≈ 1 at R = 10 cells of 1 mm), η = 2 Pa s,
     slip floor with contact angle θ: the settled height and the contact line's half-width
-    (``test_contact_angle.contact_line_radius``: the level set's footprint on the floor) against the 2D
+    (``validation.caps.contact_line_radius``: the level set's footprint on the floor) against the 2D
     Young–Laplace drop of the same area and θ (:func:`validation.young_laplace.sessile_drop`) within
     5 %. 90°: the square block of the 90° cap's area, 0.6 s (h +0.5 %, a −2.1 %). 60° and 120°: the
     90° cap (half-disc R = 10 cells), 2.4 s, whose contact line spreads (60°) or recedes (120°) to the
@@ -176,7 +176,7 @@ def test_2d_drop_under_gravity_against_the_young_laplace_profile(theta, walls, s
     Until session 14 the test took a from the bottom particle row, ¼ dx above the floor, which reads
     wider than the footprint for θ > 90° and jumps by a few per cent as particles enter and leave it."""
     import dataclasses
-    from test_contact_angle import contact_line_radius
+    from validation.caps import contact_line_radius
     from validation.young_laplace import sessile_drop
 
     model, p, floor = _scene(shape, walls=walls)
@@ -214,7 +214,7 @@ def test_the_young_laplace_reference_is_the_cap_without_gravity_and_flattens_wit
 @pytest.mark.parametrize("theta,shape,T", [(90.0, "square", 0.4), (60.0, "half", 0.9), (120.0, "half", 0.6)])
 def test_3d_drop_under_gravity_against_the_young_laplace_profile(theta, shape, T):
     """3D, R = 6 cells of 1 mm, k = 1 N/m (Bond ≈ 0.35), slip floor with contact angle θ under gravity:
-    height and footprint radius (``test_contact_angle.contact_line_radius``) against the axisymmetric
+    height and footprint radius (``validation.caps.contact_line_radius``) against the axisymmetric
     Young–Laplace drop of the same volume within 5 %. 90°: the cube of the 90° cap's volume (3375
     particles), 0.4 s; 60° / 120°: the hemisphere (3604 particles) spreading / receding, 0.9 / 0.6 s.
     Measured (session 15): 90° h +2.3 %, a −4.8 % (the footprint; the bottom particle row, this test's
@@ -224,7 +224,7 @@ def test_3d_drop_under_gravity_against_the_young_laplace_profile(theta, shape, T
     instead a −1.4 % but h +3.6 … +4.0 % over 0.3–0.9 s (the drop flattens only as far as its line
     spreads; the footprint measure reads −1.1 % on the lattice hemisphere itself)."""
     import dataclasses
-    from test_contact_angle import contact_line_radius
+    from validation.caps import contact_line_radius
     from validation.young_laplace import sessile_drop
 
     model, p, floor = _scene(shape, R=6, dim=3)

@@ -1,6 +1,6 @@
 """What the wall's traction, the band's k sin θ and the 3D band line cost (issue 11, session 14).
 
-The 3D sessile drop of ``tests/test_contact_angle.py`` (θ = 120°, radius 10 cells, from 105°, implicit,
+The 3D sessile drop of ``validation/caps.py`` (θ = 120°, radius 10 cells, from 105°, implicit,
 dt ≤ 2 ms) advanced 0.02 s with the three switched on and off (``surface_step.WALL_TRACTION``,
 ``BAND_SIN``, ``BAND_LINE``), alternated ``--pairs`` times after one warm-up, CPU time of the process on
 one Numba thread; and the time to make the traction points once. Usage:
@@ -12,7 +12,6 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
@@ -20,7 +19,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", type=int, default=2)
     args = ap.parse_args()
-    import test_contact_angle as tca
+    import validation.caps as tca
     from solver.integrators import driver
     from solver.surface import surface_step as ss
 

@@ -2,7 +2,7 @@
 
 ``surface_step._liquid_fill`` (cloud-in-cell deposit, 3^d box filter, cloud-in-cell read) against the
 rule it replaced (the volume binned by each particle's cell, kept here as the reference), on the
-parents of the wetted facets of the 3D 60° lattice cap of ``tests/test_contact_angle.py`` (radius 10
+parents of the wetted facets of the 3D 60° lattice cap of ``validation/caps.py`` (radius 10
 cells) and of the 2D 30° cap (radius 30 cells), alternated ``--reps`` times in one process after a
 warm-up, wall time per call; and one ``make_surfaces`` of the 3D cap for scale. Usage:
 
@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
@@ -39,7 +38,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=20)
     args = ap.parse_args()
-    import test_contact_angle as tca
+    import validation.caps as tca
     from solver.surface import surface_step as ss
     from solver.surface.surface_step import SurfaceOptions, make_surfaces
 

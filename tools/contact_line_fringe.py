@@ -1,5 +1,5 @@
 """Where a spreading sessile drop's fringe particles come from: the drop of the contact-angle tests
-(``tests/test_contact_angle.py::cap_scene``, the cap whose settled radius is 10 cells, 30 at 30°, from θ ∓ 15°)
+(``validation.caps.cap_scene``, the cap whose settled radius is 10 cells, 30 at 30°, from θ ∓ 15°)
 advanced in segments, each segment's fastest particle and its fringe particles (fewer than three others
 within 2 particle spacings, :func:`validation.sessile.fringe`) tracked by id back to where they sat on
 the starting lattice.
@@ -24,7 +24,7 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
+sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface.surface_step import SurfaceOptions, SurfaceStage
-    from test_contact_angle import DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line
+    from validation.caps import DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line
     from validation.sessile import fringe
 
     numba.set_num_threads(a.threads)

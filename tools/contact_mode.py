@@ -19,10 +19,10 @@ import os
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
+sys.path.insert(0, ROOT)
 
 from solver.surface import surface_step  # noqa: E402
-from test_contact_angle import DX, K, cap_scene  # noqa: E402
+from validation.caps import DX, K, cap_scene  # noqa: E402
 from validation.contact_mode import mode_power, rim_balance, zero_crossing  # noqa: E402
 
 

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 
 from solver.integrators import driver  # noqa: E402
 from solver.surface.surface_step import SurfaceStage  # noqa: E402
-from test_contact_angle import cap_angle, cap_scene  # noqa: E402
+from validation.caps import cap_angle, cap_scene  # noqa: E402
 from test_contact_hysteresis import DX, K, centroid, footprint, ramp_scene  # noqa: E402
 
 
