@@ -484,7 +484,9 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
         "between 31.9° and 35.8° (33.4° on average; the measure reads 30.6° on the exact cap), and from 20° it "
         "recedes into 31.5-33.0°, then grows a foot; "
         "loose tip particles swinging at up to 0.45 m/s, the floor's node rows out of balance by 0.02 k "
-        "(static at 60°-150°); radius 45 and 60 cells no better; docs/validation/contact.md, session 17"))),
+        "(static at 60°-150°); radius 45 and 60 cells no better; docs/validation/contact.md, session 17; "
+        "session 22: the wetting ramp holds its tip at first, then its outermost particles leave the level set "
+        "and roll; lower ramps throw particle pairs, a wider kernel breaks 150°"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
