@@ -19,9 +19,7 @@ from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
 from solver import terms as T
 from solver.surface.surface_step import (SurfaceOptions, SurfaceStage, _surface_with_ghosts, capillary_dt,
                                          contact_ghosts, make_surface, make_surfaces)
-from solver.surface.wetting import wall_facets
-from validation.caps import (DX, K, SESSILE_R, cap_angle, cap_scene, cap_volume, contact_angle_from_contact_line,  # noqa: F401
-                             contact_line_radius, flat_collider)
+from validation.caps import DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line, flat_collider
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
