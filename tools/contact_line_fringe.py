@@ -5,7 +5,8 @@ within 2 particle spacings, :func:`validation.sessile.fringe`) tracked by id bac
 the starting lattice.
 
     .venv/bin/python tools/contact_line_fringe.py --theta 60 [--dim 3] [--collider] [--segment 0.02]
-        [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2] [--eta 1.0]
+        [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2] [--eta 1.0] [--start 45]
+        [--support 2.5] [--set 'WET_FILL=(0.05, 0.09)']
 
 Per segment: the fastest particle (speed, id, height z above the support and distance r from the
 drop's axis [cells], its neighbours within 2 spacings), the number of fringe particles, how many of
@@ -13,8 +14,10 @@ them started as *corners* of the lowest layer (at most ``--corner`` others withi
 stair-step ends of the lattice's digitised footprint) and the four fastest of them. At the end the
 contact line's and the sphere fit's angles (the tests' measures). ``--prune N`` removes the lowest
 layer's particles with at most N others within one spacing before the run (the corners; a diagnosis,
-it changes the volume by about 0.6 % at N = 2 in 3D). Session 21's figures are in
-docs/validation/contact.md ("The first fringe particles are the footprint's corners").
+it changes the volume by about 0.6 % at N = 2 in 3D). ``--start``, ``--support`` and ``--set`` change the
+starting cap, the level set's kernel and the surface stage's rules (:func:`validation.caps.set_surface_switches`).
+Session 21's figures are in docs/validation/contact.md ("The first fringe particles are the footprint's
+corners"), session 22's 2D 30° runs in "The 2D 30° drop, measured again".
 """
 from __future__ import annotations
 
@@ -52,10 +55,21 @@ def main(argv=None) -> int:
     ap.add_argument("--corner", type=int, default=2, help="a corner has at most this many others within a spacing")
     ap.add_argument("--prune", type=int, default=None, metavar="N",
                     help="remove the lowest layer's particles with at most N others within a spacing first")
+    ap.add_argument("--start", type=float, default=None,
+                    help="the starting cap's angle [deg] (default the tests': theta + 15 up to 90, else theta - 15)")
+    ap.add_argument("--support", type=float, default=None,
+                    help="the smoothed level set's kernel support [dx] (SurfaceOptions(support=...); default 2)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="set a module constant of solver.surface.surface_step first (repeatable), "
+                         "e.g. --set 'WET_FILL=(0.05, 0.09)'")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
     if not (a.segment > 0 and a.time > 0 and a.eta > 0 and 0 < a.theta < 180):
         ap.error("--segment, --time and --eta must be positive and --theta in (0, 180)")
+    if a.start is not None and not 0 < a.start < 180:
+        ap.error("--start must lie in (0, 180)")
+    if a.support is not None and not a.support > 0:
+        ap.error("--support must be positive [dx]")
 
     import numba
 
@@ -63,12 +77,18 @@ def main(argv=None) -> int:
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface.surface_step import SurfaceOptions, SurfaceStage
-    from validation.caps import DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line
+    from validation.caps import (DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line,
+                                 set_surface_switches)
     from validation.sessile import fringe
+
+    try:
+        switches = set_surface_switches(a.set)
+    except ValueError as e:
+        ap.error(f"--set: {e}")
 
     numba.set_num_threads(a.threads)
     d, sp = a.dim, DX / 2
-    th0 = a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0
+    th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
     model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=d, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
                                 collider=a.collider)
     z0 = (p.x[:, -1] - floor) / DX
@@ -82,11 +102,12 @@ def main(argv=None) -> int:
     corner = dict(zip(p.ids.tolist(), (lowest & (nn <= a.corner)).tolist()))
     axis = p.x[:, :-1].mean(axis=0)
     opts = SurfaceOptions(per_cell={"auto": None, "on": True, "off": False, "normals": None}[a.per_cell],
-                          cell_normals=a.per_cell == "normals")
+                          cell_normals=a.per_cell == "normals", support=a.support)
     stage = SurfaceStage(K, opts)
     print(f"{d}D drop, {p.n} particles, {'flat collider' if a.collider else 'box floor'} {a.theta:g} deg from "
           f"{th0:g} deg, eta {a.eta:g} Pa s, {int(sum(corner.values()))} corner particles in the lowest layer, per-cell {a.per_cell}, "
-          f"{a.threads} thread(s)", flush=True)
+          f"{a.threads} thread(s)" + (f", kernel support {a.support:g} dx" if a.support else "")
+          + (", " + ", ".join(switches) if switches else ""), flush=True)
     t, c0 = 0.0, time.perf_counter()
     while t < a.time - 1e-12:
         t1 = min(a.time, t + a.segment)

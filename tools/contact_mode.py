@@ -14,15 +14,13 @@ Session 18's and 21's figures are in docs/validation/contact.md.
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from solver.surface import surface_step  # noqa: E402
-from validation.caps import DX, K, cap_scene  # noqa: E402
+from validation.caps import DX, K, cap_scene, set_surface_switches  # noqa: E402
 from validation.contact_mode import mode_power, rim_balance, zero_crossing  # noqa: E402
 
 
@@ -37,15 +35,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rim", action="store_true", help="the cap of exactly theta's balance at its contact line")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     a = ap.parse_args(argv)
-    for kv in a.set:
-        name, _, val = kv.partition("=")
-        if not hasattr(surface_step, name):
-            ap.error(f"solver.surface.surface_step has no {name!r}")
-        try:
-            value = ast.literal_eval(val)      # a number, True / False or a tuple; no code
-        except (ValueError, SyntaxError):
-            ap.error(f"--set {name}: {val!r} is not a Python literal (a number, True/False or a tuple)")
-        setattr(surface_step, name, value)
+    try:
+        set_surface_switches(a.set)
+    except ValueError as e:
+        ap.error(f"--set: {e}")
     n = int(round(2 * a.span / a.step)) + 1
     angles = [a.theta - a.span + i * a.step for i in range(n)]
     totals = []

@@ -123,3 +123,26 @@ def contact_line_radius(model, p, floor):
 SESSILE_R = {30.0: 30.0}
 """The settled cap's radius of curvature [cells] per θ (10 otherwise: issue 11's R ≥ 10 cells is the
 drop's own radius; the 30° cap of radius 10 is 1.3 cells thick, of 30 cells 4 cells)."""
+
+
+def set_surface_switches(assignments) -> list:
+    """Set module constants of :mod:`solver.surface.surface_step` (its switches and rules that exist
+    "only to measure what they change", e.g. ``WET_FILL=(0.05, 0.09)`` or ``BAND_LINE=False``) from
+    ``NAME=VALUE`` strings, VALUE a Python literal (a number, True / False or a tuple; no code). For
+    the developer tools; returns the assignments made. Raises ValueError naming the bad one."""
+    import ast
+
+    from solver.surface import surface_step
+
+    done = []
+    for kv in assignments:
+        name, _, val = kv.partition("=")
+        if not hasattr(surface_step, name):
+            raise ValueError(f"solver.surface.surface_step has no {name!r} (in {kv!r})")
+        try:
+            value = ast.literal_eval(val)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"{name}: {val!r} is not a Python literal (a number, True/False or a tuple)") from None
+        setattr(surface_step, name, value)
+        done.append(f"{name}={value!r}")
+    return done
