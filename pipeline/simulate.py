@@ -313,6 +313,14 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
     if done == last:
         return computed
     p, f0, t, next_id = load_checkpoint(sd, done)
+    try:
+        thin = thin_wedge_warning(build_model(scene, desc, colliders.at(done)))
+    except Exception as exc:
+        if is_bug(exc):
+            raise InternalError("simulate", done + 1) from exc
+        raise
+    if thin:
+        log.warning("simulate: %s", thin)
     for f in range(done + 1, last + 1):
         try:
             p, next_id = _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps,
@@ -352,6 +360,47 @@ def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, 
     log.log(frame_level, "simulate frame %d: %d steps (dt %.3g-%.3g s), %d particles, max speed %.3g m/s, %.2f s",
             f, st.steps, st.dt_min_used, st.dt_max_used, p.n, st.max_speed, time.perf_counter() - wall)
     return p, next_id
+
+
+THIN_WEDGE_DEG = 50.0
+"""Below this contact angle [degrees] the liquid's wedge at the contact line is thinner than the grid
+resolves, and a bake logs :func:`thin_wedge_warning` once. Measured (docs/validation/contact.md,
+sessions 17–22; sessile drops, zero gravity, η = 1 Pa s, contact line / fit): 3D, radius 10 cells,
+60° settles at 59.64° / 59.76°, 50° reads 51.37° / 48.83° with 29 particles come loose at up to
+0.1 m/s, 45° 46.52° / 40.41°, and 30° (radius 30 cells) throws its rim's fragments at 0.1–0.5 m/s;
+2D 45° settles within 0.5° at radius 10 cells, 40° only at 20 cells, 35° and 30° sit 2–4° high and do
+not settle at 20–60 cells."""
+
+
+def thin_wedge_warning(model: Model) -> str | None:
+    """The bake's one warning (None if none) when a support of ``model`` wets the liquid at less than
+    :data:`THIN_WEDGE_DEG`: a box wall face (``[domain] contact_angle``) or a collider (its angle, or the
+    least of its per-face pattern), naming the lowest one. Young's angle only: a receding angle below it
+    (hysteresis, the drop's rear on ``ramps_pinned.toml``'s 60° ramp recedes at 45°) is where a held
+    line may go, not where the drop settles, and is not measured here."""
+    from .scene import WALL_FACES
+
+    low = []
+    if model.walls is not None:
+        for face, th in enumerate(model.contact_angle):
+            low.append((th, f"domain.contact_angle on the {WALL_FACES[face]} wall"))
+    for c in model.colliders:
+        if not c.wets:
+            continue
+        th = c.contact_angle
+        if c.contact_angle_grid is not None:
+            th = min(th, float(np.min(c.contact_angle_grid)))
+        low.append((th, f"collider '{c.name}'"))
+    low = [q for q in low if q[0] < THIN_WEDGE_DEG]
+    if not low:
+        return None
+    th, where = min(low, key=lambda q: q[0])       # the first of the lowest, in face order
+    return (f"the contact angle {th:g} degrees of {where} is below {THIN_WEDGE_DEG:g}: the liquid's wedge at "
+            "such a contact line is thinner than the grid resolves. Expect the drop's angle to be off by a few "
+            "degrees and particles at its rim to come loose (measured in 3D: at 45 degrees the fit reads "
+            "40.4, at 30 degrees rim fragments fly at up to 0.5 m/s; in 2D 30 degrees sits 2-3 degrees "
+            "high; docs/validation/contact.md). Check the result, or use an angle of "
+            f"{THIN_WEDGE_DEG:g} degrees or more")
 
 
 def step_failure_fixes(model: Model) -> str:

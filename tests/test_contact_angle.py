@@ -651,6 +651,54 @@ def test_scene_contact_angles_parse_and_reach_the_model(tmp_path):
     assert m.walls == "separate" and m.contact_angle == (60.0,) * 6
 
 
+def test_a_support_wetting_below_50_degrees_is_named_in_the_bake_warning():
+    """pipeline.simulate.thin_wedge_warning: a box wall face or a collider (its angle, or the least of its
+    per-face pattern) below 50° is named with its angle; none at 50° or above, nor for a receding angle
+    below 50° alone."""
+    from pipeline.simulate import thin_wedge_warning
+
+    g = GridSpec((0.0, 0.0), DX, (20, 20))
+    assert thin_wedge_warning(Model(g, walls="slip", contact_angle=(90.0, 90.0, 50.0, 120.0))) is None
+    msg = thin_wedge_warning(Model(g, walls="slip", contact_angle=(90.0, 90.0, 30.0, 60.0)))
+    assert "30 degrees of domain.contact_angle on the -y wall is below 50" in msg and "docs/validation/contact.md" in msg
+    assert thin_wedge_warning(Model(g, walls="slip", contact_angle=60.0, contact_angle_advancing=70.0,
+                                    contact_angle_receding=40.0)) is None
+    msg = thin_wedge_warning(Model(g, walls="slip", contact_angle=40.0))
+    assert "40 degrees of domain.contact_angle on the -x wall" in msg       # the first face of the lowest
+    sdf = np.ones((4, 4))
+    assert thin_wedge_warning(Model(g, walls=None, colliders=(Collider(sdf, (0.0, 0.0), DX, name="c"),))) is None
+    grid = np.full((4, 4), 120.0)
+    grid[1, 2] = 25.0
+    c = Collider(sdf, (0.0, 0.0), DX, name="c", contact_angle=100.0, contact_angle_grid=grid)
+    assert "25 degrees of collider 'c'" in thin_wedge_warning(Model(g, walls="slip", colliders=(c,)))
+    c = Collider(sdf, (0.0, 0.0), DX, name="plate", contact_angle=35.0)
+    assert "35 degrees of collider 'plate'" in thin_wedge_warning(Model(g, walls=None, colliders=(c,)))
+    # the lowest support is the one named
+    msg = thin_wedge_warning(Model(g, walls="slip", contact_angle=30.0, colliders=(c,)))
+    assert "30 degrees of domain.contact_angle" in msg and "plate" not in msg
+
+
+def test_a_bake_on_a_30_degree_plate_warns_once(tmp_path, capsys):
+    """The cube drop of tests/test_pipeline_surface_tension.py on a slip table collider of 30° (2
+    frames): the bake succeeds and logs the thin-wedge warning once, naming the collider; at 60° none."""
+    from pipeline import cli
+    from test_contact_hysteresis import TABLE
+    from test_pipeline_surface_tension import DROP
+
+    drop = DROP.format(k=5.0, integrator="implicit").replace('frames = "1001-1003"', 'frames = "1001-1002"')
+    table = TABLE.replace("contact_angle_advancing = {adv}\ncontact_angle_receding = {rec}\n", "")
+    assert "advancing" not in table
+    for theta, warned in ((30, True), (60, False)):
+        path = tmp_path / f"plate{theta}.toml"
+        path.write_text(drop + table.replace("contact_angle = 90", f"contact_angle = {theta}"))
+        capsys.readouterr()
+        assert cli.main(["bake", str(path), "--cache", str(tmp_path / f"c{theta}"), "-q", "--threads", "1"]) == 0
+        err = capsys.readouterr().err
+        assert err.count("thinner than the grid resolves") == (1 if warned else 0)
+        if warned:
+            assert "contact angle 30 degrees of collider 'table' is below 50" in err
+
+
 @pytest.mark.parametrize("domain,collider,material,match", [
     ('walls = "slip"\ncontact_angle = 0', "", "surface_tension = 0.07", r"domain.contact_angle \(-x\) must lie strictly between 0 and 180"),
     ('walls = "slip"\ncontact_angle = [60, 60]', "", "surface_tension = 0.07", r"domain.contact_angle: expected one number or 6"),
