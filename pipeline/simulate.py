@@ -313,18 +313,10 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
     if done == last:
         return computed
     p, f0, t, next_id = load_checkpoint(sd, done)
-    try:
-        thin = thin_wedge_warning(build_model(scene, desc, colliders.at(done)))
-    except Exception as exc:
-        if is_bug(exc):
-            raise InternalError("simulate", done + 1) from exc
-        raise
-    if thin:
-        log.warning("simulate: %s", thin)
     for f in range(done + 1, last + 1):
         try:
             p, next_id = _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps,
-                                frame_level)
+                                frame_level, warn=f == done + 1)
         except Exception as exc:
             if is_bug(exc):
                 raise InternalError("simulate", f) from exc
@@ -335,10 +327,15 @@ def run(sd, scene: Scene, desc: SceneDesc, emit_dir: str, vox_dir: str, last: in
     return computed
 
 
-def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps, frame_level):
-    """Simulate frame ``f`` from the state of frame f − 1 and checkpoint it; returns (p, next_id)."""
+def _frame(f, p, next_id, scene, desc, colliders, inflow, advance, sd, threads, first, fps, frame_level,
+           warn: bool = False):
+    """Simulate frame ``f`` from the state of frame f − 1 and checkpoint it; returns (p, next_id). With
+    ``warn`` (the run's first frame) log :func:`thin_wedge_warning` first, if any."""
     t0, t1 = (f - 1 - first) / fps, (f - first) / fps
     model = build_model(scene, desc, colliders.at(f - 1))
+    thin = thin_wedge_warning(model) if warn else None
+    if thin:
+        log.warning("simulate: %s", thin)
     wall = time.perf_counter()
     p.fields.pop("wetted", None)     # an output of the frame's end, never an input of the solver
     try:
