@@ -12,7 +12,7 @@ from solver.integrators import driver
 from solver.integrators.implicit import ImplicitWorkspace, Problem, solve
 from solver import terms as T
 from solver.surface.surface_step import SurfaceStage, capillary_dt
-from validation.caps import DX, K, cap_scene
+from validation.caps import DX, K, cap_scene, centroid, footprint, ramp_scene
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -29,48 +29,6 @@ def _problem(theta, adv, rec, dim=2, R=8, seed=0, **kw):
     rng = np.random.default_rng(seed)
     v = prob.vstar + 0.05 * rng.normal(size=prob.vstar.shape)
     return prob, v, rng, terms, ctx[2]
-
-
-def furmidge_g(m, adv, rec, k=K):
-    """The 2D Furmidge critical acceleration along the support [m/s²]: m g = k (cos θ_r − cos θ_a) per
-    unit depth (m [kg/m] the drop's mass per unit depth)."""
-    return k * (math.cos(math.radians(rec)) - math.cos(math.radians(adv))) / m
-
-
-def ramp_scene(frac, adv, rec, R=6, n=48, band=None, **kw):
-    """A 90° cap of R cells on a slip floor at a quarter of a box n cells wide, k = 1 N/m, η = 1 Pa s,
-    gravity along the floor only (+x: a tilted support without the normal component), g = ``frac`` ×
-    the 2D Furmidge value of the band ``band`` = (θ_a, θ_r) (default (adv, rec)); the floor's contact
-    angle (θ_a + θ_r)/2 with hysteresis [θ_r, θ_a] (none when adv == rec). Returns (model, particles, g)."""
-    from conftest import lattice
-    grid = GridSpec((0.0, 0.0), DX, (n, R + 14))
-    floor = grid.walls_bounds()[0][-1]
-    h = DX / 2
-    c = np.array([n * DX / 4, floor])
-    x = lattice(np.floor(np.r_[c[0] - R * DX, floor] / h) * h,
-                np.ceil(np.r_[c[0] + R * DX, floor + R * DX] / h) * h, h)
-    x = x[np.linalg.norm(x - c, axis=1) < R * DX]
-    p = Particles.create(x, 1000.0, vol0=h * h)
-    ba, br = band if band is not None else (adv, rec)
-    g = frac * furmidge_g(float(p.mass.sum()), ba, br)
-    hk = {} if adv == rec else dict(contact_angle_advancing=adv, contact_angle_receding=rec)
-    model = Model(grid, materials=(Material(bulk=1e5, viscosity=1.0),), gravity=(g, 0.0), walls="slip",
-                  dt_max=2e-3, contact_angle=0.5 * (adv + rec), **hk, **kw)
-    return model, p, g
-
-
-def centroid(p):
-    """(x̄ [m], ū [m/s]) along the floor."""
-    w = p.mass / p.mass.sum()
-    return float(w @ p.x[:, 0]), float(w @ p.v[:, 0])
-
-
-def footprint(model, p, floor):
-    """The wetted length of the floor [m]: the sum of the wetted facets on it (the level set's
-    footprint, :func:`solver.surface.surface_step.wetting_facets`)."""
-    from solver.surface.surface_step import SurfaceOptions, make_surfaces
-    wet = make_surfaces(model, p, K, 0.0, SurfaceOptions())[1]
-    return float(wet.dA[np.abs(wet.s[:, -1] - floor) < 1e-9].sum())
 
 
 # ------------------------------------------------------------------------------------------------

@@ -1,9 +1,9 @@
 """Contact angle hysteresis figures of docs/validation/contact.md (2D, one thread, a few s each).
 
-    PYTHONPATH=. NUMBA_NUM_THREADS=1 .venv/bin/python tools/hysteresis_report.py ramp 0.5 0.8 0.9 1.1
-    PYTHONPATH=. NUMBA_NUM_THREADS=1 .venv/bin/python tools/hysteresis_report.py pin
+    NUMBA_NUM_THREADS=1 .venv/bin/python tools/hysteresis_report.py ramp 0.5 0.8 0.9 1.1
+    NUMBA_NUM_THREADS=1 .venv/bin/python tools/hysteresis_report.py pin
 
-``ramp F...``: the R = 6 cell drop of ``tests/test_contact_hysteresis.py::ramp_scene`` (θ_r = 60°,
+``ramp F...``: the R = 6 cell drop of ``validation.caps.ramp_scene`` (θ_r = 60°,
 θ_a = 120°) with gravity F × the 2D Furmidge value along the floor, 0.3 s: the centroid every 0.05 s,
 its mean speed over 0.2–0.3 s and the acceleration over 0.05–0.1 s (a sliding drop reaches the
 box's far wall by ~0.15 s). ``pin``: the R = 6 drop from the 90°
@@ -15,12 +15,11 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from solver.integrators import driver  # noqa: E402
 from solver.surface.surface_step import SurfaceStage  # noqa: E402
-from validation.caps import cap_angle, cap_scene  # noqa: E402
-from test_contact_hysteresis import DX, K, centroid, footprint, ramp_scene  # noqa: E402
+from validation.caps import DX, K, cap_angle, cap_scene, centroid, footprint, ramp_scene  # noqa: E402
 
 
 def ramp(fracs):
