@@ -6,7 +6,7 @@ the starting lattice.
 
     .venv/bin/python tools/contact_line_fringe.py --theta 60 [--dim 3] [--collider] [--segment 0.02]
         [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2] [--eta 1.0] [--start 45]
-        [--support 2.5] [--set 'WET_FILL=(0.05, 0.09)']
+        [--support 2.5] [--set 'WET_FILL=(0.05, 0.09)'] [--angles]
 
 Per segment: the fastest particle (speed, id, height z above the support and distance r from the
 drop's axis [cells], its neighbours within 2 spacings), the number of fringe particles, how many of
@@ -62,6 +62,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="set a module constant of solver.surface.surface_step first (repeatable), "
                          "e.g. --set 'WET_FILL=(0.05, 0.09)'")
+    ap.add_argument("--angles", action="store_true",
+                    help="also print the contact line's and the fit's angles at every segment's end")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
     if not (a.segment > 0 and a.time > 0 and a.eta > 0 and 0 < a.theta < 180):
@@ -109,6 +111,13 @@ def main(argv=None) -> int:
           f"{a.threads} thread(s)" + (f", kernel support {a.support:g} dx" if a.support else "")
           + (", " + ", ".join(switches) if switches else ""), flush=True)
     t, c0 = 0.0, time.perf_counter()
+    def angles() -> str:
+        try:
+            fit = f"{cap_angle(model, p, floor)[1]:.2f} deg"
+        except ValueError:      # too few free-surface facets 2 cells above the support for a circle
+            fit = "none"
+        return f"contact line {contact_angle_from_contact_line(model, p, floor):.2f} deg, fit {fit}"
+
     while t < a.time - 1e-12:
         t1 = min(a.time, t + a.segment)
         try:
@@ -126,16 +135,11 @@ def main(argv=None) -> int:
         i = int(np.argmax(v))
         print(f"t {t:.3f} s  fastest {v[i] * 1e3:.1f} mm/s (id {p.ids[i]}, z {z[i]:.2f}, r {r[i]:.2f}, "
               f"{nb[i]} within 2 sp)  fringe {fr.size}, {from_corner} of them corners  "
-              f"wall {time.perf_counter() - c0:.0f} s", flush=True)
+              f"wall {time.perf_counter() - c0:.0f} s" + (f"  {angles()}" if a.angles else ""), flush=True)
         for j in fr[np.argsort(-v[fr])][:4]:
             print(f"    id {p.ids[j]} {'corner' if corner[int(p.ids[j])] else 'other '} {v[j] * 1e3:.1f} mm/s "
                   f"z {z[j]:.2f} r {r[j]:.2f}", flush=True)
-    try:
-        fit = f"{cap_angle(model, p, floor)[1]:.2f} deg"
-    except ValueError:      # too few free-surface facets 2 cells above the support for a circle
-        fit = "none"
-    print(f"after {t:.3f} s: contact line {contact_angle_from_contact_line(model, p, floor):.2f} deg, fit "
-          f"{fit}, fastest {np.linalg.norm(p.v, axis=1).max() * 1e3:.1f} mm/s")
+    print(f"after {t:.3f} s: {angles()}, fastest {np.linalg.norm(p.v, axis=1).max() * 1e3:.1f} mm/s")
     return 0
 
 
