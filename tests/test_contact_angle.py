@@ -200,6 +200,56 @@ def test_the_liquid_fill_is_continuous_and_reads_one_in_the_bulk(dim):
     assert np.abs(fills(1e-7) - fills(-1e-7)).max() < 1e-5
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_wetting_share_does_not_jump_where_a_facet_changes_parent(dim):
+    """``surface_step.wetting_share`` (``WET_SHARE_REACH``): a facet on the floor between the edge of a
+    lattice block (shares 1) and a particle 1.5 cells beyond it (its fill 0.07 in 2D, 0.03 in 3D: share
+    0) whose nearest
+    particle switches from the edge particle to the outlier as the outlier moves 1e-7 cells: the share
+    changes by less than 1e-5. The nearest particle's share (the rule until session 23) jumps there by
+    1. Far inside the block the share is 1, and a facet under a lone particle 3 cells from
+    the block takes its share, 0."""
+    import solver.surface.surface_step as ss
+
+    g = GridSpec((0.0,) * dim, DX, (20,) * dim)
+    h = DX / 2
+    lo = np.full(dim, 4 * DX + h / 2)
+    lo[-1] = 3 * DX + h / 2                                  # the floor at z = 3 dx, the lowest layer ¼ dx up
+    hi = np.full(dim, 10 * DX)
+    hi[-1] = 5 * DX
+    x = lattice(lo, hi, h)
+    edge = np.flatnonzero(np.isclose(x[:, 0], x[:, 0].max()) & np.isclose(x[:, -1], x[:, -1].min()))[0]
+    out = x[edge].copy()
+    out[0] += 1.5 * DX                                      # beyond the block's edge, on the lowest layer
+    lone = x[edge].copy()
+    lone[0] += 6 * DX
+    xs = np.vstack([x, out, lone])
+    p = Particles.create(xs, 1000.0, vol0=h ** dim)
+    i_out, i_lone = p.n - 2, p.n - 1
+    facet = x[edge].copy()
+    facet[-1] = 3 * DX
+    facet[0] += 0.75 * DX                                    # on the floor, halfway between edge and outlier
+    share_edge = ss.fill_scale(ss._liquid_fill(g, p, np.array([edge])))[0]
+    share_out = ss.fill_scale(ss._liquid_fill(g, p, np.array([i_out])))[0]
+    assert share_edge == 1.0 and share_out == 0.0            # the two candidates' shares differ by 1
+
+    def shares(shift):
+        q = p.copy()
+        q.x[i_out, 0] = out[0] + shift * DX                  # the outlier nearer (−) or farther (+) than the edge
+        near = int(np.argmin(np.linalg.norm(q.x - facet, axis=1)))
+        return ss.wetting_share(g, q, facet[None], np.array([near]))[0], near
+
+    (a, na), (b, nb) = shares(-1e-7), shares(1e-7)
+    assert {na, nb} == {edge, i_out}                         # the nearest particle switches
+    assert abs(a - b) < 1e-5
+    inner = x[np.argmin(np.linalg.norm(x - x.mean(axis=0), axis=1))].copy()
+    inner[-1] = 3 * DX
+    under = lone.copy()
+    under[-1] = 3 * DX
+    got = ss.wetting_share(g, p, np.vstack([inner, under]), np.array([0, i_lone]))
+    assert got[0] == pytest.approx(1.0, abs=1e-12) and got[1] == 0.0
+
+
 def test_a_thin_30_degree_drop_holds_together():
     """The 2D drop whose 30° cap has radius 30 cells (4 cells thick; :data:`SESSILE_R`) relaxing from
     45° on a slip floor, 0.6 s in 0.1 s segments: at every segment's end no particle moves faster than
@@ -478,13 +528,16 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
 @pytest.mark.slow
 @pytest.mark.parametrize("theta", [
     pytest.param(30.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "32.4° / 33.1° (contact line / fit) after 1.2 s, and it does not settle: over 6 s from 45° it wanders "
+        "34.6° / 34.2° (contact line / fit) after 1.2 s (32.4° / 33.1° with the nearest particle's wetting "
+        "share, before session 23), and it does not settle: over 6 s from 45° it wanders "
         "between 31.9° and 35.8° (33.4° on average; the measure reads 30.6° on the exact cap), and from 20° it "
         "recedes into 31.5-33.0°, then grows a foot; "
         "loose tip particles swinging at up to 0.45 m/s, the floor's node rows out of balance by 0.02 k "
         "(static at 60°-150°); radius 45 and 60 cells no better; docs/validation/contact.md, session 17; "
         "session 22: the wetting ramp holds its tip at first, then its outermost particles leave the level set "
-        "and roll; lower ramps throw particle pairs, a wider kernel breaks 150°"))),
+        "and roll; lower ramps throw particle pairs, a wider kernel breaks 150°; session 23: the resampled energy "
+        "rises at its tip 30-50 times more than at 60-150° (a lens of level set around the outermost particle "
+        "flickers; tools/resample_energy.py)"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells
@@ -492,7 +545,8 @@ def test_sessile_drop_2d_within_2_degrees(theta):
     (:func:`contact_angle_from_contact_line`), and the circle fit likewise. Met at 60° (59.5° / 59.7°),
     90° (90.2° / 90.3°), 120° (119.9° / 119.9°) and 150° (148.7° / 149.1°, from 165° 150.2° / 150.5°,
     with the band's projected area of session 18; 149.0° / 149.0° and from 165° 149.1° / 149.3° before
-    it; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session 14); 30° reads 2.4° / 3.1° high after 1.2 s (32.4° / 33.1°) and does not settle (strict xfail). The bottom row's h/a is no
+    it; 146.5° / 146.3° before the wall's traction and the band's k sin θ of session 14); 30° reads 4.6° / 4.2° high after 1.2 s (34.6° / 34.2°; 32.4° / 33.1° before session 23's averaged
+    wetting share, ``surface_step.wetting_share``) and does not settle (strict xfail). The bottom row's h/a is no
     criterion here: on a lattice cap of
     exactly 150° it reads 144.1°."""
     th_ha, th_fit, th_cl, dA, vmax = _sessile(theta)
@@ -514,7 +568,8 @@ def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     157.95° / 141.68° at 74 mm/s. 3D 150° (slow tier, ~18 min; the band line on the collider too):
     150.46° / 150.93° by the contact line / sphere fit, 4.8 mm/s, volume −0.2 %. 3D 90° (slow, from 105°,
     the band line on every held collider since session 19): 90.90° / 90.77°, 9.0 mm/s, the box wall's
-    figures; 3D 60° (from 75°): 59.50° / 59.63°, 7.9 mm/s (3.5 min) since the collider's 3D wetted facets
+    figures; 3D 60° (from 75°): 59.43° / 59.42°, 16.4 mm/s (3.5 min) with the averaged wetting share
+    (``surface_step.wetting_share``, session 23), 59.50° / 59.63°, 7.9 mm/s before it, since the collider's 3D wetted facets
     are clipped exactly (session 21, ``solver.surface.wetting.wet_part_of_triangles``); before, with a
     linear estimate of their wetted fraction, particles ran out along the collider and left the grid at
     0.24 s (an xfail; 62.78° / 63.08° at 82.9 mm/s without the band line). The wetting and neutral cases
@@ -550,8 +605,10 @@ def test_sessile_drop_3d_within_2_degrees(theta):
     bottom row's h/a, max speed, volume −0.2 %, one 1.2 s advance): 90° → 90.90° / 90.77° (89.46°),
     8.7 mm/s; 120° → 120.02° / 120.07° (118.30°), 7.1 mm/s and 150° → 150.04° / 150.38° (144.21°),
     5.2 mm/s with the band's projected area (``surface_step.BAND_AREA``, session 18; 119.97° / 119.98°
-    and 147.76° / 148.06°, an xfail, before it); 60° → 59.64° / 59.76° (56.26°), 14.1 mm/s with the continuous fill rule
-    (``surface_step.WET_FILL``, session 16; 59.59° / 59.19° and 74.5 mm/s before it, an xfail), though lone
+    and 147.76° / 148.06°, an xfail, before it); 60° → 59.60° / 59.73° (55.08°), 12.5 mm/s with the wetting share averaged
+    around each facet (``surface_step.wetting_share``, session 23; 59.64° / 59.76° (56.26°), 14.1 mm/s with
+    the nearest particle's share), 59.59° / 59.19° and 74.5 mm/s before the continuous fill rule
+    (``surface_step.WET_FILL``, session 16; an xfail), though lone
     particles by the contact line still reach 139 mm/s during the run. Lattice caps of exactly θ read 60.85° /
     59.72°, 90.00° / 90.11°, 120.30° / 120.09°, 148.84° / 150.35°. Before (docs/validation/contact.md;
     h from the particles' top): 90° 91.6° / 90.4°, 120° 123.2° / 122.5° (the band's line tension),

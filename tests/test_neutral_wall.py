@@ -218,7 +218,8 @@ def test_3d_drop_under_gravity_against_the_young_laplace_profile(theta, shape, T
     Young–Laplace drop of the same volume within 5 %. 90°: the cube of the 90° cap's volume (3375
     particles), 0.4 s; 60° / 120°: the hemisphere (3604 particles) spreading / receding, 0.9 / 0.6 s.
     Measured (session 15): 90° h +2.3 %, a −4.8 % (the footprint; the bottom particle row, this test's
-    measure before, read +1.3 %, −0.9 %); 60° +0.7 %, −1.8 %; 120° +0.7 %, −1.5 %; ~1 min each. From
+    measure before, read +1.3 %, −0.9 %); 60° +0.7 %, −1.8 % (+1.2 %, −1.9 % with session 23's averaged
+    wetting share, ``surface_step.wetting_share``); 120° +0.7 %, −1.5 %; ~1 min each. From
     the cube the spreading lines creep (60°: a −5.2 % after 0.4 s; 120°: −4.5 % after 1.2 s), and the
     90° case is at the edge of the 5 %: a −5.15 % at 0.6 s, −5.3 % at 0.8 s; from the hemisphere
     instead a −1.4 % but h +3.6 … +4.0 % over 0.3–0.9 s (the drop flattens only as far as its line

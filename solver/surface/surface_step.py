@@ -228,12 +228,13 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
     law = isinstance(k, SurfaceTensionLaw)
     kk = _coefficient(p, k, t, s, parent, evaluate_k(0.0 if law else k, s, t))
     keep = _balance_inside(model, p, s, parent, t, CONTACT_BAND * h)
-    # a wetting facet (θ < 90°) wets in proportion to the resolved liquid at its parent (WET_FILL): not
-    # under a lone particle, and smoothly in the particles' positions at a thin wedge's tip
+    # a wetting facet (θ < 90°) wets in proportion to the resolved liquid around it (WET_FILL, read over
+    # the particles within WET_SHARE_REACH): not under a lone particle, and smoothly in the particles'
+    # positions, also where the facet's nearest particle changes
     wetting = cos > 0.0
     scale = np.ones(s.shape[0])
     if wetting.any():
-        scale[wetting] = fill_scale(_liquid_fill(g, p, parent[wetting]))
+        scale[wetting] = wetting_share(g, p, s[wetting], parent[wetting])
         keep &= scale > 0.0
     # a facet wets the support's face that its liquid lies on: on a collider thinner than the ghosts'
     # reach (2 cells: a shell's default slab) the mirrored liquid reached through it, and its far face
@@ -270,9 +271,11 @@ def wetting_facets(model: Model, p: Particles, k, t: float, phi, origin, h: floa
 
 WET_FILL = (0.10, 0.14)
 """A wetted facet of a wetting support (θ < 90°, k_w < 0) wets in proportion to the liquid resolved
-at its parent particle: k_w × clip((f − f₀) / (f₁ − f₀), 0, 1) with (f₀, f₁) = ``WET_FILL`` and f the
-fraction of the 3^d grid cells around the parent that the liquid fills (:func:`_liquid_fill`; a
-uniform liquid reads 1); facets below f₀ are dropped (f₀ = f₁: a threshold). A lone particle fills
+around it: each particle's share is clip((f − f₀) / (f₁ − f₀), 0, 1) with (f₀, f₁) = ``WET_FILL`` and f
+the fraction of the 3^d grid cells around the particle that the liquid fills (:func:`_liquid_fill`; a
+uniform liquid reads 1), and the facet's k_w is scaled by the mean share of the particles near it
+(:func:`wetting_share`; its parent's share until session 23); facets whose share is 0 are dropped
+(f₀ = f₁: a threshold). A lone particle fills
 1/36 (2D) or 1/216 (3D); the parents of the wetted facets of exact lattice caps fill at least 0.188
 (3D 60°, radius 10 cells) and 0.142 (2D 30°, radius 30 cells: its 4-particle tip), so they wet in
 full (``tools/bench_wet_fill.py``).
@@ -294,6 +297,58 @@ off and on, and the tip cycled with a period of 4 steps at 20–50 mm/s (2D 30°
 drop settling 10° high (40.6° / 39.9°) in one 1.2 s advance and anywhere from 32.7° to 36.9° in 0.3 s
 segments. With the ramp on the continuous fill the tip rests (under 1 mm/s) and the one advance reads
 32.4° / 33.1° (docs/validation/contact.md, session 16)."""
+
+
+WET_SHARE_REACH = 1.5
+"""How far [cells] from a wetted facet of a wetting support the particles whose wetting shares it
+averages lie (:func:`wetting_share`). Until session 23 a facet took the share of its nearest particle
+(its parent), which jumped whenever a neighbour of another fill became the nearest: at the 2D 30° drop's
+tip a facet's k_w switched between full and none from one step to the next (+0.87 k dx in one step,
+``tools/resample_energy.py``), and on the 60° drops the bottom layer ran out into a foot after a few
+seconds. Measured (2D sessile drops, radius 10 cells, 30 at 30°, 1.2 s segments to 6 s; 3D 60°, 0.6 s
+segments to 2.4 s; contact line / fit, ``tools/contact_line_fringe.py --angles``):
+
+| | nearest particle (before) | reach 0.75 | 1.0 | **1.5** |
+|---|---|---|---|---|
+| 2D 60°, largest deviation over 1.2–6 s | 3.82° (contact line 56.2° from 3.6 s) | 1.17° | 0.59° | 1.56° |
+| 2D 60°, fastest particle at a segment's end | 8.2 mm/s | 188 mm/s | 22 mm/s | 9.7 mm/s |
+| 3D 60°, 0.6 … 2.4 s | 59.57 / 59.68 … 61.65 / 62.57 | | 59.74 / 59.80 … 59.77 / 58.72 (166 mm/s at 1.8 s) | 59.80 / 59.83 … 60.19 / 59.55 (≤ 28 mm/s) |
+| 2D 30°, at 1.2 s / mean over 1.2–6 s | 32.39° / 32.2° | 34.94° / 33.1° | 34.89° / 32.7° | 34.93° / 33.8° |
+
+(a session script's prototype; this function gives 34.61° / 34.19° in the 2D 30° test's one advance).
+
+The reach is 3 particle spacings, so a lone particle's facets average in the drop's particles only with
+small weights (its own share is 0: the 60° drops' lone particles stay calm), while 30° pins higher in
+the first 1.2 s (its tip's facets average in the tip's thin layer). Non-wetting supports are not
+affected (their facets keep every share at 1)."""
+
+
+def wetting_share(grid, p: Particles, s: np.ndarray, parent: np.ndarray) -> np.ndarray:
+    """(R,) the wetting's share of the wetted facets at s (R, d) [m] of a wetting support: the mean of
+    the shares :func:`fill_scale` (:func:`_liquid_fill`) of the particles within ρ = ``WET_SHARE_REACH``
+    dx of each facet, weighted (1 − (r/ρ)²)², continuous in the particles' positions; a facet with no
+    particle within ρ takes its ``parent``'s (R,) share. Deterministic (the pairs sorted by facet,
+    then particle)."""
+    import itertools
+
+    from scipy.spatial import cKDTree
+
+    reach = WET_SHARE_REACH * grid.dx
+    lists = cKDTree(p.x).query_ball_point(s, reach, return_sorted=True)
+    cnt = np.fromiter(map(len, lists), np.int64, len(lists))
+    i = np.repeat(np.arange(s.shape[0]), cnt)
+    j = np.fromiter(itertools.chain.from_iterable(lists), np.int64, int(cnt.sum()))
+    used = np.unique(np.concatenate([j, parent]))
+    share = np.zeros(p.n)
+    share[used] = fill_scale(_liquid_fill(grid, p, used))
+    r = np.sqrt(((p.x[j] - s[i]) ** 2).sum(axis=1)) / reach
+    w = np.clip(1.0 - r * r, 0.0, None) ** 2
+    den = np.bincount(i, w, minlength=s.shape[0])
+    num = np.bincount(i, w * share[j], minlength=s.shape[0])
+    out = share[parent].copy()
+    ok = den > 0.0
+    out[ok] = num[ok] / den[ok]
+    return out
 
 
 def fill_scale(fill: np.ndarray) -> np.ndarray:
