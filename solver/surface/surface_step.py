@@ -310,12 +310,12 @@ segments to 2.4 s; contact line / fit, ``tools/contact_line_fringe.py --angles``
 
 | | nearest particle (before) | reach 0.75 | 1.0 | **1.5** |
 |---|---|---|---|---|
-| 2D 60°, largest deviation over 1.2–6 s | 3.82° (contact line 56.2° from 3.6 s) | 1.17° | 0.59° | 1.56° |
-| 2D 60°, fastest particle at a segment's end | 8.2 mm/s | 188 mm/s | 22 mm/s | 9.7 mm/s |
+| 2D 60°, largest deviation over 1.2–6 s | 3.82° (contact line 56.2° from 3.6 s) | 1.17° | 0.59° | 0.73° |
+| 2D 60°, fastest particle at a segment's end | 8.2 mm/s | 188 mm/s | 22 mm/s | 8.7 mm/s |
 | 3D 60°, 0.6 … 2.4 s | 59.57 / 59.68 … 61.65 / 62.57 | | 59.74 / 59.80 … 59.77 / 58.72 (166 mm/s at 1.8 s) | 59.80 / 59.83 … 60.19 / 59.55 (≤ 28 mm/s) |
-| 2D 30°, at 1.2 s / mean over 1.2–6 s | 32.39° / 32.2° | 34.94° / 33.1° | 34.89° / 32.7° | 34.93° / 33.8° |
+| 2D 30°, at 1.2 s / mean over 1.2–6 s | 32.39° / 32.2° | 34.94° / 33.1° | 34.89° / 32.7° | 34.61° / 33.6° |
 
-(a session script's prototype; this function gives 34.61° / 34.19° in the 2D 30° test's one advance).
+(the reaches 0.75 and 1.0 and the 3D row: a session script's prototype of the same rule).
 
 The reach is 3 particle spacings, so a lone particle's facets average in the drop's particles only with
 small weights (its own share is 0: the 60° drops' lone particles stay calm), while 30° pins higher in
