@@ -592,8 +592,8 @@ def test_sessile_drop_on_a_flat_collider_within_2_degrees(theta, dim):
     pytest.param(30.0, marks=pytest.mark.xfail(reason=(
         "the 3D drop whose settled cap has radius 30 cells (4 cells thick) throws particles: after the one "
         "1.2 s advance one moves at 302 mm/s and the surface's top and the fit read 85.9° / 152.5° (session "
-        "17); in 0.6 s segments 34.7° / 33.8° with a foot (the bottom row at 20.9°) and 265 mm/s (session 16); "
-        "docs/validation/contact.md"))),
+        "17; 83.4° / 151.7° and 210 mm/s with session 23's averaged wetting share); in 0.6 s segments 34.7° / "
+        "33.8° with a foot (the bottom row at 20.9°) and 265 mm/s (session 16); docs/validation/contact.md"))),
     60.0, 90.0, 120.0, 150.0,
 ])
 def test_sessile_drop_3d_within_2_degrees(theta):
