@@ -68,6 +68,7 @@ def main(argv=None) -> int:
 
     import numba
 
+    from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface import surface_step as ss
     from validation.caps import DX, K, SESSILE_R, cap_scene, contact_angle_from_contact_line, set_surface_switches
@@ -113,6 +114,9 @@ def main(argv=None) -> int:
     c0 = time.perf_counter()
     try:
         driver.advance(model, p, 0.0, a.time, integrator="implicit", stages=[stage])
+    except StepFailure as e:
+        print(f"the advance failed after {len(rows)} steps ({e})")
+        return 1
     finally:
         ss.make_surfaces = made
     record[0] = False
