@@ -207,7 +207,7 @@ def test_the_wetting_share_does_not_jump_where_a_facet_changes_parent(dim):
     0) whose nearest
     particle switches from the edge particle to the outlier as the outlier moves 1e-7 cells: the share
     changes by less than 1e-5. The nearest particle's share (the rule until session 23) jumps there by
-    1. Far inside the block the share is 1, and a facet under a lone particle 3 cells from
+    1. Far inside the block the share is 1, and a facet under a lone particle 6 cells from
     the block takes its share, 0."""
     import solver.surface.surface_step as ss
 
