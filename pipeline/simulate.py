@@ -365,8 +365,8 @@ resolves, and a bake logs :func:`thin_wedge_warning` once. Measured (docs/valida
 sessions 17–22; sessile drops, zero gravity, η = 1 Pa s, contact line / fit): 3D, radius 10 cells,
 60° settles at 59.64° / 59.76°, 50° reads 51.37° / 48.83° with 29 particles coming loose at up to
 0.1 m/s, 45° 46.52° / 40.41°, and 30° (radius 30 cells) throws its rim particles at 0.1–0.5 m/s;
-2D 45° settles within 0.5° at radius 10 cells, 40° only at 20 cells, 35° and 30° sit 2–4° high and do
-not settle at 20–60 cells."""
+2D 45° settles within 0.5° at radius 10 cells, 40° only at 20 cells, 35° and 30° sit 2–6° high and do
+not settle at 20–60 cells (30°: 31.7–36.0° over 6 s with session 23's averaged wetting share)."""
 
 
 def thin_wedge_warning(model: Model) -> str | None:
@@ -395,7 +395,7 @@ def thin_wedge_warning(model: Model) -> str | None:
     return (f"the contact angle {th:g} degrees of {where} is below {THIN_WEDGE_DEG:g}: the liquid's wedge at "
             "such a contact line is thinner than the grid resolves. Expect the drop's angle to be off by a few "
             "degrees and particles at its rim to come loose (measured in 3D: at 45 degrees the fit reads "
-            "40.4, at 30 degrees rim particles fly at up to 0.5 m/s; in 2D 30 degrees sits 2-3 degrees "
+            "40.4, at 30 degrees rim particles fly at up to 0.5 m/s; in 2D 30 degrees sits 2-6 degrees "
             "high; docs/validation/contact.md). Check the result, or use an angle of "
             f"{THIN_WEDGE_DEG:g} degrees or more")
 
