@@ -31,6 +31,8 @@ sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
+from validation.caps import add_drop_arguments, drop_from_arguments  # noqa: E402
+
 
 def neighbours(x: np.ndarray, reach: float) -> np.ndarray:
     """(N,) int: how many other particles of x (N, d) [m] lie within ``reach`` [m] of each."""
@@ -41,12 +43,7 @@ def neighbours(x: np.ndarray, reach: float) -> np.ndarray:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dim", type=int, default=3, choices=(2, 3))
-    ap.add_argument("--theta", type=float, default=60.0, help="the support's contact angle [deg]")
-    ap.add_argument("--radius", type=float, default=None,
-                    help="the settled cap's radius [cells] (default the tests': 30 at 30 deg, else 10)")
-    ap.add_argument("--eta", type=float, default=1.0, help="the liquid's viscosity [Pa s] (the tests' 1)")
-    ap.add_argument("--collider", action="store_true", help="a flat slip collider 3 cells above the box floor")
+    add_drop_arguments(ap, dim=3, theta=60.0)
     ap.add_argument("--segment", type=float, default=0.02, help="the advance per report [s]")
     ap.add_argument("--time", type=float, default=0.3, help="simulated time [s]")
     ap.add_argument("--per-cell", choices=("auto", "on", "off", "normals"), default="auto",
@@ -55,23 +52,11 @@ def main(argv=None) -> int:
     ap.add_argument("--corner", type=int, default=2, help="a corner has at most this many others within a spacing")
     ap.add_argument("--prune", type=int, default=None, metavar="N",
                     help="remove the lowest layer's particles with at most N others within a spacing first")
-    ap.add_argument("--start", type=float, default=None,
-                    help="the starting cap's angle [deg] (default the tests': theta + 15 up to 90, else theta - 15)")
-    ap.add_argument("--support", type=float, default=None,
-                    help="the smoothed level set's kernel support [dx] (SurfaceOptions(support=...); default 2)")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="set a module constant of solver.surface.surface_step first (repeatable), "
-                         "e.g. --set 'WET_FILL=(0.05, 0.09)'")
     ap.add_argument("--angles", action="store_true",
                     help="also print the contact line's and the fit's angles at every segment's end")
-    ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
-    if not (a.segment > 0 and a.time > 0 and a.eta > 0 and 0 < a.theta < 180):
-        ap.error("--segment, --time and --eta must be positive and --theta in (0, 180)")
-    if a.start is not None and not 0 < a.start < 180:
-        ap.error("--start must lie in (0, 180)")
-    if a.support is not None and not a.support > 0:
-        ap.error("--support must be positive [dx]")
+    if not (a.segment > 0 and a.time > 0):
+        ap.error("--segment and --time must be positive")
 
     import numba
 
@@ -79,20 +64,12 @@ def main(argv=None) -> int:
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface.surface_step import SurfaceOptions, SurfaceStage
-    from validation.caps import (DX, K, SESSILE_R, cap_angle, cap_scene, contact_angle_from_contact_line,
-                                 set_surface_switches)
+    from validation.caps import DX, K, cap_angle, contact_angle_from_contact_line
     from validation.sessile import fringe
 
-    try:
-        switches = set_surface_switches(a.set)
-    except ValueError as e:
-        ap.error(f"--set: {e}")
-
+    model, p, floor, th0, switches = drop_from_arguments(ap, a)
     numba.set_num_threads(a.threads)
     d, sp = a.dim, DX / 2
-    th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
-    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=d, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
-                                collider=a.collider)
     z0 = (p.x[:, -1] - floor) / DX
     lowest = z0 < z0.min() + 0.01                                   # the lattice's lowest layer
     nn = neighbours(p.x, 1.01 * sp)

@@ -37,50 +37,30 @@ sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
+from validation.caps import add_drop_arguments, drop_from_arguments  # noqa: E402
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dim", type=int, default=2, choices=(2, 3))
-    ap.add_argument("--theta", type=float, default=30.0, help="the support's contact angle [deg]")
-    ap.add_argument("--radius", type=float, default=None,
-                    help="the settled cap's radius [cells] (default the tests': 30 at 30 deg, else 10)")
-    ap.add_argument("--eta", type=float, default=1.0, help="the liquid's viscosity [Pa s] (the tests' 1)")
-    ap.add_argument("--collider", action="store_true", help="a flat slip collider 3 cells above the box floor")
+    add_drop_arguments(ap, dim=2, theta=30.0)
     ap.add_argument("--time", type=float, default=1.2, help="simulated time [s] (the tests' one advance)")
-    ap.add_argument("--start", type=float, default=None,
-                    help="the starting cap's angle [deg] (default the tests': theta + 15 up to 90, else theta - 15)")
-    ap.add_argument("--support", type=float, default=None,
-                    help="the smoothed level set's kernel support [dx] (SurfaceOptions(support=...); default 2)")
-    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="set a module constant of solver.surface.surface_step first (repeatable)")
     ap.add_argument("--dt-max", type=float, default=2e-3, help="the largest step [s] (the tests' 2 ms)")
     ap.add_argument("--band", type=float, default=1.5, help="facets lower than this above the support [cells] "
                                                              "count as at the support")
     ap.add_argument("--largest", type=int, default=8, help="how many of the largest rises to list")
-    ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
-    if not (a.time > 0 and a.eta > 0 and 0 < a.theta < 180 and a.band > 0 and a.dt_max > 0):
-        ap.error("--time, --eta, --dt-max and --band must be positive and --theta in (0, 180)")
-    if a.start is not None and not 0 < a.start < 180:
-        ap.error("--start must lie in (0, 180)")
-    if a.support is not None and not a.support > 0:
-        ap.error("--support must be positive [dx]")
+    if not (a.time > 0 and a.band > 0 and a.dt_max > 0):
+        ap.error("--time, --dt-max and --band must be positive")
 
     import numba
 
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface import surface_step as ss
-    from validation.caps import DX, K, SESSILE_R, cap_scene, contact_angle_from_contact_line, set_surface_switches
+    from validation.caps import DX, K, contact_angle_from_contact_line
 
-    try:
-        switches = set_surface_switches(a.set)
-    except ValueError as e:
-        ap.error(f"--set: {e}")
+    model, p, floor, th0, switches = drop_from_arguments(ap, a, dt_max=a.dt_max)
     numba.set_num_threads(a.threads)
-    th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
-    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
-                                collider=a.collider, dt_max=a.dt_max)
     lam = np.asarray([m.bulk for m in model.materials], np.float64)
     unit = K * DX ** (a.dim - 1)                    # k dx^(d-1): J per m of depth (2D), J (3D)
     band = a.band * DX

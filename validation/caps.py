@@ -188,3 +188,44 @@ def set_surface_switches(assignments) -> list:
         setattr(surface_step, name, value)
         done.append(f"{name}={value!r}")
     return done
+
+
+def add_drop_arguments(ap, dim: int, theta: float) -> None:
+    """The developer tools' options for the drop of the contact-angle tests (:func:`drop_from_arguments`):
+    ``--dim``, ``--theta``, ``--radius``, ``--eta``, ``--collider``, ``--start``, ``--support``, ``--set``
+    and ``--threads`` on the argparse parser ``ap``, with the tool's defaults ``dim`` and ``theta`` [deg]."""
+    ap.add_argument("--dim", type=int, default=dim, choices=(2, 3))
+    ap.add_argument("--theta", type=float, default=theta, help="the support's contact angle [deg]")
+    ap.add_argument("--radius", type=float, default=None,
+                    help="the settled cap's radius [cells] (default the tests': 30 at 30 deg, else 10)")
+    ap.add_argument("--eta", type=float, default=1.0, help="the liquid's viscosity [Pa s] (the tests' 1)")
+    ap.add_argument("--collider", action="store_true", help="a flat slip collider 3 cells above the box floor")
+    ap.add_argument("--start", type=float, default=None,
+                    help="the starting cap's angle [deg] (default the tests': theta + 15 up to 90, else theta - 15)")
+    ap.add_argument("--support", type=float, default=None,
+                    help="the smoothed level set's kernel support [dx] (SurfaceOptions(support=...); default 2)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="set a module constant of solver.surface.surface_step first (repeatable), "
+                         "e.g. --set 'WET_FILL=(0.05, 0.09)'")
+    ap.add_argument("--threads", type=int, default=1)
+
+
+def drop_from_arguments(ap, a, **kw):
+    """The drop of the options of :func:`add_drop_arguments` (``a``, parsed by ``ap``): checks them (a bad
+    one is ``ap.error``), applies ``--set`` (:func:`set_surface_switches`) and makes
+    :func:`cap_scene` (θ = ``--theta`` from ``--start``, default θ ± 15° towards 90°; ``kw`` passed on).
+    Returns (model, particles, floor [m], the starting angle [deg], the ``--set`` assignments made)."""
+    if not (a.eta > 0 and 0 < a.theta < 180):
+        ap.error("--eta must be positive and --theta in (0, 180)")
+    if a.start is not None and not 0 < a.start < 180:
+        ap.error("--start must lie in (0, 180)")
+    if a.support is not None and not a.support > 0:
+        ap.error("--support must be positive [dx]")
+    try:
+        switches = set_surface_switches(a.set)
+    except ValueError as e:
+        ap.error(f"--set: {e}")
+    th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
+    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
+                                collider=a.collider, **kw)
+    return model, p, floor, th0, switches
