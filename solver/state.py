@@ -584,6 +584,13 @@ class Model:
         10 cells failed at 0.22 s after 9 halvings of dt (docs/validation/contact.md, session 16); a bake
         whose steps fail with it below the default names a larger one as the first fix
         (:func:`pipeline.simulate.step_failure_fixes`)
+    j_relax : after every step, blend each liquid particle's volume ratio J by this fraction α in
+        [0, 1] towards the grid's volume-weighted average of J at its stencil
+        (:mod:`solver.grid.j_relaxation`, :func:`solver.integrators.driver.step`). Off (0) by default:
+        for measurement. A truncated stencil at a held wall leaves the rows of a spreading liquid at
+        different J, a pressure pattern the grid cannot relax, which holds the 2D 30° sessile drop at
+        34.6°; relaxing it brings that drop to 30–32° but leaves more loose particles at 3D contact
+        lines (docs/validation/contact.md, "The bottom row's frozen tension")
     """
 
     grid: GridSpec
@@ -607,6 +614,7 @@ class Model:
     contact_angle_advancing: float | tuple | None = None
     contact_angle_receding: float | tuple | None = None
     hysteresis_creep: float = 1.0e-3
+    j_relax: float = 0.0
     heat: object = None
     phase: object = None
 
@@ -637,6 +645,9 @@ class Model:
         object.__setattr__(self, "theta_receding", tuple(q[1] for q in ar))
         if self.hysteresis_walls and self.walls == "sticky":
             raise InputError("contact_angle_advancing / _receding on sticky box walls; " + STICKY_WHY)
+        if not (np.isfinite(self.j_relax) and 0.0 <= self.j_relax <= 1.0):
+            raise InputError(f"model.j_relax must lie in [0, 1] (the J relaxation's blend; 0 turns it off), "
+                             f"got {self.j_relax}")
         if not (np.isfinite(self.hysteresis_creep) and self.hysteresis_creep > 0):
             raise InputError(f"model.hysteresis_creep must be a positive speed [m/s], got {self.hysteresis_creep}")
         if self.heat is not None:

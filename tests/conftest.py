@@ -1,20 +1,9 @@
 """Shared fixtures and helpers: small particle blocks in 2D and 3D."""
-import numpy as np
 import pytest
 
-from solver import GridSpec, Material, Model, Particles
+from solver import Particles
 from validation.caps import flat_collider  # noqa: F401  (the tests import it from here)
-
-
-def lattice(lo, hi, spacing, jitter=0.0, seed=0):
-    """Points on a cell-centred lattice filling the box [lo, hi] (d,), optionally jittered."""
-    lo = np.asarray(lo, float)
-    hi = np.asarray(hi, float)
-    axes = [lo[a] + (np.arange(int(round((hi[a] - lo[a]) / spacing))) + 0.5) * spacing for a in range(len(lo))]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
-    if jitter:
-        pts += np.random.default_rng(seed).uniform(-jitter, jitter, pts.shape) * spacing
-    return pts
+from validation.drop import lattice  # noqa: F401  (the tests import it from here)
 
 
 def block(dim, lo, hi, dx, density=1000.0, ppc_axis=2, **kw):

@@ -6,7 +6,7 @@ the starting lattice.
 
     .venv/bin/python tools/contact_line_fringe.py --theta 60 [--dim 3] [--collider] [--segment 0.02]
         [--time 0.3] [--per-cell auto|on|off|normals] [--prune 2] [--eta 1.0] [--start 45]
-        [--support 2.5] [--set 'WET_FILL=(0.05, 0.09)'] [--angles]
+        [--support 2.5] [--set 'WET_FILL=(0.05, 0.09)'] [--angles] [--balance] [--relax-j 1]
 
 Per segment: the fastest particle (speed, id, height z above the support and distance r from the
 drop's axis [cells], its neighbours within 2 spacings), the number of fringe particles, how many of
@@ -16,8 +16,12 @@ contact line's and the sphere fit's angles (the tests' measures). ``--prune N`` 
 layer's particles with at most N others within one spacing before the run (the corners; a diagnosis,
 it changes the volume by about 0.6 % at N = 2 in 3D). ``--start``, ``--support`` and ``--set`` change the
 starting cap, the level set's kernel and the surface stage's rules (:func:`validation.caps.set_surface_switches`).
-Session 21's figures are in docs/validation/contact.md ("The first fringe particles are the footprint's
-corners"), session 22's 2D 30° runs in "The 2D 30° drop, measured again".
+``--balance`` prints the running drop's balance (:func:`validation.contact_mode.running_balance`: the
+affine mode's power with a uniform pressure and with the particles' own J, and the lowest rows'
+pressures) and ``--relax-j ALPHA`` relaxes the liquid's J towards its grid average after every step
+(``Model.j_relax``, :mod:`solver.grid.j_relaxation`; off in every scene). Session 21's figures are in docs/validation/contact.md
+("The first fringe particles are the footprint's corners"), session 22's 2D 30° runs in "The 2D 30°
+drop, measured again", session 24's in "The bottom row's frozen tension".
 """
 from __future__ import annotations
 
@@ -54,6 +58,10 @@ def main(argv=None) -> int:
                     help="remove the lowest layer's particles with at most N others within a spacing first")
     ap.add_argument("--angles", action="store_true",
                     help="also print the contact line's and the fit's angles at every segment's end")
+    ap.add_argument("--balance", action="store_true",
+                    help="also print, at every segment's end, the affine mode's power with a uniform pressure and "
+                         "with the particles' own J, and the mean pressure of the two lowest rows "
+                         "(validation.contact_mode.running_balance)")
     a = ap.parse_args(argv)
     if not (a.segment > 0 and a.time > 0):
         ap.error("--segment and --time must be positive")
@@ -64,7 +72,8 @@ def main(argv=None) -> int:
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface.surface_step import SurfaceOptions, SurfaceStage
-    from validation.caps import DX, K, cap_angle, contact_angle_from_contact_line
+    from validation.caps import DX, K, SESSILE_R, cap_angle, contact_angle_from_contact_line
+    from validation.contact_mode import running_balance
     from validation.sessile import fringe
 
     model, p, floor, th0, switches = drop_from_arguments(ap, a)
@@ -113,6 +122,12 @@ def main(argv=None) -> int:
         print(f"t {t:.3f} s  fastest {v[i] * 1e3:.1f} mm/s (id {p.ids[i]}, z {z[i]:.2f}, r {r[i]:.2f}, "
               f"{nb[i]} within 2 sp)  fringe {fr.size}, {from_corner} of them corners  "
               f"wall {time.perf_counter() - c0:.0f} s" + (f"  {angles()}" if a.angles else ""), flush=True)
+        if a.balance:
+            b = running_balance(model, p, floor, K, (a.radius or SESSILE_R.get(a.theta, 10.0)) * DX)
+            rows = "  ".join(f"z {z0:.1f}: {m:+.2f} ({c})" for z0, m, c in b["rows"][:2])
+            print(f"    mode power [k dx]: uniform p_L {b['uniform']['total']:+.4f}, own J {b['own']['total']:+.4f} "
+                  f"(bulk {b['own']['bulk']:+.4f}), own J with the bottom row at p_L {b['own_bottom_uniform']['total']:+.4f};"
+                  f"  rows' p / p_L {rows}", flush=True)
         for j in fr[np.argsort(-v[fr])][:4]:
             print(f"    id {p.ids[j]} {'corner' if corner[int(p.ids[j])] else 'other '} {v[j] * 1e3:.1f} mm/s "
                   f"z {z[j]:.2f} r {r[j]:.2f}", flush=True)

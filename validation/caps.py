@@ -192,8 +192,8 @@ def set_surface_switches(assignments) -> list:
 
 def add_drop_arguments(ap, dim: int, theta: float) -> None:
     """The developer tools' options for the drop of the contact-angle tests (:func:`drop_from_arguments`):
-    ``--dim``, ``--theta``, ``--radius``, ``--eta``, ``--collider``, ``--start``, ``--support``, ``--set``
-    and ``--threads`` on the argparse parser ``ap``, with the tool's defaults ``dim`` and ``theta`` [deg]."""
+    ``--dim``, ``--theta``, ``--radius``, ``--eta``, ``--collider``, ``--start``, ``--support``, ``--set``,
+    ``--threads`` and ``--relax-j`` on the argparse parser ``ap``, with the tool's defaults ``dim`` and ``theta`` [deg]."""
     ap.add_argument("--dim", type=int, default=dim, choices=(2, 3))
     ap.add_argument("--theta", type=float, default=theta, help="the support's contact angle [deg]")
     ap.add_argument("--radius", type=float, default=None,
@@ -208,6 +208,9 @@ def add_drop_arguments(ap, dim: int, theta: float) -> None:
                     help="set a module constant of solver.surface.surface_step first (repeatable), "
                          "e.g. --set 'WET_FILL=(0.05, 0.09)'")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--relax-j", type=float, default=0.0, metavar="ALPHA",
+                    help="relax the liquid's J towards its grid average after every step by ALPHA in [0, 1] "
+                         "(Model.j_relax; 0, off, in every scene)")
 
 
 def drop_from_arguments(ap, a, **kw):
@@ -221,6 +224,8 @@ def drop_from_arguments(ap, a, **kw):
         ap.error("--start must lie in (0, 180)")
     if a.support is not None and not a.support > 0:
         ap.error("--support must be positive [dx]")
+    if not 0.0 <= a.relax_j <= 1.0:
+        ap.error("--relax-j must lie in [0, 1]")
     try:
         switches = set_surface_switches(a.set)
     except ValueError as e:
@@ -228,4 +233,8 @@ def drop_from_arguments(ap, a, **kw):
     th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
     model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
                                 collider=a.collider, **kw)
+    if a.relax_j > 0:
+        import dataclasses
+        model = dataclasses.replace(model, j_relax=a.relax_j)
+        switches = switches + [f"j_relax={a.relax_j:g}"]
     return model, p, floor, th0, switches

@@ -68,7 +68,8 @@ def mode_power(model, p, floor: float, k: float, pressure: float, dt: float = 1e
     """{term name: P} and ``"total"`` for the cap ``p`` on the floor plane z = ``floor`` [m] of
     ``model`` (a slip box floor), surface tension k [N/m] (a number), the particles' J set to the
     uniform ``pressure`` [Pa] (the cap's Laplace pressure (d − 1) k / R; through the first material's
-    bulk modulus, one liquid) and their velocity to zero.
+    bulk modulus, one liquid), or to one pressure per particle (an (N,) array, :func:`running_balance`),
+    and their velocity to zero.
     ``"bulk"`` is everything not in the stage's terms (the bulk's pressure and the inertia, zero at
     v̂ = v* = 0). Units: k dx per unit of contact line (module docstring). ``p`` is not changed."""
     from solver.terms import energy_wall
@@ -164,3 +165,33 @@ def zero_crossing(angles, totals) -> float:
     """The angle [deg] where the linear least-squares fit of the totals over the angles crosses zero."""
     slope, icpt = np.polyfit(np.asarray(angles, float), np.asarray(totals, float), 1)
     return float(-icpt / slope)
+
+
+def running_balance(model, p, floor: float, k: float, radius: float, dt: float = 1e-3) -> dict:
+    """The balance of a running drop ``p`` (any arrangement, e.g. after an advance) on the floor plane z =
+    ``floor`` [m], whose settled cap has radius ``radius`` [m] (its Laplace pressure p_L = (d − 1) k / R):
+
+    - ``"uniform"``: :func:`mode_power` with the particles' J set to the uniform p_L, as for lattice caps;
+    - ``"own"``: the same with each particle's own pressure λ (1 − J_p) (its own J);
+    - ``"own_bottom_uniform"``: its own J but the bottom row's (z < ½ dx above the floor) at p_L;
+    - ``"rows"``: the mean pressure over p_L of the particles in rows of ½ dx above the floor, from the
+      lowest: [(row's lower edge [dx], mean p / p_L, count), ...] up to 3 dx.
+
+    Units of the powers: k dx per unit of contact line (module docstring); each entry is the dict of
+    :func:`mode_power`. A drop held where its uniform-pressure power is not zero is held by its
+    pressure field: session 24's 2D 30° drop (radius 30 cells) at 34.6° reads −0.47 uniform, −0.02
+    with its own J, −0.22 with its bottom row at p_L."""
+    dx = float(model.grid.dx)
+    lam = model.materials[0].bulk
+    pl = (model.grid.dim - 1) * k / radius
+    own = (1.0 - p.J) * lam
+    z = (p.x[:, -1] - floor) / dx
+    bottom = z < 0.5
+    mixed = np.where(bottom, pl, own)
+    rows = []
+    for i in range(6):
+        sel = (z >= 0.5 * i) & (z < 0.5 * (i + 1))
+        if sel.any():
+            rows.append((0.5 * i, float(own[sel].mean() / pl), int(sel.sum())))
+    return {"uniform": mode_power(model, p, floor, k, pl, dt), "own": mode_power(model, p, floor, k, own, dt),
+            "own_bottom_uniform": mode_power(model, p, floor, k, mixed, dt), "rows": rows}

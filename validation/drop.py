@@ -47,11 +47,16 @@ OMEGA0 = math.sqrt(L_MODE * (L_MODE - 1) * (L_MODE + 2) * K / (RHO * R_DROP ** 3
 LAMBDA = RHO * (OMEGA0 * R_DROP / KAPPA_R) ** 2
 
 
-def lattice(lo, hi, spacing):
+def lattice(lo, hi, spacing, jitter=0.0, seed=0):
+    """(N, d) points on a cell-centred lattice of ``spacing`` [m] filling the box [lo, hi] (d,) [m],
+    optionally jittered by up to ``jitter`` spacings per axis (uniform, ``seed``)."""
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     axes = [lo[a] + (np.arange(int(round((hi[a] - lo[a]) / spacing))) + 0.5) * spacing for a in range(len(lo))]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    if jitter:
+        pts += np.random.default_rng(seed).uniform(-jitter, jitter, pts.shape) * spacing
+    return pts
 
 
 # ------------------------------------------------------------------------------------------------
