@@ -589,8 +589,8 @@ class Model:
         (:mod:`solver.grid.j_relaxation`, :func:`solver.integrators.driver.step`). Off (0) by default:
         for measurement. A truncated stencil at a held wall leaves the rows of a spreading liquid at
         different J, a pressure pattern the grid cannot relax, which holds the 2D 30° sessile drop at
-        34.6°; relaxing it brings that drop to 30–32° but leaves more loose particles at 3D contact
-        lines (docs/validation/contact.md, "The bottom row's frozen tension")
+        34.6°; relaxing it brings that drop's fit within 0.6° of 30° but lets loose particles run at
+        contact lines (docs/validation/contact.md, "The bottom row's frozen tension")
     """
 
     grid: GridSpec

@@ -23,11 +23,12 @@ B-splines would be exact there (a session script, Jacobi-CG on Wᵀ V W: the col
 times as much (1.04 s against 0.024 s for 39 304 particles in 3D) and did not converge on jittered
 edges in 3D; it is not here.
 
-Measured (``tools/contact_line_fringe.py --relax-j 1``): the average brings the 2D 30° drop to
-29.8–30.9° over 7.2 s in 1.2 s segments, but in other step sequences its loose particles run along
-the floor at up to 0.35 m/s; the session script's projection gave 29.9–32.6° without them. The 3D 60°
-drop reads 59.88° / 59.42° at 1.2 s with 19 fringe particles, the fastest at 18.7 mm/s (shipped:
-59.60° / 59.73°, 12.5 mm/s), and the 3D 30° drop still throws particles (by 0.9 s). So it stays off. Solids are left
+Measured (``tools/contact_line_fringe.py --relax-j 1``): the 2D 30° drop's fit holds within 0.6° of
+30° for 6 s in 1.2 s segments (contact line 28.0–31.6°), but its loose particles run along the floor
+at 0.1–0.35 m/s, the fit reads 40° by 7.2 s, and the 2D 60° drop grows a foot after 3.6 s; the session
+script's projection gave 29.9–32.6° without the spikes. In 3D the 60° drop read 59.88° / 59.42° at
+1.2 s with 19 fringe particles, the fastest at 18.7 mm/s (shipped: 59.60° / 59.73°, 12.5 mm/s), and the
+30° drop still threw particles (by 0.9 s). So it stays off. Solids are left
 alone. NumPy: the same bits on any thread count.
 """
 from __future__ import annotations
