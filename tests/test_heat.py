@@ -229,6 +229,7 @@ def test_heat_stage_is_added_only_for_the_fields_it_diffuses():
     assert driver.scene_stages(plain, p) == []
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
 def test_heat_is_the_same_bits_on_one_and_two_threads():
     """Diffusion with a Robin surface and a source: identical temperatures on 1 and 2 threads."""
     out = []

@@ -296,6 +296,7 @@ def test_refreeze_of_a_drop_landing_on_a_cold_collider_keeps_the_shape():
     assert dev < 0.01 and (p.material == 0).all()
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
 def test_phase_is_the_same_bits_on_one_and_two_threads():
     """The block with the source: identical T, f and material rows on 1 and 2 threads."""
     out = []

@@ -28,8 +28,8 @@ Measured (``tools/contact_line_fringe.py --relax-j 1``): the 2D 30° drop's fit 
 at 0.1–0.35 m/s, the fit reads 40° by 7.2 s, and the 2D 60° drop grows a foot after 3.6 s; the session
 script's projection gave 29.9–32.6° without the spikes. In 3D the 60° drop read 59.88° / 59.42° at
 1.2 s with 19 fringe particles, the fastest at 18.7 mm/s (shipped: 59.60° / 59.73°, 12.5 mm/s), and the
-30° drop still threw particles (by 0.9 s). So it stays off. Solids are left
-alone. NumPy: the same bits on any thread count.
+30° drop still threw particles (by 0.9 s). So it stays off. Solids are left alone. NumPy: the
+same bits on any thread count.
 """
 from __future__ import annotations
 
@@ -94,8 +94,8 @@ def relax_J(model, p, alpha: float) -> None:
     if not liquid.any():
         return
     g = model.grid
-    grid_J = grid_average_J
     if liquid.all():
-        p.J[:] = (1.0 - alpha) * p.J + alpha * grid_J(p.x, p.J, p.vol0, g.origin, g.dx)
+        p.J[:] = (1.0 - alpha) * p.J + alpha * grid_average_J(p.x, p.J, p.vol0, g.origin, g.dx)
         return
-    p.J[liquid] = (1.0 - alpha) * p.J[liquid] + alpha * grid_J(p.x[liquid], p.J[liquid], p.vol0[liquid], g.origin, g.dx)
+    Jbar = grid_average_J(p.x[liquid], p.J[liquid], p.vol0[liquid], g.origin, g.dx)
+    p.J[liquid] = (1.0 - alpha) * p.J[liquid] + alpha * Jbar
