@@ -393,10 +393,11 @@ def thin_wedge_warning(model: Model) -> str | None:
         return None
     th, where = min(low, key=lambda q: q[0])       # the first of the lowest, in face order
     return (f"the contact angle {th:g} degrees of {where} is below {THIN_WEDGE_DEG:g}: the liquid's wedge at "
-            "such a contact line is thinner than the grid resolves. Expect the drop's angle to be off by a few "
-            "degrees and particles at its rim to come loose (measured in 3D: at 45 degrees the fit reads "
-            "40.4, at 30 degrees rim particles fly at up to 0.5 m/s; in 2D 30 degrees sits 2-6 degrees "
-            "high; docs/validation/contact.md). Check the result, or use an angle of "
+            "such a contact line is thinner than the grid resolves. Expect the drop's angle to be off by several "
+            "degrees and particles at its rim to come loose (measured in 3D: an 83 mm3 water drop at dx 0.5 mm "
+            "on a 30 degree floor settles 7-9 degrees high with a few loose particles at up to 0.13 m/s; "
+            "the viscous test drops read 40.4 at 45 degrees and throw rim particles at up to 0.5 m/s at 30; "
+            "in 2D 30 degrees sits 2-6 degrees high; docs/validation/contact.md). Check the result, or use an angle of "
             f"{THIN_WEDGE_DEG:g} degrees or more")
 
 
