@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     from solver.errors import StepFailure
     from solver.integrators import driver
     from solver.surface.surface_step import SurfaceOptions, SurfaceStage
-    from validation.caps import DX, K, SESSILE_R, cap_angle, contact_angle_from_contact_line
+    from validation.caps import DX, K, cap_angle, contact_angle_from_contact_line, drop_radius
     from validation.contact_mode import running_balance
     from validation.sessile import fringe
 
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
               f"{nb[i]} within 2 sp)  fringe {fr.size}, {from_corner} of them corners  "
               f"wall {time.perf_counter() - c0:.0f} s" + (f"  {angles()}" if a.angles else ""), flush=True)
         if a.balance:
-            b = running_balance(model, p, floor, K, (a.radius or SESSILE_R.get(a.theta, 10.0)) * DX)
+            b = running_balance(model, p, floor, K, drop_radius(a) * DX)
             rows = "  ".join(f"z {z0:.1f}: {m:+.2f} ({c})" for z0, m, c in b["rows"][:2])
             print(f"    mode power [k dx]: uniform p_L {b['uniform']['total']:+.4f}, own J {b['own']['total']:+.4f} "
                   f"(bulk {b['own']['bulk']:+.4f}), own J with the bottom row at p_L {b['own_bottom_uniform']['total']:+.4f};"

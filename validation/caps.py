@@ -213,6 +213,12 @@ def add_drop_arguments(ap, dim: int, theta: float) -> None:
                          "(Model.j_relax; 0, off, in every scene)")
 
 
+def drop_radius(a) -> float:
+    """The settled cap's radius [cells] of the options of :func:`add_drop_arguments` (``a``): ``--radius``,
+    else the tests' (:data:`SESSILE_R`: 30 at 30°, else 10)."""
+    return a.radius or SESSILE_R.get(a.theta, 10.0)
+
+
 def drop_from_arguments(ap, a, **kw):
     """The drop of the options of :func:`add_drop_arguments` (``a``, parsed by ``ap``): checks them (a bad
     one is ``ap.error``), applies ``--set`` (:func:`set_surface_switches`) and makes
@@ -231,7 +237,7 @@ def drop_from_arguments(ap, a, **kw):
     except ValueError as e:
         ap.error(f"--set: {e}")
     th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
-    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=a.radius or SESSILE_R.get(a.theta, 10.0),
+    model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=drop_radius(a),
                                 collider=a.collider, **kw)
     if a.relax_j > 0:
         import dataclasses

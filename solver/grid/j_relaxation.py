@@ -94,8 +94,5 @@ def relax_J(model, p, alpha: float) -> None:
     if not liquid.any():
         return
     g = model.grid
-    if liquid.all():
-        p.J[:] = (1.0 - alpha) * p.J + alpha * grid_average_J(p.x, p.J, p.vol0, g.origin, g.dx)
-        return
     Jbar = grid_average_J(p.x[liquid], p.J[liquid], p.vol0[liquid], g.origin, g.dx)
     p.J[liquid] = (1.0 - alpha) * p.J[liquid] + alpha * Jbar
