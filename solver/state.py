@@ -584,13 +584,14 @@ class Model:
         10 cells failed at 0.22 s after 9 halvings of dt (docs/validation/contact.md, session 16); a bake
         whose steps fail with it below the default names a larger one as the first fix
         (:func:`pipeline.simulate.step_failure_fixes`)
-    j_relax : after every step, blend each liquid particle's volume ratio J by this fraction α in
-        [0, 1] towards the grid's volume-weighted average of J at its stencil
-        (:mod:`solver.grid.j_relaxation`, :func:`solver.integrators.driver.step`). Off (0) by default:
-        for measurement. A truncated stencil at a held wall leaves the rows of a spreading liquid at
-        different J, a pressure pattern the grid cannot relax, which holds the 2D 30° sessile drop at
-        34.6°; relaxing it brings that drop's fit within 0.6° of 30° but lets loose particles run at
-        contact lines (docs/validation/contact.md, "The bottom row's frozen tension")
+    j_relax : after every step, blend the volume ratio J of the liquid particles whose stencil holds a
+        held node (a box wall's or a collider's: the support rows) by this fraction α in [0, 1] towards
+        its moving-least-squares average over those rows (:mod:`solver.grid.j_relaxation`,
+        :func:`solver.integrators.driver.step`). Off (0) by default: a measurement switch. Without it a
+        spreading liquid leaves its lowest rows at different J, a pressure pattern the grid cannot see
+        through the held nodes, which holds the 2D 30° sessile drop at 34.6°; with it that drop holds
+        within 1.5° of 30°, but 3D contact lines lose particles and hysteresis creeps
+        (docs/validation/contact.md, "The support rows' J relaxed")
     """
 
     grid: GridSpec

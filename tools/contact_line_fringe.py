@@ -18,8 +18,8 @@ it changes the volume by about 0.6 % at N = 2 in 3D). ``--start``, ``--support``
 starting cap, the level set's kernel and the surface stage's rules (:func:`validation.caps.set_surface_switches`).
 ``--balance`` prints the running drop's balance (:func:`validation.contact_mode.running_balance`: the
 affine mode's power with a uniform pressure and with the particles' own J, and the lowest rows'
-pressures) and ``--relax-j ALPHA`` relaxes the liquid's J towards its grid average after every step
-(``Model.j_relax``, :mod:`solver.grid.j_relaxation`; off in every scene). Session 21's figures are in docs/validation/contact.md
+pressures) and ``--relax-j ALPHA`` sets the support rows' J relaxation after every step
+(``Model.j_relax``, :mod:`solver.grid.j_relaxation`; off (0) in every scene). Session 21's figures are in docs/validation/contact.md
 ("The first fringe particles are the footprint's corners"), session 22's 2D 30° runs in "The 2D 30°
 drop, measured again", session 24's in "The bottom row's frozen tension".
 """

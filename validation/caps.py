@@ -208,9 +208,9 @@ def add_drop_arguments(ap, dim: int, theta: float) -> None:
                     help="set a module constant of solver.surface.surface_step first (repeatable), "
                          "e.g. --set 'WET_FILL=(0.05, 0.09)'")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--relax-j", type=float, default=0.0, metavar="ALPHA",
-                    help="relax the liquid's J towards its grid average after every step by ALPHA in [0, 1] "
-                         "(Model.j_relax; 0, off, in every scene)")
+    ap.add_argument("--relax-j", type=float, default=None, metavar="ALPHA",
+                    help="relax the support rows' J towards their grid average after every step by ALPHA in "
+                         "[0, 1] (Model.j_relax; default the model's, 0: off)")
 
 
 def drop_radius(a) -> float:
@@ -230,7 +230,7 @@ def drop_from_arguments(ap, a, **kw):
         ap.error("--start must lie in (0, 180)")
     if a.support is not None and not a.support > 0:
         ap.error("--support must be positive [dx]")
-    if not 0.0 <= a.relax_j <= 1.0:
+    if a.relax_j is not None and not 0.0 <= a.relax_j <= 1.0:
         ap.error("--relax-j must lie in [0, 1]")
     try:
         switches = set_surface_switches(a.set)
@@ -239,7 +239,7 @@ def drop_from_arguments(ap, a, **kw):
     th0 = a.start if a.start is not None else (a.theta + 15.0 if a.theta <= 90 else a.theta - 15.0)
     model, p, floor = cap_scene(a.theta, th0, eta=a.eta, dim=a.dim, Rfinal=drop_radius(a),
                                 collider=a.collider, **kw)
-    if a.relax_j > 0:
+    if a.relax_j is not None:
         import dataclasses
         model = dataclasses.replace(model, j_relax=a.relax_j)
         switches = switches + [f"j_relax={a.relax_j:g}"]

@@ -1,35 +1,38 @@
-"""Relaxation of the liquid particles' volume ratio J towards the grid's version of it, after every
-step (``Model.j_relax``, off by default: for measurement; :func:`solver.integrators.driver.step`;
-session 24, docs/validation/contact.md, "The bottom row's frozen tension").
+"""Relaxation of the support rows' volume ratio J (``Model.j_relax`` = α, off (0) by default: a
+measurement switch; :func:`solver.integrators.driver.step`; docs/validation/contact.md, "The bottom
+row's frozen tension" and "The support rows' J relaxed"): after every step the liquid particles whose
+B-spline stencil holds a held node (a box wall band's or a collider's node, :func:`held_nodes`,
+:func:`touches`) move their J towards its moving-least-squares average over those rows alone
+(:func:`rows_average_J`), J ← (1 − α) J + α J̄, and one uniform shift over the rows restores their
+volume Σ V⁰ J to round-off.
 
-A liquid particle's J integrates its own velocity divergence, J ← J (1 + dt ∇·v(x_p)), with ∇·v read
-through the quadratic B-spline gradients at x_p. Where the stencil is truncated (the rows within a
-cell of a held wall: the nodes on and beyond it carry no normal velocity), neighbouring particle rows
-read different divergences in the same flow, and a spreading drop ends with its rows at different J:
-the 2D 30° sessile drop of the contact-angle tests (radius 30 cells, 1e5 Pa) stands at 34.6° with its
-bottom row at −9 to −13 times its Laplace pressure and the row above at +13 to +18 times. The grid
-does not see most of that pattern (one cell holds both rows), nothing relaxes it, and through the
-truncated stencil at the wall it holds the drop up: the affine mode's power of the running drop is
-−0.47 k dx per contact point with a uniform pressure (it should spread), −0.02 with its own J.
+Why. A liquid particle's J integrates its own velocity divergence, J ← J (1 + dt ∇·v(x_p)), read
+through the quadratic B-spline gradients at x_p. On a support the held nodes discard the normal part
+of the force f_i = −Σ_p V_p p_p ∇w_ip, so a pressure pattern whose force lands only there is invisible
+to the grid: with rows at ¼ and ¾ dx above a wall plane, Δp₂ = −1.5 Δp₁ (0.75 Δp₁ + 0.5 Δp₂ = 0 at the
+first free node). Nothing relaxes such a pattern, and a spreading drop builds one: the 2D 30° sessile
+drop of the contact-angle tests (radius 30 cells, 1e5 Pa) stands at 34.6° with its bottom row at −9 to
+−13 times its Laplace pressure and the next row at +13 to +18 times, and the pattern holds it up
+through the rows' tangential forces (the affine mode's power −0.47 k dx per contact point with a
+uniform pressure, −0.02 with its own J: :func:`validation.contact_mode.running_balance`).
 
-The grid's J here is :func:`grid_average_J`, the volume-weighted average at each particle's stencil,
-J_i = Σ_p w_ip V⁰_p J_p / Σ_p w_ip V⁰_p and J̄_p = Σ_i w_ip J_i (w_ip the quadratic B-spline weights of
-:mod:`solver.grid.transfer`). Since Σ_i w_ip = 1 it keeps the liquid's volume Σ_p V⁰_p J_p and a
-uniform J to round-off and a linear J inside the liquid, and never raises Σ_p V⁰_p λ/2 (J_p − 1)²
-(Jensen's inequality twice). Near a free surface it is biased (the edge's nodes see the interior), and
-applied every step the bias adds up: with ``j_relax = 1`` an explicit hydrostatic column came to rest
-with its mid-depth pressure 33 % high (``tests/test_solver_explicit.py``). An L2 projection onto the
-B-splines would be exact there (a session script, Jacobi-CG on Wᵀ V W: the column passed) but cost 43
-times as much (1.04 s against 0.024 s for 39 304 particles in 3D) and did not converge on jittered
-edges in 3D; it is not here.
+Why this average. The moving least squares reproduce a J linear in x on every row, the wall's side
+included, so a hydrostatic column is left as it is; the rows' pattern is not linear across three rows
+and is cut. Averaging the rows on the grid instead (the B-spline node average of J over the rows read
+back at them: volume-exact, never raising the bulk energy) is one-sided at the wall and flattens the
+hydrostatic gradient there every step, which kicked an explicit column at about g dt per step (0.02–
+0.04 m/s, not at rest); over the whole liquid (session 24) it was also biased at free surfaces; rows
+averaged towards the whole liquid's grid J broke volume conservation and threw particles at the 2D 30°
+drop's contact line.
 
-Measured (``tools/contact_line_fringe.py --relax-j 1``): the 2D 30° drop's fit holds within 0.6° of
-30° for 6 s in 1.2 s segments (contact line 28.0–31.6°), but its loose particles run along the floor
-at 0.1–0.35 m/s, the fit reads 40° by 7.2 s, and the 2D 60° drop grows a foot after 3.6 s; the session
-script's projection gave 29.9–32.6° without the spikes. In 3D the 60° drop read 59.88° / 59.42° at
-1.2 s with 19 fringe particles, the fastest at 18.7 mm/s (shipped: 59.60° / 59.73°, 12.5 mm/s), and the
-30° drop still threw particles (by 0.9 s). So it stays off. Solids are left alone. NumPy: the
-same bits on any thread count.
+Measured (``tools/contact_line_fringe.py --angles --relax-j 1``; docs/validation/contact.md): the
+2D 30° drop's contact line 29.0–31.5° and fit 29.6–30.9° over 7.2 s in 1.2 s segments, the fastest
+particle at 10–46 mm/s (off: 34.6–36.0°); the hydrostatic columns come to rest. Why it stays off:
+in 3D the loose contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six
+cells out along the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), a receding drop held by hysteresis
+creeps on past its receding angle (119° against 108–115° at 0.4 s), and the shallow heated layer's
+Marangoni flow reads 8.1 % above lubrication theory (off: 2.8 %). NumPy and SciPy: the same bits on
+any thread count. Solids are left alone.
 """
 from __future__ import annotations
 
@@ -38,6 +41,8 @@ import itertools
 import numpy as np
 
 from solver.errors import InputError
+
+RIDGE = 1e-3    # the moving least squares' ridge on the slope moments, per unit fill (rows_average_J)
 
 
 def _stencil(x: np.ndarray, origin: np.ndarray, dx: float):
@@ -50,42 +55,87 @@ def _stencil(x: np.ndarray, origin: np.ndarray, dx: float):
     return base, w
 
 
-def grid_average_J(x: np.ndarray, J: np.ndarray, vol0: np.ndarray, origin, dx: float) -> np.ndarray:
-    """(N,) Σ_i w_ip J_i with J_i = Σ_q w_iq V⁰_q J_q / Σ_q w_iq V⁰_q over the points x (N, d) [m], their
-    volume ratios J (N,) and rest volumes vol0 (N,) [m^d]: the grid's volume-weighted average of J
-    read back at each point (module docstring). The node sums are ``np.bincount`` over the points in
-    their order: the same bits for the same input."""
-    x = np.asarray(x, np.float64)
+def held_nodes(model, ws) -> np.ndarray:
+    """(grid shape) bool: the nodes that get a support's condition this step, the box wall bands (nodes on
+    and beyond a wall plane, ``GridSpec.wall_cells`` cells inside the grid's edge, when ``model.walls`` is
+    set) and the colliders' nodes with φ ≤ 0 (``ws.node_phi`` / ``ws.node_id`` of
+    :func:`solver.integrators.explicit.sample_colliders`): :mod:`solver.grid.boundary`'s rule."""
+    g = model.grid
+    held = np.zeros(g.shape, bool)
+    if model.walls is not None:
+        c = g.wall_cells
+        for a, n in enumerate(g.shape):
+            i = np.arange(n)
+            band = (i <= c) | (i >= n - 1 - c)
+            held |= band.reshape((-1,) + (1,) * (g.dim - 1 - a)) if a < g.dim - 1 else band
+    if model.colliders and ws is not None and ws.node_phi.shape == held.shape:
+        held |= (ws.node_id >= 0) & (ws.node_phi <= 0.0)
+    return held
+
+
+def touches(x: np.ndarray, origin, dx: float, held: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether the quadratic B-spline stencil (3^d nodes from its base node) of each point x
+    (N, d) [m] holds a node of the bool node mask ``held`` (grid shape); nodes outside the mask count
+    as not held. One gather per point from the mask dilated over the stencil (separable, per axis)."""
     n, d = x.shape
-    if n == 0:
-        return np.zeros(0)
-    base, w = _stencil(x, np.asarray(origin, np.float64), float(dx))
-    lo = base.min(axis=0)
-    shape = base.max(axis=0) - lo + 3
-    strides = np.cumprod(np.r_[1, shape[::-1][:-1]])[::-1]          # C order over the node box
-    first = (base - lo) @ strides
-    size = int(np.prod(shape))
-    num = np.zeros(size)
-    den = np.zeros(size)
-    cols = []
-    for o in itertools.product(range(3), repeat=d):
-        wo = w[:, 0, o[0]].copy()
-        for a in range(1, d):
-            wo *= w[:, a, o[a]]
-        node = first + int(np.dot(o, strides))
-        num += np.bincount(node, wo * vol0 * J, minlength=size)
-        den += np.bincount(node, wo * vol0, minlength=size)
-        cols.append((wo, node))
-    Ji = np.divide(num, den, out=np.ones_like(num), where=den > 0.0)
-    out = np.zeros(n)
-    for wo, node in cols:
-        out += wo * Ji[node]
+    base, _ = _stencil(np.asarray(x, np.float64), np.asarray(origin, np.float64), float(dx))
+    any3 = held.copy()
+    for a in range(d):                     # any3[i] = any(held[i + o]) for o in {0, 1, 2}^d
+        m = any3.copy()
+        lead = [slice(None)] * d
+        for o in (1, 2):
+            lead[a] = slice(0, any3.shape[a] - o)
+            src = [slice(None)] * d
+            src[a] = slice(o, None)
+            m[tuple(lead)] |= any3[tuple(src)]
+        any3 = m
+    shape = np.asarray(held.shape)
+    out = np.zeros(n, bool)
+    ok = np.all((base >= 0) & (base < shape), axis=1)
+    out[ok] = any3[tuple(base[ok].T)]
+    lo = ~ok & np.all(base + 2 >= 0, axis=1) & np.all(base < shape, axis=1)    # a stencil over the low edge
+    for i in np.flatnonzero(lo):
+        box = tuple(slice(max(b, 0), b + 3) for b in base[i])
+        out[i] = bool(held[box].any())
     return out
 
 
-def relax_J(model, p, alpha: float) -> None:
-    """Blend the liquid particles' J of ``p`` in place towards its grid average over the liquid
-    particles on ``model.grid`` (:func:`grid_average_J`): J ← (1 − α) J + α J̄, α in [0, 1]."""
+def rows_average_J(x: np.ndarray, J: np.ndarray, vol0: np.ndarray, dx: float, reach: float = 1.5):
+    """((N,) J̄, (N,) fill): the moving-least-squares average of J over the points x (N, d) [m] with
+    volume ratios J (N,) and rest volumes vol0 (N,) [m^d]. At each point p the weighted linear fit
+    J ≈ a + b · (x_q − x_p) over the points q within h = ``reach`` dx [m], weights
+    w_pq = V⁰_q (1 − |x_q − x_p|² / h²)², gives J̄_p = a: exact for a J linear in x (a hydrostatic
+    column's), whatever side the neighbours lie on; a direction without spread (one row) gets the
+    slope 0 through a ridge of 1e-3 Σ_q w_pq on the moments. ``fill`` is Σ_q w_pq [m^d]. Pairs from
+    ``scipy.spatial.cKDTree.query_pairs`` and sums by ``np.bincount``: the same bits for the same input."""
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(x, np.float64)
+    n, d = x.shape
+    h = reach * dx
+    pr = cKDTree(x).query_pairs(h, output_type="ndarray")
+    i = np.concatenate([pr[:, 0], pr[:, 1], np.arange(n)])
+    j = np.concatenate([pr[:, 1], pr[:, 0], np.arange(n)])
+    r = (x[j] - x[i]) / dx
+    w = vol0[j] * (1.0 - (r * r).sum(axis=1) / reach ** 2) ** 2
+    basis = np.concatenate([np.ones((i.size, 1)), r], axis=1)      # [1, (x_q − x_p) / dx]
+    M = np.zeros((n, d + 1, d + 1))
+    rhs = np.zeros((n, d + 1))
+    for a in range(d + 1):
+        rhs[:, a] = np.bincount(i, w * J[j] * basis[:, a], minlength=n)
+        for c in range(a, d + 1):
+            M[:, a, c] = M[:, c, a] = np.bincount(i, w * basis[:, a] * basis[:, c], minlength=n)
+    fill = M[:, 0, 0].copy()
+    for a in range(1, d + 1):
+        M[:, a, a] += RIDGE * fill
+    return np.linalg.solve(M, rhs[..., None])[:, 0, 0], fill
+
+
+def relax_J(model, p, alpha: float, held: np.ndarray) -> None:
+    """Blend in place the J of the liquid particles of ``p`` whose stencil holds a held node (``held``,
+    :func:`held_nodes`: the support rows) towards their moving-least-squares average over the same rows
+    (:func:`rows_average_J`): J ← (1 − α) J + α J̄, α in [0, 1], then one uniform shift over the rows
+    restores their volume Σ V⁰ J to round-off (module docstring)."""
     if not 0.0 <= alpha <= 1.0:
         raise InputError(f"the J relaxation's alpha must lie in [0, 1], got {alpha!r}")
     if alpha == 0.0 or p.n == 0:
@@ -94,5 +144,12 @@ def relax_J(model, p, alpha: float) -> None:
     if not liquid.any():
         return
     g = model.grid
-    Jbar = grid_average_J(p.x[liquid], p.J[liquid], p.vol0[liquid], g.origin, g.dx)
-    p.J[liquid] = (1.0 - alpha) * p.J[liquid] + alpha * Jbar
+    rows = np.flatnonzero(liquid)
+    rows = rows[touches(p.x[rows], g.origin, g.dx, held)]
+    if rows.size < 2:
+        return
+    J0, V = p.J[rows], p.vol0[rows]
+    Jbar, _ = rows_average_J(p.x[rows], J0, V, g.dx)
+    J1 = (1.0 - alpha) * J0 + alpha * Jbar
+    J1 += ((V * J0).sum() - (V * J1).sum()) / V.sum()
+    p.J[rows] = J1

@@ -8,7 +8,7 @@ a material has surface tension; heat and concentration, melting and solidificati
         q, terms ← each stage's ``before`` (e.g. surface particles + conservative split)
         the integrator's core on q with those extra energy terms (solve / forces, P2G, G2P)
         q ← each stage's ``after``, in reverse order (e.g. merge)
-        the liquids' J relaxed towards the grid's (``Model.j_relax``, off by default; :mod:`solver.grid.j_relaxation`)
+        the support rows' J relaxed (``Model.j_relax``, off by default; :mod:`solver.grid.j_relaxation`)
         particle projections onto colliders and box walls
 
 The bound of a substep is the integrator's (advection CFL; explicit: also the acoustic and viscous
@@ -38,7 +38,7 @@ from solver.surface.surface_law import SurfaceTensionLaw, from_materials
 from solver.surface.surface_step import SurfaceStage, auto_surface_fix
 from solver.heat.heat_stage import scene_heat_stage
 from solver.phase.phase_stage import scene_phase_stage
-from solver.grid.j_relaxation import relax_J
+from solver.grid.j_relaxation import held_nodes, relax_J
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def step(model: Model, p: Particles, dt: float, t: float, ws, integrator: str, s
         for st, ctx in zip(reversed(stages), reversed(ctxs)):
             q = st.after(model, q, ctx, ws)
         if model.j_relax > 0.0:
-            relax_J(model, q, model.j_relax)      # the liquids' J towards its grid average (merged particles)
+            relax_J(model, q, model.j_relax, held_nodes(model, ws))   # the support rows' J (merged particles)
     except BaseException:
         if stages and hasattr(ws, "warm_dv"):
             ws.warm_dv = warm0          # a failed step leaves the warm start as it was
