@@ -26,8 +26,10 @@ averaged towards the whole liquid's grid J broke volume conservation and threw p
 drop's contact line.
 
 Measured (``tools/contact_line_fringe.py --angles --relax-j 1``; docs/validation/contact.md): the
-2D 30° drop's contact line 29.0–31.5° and fit 29.6–30.9° over 7.2 s in 1.2 s segments, the fastest
-particle at 10–46 mm/s (off: 34.6–36.0°); the hydrostatic columns come to rest. Why it stays off:
+2D 30° drop's contact line 29.0–31.5° and fit 29.6–30.9° over 7.2 s in 1.2 s segments, 29.8–32.2° /
+29.9–31.2° in every 0.2 s segment to 6 s, the fastest particle under 46 mm/s (off: 34.6–36.0°); the
+hydrostatic columns come to rest. It costs 3.9 explicit steps of the same liquid
+(``tools/bench_j_relax.py``). Why it stays off:
 in 3D the loose contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six
 cells out along the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), a receding drop held by hysteresis
 creeps on past its receding angle (119° against 108–115° at 0.4 s), and the shallow heated layer's
@@ -36,8 +38,6 @@ any thread count. Solids are left alone.
 """
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from solver.errors import InputError
@@ -45,14 +45,10 @@ from solver.errors import InputError
 RIDGE = 1e-3    # the moving least squares' ridge on the slope moments, per unit fill (rows_average_J)
 
 
-def _stencil(x: np.ndarray, origin: np.ndarray, dx: float):
-    """(base (N, d) int64, w (N, d, 3)): the quadratic B-spline stencil of the points x (N, d) [m] on
-    nodes ``origin + i dx`` (the weights of :mod:`solver.grid.transfer`)."""
-    u = (x - origin) / dx
-    base = np.floor(u - 0.5).astype(np.int64)
-    fx = u - base
-    w = np.stack([0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2], axis=-1)
-    return base, w
+def _base(x: np.ndarray, origin: np.ndarray, dx: float) -> np.ndarray:
+    """(N, d) int64: the first node of the quadratic B-spline stencil of the points x (N, d) [m] on nodes
+    ``origin + i dx`` (:func:`solver.grid.transfer._weights`' base)."""
+    return np.floor((x - origin) / dx - 0.5).astype(np.int64)
 
 
 def held_nodes(model, ws) -> np.ndarray:
@@ -78,7 +74,7 @@ def touches(x: np.ndarray, origin, dx: float, held: np.ndarray) -> np.ndarray:
     (N, d) [m] holds a node of the bool node mask ``held`` (grid shape); nodes outside the mask count
     as not held. One gather per point from the mask dilated over the stencil (separable, per axis)."""
     n, d = x.shape
-    base, _ = _stencil(np.asarray(x, np.float64), np.asarray(origin, np.float64), float(dx))
+    base = _base(np.asarray(x, np.float64), np.asarray(origin, np.float64), float(dx))
     any3 = held.copy()
     for a in range(d):                     # any3[i] = any(held[i + o]) for o in {0, 1, 2}^d
         m = any3.copy()
