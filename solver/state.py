@@ -590,7 +590,7 @@ class Model:
         :func:`solver.integrators.driver.step`). Off (0) by default: a measurement switch. Without it a
         spreading liquid leaves its lowest rows at different J, a pressure pattern the grid cannot see
         through the held nodes, which holds the 2D 30° sessile drop at 34.6°; with it that drop holds
-        within 1.5° of 30°, but 3D contact lines lose particles and hysteresis creeps
+        within 2° of 30° for 6 s, but 3D contact lines lose particles and hysteresis creeps
         (docs/validation/contact.md, "The support rows' J relaxed")
     """
 

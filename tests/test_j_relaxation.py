@@ -20,7 +20,7 @@ from validation.drop import lattice
 DX = 1e-3
 
 
-def _block(dim, n=6, jitter=0.0, materials=(Material(),), material=None, **model_kw):
+def _block(dim, n=6, jitter=0.0, materials=(Material(),), material=None):
     """A block of n cells (2 particles per cell and axis) standing on the box floor's plane (2 cells
     above the grid's edge), 5 cells in from the side walls of a 16-cell box."""
     grid = GridSpec.box((0.0,) * dim, (16 * DX,) * dim, DX)
@@ -29,7 +29,7 @@ def _block(dim, n=6, jitter=0.0, materials=(Material(),), material=None, **model
     x = lattice(lo, lo + n * DX, DX / 2, jitter=jitter, seed=3)
     x[:, -1] = np.maximum(x[:, -1], 2 * DX + 0.05 * DX)          # jitter keeps them above the floor
     p = Particles.create(x, 1000.0, vol0=(DX / 2) ** dim, material=material(x) if material else 0)
-    return Model(grid, materials=materials, **model_kw), p
+    return Model(grid, materials=materials), p
 
 
 def _rows(p):
@@ -98,6 +98,40 @@ def test_a_uniform_J_is_kept_and_a_linear_one(dim):
     Jbar, _ = rows_average_J(p.x[rows], J[rows], p.vol0[rows], DX)
     assert rows.sum() > 50
     assert np.max(np.abs(Jbar - J[rows])) < 0.02 * np.linalg.norm(slope)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_moving_least_squares_are_the_weighted_linear_fit_at_each_point(dim):
+    """:func:`rows_average_J` (Numba, neighbours from cells) against the fit written out over all pairs
+    in NumPy on jittered points: J̄ and the fill to 1e-12; and the same bits on one and two threads."""
+    import numba
+
+    from solver.grid.j_relaxation import RIDGE
+
+    rng = np.random.default_rng(5)
+    x = lattice(np.zeros(dim), np.r_[np.full(dim - 1, 4 * DX), 1.5 * DX], DX / 2, jitter=0.3, seed=5)
+    J = 1.0 + rng.uniform(-1e-3, 1e-3, len(x))
+    V = (DX / 2) ** dim * rng.uniform(0.5, 1.5, len(x))
+    r = (x[None, :, :] - x[:, None, :]) / DX                     # r[p, q] = (x_q − x_p) / dx
+    u = 1.0 - (r * r).sum(-1) / 1.5 ** 2
+    w = np.where(u > 0.0, V[None, :] * u * u, 0.0)
+    basis = np.concatenate([np.ones(r.shape[:2] + (1,)), r], axis=-1)
+    M = np.einsum("pq,pqa,pqb->pab", w, basis, basis)
+    fill = M[:, 0, 0].copy()
+    M[:, 1:, 1:] += RIDGE * fill[:, None, None] * np.eye(dim)
+    ref = np.linalg.solve(M, np.einsum("pq,q,pqa->pa", w, J, basis)[..., None])[:, 0, 0]
+    out, f = rows_average_J(x, J, V, DX)
+    assert np.max(np.abs(out - ref)) < 1e-12 and np.max(np.abs(f - fill)) < 1e-12 * fill.max()
+    if numba.config.NUMBA_NUM_THREADS >= 2:
+        n0 = numba.get_num_threads()
+        try:
+            numba.set_num_threads(1)
+            one = rows_average_J(x, J, V, DX)[0]
+            numba.set_num_threads(2)
+            two = rows_average_J(x, J, V, DX)[0]
+        finally:
+            numba.set_num_threads(n0)
+        assert np.array_equal(one, two)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -176,7 +210,7 @@ def test_the_2d_30_degree_drop_is_held_up_by_its_bottom_rows_frozen_tension():
     power is −0.51 k dx with a uniform p_L (it should spread) but −0.02 with the particles' own J.
     With the support rows' J relaxed after every step (``j_relax = 1``) the rows read −1.9 and +3.0 p_L
     (the linear part the moving least squares keep), the pressure no longer cancels the drive (own J
-    −0.064 against −0.154 with p_L) and the drop stands lower (32.0° against 34.9° by the contact line,
+    −0.068 against −0.158 with p_L) and the drop stands lower (32.0° against 34.9° by the contact line,
     measured)."""
     import dataclasses
 

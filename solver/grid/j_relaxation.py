@@ -28,17 +28,18 @@ drop's contact line.
 Measured (``tools/contact_line_fringe.py --angles --relax-j 1``; docs/validation/contact.md): the
 2D 30° drop's contact line 29.0–31.5° and fit 29.6–30.9° over 7.2 s in 1.2 s segments, 29.8–32.2° /
 29.9–31.2° in every 0.2 s segment to 6 s, the fastest particle under 46 mm/s (off: 34.6–36.0°); the
-hydrostatic columns come to rest. It costs 3.9 explicit steps of the same liquid
-(``tools/bench_j_relax.py``). Why it stays off:
+hydrostatic columns come to rest (figures of a SciPy version of the same average). It costs 1.6
+explicit steps of the same liquid (``tools/bench_j_relax.py``). Why it stays off:
 in 3D the loose contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six
 cells out along the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), a receding drop held by hysteresis
 creeps on past its receding angle (119° against 108–115° at 0.4 s), and the shallow heated layer's
-Marangoni flow reads 8.1 % above lubrication theory (off: 2.8 %). NumPy and SciPy: the same bits on
+Marangoni flow reads 8.1 % above lubrication theory (off: 2.8 %). Numba and NumPy: the same bits on
 any thread count. Solids are left alone.
 """
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from solver.errors import InputError
 
@@ -96,35 +97,124 @@ def touches(x: np.ndarray, origin, dx: float, held: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _cells(x, h):
+    """(order (N,), starts (C + 1,), cell (N, d) int64, dims (d,) int64): the points x (N, d) binned
+    into cubes of side h, sorted by cell (stable) with each cell's first index in ``order``."""
+    n, d = x.shape
+    lo = np.empty(d)
+    for a in range(d):
+        lo[a] = x[:, a].min()
+    cell = np.empty((n, d), np.int64)
+    dims = np.zeros(d, np.int64)
+    for p in range(n):
+        for a in range(d):
+            c = int(np.floor((x[p, a] - lo[a]) / h))
+            cell[p, a] = c
+            if c + 1 > dims[a]:
+                dims[a] = c + 1
+    key = np.zeros(n, np.int64)
+    for p in range(n):
+        k = 0
+        for a in range(d):
+            k = k * dims[a] + cell[p, a]
+        key[p] = k
+    ncell = 1
+    for a in range(d):
+        ncell *= dims[a]
+    counts = np.zeros(ncell + 1, np.int64)
+    for p in range(n):
+        counts[key[p] + 1] += 1
+    for c in range(ncell):
+        counts[c + 1] += counts[c]
+    order = np.empty(n, np.int64)
+    fillp = counts[:-1].copy()
+    for p in range(n):                      # counting sort: stable, by the points' order
+        order[fillp[key[p]]] = p
+        fillp[key[p]] += 1
+    return order, counts, cell, dims
+
+
+@njit(parallel=True, cache=True)
+def _mls_rows(x, J, vol0, dx, reach, ridge, out, fill):
+    """The kernel of :func:`rows_average_J`: out (N,) J̄ and fill (N,) Σ_q w_pq [m^d], each point's sums
+    over its neighbours in the fixed order of the cells (the 3^d around its own) and of the points within
+    a cell: the same bits on any thread count."""
+    n, d = x.shape
+    h = reach * dx
+    r2max = reach * reach
+    order, starts, cell, dims = _cells(x, h)
+    m = d + 1
+    noff = 3 ** d
+    for p in prange(n):
+        M = np.zeros((m, m))
+        b = np.zeros(m)
+        r = np.empty(m)
+        r[0] = 1.0
+        for o in range(noff):
+            k = 0
+            ok = True
+            t = o
+            for a in range(d):
+                c = cell[p, a] + (t % 3) - 1
+                t //= 3
+                if c < 0 or c >= dims[a]:
+                    ok = False
+                k = k * dims[a] + c
+            if not ok:
+                continue
+            for s in range(starts[k], starts[k + 1]):
+                q = order[s]
+                r2 = 0.0
+                for a in range(d):
+                    r[a + 1] = (x[q, a] - x[p, a]) / dx
+                    r2 += r[a + 1] * r[a + 1]
+                if r2 >= r2max:
+                    continue
+                u = 1.0 - r2 / r2max
+                w = vol0[q] * u * u
+                for a in range(m):
+                    b[a] += w * J[q] * r[a]
+                    for c in range(a, m):
+                        M[a, c] += w * r[a] * r[c]
+        fill[p] = M[0, 0]
+        for a in range(1, m):
+            M[a, a] += ridge * M[0, 0]
+        for a in range(m):                 # symmetric: fill the lower triangle
+            for c in range(a):
+                M[a, c] = M[c, a]
+        # Gaussian elimination (M is symmetric positive definite: no pivoting)
+        for a in range(m):
+            piv = M[a, a]
+            for c in range(a + 1, m):
+                f = M[c, a] / piv
+                for e in range(a, m):
+                    M[c, e] -= f * M[a, e]
+                b[c] -= f * b[a]
+        for a in range(m - 1, -1, -1):
+            s_ = b[a]
+            for c in range(a + 1, m):
+                s_ -= M[a, c] * b[c]
+            b[a] = s_ / M[a, a]
+        out[p] = b[0]
+
+
 def rows_average_J(x: np.ndarray, J: np.ndarray, vol0: np.ndarray, dx: float, reach: float = 1.5):
     """((N,) J̄, (N,) fill): the moving-least-squares average of J over the points x (N, d) [m] with
     volume ratios J (N,) and rest volumes vol0 (N,) [m^d]. At each point p the weighted linear fit
     J ≈ a + b · (x_q − x_p) over the points q within h = ``reach`` dx [m], weights
     w_pq = V⁰_q (1 − |x_q − x_p|² / h²)², gives J̄_p = a: exact for a J linear in x (a hydrostatic
     column's), whatever side the neighbours lie on; a direction without spread (one row) gets the
-    slope 0 through a ridge of 1e-3 Σ_q w_pq on the moments. ``fill`` is Σ_q w_pq [m^d]. Pairs from
-    ``scipy.spatial.cKDTree.query_pairs`` and sums by ``np.bincount``: the same bits for the same input."""
-    from scipy.spatial import cKDTree
-
-    x = np.asarray(x, np.float64)
-    n, d = x.shape
-    h = reach * dx
-    pr = cKDTree(x).query_pairs(h, output_type="ndarray")
-    i = np.concatenate([pr[:, 0], pr[:, 1], np.arange(n)])
-    j = np.concatenate([pr[:, 1], pr[:, 0], np.arange(n)])
-    r = (x[j] - x[i]) / dx
-    w = vol0[j] * (1.0 - (r * r).sum(axis=1) / reach ** 2) ** 2
-    basis = np.concatenate([np.ones((i.size, 1)), r], axis=1)      # [1, (x_q − x_p) / dx]
-    M = np.zeros((n, d + 1, d + 1))
-    rhs = np.zeros((n, d + 1))
-    for a in range(d + 1):
-        rhs[:, a] = np.bincount(i, w * J[j] * basis[:, a], minlength=n)
-        for c in range(a, d + 1):
-            M[:, a, c] = M[:, c, a] = np.bincount(i, w * basis[:, a] * basis[:, c], minlength=n)
-    fill = M[:, 0, 0].copy()
-    for a in range(1, d + 1):
-        M[:, a, a] += RIDGE * fill
-    return np.linalg.solve(M, rhs[..., None])[:, 0, 0], fill
+    slope 0 through a ridge of :data:`RIDGE` Σ_q w_pq on the moments. ``fill`` is Σ_q w_pq [m^d].
+    Numba (:func:`_mls_rows`: neighbours from cubes of side h, one (d+1)² system per point)."""
+    x = np.ascontiguousarray(x, np.float64)
+    n = x.shape[0]
+    out = np.empty(n)
+    fill = np.empty(n)
+    if n:
+        _mls_rows(x, np.ascontiguousarray(J, np.float64), np.ascontiguousarray(vol0, np.float64), float(dx),
+                  float(reach), RIDGE, out, fill)
+    return out, fill
 
 
 def relax_J(model, p, alpha: float, held: np.ndarray) -> None:
