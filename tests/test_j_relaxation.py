@@ -49,6 +49,7 @@ def test_the_support_rows_are_the_particles_whose_stencil_holds_a_held_node(dim)
     # within 1.5 cells of the floor plane: the three lowest rows (z = 0.25, 0.75, 1.25 dx)
     assert np.array_equal(rows, _rows(p) <= 2)
     assert not touches(p.x, g.origin, DX, held_nodes(Model(g, walls=None), None)).any()
+    assert not held_nodes(Model(g, walls="sticky"), None).any()        # no contact line on a sticky wall
     # against the stencil's nodes one by one, on random points and a random mask
     rng = np.random.default_rng(4)
     mask = rng.random(g.shape) < 0.02
@@ -157,7 +158,9 @@ def test_the_bottom_rows_frozen_pattern_is_taken_out(dim):
 
 def test_a_collider_holds_support_rows_too():
     """A block resting on a flat slip collider 3 cells above the box floor: the rows within 1.5 cells
-    of the collider's held nodes (φ ≤ 0) are relaxed like a wall's."""
+    of the collider's held nodes (φ ≤ 0) are relaxed like a wall's; a sticky collider holds none."""
+    import dataclasses
+
     from solver.integrators.explicit import Workspace, sample_colliders
 
     dim = 2
@@ -181,6 +184,10 @@ def test_a_collider_holds_support_rows_too():
     assert np.allclose((p.vol0 * p.J).sum(), (p.vol0 * J0).sum(), rtol=1e-14, atol=0.0)
     assert np.array_equal(p.J[z > 1.5], J0[z > 1.5])
     assert np.ptp(p.J[z < 1.0]) < 0.5 * np.ptp(J0[z < 1.0])
+    sticky = Model(model.grid, colliders=(dataclasses.replace(col, boundary="sticky"),))
+    ws = Workspace(sticky, p.n)
+    sample_colliders(sticky, ws, 0.0)
+    assert np.array_equal(held_nodes(sticky, ws), held_nodes(Model(model.grid), None))   # the walls only
 
 
 def test_solids_are_left_alone_and_bad_alphas_refused():

@@ -1,8 +1,8 @@
 """Relaxation of the support rows' volume ratio J (``Model.j_relax`` = α, off (0) by default: a
 measurement switch; :func:`solver.integrators.driver.step`; docs/validation/contact.md, "The bottom
 row's frozen tension" and "The support rows' J relaxed"): after every step the liquid particles whose
-B-spline stencil holds a held node (a box wall band's or a collider's node, :func:`held_nodes`,
-:func:`touches`) move their J towards its moving-least-squares average over those rows alone
+B-spline stencil holds a held node of a slip or separating support (a box wall band's or a collider's
+node, :func:`held_nodes`, :func:`touches`) move their J towards its moving-least-squares average over those rows alone
 (:func:`rows_average_J`), J ← (1 − α) J + α J̄, and one uniform shift over the rows restores their
 volume Σ V⁰ J to round-off.
 
@@ -32,8 +32,9 @@ hydrostatic columns come to rest (figures of a SciPy version of the same average
 explicit steps of the same liquid (``tools/bench_j_relax.py``). Why it stays off:
 in 3D the loose contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six
 cells out along the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), a receding drop held by hysteresis
-creeps on past its receding angle (119° against 108–115° at 0.4 s), and the shallow heated layer's
-Marangoni flow reads 8.1 % above lubrication theory (off: 2.8 %). Numba and NumPy: the same bits on
+creeps on past its receding angle (119° against 108–115° at 0.4 s). (Relaxing sticky supports' rows
+too made the shallow heated layer's Marangoni flow read 8.1 % above lubrication theory; they are left
+out.) Numba and NumPy: the same bits on
 any thread count. Solids are left alone.
 """
 from __future__ import annotations
@@ -53,20 +54,23 @@ def _base(x: np.ndarray, origin: np.ndarray, dx: float) -> np.ndarray:
 
 
 def held_nodes(model, ws) -> np.ndarray:
-    """(grid shape) bool: the nodes that get a support's condition this step, the box wall bands (nodes on
-    and beyond a wall plane, ``GridSpec.wall_cells`` cells inside the grid's edge, when ``model.walls`` is
-    set) and the colliders' nodes with φ ≤ 0 (``ws.node_phi`` / ``ws.node_id`` of
-    :func:`solver.integrators.explicit.sample_colliders`): :mod:`solver.grid.boundary`'s rule."""
+    """(grid shape) bool: the nodes of the slip and separating supports, those that get their condition
+    this step: the box wall bands (nodes on and beyond a wall plane, ``GridSpec.wall_cells`` cells inside
+    the grid's edge) and the colliders' nodes with φ ≤ 0 (``ws.node_phi`` / ``ws.node_id`` of
+    :func:`solver.integrators.explicit.sample_colliders`), :mod:`solver.grid.boundary`'s rule. Sticky
+    supports are left out: they hold no contact line, and relaxing their rows changed a no-slip layer's
+    flow (the heated layer of ``tests/test_heat.py`` read +8.1 % over lubrication theory, +2.8 % without)."""
     g = model.grid
     held = np.zeros(g.shape, bool)
-    if model.walls is not None:
+    if model.walls is not None and model.walls != "sticky":
         c = g.wall_cells
         for a, n in enumerate(g.shape):
             i = np.arange(n)
             band = (i <= c) | (i >= n - 1 - c)
             held |= band.reshape((-1,) + (1,) * (g.dim - 1 - a)) if a < g.dim - 1 else band
     if model.colliders and ws is not None and ws.node_phi.shape == held.shape:
-        held |= (ws.node_id >= 0) & (ws.node_phi <= 0.0)
+        sticky = np.array([c.boundary == "sticky" for c in model.colliders])
+        held |= (ws.node_id >= 0) & (ws.node_phi <= 0.0) & ~sticky[np.maximum(ws.node_id, 0)]
     return held
 
 
