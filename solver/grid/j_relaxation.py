@@ -2,9 +2,9 @@
 measurement switch; :func:`solver.integrators.driver.step`; docs/validation/contact.md, "The bottom
 row's frozen tension" and "The support rows' J relaxed"): after every step the liquid particles whose
 B-spline stencil holds a held node of a slip or separating support (a box wall band's or a collider's
-node, :func:`held_nodes`, :func:`touches`) move their J towards its moving-least-squares average over those rows alone
-(:func:`rows_average_J`), J ← (1 − α) J + α J̄, and one uniform shift over the rows restores their
-volume Σ V⁰ J to round-off.
+node, :func:`held_nodes`, :func:`touches`) move their J towards its moving-least-squares average over
+those rows alone (:func:`rows_average_J`), J ← (1 − α) J + α J̄, and one uniform shift over the rows
+restores their volume Σ V⁰ J to round-off.
 
 Why. A liquid particle's J integrates its own velocity divergence, J ← J (1 + dt ∇·v(x_p)), read
 through the quadratic B-spline gradients at x_p. On a support the held nodes discard the normal part
@@ -29,13 +29,13 @@ Measured (``tools/contact_line_fringe.py --angles --relax-j 1``; docs/validation
 2D 30° drop's contact line 29.0–31.5° and fit 29.6–30.9° over 7.2 s in 1.2 s segments, 29.8–32.2° /
 29.9–31.2° in every 0.2 s segment to 6 s, the fastest particle under 46 mm/s (off: 34.6–36.0°); the
 hydrostatic columns come to rest (figures of a SciPy version of the same average). It costs 1.6
-explicit steps of the same liquid (``tools/bench_j_relax.py``). Why it stays off:
-in 3D the loose contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six
-cells out along the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), a receding drop held by hysteresis
-creeps on past its receding angle (119° against 108–115° at 0.4 s). (Relaxing sticky supports' rows
-too made the shallow heated layer's Marangoni flow read 8.1 % above lubrication theory; they are left
-out.) Numba and NumPy: the same bits on
-any thread count. Solids are left alone.
+explicit steps of the same liquid (``tools/bench_j_relax.py``). Why it stays off: in 3D the loose
+contact-line particles come back (the 60° drop at 1.2 s: a particle at 105 mm/s six cells out along
+the floor, the fit 57.2°; off: 15.5 mm/s, 59.7°), and on by default it fails four tests of the default
+tier: both hysteresis tests (a receding drop goes on past its receding angle, 119° against 108–115° at
+0.4 s), a 60° drop on a collider throws particles, and the warm start saves less. Relaxing sticky
+supports' rows too made the shallow heated layer's Marangoni flow read 8.1 % above lubrication theory,
+so they are left out. Numba and NumPy: the same bits on any thread count. Solids are left alone.
 """
 from __future__ import annotations
 
