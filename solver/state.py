@@ -585,13 +585,14 @@ class Model:
         whose steps fail with it below the default names a larger one as the first fix
         (:func:`pipeline.simulate.step_failure_fixes`)
     j_relax : after every step, blend the volume ratio J of the liquid particles whose stencil holds a
-        held node (a box wall's or a collider's: the support rows) by this fraction α in [0, 1] towards
-        its moving-least-squares average over those rows (:mod:`solver.grid.j_relaxation`,
+        held node of a slip or separating support (a box wall's or a collider's: the support rows) by
+        this fraction α in [0, 1] towards its moving-least-squares average over those rows
+        (:mod:`solver.grid.j_relaxation`,
         :func:`solver.integrators.driver.step`). Off (0) by default: a measurement switch. Without it a
         spreading liquid leaves its lowest rows at different J, a pressure pattern the grid cannot see
         through the held nodes, which holds the 2D 30° sessile drop at 34.6°; with it that drop holds
-        within 2° of 30° for 6 s, but 3D contact lines lose particles and hysteresis creeps
-        (docs/validation/contact.md, "The support rows' J relaxed")
+        within 2° of 30° for 6 s, but 3D contact lines lose particles and a hysteresis-pinned line does
+        not hold (docs/validation/contact.md, "The support rows' J relaxed")
     """
 
     grid: GridSpec

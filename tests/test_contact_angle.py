@@ -541,7 +541,7 @@ def test_sessile_drop_2d_settles_in_the_measured_band(theta, lo, hi):
         "frozen at -9 to -13 times its Laplace pressure (validation.contact_mode.running_balance); relaxing J "
         "(Model.j_relax = 1) holds its fit within 0.6 deg for 6 s but lets loose particles run at up to 0.35 m/s; "
         "session 25: the support rows' J relaxed by moving least squares (j_relax = 1, off by default) holds it "
-        "within 2 deg for 6 s, but 3D contact lines lose particles and hysteresis creeps past its limits"))),
+        "within 2 deg for 6 s, but 3D contact lines lose particles and a hysteresis-pinned line does not hold"))),
     60.0, 90.0, 120.0, 150.0])
 def test_sessile_drop_2d_within_2_degrees(theta):
     """Issue 11's criterion: the settled cap's angle from tan(θ/2) = h/a within 2° of θ at R ≥ 10 cells

@@ -13,20 +13,10 @@ process's Numba thread count. Usage:
 import argparse
 import os
 import sys
-import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-
-def best(f, repeat):
-    """The shortest wall time [s] of ``repeat`` calls of f (after one warm-up call)."""
-    f()
-    out = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        f()
-        out.append(time.perf_counter() - t0)
-    return min(out)
+from bench_isocontour import best  # noqa: E402  (the best of n timed calls after a warm-up)
 
 
 def main():

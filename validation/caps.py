@@ -209,7 +209,7 @@ def add_drop_arguments(ap, dim: int, theta: float) -> None:
                          "e.g. --set 'WET_FILL=(0.05, 0.09)'")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--relax-j", type=float, default=None, metavar="ALPHA",
-                    help="relax the support rows' J towards their grid average after every step by ALPHA in "
+                    help="relax the support rows' J towards their moving-least-squares average after every step by ALPHA in "
                          "[0, 1] (Model.j_relax; default the model's, 0: off)")
 
 
