@@ -141,9 +141,10 @@ def test_a_drop_inside_the_band_keeps_its_footprint():
 
 def test_a_drop_outside_the_band_moves_to_the_nearest_limit():
     """2D, R = 6, from the 90° cap with θ_r = 110°, θ_a = 140° (90° below the band): it beads up to the
-    receding angle and (nearly) stops there: at 0.4 s within [108°, 115°] (measured 113.6° / 112.4°, h/a
-    / fit, the footprint 11.51 → 8.88 cells; past 110° the blend's creep drifts it towards the band's
-    mean; the same drop with θ = 110° and no hysteresis: 108.8° / 107.4°)."""
+    receding angle: at 0.4 s within [108°, 115°] (measured 108.5° / 113.8°, h/a / fit, the footprint
+    11.51 → 8.78 cells; the same drop with θ = 110° and no hysteresis: 108.8° / 107.4°). It has not
+    stopped there: the fit reads 116.4° and 117.4° at 0.6 and 0.8 s (114.2° and 114.9° with a creep of
+    1e-4 m/s), the line still receding past θ_r (session 26, docs/validation/contact.md)."""
     from validation.caps import cap_angle
     model, p, floor = cap_scene(125.0, 90.0, R=6, contact_angle_advancing=140.0, contact_angle_receding=110.0)
     w0 = footprint(model, p, floor)
