@@ -41,7 +41,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-norm", action="store_true",
                     help="judge the Newton solve's convergence by the largest node velocity error instead of "
                          "the mass-weighted RMS (Problem.velocity_norm), from --from on")
-    ap.add_argument("--checkpoint", default=None, help="an .npz of the state at --from: written if missing, read back if it exists (it must "
+    ap.add_argument("--checkpoint", default=None,
+                    help="an .npz of the state at --from: written if missing, read back if it exists (it must "
                          "come from the same drop options)")
     a = ap.parse_args(argv)
     if not (0.0 <= a.t0 < a.t1 and a.jump > 0 and a.tol_factor > 0):
@@ -63,7 +64,7 @@ def main(argv=None) -> int:
         model, p = free_drop(a.dim, a.radius or 5.0, a.bulk)
         k, R = SIGMA, (a.radius or 5.0)
     else:
-        from validation.caps import DX, K, drop_from_arguments, drop_radius
+        from validation.caps import K, drop_from_arguments, drop_radius
         model, p, _floor, _th0, _sw = drop_from_arguments(ap, a)
         k, R = K, drop_radius(a)
     stage = SurfaceStage(k)
@@ -74,8 +75,10 @@ def main(argv=None) -> int:
         p = Particles.from_arrays(dict(np.load(a.checkpoint)))
     elif a.t0 > 0:
         driver.advance(model, p, 0.0, a.t0, integrator="implicit", stages=[stage])
-        if a.checkpoint:
-            np.savez(a.checkpoint, **p.arrays())
+        if a.checkpoint:                          # written whole, then renamed into place
+            tmp = a.checkpoint + ".part.npz"
+            np.savez(tmp, **p.arrays())
+            os.replace(tmp, a.checkpoint)
     if a.tol_factor != 1.0:
         import dataclasses
         model = dataclasses.replace(model, newton_tol=model.newton_tol * a.tol_factor,
