@@ -108,8 +108,17 @@ def main(argv=None) -> int:
         print(f"t {t:.5f} s, dt {dt:.3g} s: id {int(q.ids[i])} {before * 1e3:.1f} -> {speed * 1e3:.1f} mm/s, at "
               f"{np.round((x - model.grid.origin) / dx, 2).tolist()} cells; J {q.J[i]:.5f} "
               f"(p {-lam * (q.J[i] - 1) / pL:+.2f} p_L), {n1} others within 1 dx, {n2} within 2 dx", flush=True)
-        for name, dv in at_particle(prob, parts, x).items():
-            print(f"    {name:22s} {dv @ u * 1e3:+10.2f} mm/s along its motion  (|dv| {np.linalg.norm(dv) * 1e3:.2f})")
+        shares = at_particle(prob, parts, x)
+        earlier = None
+        if "step" in last:                         # the same particle in the step before
+            prob0, parts0, ids0, x0 = last["step"]
+            j0 = np.flatnonzero(ids0 == q.ids[i])
+            if j0.size:
+                earlier = at_particle(prob0, parts0, x0[j0[0]])
+        print(f"    {'share':22s} {'this step':>10s} {'the step before':>16s}  (along its motion now, mm/s)")
+        for name, dv in shares.items():
+            was = f"{earlier[name] @ u * 1e3:+16.2f}" if earlier is not None and name in earlier else f"{'-':>16s}"
+            print(f"    {name:22s} {dv @ u * 1e3:+10.2f} {was}  (|dv| {np.linalg.norm(dv) * 1e3:.2f})")
         nodes, w = stencil(prob, x)
         for j in np.argsort(-w):
             if nodes[j] >= 0 and w[j] > 0.02:
@@ -133,6 +142,8 @@ def main(argv=None) -> int:
                     report(q, i, t + dt, dt, before[i])
         prev.clear()
         prev.update(zip(q.ids.tolist(), speed.tolist()))
+        if "prob" in last:
+            last["step"] = (last["prob"], last["parts"], q.ids.copy(), q.x.copy())
         return out
 
     implicit.solve, explicit.finish = solve, finish
