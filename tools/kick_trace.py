@@ -32,6 +32,8 @@ def main(argv=None) -> int:
     add_drop_arguments(ap, dim=3, theta=60.0)
     ap.add_argument("--free", action="store_true", help="the free water drop (validation.free_drop) instead")
     ap.add_argument("--bulk", type=float, default=2.0e4, help="--free: the bulk modulus [Pa] (the shipped water's 2e4)")
+    ap.add_argument("--per-cell", choices=("auto", "on", "off"), default="auto",
+                    help="surface particles: one per level-set cell (auto: on in 3D) or one per facet (off)")
     ap.add_argument("--from", dest="t0", type=float, default=0.6, help="start tracing at this time [s]")
     ap.add_argument("--to", dest="t1", type=float, default=0.9, help="stop at this time [s]")
     ap.add_argument("--jump", type=float, default=0.02, help="a kick: a speed rise above this in one step [m/s]")
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     from solver import Particles
     from solver.errors import StepFailure
     from solver.integrators import driver, explicit, implicit
-    from solver.surface.surface_step import SurfaceStage
+    from solver.surface.surface_step import SurfaceOptions, SurfaceStage
     from validation.kick import REST, at_particle, stencil, velocity_change_by_term
 
     numba.set_num_threads(a.threads)
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
         from validation.caps import K, drop_from_arguments, drop_radius
         model, p, _floor, _th0, _sw = drop_from_arguments(ap, a)
         k, R = K, drop_radius(a)
-    stage = SurfaceStage(k)
+    stage = SurfaceStage(k, SurfaceOptions(per_cell={"auto": None, "on": True, "off": False}[a.per_cell]))
     dx = model.grid.dx
     pL = (a.dim - 1) * k / (R * dx)           # the drop's Laplace pressure [Pa]
     lam = model.materials[0].bulk
