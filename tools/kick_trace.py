@@ -1,6 +1,7 @@
 """What kicks a particle: step a drop and, at every step where some particle's speed jumps by more than
 ``--jump``, print that particle's state and the implicit solve's velocity change at it split by energy
-term (:mod:`validation.kick`), with its stencil nodes' masses and velocity changes.
+term (:mod:`validation.kick`), in that step and the one before, with its stencil nodes' masses and
+velocity changes.
 
     NUMBA_NUM_THREADS=1 .venv/bin/python tools/kick_trace.py --dim 3 --theta 60 --relax-j 1 \\
         --from 0.6 --to 0.9 [--jump 0.02] [--all] [--checkpoint /tmp/drop.npz]
@@ -107,7 +108,7 @@ def main(argv=None) -> int:
         n2 = len(tree.query_ball_point(x, 2 * dx)) - 1
         speed = float(np.linalg.norm(q.v[i]))
         u = q.v[i] / max(speed, 1e-300)
-        print(f"t {t:.5f} s, dt {dt:.3g} s: id {int(q.ids[i])} {before * 1e3:.1f} -> {speed * 1e3:.1f} mm/s, at "
+        print(f"the step to t {t:.5f} s (dt {dt:.3g} s): id {int(q.ids[i])} {before * 1e3:.1f} -> {speed * 1e3:.1f} mm/s, at "
               f"{np.round((x - model.grid.origin) / dx, 2).tolist()} cells; J {q.J[i]:.5f} "
               f"(p {-lam * (q.J[i] - 1) / pL:+.2f} p_L), {n1} others within 1 dx, {n2} within 2 dx", flush=True)
         shares = at_particle(prob, parts, x)
