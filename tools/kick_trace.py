@@ -70,7 +70,8 @@ def main(argv=None) -> int:
         from validation.caps import K, drop_from_arguments, drop_radius
         model, p, _floor, _th0, _sw = drop_from_arguments(ap, a)
         k, R = K, drop_radius(a)
-    stage = SurfaceStage(k, SurfaceOptions(per_cell={"auto": None, "on": True, "off": False}[a.per_cell]))
+    stage = SurfaceStage(k, SurfaceOptions(per_cell={"auto": None, "on": True, "off": False}[a.per_cell],
+                                           support=a.support))
     dx = model.grid.dx
     pL = (a.dim - 1) * k / (R * dx)           # the drop's Laplace pressure [Pa]
     lam = model.materials[0].bulk
