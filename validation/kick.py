@@ -46,25 +46,18 @@ def velocity_change_by_term(prob, v: np.ndarray) -> dict:
 
 def stencil(prob, x: np.ndarray) -> tuple:
     """(nodes (3^d,) int64 indices into the Problem's active nodes, −1 where inactive; weights (3^d,)):
-    the quadratic B-spline stencil of the point x (d,) [m] on the Problem's grid."""
-    g = prob.model.grid
-    d = g.dim
-    u = (np.asarray(x, np.float64) - prob.ws.origin) / g.dx
-    base = np.floor(u - 0.5).astype(np.int64)
-    f = u - base
-    W = np.stack([0.5 * (1.5 - f) ** 2, 0.75 - (f - 1.0) ** 2, 0.5 * (f - 0.5) ** 2], -1)   # (d, 3)
-    shape = tuple(int(s) for s in prob.ws.shape)
-    amap = -np.ones(int(np.prod(shape)), np.int64)
-    amap[prob.act] = np.arange(prob.act.size)
-    nodes, wts = [], []
-    for o in np.ndindex(*(3,) * d):
-        n = base + np.asarray(o)
-        if np.any(n < 0) or np.any(n >= np.asarray(shape)):
-            nodes.append(-1)
-        else:
-            nodes.append(int(amap[np.ravel_multi_index(tuple(n), shape)]))
-        wts.append(float(np.prod([W[k, o[k]] for k in range(d)])))
-    return np.asarray(nodes), np.asarray(wts)
+    the quadratic B-spline stencil of the point x (d,) [m] on the Problem's grid (G2P's,
+    :func:`solver.grid.implicit_grid.stencil_3d` / ``stencil_2d`` over the Problem's active nodes)."""
+    g, ws, d = prob.model.grid, prob.ws, prob.d
+    S = 3 ** d
+    idx, gw, w = np.empty((1, S), np.int64), np.empty((1, S, d)), np.empty((1, S))
+    ws.node_idx[prob.act] = np.arange(prob.act.size, dtype=np.int64)
+    try:
+        (_ig.stencil_3d if d == 3 else _ig.stencil_2d)(np.ascontiguousarray(np.reshape(x, (1, d)), np.float64),
+                                                      ws.origin, g.dx, ws.shape, ws.node_idx, idx, gw, w)
+    finally:
+        ws.node_idx[prob.act] = -1                  # leave the map clean, as the Problem does
+    return idx[0], w[0]
 
 
 def at_particle(prob, parts: dict, x: np.ndarray) -> dict:
